@@ -1,0 +1,3 @@
+"""boomd: aims a rock-drilling jumbo's boom at each hole of a drill plan."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,3 @@
+from boomd.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,20 @@
+"""`boomd bench NAME`: benchmarks that print tables. Later parts add their own to BENCHES."""
+
+from __future__ import annotations
+
+import importlib
+
+# name -> module under boomd.benchmarks with run(args) -> int
+BENCHES = {"kinematics": "boomd.benchmarks.kinematics"}
+
+
+def add_parser(sub):
+    p = sub.add_parser("bench", help="benchmarks (tables on stdout)")
+    p.add_argument("name", choices=sorted(BENCHES))
+    p.add_argument("--repeat", type=int, default=5, help="repetitions per row (the best is reported)")
+    p.add_argument("--json", metavar="OUT", help="also write the table as JSON")
+    p.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    return importlib.import_module(BENCHES[args.name]).run(args)

@@ -1,0 +1,156 @@
+"""The evaluator: runs a controller on every hole of a plan and reports the SPEC §3 metrics."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from boomd.controllers import Controller
+from boomd.kinematics import forward
+from boomd.model import BoomModel
+from boomd.plans import Plan
+from boomd.progress import Progress
+from boomd.task import ALIGN_TOL_MM, HORIZON, KinematicBoom, episode_metrics, hole_errors
+
+STARTS = ("home", "sequential")
+BACKENDS = ("kinematic", "mujoco")
+
+
+def make_backend(name: str, model: BoomModel):
+    if name == "kinematic":
+        return KinematicBoom(model)
+    if name == "mujoco":
+        from sim_bridge.mujoco_boom import MujocoBoom  # the simulator is an optional extra
+
+        return MujocoBoom(model)
+    raise ValueError(f"unknown backend {name!r}; choose from {', '.join(BACKENDS)}")
+
+
+@dataclass
+class HoleResult:
+    id: str
+    kind: str | None
+    current_mm: float
+    preview_mm: float
+    steps_to_align: int | None
+    moving_steps_integrated: int
+    moving_steps_hierarchical: int
+    final_q: np.ndarray = field(repr=False)
+    start_q: np.ndarray = field(repr=False)
+
+    @property
+    def aligned(self) -> bool:
+        return self.steps_to_align is not None
+
+    def to_dict(self) -> dict:
+        return {
+            "id": self.id, "kind": self.kind,
+            "current_mm": self.current_mm, "preview_mm": self.preview_mm,
+            "steps_to_align": self.steps_to_align, "aligned": self.aligned,
+            "moving_steps_integrated": self.moving_steps_integrated,
+            "moving_steps_hierarchical": self.moving_steps_hierarchical,
+            "start_q": [float(x) for x in self.start_q], "final_q": [float(x) for x in self.final_q],
+        }
+
+
+def run_hole(model: BoomModel, controller: Controller, backend, hole, q_start, max_steps: int = HORIZON,
+             tol_mm: float = ALIGN_TOL_MM) -> tuple[HoleResult, float, dict]:
+    """One episode; returns its result, the controller's total decision time (s) and the trace."""
+    q = backend.reset(q_start)
+    controller.reset(q, hole)
+    current = np.empty(max_steps)
+    preview = np.empty(max_steps)
+    rates = np.empty((max_steps, model.n_joints))
+    qs = np.empty((max_steps + 1, model.n_joints))
+    qs[0] = q
+    decision_s = 0.0
+    for t in range(max_steps):
+        t0 = time.perf_counter()
+        request = controller.command(q, hole)
+        decision_s += time.perf_counter() - t0
+        # The action space of the task: finite rates within ±a_max.
+        applied = np.clip(np.nan_to_num(np.asarray(request, float)), -model.a_max, model.a_max)
+        q = backend.step(applied)
+        err = hole_errors(forward(model, q), hole.collar_mm, hole.toe_mm)
+        current[t], preview[t] = err.current_norm_mm, err.preview_norm_mm
+        rates[t] = applied
+        qs[t + 1] = q
+    m = episode_metrics(current, preview, rates, model.a_max, tol_mm)
+    result = HoleResult(hole.id, hole.kind, m.current_mm, m.preview_mm, m.steps_to_align,
+                        m.moving_steps_integrated, m.moving_steps_hierarchical, q.copy(), np.asarray(q_start, float).copy())
+    return result, decision_s, {"q": qs, "rates": rates, "current_mm": current, "preview_mm": preview}
+
+
+def evaluate(model: BoomModel, plan: Plan, controller: Controller, start: str = "home", backend: str = "kinematic",
+             max_steps: int = HORIZON, tol_mm: float = ALIGN_TOL_MM, progress: bool = True) -> dict:
+    if start not in STARTS:
+        raise ValueError(f"unknown start {start!r}; choose from {', '.join(STARTS)}")
+    sim = make_backend(backend, model)
+    results: list[HoleResult] = []
+    decision_s = 0.0
+    bar = Progress(len(plan), f"eval {controller.name}", enabled=progress)
+    q_start = model.home
+    for hole in plan.holes:
+        result, seconds, _ = run_hole(model, controller, sim, hole, q_start, max_steps, tol_mm)
+        results.append(result)
+        decision_s += seconds
+        if start == "sequential":
+            q_start = result.final_q
+        bar.update(1, f"{hole.id}: {result.current_mm:.2f}/{result.preview_mm:.2f} mm")
+    bar.close()
+    return report(results, decision_s / (len(plan) * max_steps) * 1e3, plan, controller, start, backend, max_steps, tol_mm)
+
+
+def summarize(results: list[HoleResult], decision_ms_per_step: float) -> dict:
+    current = np.array([r.current_mm for r in results])
+    preview = np.array([r.preview_mm for r in results])
+    aligned = [r.steps_to_align for r in results if r.aligned]
+    return {
+        "holes": len(results),
+        "eps_current_mm": float(current.mean()),
+        "eps_current_mm_std": float(current.std()),
+        "eps_preview_mm": float(preview.mean()),
+        "eps_preview_mm_std": float(preview.std()),
+        "eps_current_mm_max": float(current.max()),
+        "eps_preview_mm_max": float(preview.max()),
+        "steps_to_align_mean": float(np.mean(aligned)) if aligned else None,
+        "aligned_fraction": len(aligned) / len(results),
+        "moving_steps_integrated_mean": float(np.mean([r.moving_steps_integrated for r in results])),
+        "moving_steps_hierarchical_mean": float(np.mean([r.moving_steps_hierarchical for r in results])),
+        "decision_ms_per_step": decision_ms_per_step,
+    }
+
+
+def report(results, decision_ms_per_step, plan, controller, start, backend, max_steps, tol_mm) -> dict:
+    return {
+        "plan": plan.name,
+        "controller": controller.describe(),
+        "start": start,
+        "backend": backend,
+        "max_steps": max_steps,
+        "tol_mm": tol_mm,
+        "summary": summarize(results, decision_ms_per_step),
+        "holes": [r.to_dict() for r in results],
+    }
+
+
+def format_table(result: dict) -> str:
+    lines = [f"{'hole':<8}{'kind':<9}{'collar mm':>11}{'toe mm':>10}{'align':>7}{'integ':>7}{'hier':>7}"]
+    for h in result["holes"]:
+        align = "-" if h["steps_to_align"] is None else str(h["steps_to_align"])
+        lines.append(f"{h['id']:<8}{(h['kind'] or ''):<9}{h['current_mm']:>11.3f}{h['preview_mm']:>10.3f}{align:>7}"
+                     f"{h['moving_steps_integrated']:>7}{h['moving_steps_hierarchical']:>7}")
+    s = result["summary"]
+    align = "never" if s["steps_to_align_mean"] is None else f"{s['steps_to_align_mean']:.1f}"
+    lines += [
+        "",
+        f"controller {result['controller']['name']}, plan {result['plan']}, start {result['start']}, backend {result['backend']}",
+        f"holes {s['holes']}   eps_current {s['eps_current_mm']:.3f} ± {s['eps_current_mm_std']:.3f} mm   "
+        f"eps_preview {s['eps_preview_mm']:.3f} ± {s['eps_preview_mm_std']:.3f} mm",
+        f"aligned {100 * s['aligned_fraction']:.1f} % (≤ {result['tol_mm']:g} mm)   steps to align {align}   "
+        f"moving steps integrated {s['moving_steps_integrated_mean']:.1f} / hierarchical {s['moving_steps_hierarchical_mean']:.1f}   "
+        f"decision {s['decision_ms_per_step']:.4f} ms/step",
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,204 @@
+"""The hole-seeking task as the paper defines it (SPEC §3): errors, observations, reward,
+the kinematic transition and the metrics. Environments, the evaluator, training and the daemon
+all build on these functions, so the task is written down once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from boomd.errors import ValidationError
+from boomd.kinematics import Pose, forward
+from boomd.model import BoomModel
+
+CONTROL_HZ = 10.0
+HORIZON = 600
+ALIGN_TOL_MM = 10.0
+MOVING_FRACTION = 0.01  # a joint "moves" in a step when |a_j| > 1 % of a_max_j
+
+
+@dataclass
+class HoleErrors:
+    """δ_current and δ_preview in mm, δ_angle (dimensionless), for one posture or a batch."""
+
+    current_mm: np.ndarray
+    preview_mm: np.ndarray
+    angle: np.ndarray
+
+    @property
+    def current_norm_mm(self):
+        return np.linalg.norm(self.current_mm, axis=-1)
+
+    @property
+    def preview_norm_mm(self):
+        return np.linalg.norm(self.preview_mm, axis=-1)
+
+
+def hole_errors(pose: Pose, collar_mm, toe_mm, xp=np) -> HoleErrors:
+    axis = toe_mm - collar_mm
+    length = xp.sqrt((axis * axis).sum(-1))
+    preview = pose.preview_point_mm(length)
+    return HoleErrors(pose.tip_mm - collar_mm, preview - toe_mm, pose.direction - axis / length[..., None])
+
+
+def paper_reward(current_mm, preview_mm, rates, xp=np):
+    """r = −3‖δ_current‖ − 3‖δ_preview‖ − 0.005‖a‖, distances in metres, a in rad/s and mm/s."""
+    def norm(x):
+        return xp.sqrt((x * x).sum(-1))
+    return -3.0 * norm(current_mm) / 1000.0 - 3.0 * norm(preview_mm) / 1000.0 - 0.005 * norm(rates)
+
+
+# --- observations -------------------------------------------------------------------------
+
+JOINT_PARTS = ("dh", "cart")
+TASK_PARTS = ("preview", "nonpreview")
+REPRESENTATIONS = tuple(f"{j}-{t}" for j in JOINT_PARTS for t in TASK_PARTS)
+SCALINGS = ("paper", "precision")
+CART_SCALE_MM = 5000.0
+PRECISION_GAINS = (100.0, 1000.0)  # clip(k·δ[m], ±1): keeps a signal at cm and mm scale
+
+
+@dataclass(frozen=True)
+class ObservationLayout:
+    """What a policy sees, and how it is scaled; recorded in every exported policy.
+
+    Joint part: `dh` = the 8 joint variables scaled to [−1, 1] over their ranges; `cart` = the
+    origins of frames 1…8 in mm / 5000. Task part: δ_current and δ_preview (or δ_angle) in
+    metres (δ_angle as is). `precision` scaling appends clip(100·δ) and clip(1000·δ).
+    """
+
+    representation: str = "dh-preview"
+    scaling: str = "precision"
+
+    def __post_init__(self):
+        if self.representation not in REPRESENTATIONS:
+            raise ValidationError("observation.representation", f"{self.representation!r} is not one of {', '.join(REPRESENTATIONS)}")
+        if self.scaling not in SCALINGS:
+            raise ValidationError("observation.scaling", f"{self.scaling!r} is not one of {', '.join(SCALINGS)}")
+
+    @property
+    def joints(self) -> str:
+        return self.representation.split("-")[0]
+
+    @property
+    def task(self) -> str:
+        return self.representation.split("-")[1]
+
+    @property
+    def dim(self) -> int:
+        joints = 8 if self.joints == "dh" else 24
+        task = 6 * (1 + len(PRECISION_GAINS)) if self.scaling == "precision" else 6
+        return joints + task
+
+    def names(self) -> list[str]:
+        if self.joints == "dh":
+            out = [f"q{j + 1}_scaled" for j in range(8)]
+        else:
+            out = [f"o{j + 1}_{c}_scaled" for j in range(8) for c in "xyz"]
+        second = "preview" if self.task == "preview" else "angle"
+        base = [f"d_current_{c}_m" for c in "xyz"] + [f"d_{second}_{c}" + ("_m" if second == "preview" else "") for c in "xyz"]
+        out += base
+        if self.scaling == "precision":
+            for gain in PRECISION_GAINS:
+                out += [f"clip{gain:g}_{n}" for n in base]
+        return out
+
+    def to_dict(self) -> dict:
+        return {"representation": self.representation, "scaling": self.scaling, "dim": self.dim, "names": self.names()}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "ObservationLayout":
+        layout = cls(data["representation"], data["scaling"])
+        if "dim" in data and int(data["dim"]) != layout.dim:
+            raise ValidationError("observation.dim", f"{data['dim']} does not match {layout.dim} for {layout.representation}/{layout.scaling}")
+        return layout
+
+    def build(self, model: BoomModel, q, collar_mm, toe_mm, xp=np, pose: Pose | None = None):
+        """Observation (..., dim) for postures q and targets; float64 numpy (or xp tensors)."""
+        pose = pose if pose is not None else forward(model, q, xp)
+        err = hole_errors(pose, collar_mm, toe_mm, xp)
+        if self.joints == "dh":
+            lo, hi = _c(model.q_min, q, xp), _c(model.q_max, q, xp)
+            joints = (2.0 * q - (lo + hi)) / (hi - lo)
+        else:
+            origins = pose.joint_origins_mm / CART_SCALE_MM
+            joints = origins.reshape(origins.shape[:-2] + (24,))
+        second = err.preview_mm / 1000.0 if self.task == "preview" else err.angle
+        task = _cat([err.current_mm / 1000.0, second], xp)
+        parts = [joints, task]
+        if self.scaling == "precision":
+            parts += [xp.clip(gain * task, -1.0, 1.0) for gain in PRECISION_GAINS]
+        return _cat(parts, xp)
+
+
+def _c(values, like, xp):
+    return np.asarray(values, dtype=float) if xp is np else xp.as_tensor(values, dtype=like.dtype, device=like.device)
+
+
+def _cat(parts, xp):
+    return np.concatenate(parts, -1) if xp is np else xp.cat(parts, -1)
+
+
+# --- the transition -----------------------------------------------------------------------
+
+class KinematicBoom:
+    """The paper's transition q ← clip(q + a/f, range): the boom as the MDP sees it."""
+
+    def __init__(self, model: BoomModel, control_hz: float = CONTROL_HZ):
+        self.model = model
+        self.dt = 1.0 / control_hz
+        self.q = model.home.copy()
+
+    def reset(self, q) -> np.ndarray:
+        self.q = self.model.clip(np.asarray(q, dtype=float)).copy()
+        return self.q.copy()
+
+    def step(self, rates) -> np.ndarray:
+        self.q = self.model.clip(self.q + np.asarray(rates, dtype=float) * self.dt)
+        return self.q.copy()
+
+
+# --- metrics ------------------------------------------------------------------------------
+
+@dataclass
+class EpisodeMetrics:
+    current_mm: float
+    preview_mm: float
+    steps_to_align: int | None
+    moving_steps_per_joint: np.ndarray
+
+    @property
+    def aligned(self) -> bool:
+        return self.steps_to_align is not None
+
+    @property
+    def moving_steps_integrated(self) -> int:
+        return int(self.moving_steps_per_joint.max())
+
+    @property
+    def moving_steps_hierarchical(self) -> int:
+        return int(self.moving_steps_per_joint.sum())
+
+
+def steps_to_align(current_norm_mm, preview_norm_mm, tol_mm: float = ALIGN_TOL_MM) -> int | None:
+    """The first step count t after which both errors stay ≤ tol to the end; None if never.
+
+    current_norm_mm[t-1] is the error after step t; t = 0 means aligned from the start.
+    """
+    within = (np.asarray(current_norm_mm) <= tol_mm) & (np.asarray(preview_norm_mm) <= tol_mm)
+    if within.size == 0 or not within[-1]:
+        return None
+    outside = np.flatnonzero(~within)
+    return int(outside[-1] + 1) + 1 if outside.size else 1
+
+
+def episode_metrics(current_norm_mm, preview_norm_mm, rates, a_max, tol_mm: float = ALIGN_TOL_MM,
+                    start_within: bool = False) -> EpisodeMetrics:
+    """Metrics of one episode from per-step error norms (after each step) and applied rates."""
+    moving = (np.abs(np.asarray(rates)) > MOVING_FRACTION * np.asarray(a_max)).sum(0)
+    align = steps_to_align(current_norm_mm, preview_norm_mm, tol_mm)
+    if align == 1 and start_within and moving.max() == 0:
+        align = 0
+    return EpisodeMetrics(float(current_norm_mm[-1]), float(preview_norm_mm[-1]), align, moving)

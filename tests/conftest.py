@@ -1,0 +1,18 @@
+import numpy as np
+import pytest
+
+from boomd.model import default_model
+
+
+@pytest.fixture(scope="session")
+def model():
+    return default_model()
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(1234)
+
+
+def random_postures(model, rng, n):
+    return rng.uniform(model.q_min, model.q_max, (n, model.n_joints))
