@@ -1,0 +1,173 @@
+"""The bridge's configuration: one YAML file with every physical and timing parameter.
+
+Like the daemon's config, unknown, missing or out-of-range keys are refused with the key path
+(through boomd.validate). The packaged default (`sim_bridge/data/bridge.yaml`) carries the
+SPEC §9 figures; `load_bridge_config(None)` returns it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from boomd import validate as v
+from boomd.errors import ValidationError
+
+
+def default_bridge_config_path() -> Path:
+    return Path(str(resources.files("sim_bridge") / "data" / "bridge.yaml"))
+
+
+@dataclass(frozen=True)
+class ValveConfig:
+    deadband_fraction: float = 0.02  # residual deadband, fraction of a_max
+    lag_s: float = 0.15  # first-order lag of the spool and cylinder
+    gain_error: float = 0.05  # each joint's gain is drawn once in 1 ± this (seeded)
+    dead_time_s: float = 0.02  # from a command frame's arrival to the spool starting to move
+    saturation_fraction: float = 1.0  # flow saturates at this fraction of a_max
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    period_s: float = 0.01
+    revolute_counts_per_turn: int = 2 ** 18
+    linear_resolution_mm: float = 0.05
+    noise_counts: int = 1  # uniform integer noise in ±this many counts
+
+    @property
+    def revolute_resolution_rad(self) -> float:
+        return 2.0 * math.pi / self.revolute_counts_per_turn
+
+    def resolution(self, prismatic: np.ndarray) -> np.ndarray:
+        """One count per joint, in the joint's units (rad or mm)."""
+        return np.where(prismatic, self.linear_resolution_mm, self.revolute_resolution_rad)
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    boom: str | None = None  # boom model YAML; None: the packaged one
+    seed: int = 0
+    time_scale: float = 1.0
+    physics_hz: float = 500.0
+    gravity: bool = True
+    valve: ValveConfig = field(default_factory=ValveConfig)
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    comm_lost_timeout_s: float = 0.3
+    start_q: tuple[float, ...] | None = None  # boomd units; None: home
+    bus: dict = field(default_factory=lambda: {"interface": "virtual", "channel": "boomd"})
+    source: str = ""
+
+    def with_overrides(self, **changes) -> "BridgeConfig":
+        return replace(self, **{k: val for k, val in changes.items() if val is not None})
+
+
+_TOP = {"boom", "seed", "time_scale", "physics", "valve", "encoder", "node", "start_q", "bus"}
+_PHYSICS = {"rate_hz", "gravity"}
+_VALVE = {"deadband_fraction", "lag_s", "gain_error", "dead_time_s", "saturation_fraction"}
+_ENCODER = {"period_s", "revolute_counts_per_turn", "linear_resolution_mm", "noise_counts"}
+_NODE = {"comm_lost_timeout_s"}
+
+
+def _integer(value, path: str, lo: int, hi: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValidationError(path, f"expected an integer, got {value!r}")
+    return int(v.number(value, path, lo, hi))
+
+
+def _boolean(value, path: str) -> bool:
+    if not isinstance(value, bool):
+        raise ValidationError(path, f"expected true or false, got {value!r}")
+    return value
+
+
+def parse_bridge_config(data, source: str = "bridge.yaml") -> BridgeConfig:
+    if data is None:
+        data = {}
+    v.mapping(data, source, set(), _TOP)
+    out: dict = {"source": source}
+    if data.get("boom") is not None:
+        out["boom"] = v.string(data["boom"], f"{source}.boom")
+    if "seed" in data:
+        out["seed"] = _integer(data["seed"], f"{source}.seed", 0)
+    if "time_scale" in data:
+        out["time_scale"] = v.number(data["time_scale"], f"{source}.time_scale", 0.01, 1000.0)
+    if "physics" in data:
+        p = v.mapping(data["physics"], f"{source}.physics", set(), _PHYSICS)
+        if "rate_hz" in p:
+            rate = v.number(p["rate_hz"], f"{source}.physics.rate_hz", 500.0, 20000.0)
+            # The encoder period and the daemon's 10 Hz must be whole numbers of physics steps.
+            if abs(rate / 100.0 - round(rate / 100.0)) > 1e-9:
+                raise ValidationError(f"{source}.physics.rate_hz", f"{rate:g} Hz must be a multiple of 100 Hz")
+            out["physics_hz"] = rate
+        if "gravity" in p:
+            out["gravity"] = _boolean(p["gravity"], f"{source}.physics.gravity")
+    if "valve" in data:
+        p = v.mapping(data["valve"], f"{source}.valve", set(), _VALVE)
+        path = f"{source}.valve"
+        kw = {}
+        if "deadband_fraction" in p:
+            kw["deadband_fraction"] = v.number(p["deadband_fraction"], f"{path}.deadband_fraction", 0.0, 0.5)
+        if "lag_s" in p:
+            kw["lag_s"] = v.number(p["lag_s"], f"{path}.lag_s", 0.0, 5.0)
+        if "gain_error" in p:
+            kw["gain_error"] = v.number(p["gain_error"], f"{path}.gain_error", 0.0, 0.5)
+        if "dead_time_s" in p:
+            kw["dead_time_s"] = v.number(p["dead_time_s"], f"{path}.dead_time_s", 0.0, 1.0)
+        if "saturation_fraction" in p:
+            kw["saturation_fraction"] = v.number(p["saturation_fraction"], f"{path}.saturation_fraction", 0.1, 1.0)
+        out["valve"] = ValveConfig(**kw)
+    if "encoder" in data:
+        p = v.mapping(data["encoder"], f"{source}.encoder", set(), _ENCODER)
+        path = f"{source}.encoder"
+        kw = {}
+        if "period_s" in p:
+            kw["period_s"] = v.number(p["period_s"], f"{path}.period_s", 0.001, 0.1)
+        if "revolute_counts_per_turn" in p:
+            kw["revolute_counts_per_turn"] = _integer(p["revolute_counts_per_turn"], f"{path}.revolute_counts_per_turn", 360, 2 ** 30)
+        if "linear_resolution_mm" in p:
+            kw["linear_resolution_mm"] = v.number(p["linear_resolution_mm"], f"{path}.linear_resolution_mm", 1e-4, 10.0)
+        if "noise_counts" in p:
+            kw["noise_counts"] = _integer(p["noise_counts"], f"{path}.noise_counts", 0, 1000)
+        out["encoder"] = EncoderConfig(**kw)
+    if "node" in data:
+        p = v.mapping(data["node"], f"{source}.node", set(), _NODE)
+        if "comm_lost_timeout_s" in p:
+            out["comm_lost_timeout_s"] = v.number(p["comm_lost_timeout_s"], f"{source}.node.comm_lost_timeout_s", 0.05, 10.0)
+    if data.get("start_q") is not None:
+        out["start_q"] = tuple(v.vector(data["start_q"], f"{source}.start_q", 8))
+    if "bus" in data:
+        bus = data["bus"]
+        if not isinstance(bus, dict) or "interface" not in bus:
+            raise ValidationError(f"{source}.bus", "expected a mapping of python-can arguments with at least `interface`")
+        v.string(bus["interface"], f"{source}.bus.interface")
+        out["bus"] = dict(bus)
+    cfg = BridgeConfig(**out)
+    physics_dt = 1.0 / cfg.physics_hz
+    ratio = cfg.encoder.period_s / physics_dt
+    if abs(ratio - round(ratio)) > 1e-6:
+        raise ValidationError(f"{source}.encoder.period_s", f"{cfg.encoder.period_s:g} s is not a whole number of physics steps ({physics_dt:g} s)")
+    return cfg
+
+
+def load_bridge_config(path: str | Path | None = None) -> BridgeConfig:
+    path = Path(path) if path is not None else default_bridge_config_path()
+    return parse_bridge_config(v.load_yaml(path), str(path))
+
+
+def parse_bus_spec(spec: str) -> dict:
+    """`interface:channel` (e.g. `socketcan:vcan0`, `virtual:demo`) → python-can arguments."""
+    interface, sep, channel = spec.partition(":")
+    if not interface:
+        raise ValidationError("--bus", f"expected INTERFACE[:CHANNEL], got {spec!r}")
+    import can
+
+    if interface not in can.VALID_INTERFACES:
+        raise ValidationError("--bus", f"unknown python-can interface {interface!r}; known: {', '.join(sorted(can.VALID_INTERFACES))}")
+    out = {"interface": interface}
+    if sep and channel:
+        out["channel"] = channel
+    return out
