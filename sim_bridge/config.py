@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +18,7 @@ from boomd.errors import ValidationError
 
 
 def default_bridge_config_path() -> Path:
-    return Path(str(resources.files("sim_bridge") / "data" / "bridge.yaml"))
+    return Path(__file__).resolve().parent / "data" / "bridge.yaml"
 
 
 @dataclass(frozen=True)
