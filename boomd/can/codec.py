@@ -1,0 +1,364 @@
+"""Encode and decode every boomd frame through cantools from `dbc/boom.dbc`.
+
+The DBC is the only definition of the frames; this module adds what a DBC can't say: the
+conversion between the DBC's units (deg, deg/s for revolute joints) and the model's (rad,
+rad/s), and the AUTOSAR E2E protection (profile 2 layout: CRC-8 in byte 0, a 4-bit alive
+counter in the low nibble of byte 1, CRC over bytes 1..7 plus the message's data ID, computed
+by cantools' `autosar.end_to_end`). Both the daemon and the sim bridge use this codec.
+
+    codec = Codec()                                   # packaged DBC
+    msg = codec.encode_feedback(joint=0, position=0.1, velocity=0.0, status=NodeStatus.OK, counter=3)
+    frame = codec.decode(msg)                         # FeedbackFrame(joint=0, position=0.1…, …)
+
+Joints are 0-based here (joint j is DBC message `JointFeedback{j+1}` / `RateCommand{j+1}`).
+`decode` raises `E2EError` on a bad CRC or length and returns None for a foreign id; alive
+counter sequencing is stateful and lives in `CounterMonitor`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+from importlib import resources
+from pathlib import Path
+
+import can
+import cantools
+from cantools.autosar.end_to_end import compute_profile2_crc
+
+from boomd.errors import BoomdError
+
+N_JOINTS = 8
+HOLE_NONE = 4095  # HoleIndex value meaning "no hole selected"
+
+
+class NodeStatus(IntEnum):
+    OK = 0
+    FAULT = 1
+    COMM_LOST_STOP = 2
+
+
+class OperatorCommand(IntEnum):
+    NONE = 0
+    SEEK = 1
+    STOP = 2
+    RESET = 3
+    ESTOP = 4
+
+
+class DaemonState(IntEnum):
+    STARTUP = 0
+    WAITING = 1
+    IDLE = 2
+    SEEKING = 3
+    ALIGNED = 4
+    FAULT = 5
+    ESTOP = 6
+    SHUTDOWN = 7
+
+
+class FaultCode(IntEnum):
+    NONE = 0
+    FEEDBACK_SILENT = 1
+    FEEDBACK_STALE = 2
+    FEEDBACK_BAD_CRC = 3
+    FEEDBACK_FROZEN_COUNTER = 4
+    FEEDBACK_JUMP = 5
+    FEEDBACK_OUT_OF_RANGE = 6
+    NODE_FAULT = 7
+    NODE_COMM_LOST = 8
+    CONTROLLER_NONFINITE = 9
+    CONTROLLER_ERROR = 10
+    BUS_ERROR = 11
+    STALE_POSITION = 12
+
+
+class E2EError(BoomdError):
+    """A frame failed end-to-end protection (CRC or length); the daemon drops and counts it."""
+
+    def __init__(self, frame_id: int, reason: str):
+        self.frame_id = frame_id
+        self.reason = reason
+        super().__init__(f"frame 0x{frame_id:03X}: {reason}")
+
+
+# --- decoded frames (model units: rad, rad/s, mm, mm/s) -----------------------------------
+
+@dataclass(frozen=True)
+class FeedbackFrame:
+    joint: int
+    position: float
+    velocity: float
+    status: int
+    counter: int
+    position_raw: int  # encoder counts, for exact "did it change" checks
+
+
+@dataclass(frozen=True)
+class CommandFrame:
+    joint: int
+    rate: float
+    enable: bool
+    counter: int
+
+
+@dataclass(frozen=True)
+class StatusFrame:
+    state: int
+    fault_code: int
+    fault_joint: int  # 0 = none, else 1-based joint number
+    hole_index: int  # HOLE_NONE = none
+    step_count: int
+    counter: int
+
+
+@dataclass(frozen=True)
+class ErrorsFrame:
+    collar_error_mm: float
+    toe_error_mm: float
+    counter: int
+
+
+@dataclass(frozen=True)
+class OperatorFrame:
+    command: int
+    hole_index: int
+    counter: int
+
+
+def packaged_dbc_path() -> Path:
+    """The DBC shipped with the package (in a checkout: a link to the repository's dbc/boom.dbc)."""
+    return Path(str(resources.files("boomd") / "data" / "boom.dbc"))
+
+
+def dbc_sha256(path: str | Path | None = None) -> str:
+    return hashlib.sha256(Path(path or packaged_dbc_path()).read_bytes()).hexdigest()
+
+
+class _Signal:
+    """Quantisation of one scaled signal, with the unit factor to model units."""
+
+    def __init__(self, message, name: str):
+        sig = message.get_signal_by_name(name)
+        self.name = name
+        self.scale = float(sig.scale)
+        self.unit = sig.unit or ""
+        self.to_model = math.pi / 180.0 if self.unit.startswith("deg") else 1.0
+        bits = sig.length
+        self.raw_min = -(1 << (bits - 1)) if sig.is_signed else 0
+        self.raw_max = (1 << (bits - 1)) - 1 if sig.is_signed else (1 << bits) - 1
+
+    def raw(self, value_model: float, toward_zero: bool = False) -> int:
+        """Model units → raw counts, clamped to the signal's range. `toward_zero` truncates
+        so a command is never larger in magnitude than what the limit layer allowed."""
+        x = value_model / self.to_model / self.scale
+        r = int(x) if toward_zero else int(round(x))
+        return min(max(r, self.raw_min), self.raw_max)
+
+    def value(self, raw: int) -> float:
+        return raw * self.scale * self.to_model
+
+
+class Codec:
+    """All frames of dbc/boom.dbc. Thread-compatible (no mutable state)."""
+
+    def __init__(self, dbc_path: str | Path | None = None, model=None):
+        self.dbc_path = Path(dbc_path) if dbc_path else packaged_dbc_path()
+        try:
+            self.db = cantools.database.load_file(str(self.dbc_path))
+        except (OSError, cantools.database.UnsupportedDatabaseFormatError) as exc:
+            raise BoomdError(f"{self.dbc_path}: cannot load DBC: {exc}") from None
+        self.dbc_sha256 = dbc_sha256(self.dbc_path)
+        get = self.db.get_message_by_name
+        try:
+            self.feedback_msgs = [get(f"JointFeedback{j + 1}") for j in range(N_JOINTS)]
+            self.command_msgs = [get(f"RateCommand{j + 1}") for j in range(N_JOINTS)]
+            self.status_msg = get("BoomdStatus")
+            self.errors_msg = get("BoomdErrors")
+            self.operator_msg = get("OperatorCommand")
+        except KeyError as exc:
+            raise BoomdError(f"{self.dbc_path}: missing message {exc}") from None
+        self._data_id = {m.frame_id: self._e2e_data_id(m) for m in self.db.messages}
+        self._pos = [_Signal(m, "Position") for m in self.feedback_msgs]
+        self._vel = [_Signal(m, "Velocity") for m in self.feedback_msgs]
+        self._rate = [_Signal(m, "RateSetpoint") for m in self.command_msgs]
+        self._errors = _Signal(self.errors_msg, "CollarError")
+        self.feedback_ids = [m.frame_id for m in self.feedback_msgs]
+        self.command_ids = [m.frame_id for m in self.command_msgs]
+        self.STATUS_ID = self.status_msg.frame_id
+        self.ERRORS_ID = self.errors_msg.frame_id
+        self.OPERATOR_ID = self.operator_msg.frame_id
+        self._kind = {}
+        for j, fid in enumerate(self.feedback_ids):
+            self._kind[fid] = ("feedback", j)
+        for j, fid in enumerate(self.command_ids):
+            self._kind[fid] = ("command", j)
+        self._kind[self.STATUS_ID] = ("status", None)
+        self._kind[self.ERRORS_ID] = ("errors", None)
+        self._kind[self.OPERATOR_ID] = ("operator", None)
+        if model is not None:
+            self.check_model(model)
+
+    # --- setup ------------------------------------------------------------------------
+
+    def _e2e_data_id(self, message) -> int:
+        attr = (message.dbc.attributes if message.dbc else {}).get("E2EDataID")
+        if attr is None:
+            raise BoomdError(f"{self.dbc_path}: message {message.name} has no E2EDataID attribute")
+        return int(attr.value)
+
+    def check_model(self, model) -> None:
+        """Refuse a boom model whose joint types disagree with the DBC's units."""
+        for j in range(N_JOINTS):
+            linear = self._pos[j].unit == "mm"
+            if bool(model.prismatic[j]) != linear:
+                raise BoomdError(f"{self.dbc_path}: {self.feedback_msgs[j].name} position unit "
+                                 f"{self._pos[j].unit!r} does not fit joint {j + 1} ({model.joint_names[j]}) of {model.source}")
+
+    def resolution(self, joint: int) -> float:
+        """One encoder count of `joint` in model units (rad or mm)."""
+        return self._pos[joint].value(1)
+
+    def rate_resolution(self, joint: int) -> float:
+        return self._rate[joint].value(1)
+
+    @property
+    def ids(self) -> set[int]:
+        return set(self._kind)
+
+    def can_filters(self) -> list[dict]:
+        """python-can filters for every id of the DBC (foreign ids never reach the daemon)."""
+        return [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in sorted(self._kind)]
+
+    # --- E2E ---------------------------------------------------------------------------
+
+    def _protect(self, message, data: bytes) -> can.Message:
+        buf = bytearray(data)
+        buf[0] = compute_profile2_crc(bytes(buf), self._data_id[message.frame_id])
+        return can.Message(arbitration_id=message.frame_id, data=buf, is_extended_id=False)
+
+    def check_e2e(self, frame_id: int, data: bytes) -> None:
+        if len(data) != 8:
+            raise E2EError(frame_id, f"length {len(data)}, expected 8")
+        if compute_profile2_crc(bytes(data), self._data_id[frame_id]) != data[0]:
+            raise E2EError(frame_id, "bad CRC")
+
+    # --- encoding (model units in) -------------------------------------------------------
+
+    def encode_feedback(self, joint: int, position: float, velocity: float, status: int, counter: int,
+                        position_raw: int | None = None) -> can.Message:
+        m = self.feedback_msgs[joint]
+        p = self._pos[joint]
+        praw = p.raw(position) if position_raw is None else position_raw
+        v = self._vel[joint]
+        data = m.encode({"CRC": 0, "Counter": counter & 0xF, "Status": int(status),
+                         "Position": praw, "Velocity": v.raw(velocity)}, scaling=False)
+        return self._protect(m, data)
+
+    def encode_command(self, joint: int, rate: float, enable: bool, counter: int) -> can.Message:
+        """Rate in model units; quantised toward zero so the sent rate never exceeds the request."""
+        m = self.command_msgs[joint]
+        raw = self._rate[joint].raw(rate, toward_zero=True) if enable else 0
+        data = m.encode({"CRC": 0, "Counter": counter & 0xF, "Enable": int(bool(enable)),
+                         "RateSetpoint": raw}, scaling=False)
+        return self._protect(m, data)
+
+    def encode_status(self, state: int, fault_code: int, fault_joint: int, hole_index: int | None,
+                      step_count: int, counter: int) -> can.Message:
+        hole = HOLE_NONE if hole_index is None or hole_index < 0 else min(int(hole_index), HOLE_NONE)
+        data = self.status_msg.encode({"CRC": 0, "Counter": counter & 0xF, "State": int(state),
+                                       "FaultCode": int(fault_code), "FaultJoint": int(fault_joint),
+                                       "HoleIndex": hole, "StepCount": int(step_count) & 0xFFFF}, scaling=False)
+        return self._protect(self.status_msg, data)
+
+    def encode_errors(self, collar_error_mm: float, toe_error_mm: float, counter: int) -> can.Message:
+        def raw(x):
+            return self._errors.raw(x) if math.isfinite(x) else self._errors.raw_max
+        data = self.errors_msg.encode({"CRC": 0, "Counter": counter & 0xF, "CollarError": raw(collar_error_mm),
+                                       "ToeError": raw(toe_error_mm)}, scaling=False)
+        return self._protect(self.errors_msg, data)
+
+    def encode_operator(self, command: int, hole_index: int | None, counter: int) -> can.Message:
+        hole = HOLE_NONE if hole_index is None else int(hole_index)
+        if not 0 <= hole <= HOLE_NONE:
+            raise BoomdError(f"hole index {hole_index} does not fit the OperatorCommand frame (0…{HOLE_NONE - 1})")
+        data = self.operator_msg.encode({"CRC": 0, "Counter": counter & 0xF, "Command": int(command),
+                                         "HoleIndex": hole}, scaling=False)
+        return self._protect(self.operator_msg, data)
+
+    # --- decoding (model units out) ------------------------------------------------------
+
+    def kind(self, frame_id: int):
+        """('feedback'|'command'|'status'|'errors'|'operator', joint or None), or None if foreign."""
+        return self._kind.get(frame_id)
+
+    def decode(self, msg: can.Message, check: bool = True):
+        """Decode a frame of the DBC; None for a foreign id; E2EError when protection fails."""
+        if msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
+            return None
+        kind = self._kind.get(msg.arbitration_id)
+        if kind is None:
+            return None
+        data = bytes(msg.data)
+        if check:
+            self.check_e2e(msg.arbitration_id, data)
+        elif len(data) != 8:
+            raise E2EError(msg.arbitration_id, f"length {len(data)}, expected 8")
+        name, joint = kind
+        message = self.db.get_message_by_frame_id(msg.arbitration_id)
+        s = message.decode(data, decode_choices=False, scaling=False)
+        if name == "feedback":
+            praw = int(s["Position"])
+            return FeedbackFrame(joint, self._pos[joint].value(praw), self._vel[joint].value(int(s["Velocity"])),
+                                 int(s["Status"]), int(s["Counter"]), praw)
+        if name == "command":
+            return CommandFrame(joint, self._rate[joint].value(int(s["RateSetpoint"])), bool(s["Enable"]), int(s["Counter"]))
+        if name == "status":
+            return StatusFrame(int(s["State"]), int(s["FaultCode"]), int(s["FaultJoint"]), int(s["HoleIndex"]),
+                               int(s["StepCount"]), int(s["Counter"]))
+        if name == "errors":
+            return ErrorsFrame(self._errors.value(int(s["CollarError"])), self._errors.value(int(s["ToeError"])),
+                               int(s["Counter"]))
+        return OperatorFrame(int(s["Command"]), int(s["HoleIndex"]), int(s["Counter"]))
+
+
+class AliveCounter:
+    """The sender's 4-bit alive counter: 0, 1, …, 15, 0, …"""
+
+    def __init__(self, start: int = 0):
+        self.value = (start - 1) & 0xF
+
+    def next(self) -> int:
+        self.value = (self.value + 1) & 0xF
+        return self.value
+
+
+class CounterCheck(IntEnum):
+    OK = 0
+    INITIAL = 1
+    REPEATED = 2
+    WRONG_SEQUENCE = 3
+
+
+class CounterMonitor:
+    """The receiver's alive-counter check (E2E profile 2 style): each new counter must advance
+    by 1…max_delta (mod 16). A repeat means a frozen sender; a larger jump, lost frames."""
+
+    def __init__(self, max_delta: int = 3):
+        self.max_delta = max_delta
+        self.last: int | None = None
+
+    def check(self, counter: int) -> CounterCheck:
+        if self.last is None:
+            self.last = counter
+            return CounterCheck.INITIAL
+        delta = (counter - self.last) & 0xF
+        if delta == 0:
+            return CounterCheck.REPEATED
+        self.last = counter
+        return CounterCheck.OK if delta <= self.max_delta else CounterCheck.WRONG_SEQUENCE
+
+    def reset(self) -> None:
+        self.last = None

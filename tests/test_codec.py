@@ -1,0 +1,118 @@
+"""The codec: every frame of dbc/boom.dbc round-trips through cantools with E2E protection."""
+
+import hashlib
+import math
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from boomd.can import (HOLE_NONE, Codec, CounterCheck, CounterMonitor, E2EError, NodeStatus, OperatorCommand,
+                       packaged_dbc_path)
+from boomd.errors import BoomdError
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def codec(model):
+    return Codec(model=model)
+
+
+def test_packaged_dbc_is_the_repository_file(codec):
+    repo_dbc = REPO / "dbc" / "boom.dbc"
+    assert hashlib.sha256(repo_dbc.read_bytes()).hexdigest() == codec.dbc_sha256
+    assert packaged_dbc_path().resolve() == repo_dbc.resolve()
+
+
+def test_ids_are_classic_and_safety_first(codec):
+    ids = codec.ids
+    assert all(fid < 0x800 for fid in ids)
+    assert codec.OPERATOR_ID < min(codec.command_ids) < max(codec.command_ids) < min(codec.feedback_ids)
+    assert max(codec.feedback_ids) < codec.STATUS_ID < codec.ERRORS_ID
+
+
+def test_position_resolutions_are_the_spec(codec, model):
+    for j in range(8):
+        expected = 0.05 if model.prismatic[j] else 2 * math.pi / 2**18
+        assert codec.resolution(j) == pytest.approx(expected, rel=1e-12)
+
+
+def test_feedback_round_trip(codec, model, rng):
+    for j in range(8):
+        for _ in range(20):
+            q = rng.uniform(model.q_min[j], model.q_max[j])
+            v = rng.uniform(-model.a_max[j], model.a_max[j])
+            msg = codec.encode_feedback(j, q, v, NodeStatus.COMM_LOST_STOP, 7)
+            assert msg.arbitration_id == codec.feedback_ids[j] and not msg.is_extended_id and msg.dlc == 8
+            f = codec.decode(msg)
+            assert f.joint == j and f.status == NodeStatus.COMM_LOST_STOP and f.counter == 7
+            assert abs(f.position - q) <= codec.resolution(j) / 2 + 1e-12
+            assert abs(f.velocity - v) <= 0.01 * (1 if model.prismatic[j] else math.pi / 180)
+
+
+def test_command_is_quantised_toward_zero(codec, model, rng):
+    for j in range(8):
+        for rate in rng.uniform(-model.a_max[j], model.a_max[j], 30):
+            f = codec.decode(codec.encode_command(j, rate, True, 1))
+            assert f.enable and abs(f.rate) <= abs(rate) and abs(f.rate - rate) < codec.rate_resolution(j) + 1e-12
+        f = codec.decode(codec.encode_command(j, model.a_max[j], False, 2))
+        assert not f.enable and f.rate == 0.0  # disabled frames carry zero
+
+
+def test_status_errors_operator_round_trip(codec):
+    s = codec.decode(codec.encode_status(3, 5, 2, 17, 70000, 12))
+    assert (s.state, s.fault_code, s.fault_joint, s.hole_index, s.step_count, s.counter) == (3, 5, 2, 17, 70000 & 0xFFFF, 12)
+    assert codec.decode(codec.encode_status(2, 0, 0, None, 0, 0)).hole_index == HOLE_NONE
+    e = codec.decode(codec.encode_errors(12.34, float("inf"), 1))
+    assert e.collar_error_mm == pytest.approx(12.34) and e.toe_error_mm > 1e5
+    o = codec.decode(codec.encode_operator(OperatorCommand.SEEK, 41, 3))
+    assert (o.command, o.hole_index, o.counter) == (OperatorCommand.SEEK, 41, 3)
+    with pytest.raises(BoomdError, match="hole index"):
+        codec.encode_operator(OperatorCommand.SEEK, 5000, 0)
+
+
+def test_bad_crc_wrong_length_and_masquerade_are_refused(codec):
+    msg = codec.encode_feedback(0, 0.1, 0.0, 0, 1)
+    for byte in range(1, 8):
+        bad = bytearray(msg.data)
+        bad[byte] ^= 0x10
+        with pytest.raises(E2EError, match="bad CRC"):
+            codec.decode(can.Message(arbitration_id=msg.arbitration_id, data=bad, is_extended_id=False))
+    with pytest.raises(E2EError, match="length"):
+        codec.decode(can.Message(arbitration_id=msg.arbitration_id, data=msg.data[:6], is_extended_id=False))
+    # The same payload under another joint's id fails: the data ID is part of the CRC.
+    with pytest.raises(E2EError):
+        codec.decode(can.Message(arbitration_id=codec.feedback_ids[1], data=msg.data, is_extended_id=False))
+    assert codec.decode(can.Message(arbitration_id=0x7FF, data=msg.data, is_extended_id=False)) is None
+
+
+def test_counter_monitor():
+    mon = CounterMonitor(max_delta=2)
+    assert mon.check(14) == CounterCheck.INITIAL
+    assert mon.check(15) == CounterCheck.OK
+    assert mon.check(0) == CounterCheck.OK  # wraps
+    assert mon.check(0) == CounterCheck.REPEATED
+    assert mon.check(2) == CounterCheck.OK
+    assert mon.check(9) == CounterCheck.WRONG_SEQUENCE
+
+
+def test_model_that_disagrees_with_dbc_is_refused(model):
+    import dataclasses
+    swapped = dataclasses.replace(model, prismatic=np.roll(model.prismatic, 1))
+    with pytest.raises(BoomdError, match="JointFeedback"):
+        Codec(model=swapped)
+
+
+def test_codec_round_trips_over_a_virtual_bus(codec):
+    tx = can.Bus(interface="virtual", channel="test-codec")
+    rx = can.Bus(interface="virtual", channel="test-codec", can_filters=codec.can_filters())
+    try:
+        tx.send(can.Message(arbitration_id=0x555, data=b"\0" * 8, is_extended_id=False))  # foreign: filtered
+        tx.send(codec.encode_command(4, 0.05, True, 9))
+        got = rx.recv(timeout=1.0)
+        assert codec.decode(got).joint == 4
+    finally:
+        tx.shutdown()
+        rx.shutdown()
