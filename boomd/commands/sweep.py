@@ -1,0 +1,73 @@
+"""`boomd sweep`: the paper's Table I and Table III grids, in parallel worker processes or on
+a Ray cluster (`--ray-address`); writes tables.md, results.json and learning_curves.png."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from boomd.errors import BoomdError
+
+
+def add_parser(sub):
+    p = sub.add_parser("sweep", help="the paper's experiment grid (Table I, Table III) with tables and a figure")
+    p.add_argument("tables", nargs="*", default=["table1", "table3"], help="table1 and/or table3 (default both)")
+    p.add_argument("--seeds", type=int, default=5, help="seeds 0…N−1 per configuration (default 5)")
+    p.add_argument("--iterations", type=int, default=50_000, help="iterations per run (the paper: 50000)")
+    p.add_argument("--env-steps-per-iter", type=int, help="transitions per iteration (default 20)")
+    p.add_argument("--warmup", type=int, help="random samples before training (default 10000)")
+    p.add_argument("--horizon", type=int, help="training episode length (default 600)")
+    p.add_argument("--eval-every", type=int, help="iterations between evaluations (default iterations/10)")
+    p.add_argument("--eval-episodes", type=int, help="targets per periodic evaluation (default 20)")
+    p.add_argument("--final-eval-episodes", type=int, help="targets in the final evaluation (default 100)")
+    p.add_argument("--reward", choices=("paper", "shaped"), default="paper")
+    p.add_argument("--workers", type=int, default=1, help="worker processes on this machine (one torch thread each)")
+    p.add_argument("--ray-address", help="run the jobs on an existing Ray cluster (e.g. auto or ray://HOST:10001)")
+    p.add_argument("--out", default="results/sweep")
+    p.add_argument("--list", action="store_true", help="print the jobs and exit")
+    p.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    unknown = [t for t in args.tables if t not in ("table1", "table3")]
+    if unknown:
+        raise BoomdError(f"unknown table {unknown[0]!r}; choose table1 and/or table3")
+    try:
+        import torch  # noqa: F401
+    except ImportError:
+        raise BoomdError("the sweep needs torch: install the learn extra (pip install -e '.[learn]')") from None
+    from learn import sweep
+    from learn.config import TrainConfig
+    from learn.export import command_line
+
+    base = {"iterations": args.iterations, "eval_every": args.eval_every or max(1, args.iterations // 10),
+            "reward": args.reward, "threads": 1}
+    for key in ("env_steps_per_iter", "warmup", "horizon", "eval_episodes", "final_eval_episodes"):
+        if getattr(args, key) is not None:
+            base[key] = getattr(args, key)
+    base["checkpoint_every"] = args.iterations  # one checkpoint, at the end
+    TrainConfig.from_dict(dict(base, algo="dsac-t"))  # validate once, before any worker starts
+    job_list = sweep.jobs(args.tables, range(args.seeds), base)
+    if args.list:
+        for job in job_list:
+            print(sweep.run_name(job))
+        return 0
+    full = TrainConfig()
+    cfg = TrainConfig.from_dict(dict(base, algo="dsac-t"))
+    reduced = (cfg.iterations, cfg.env_steps_per_iter) != (full.iterations, full.env_steps_per_iter)
+    note = (f"Budget: {cfg.iterations} iterations × {cfg.env_steps_per_iter} env steps per iteration "
+            f"(= {cfg.iterations * cfg.env_steps_per_iter:,} transitions), warm-up {cfg.warmup}, training horizon "
+            f"{cfg.horizon}, reward {cfg.reward}; evaluation: {cfg.final_eval_episodes} held-out targets from "
+            f"{cfg.eval_start}, {cfg.eval_horizon} steps. "
+            + (f"REDUCED from the paper's {full.iterations} × {full.env_steps_per_iter}." if reduced else "The paper's budget."))
+    print(f"{len(job_list)} runs → {args.out} ({'ray ' + args.ray_address if args.ray_address else f'{args.workers} workers'})",
+          file=sys.stderr)
+    results = sweep.run_sweep(job_list, args.out, args.workers, args.ray_address, command_line(),
+                              log=lambda m: print(m, file=sys.stderr, flush=True))
+    out = Path(args.out)
+    text = sweep.tables_markdown(results, note)
+    (out / "tables.md").write_text(f"Command: `{command_line()}`\n\n" + text)
+    sweep.plot_curves(results, out / "learning_curves.png", note)
+    print(text)
+    print(f"wrote {out / 'tables.md'}, {out / 'learning_curves.png'}, {out / 'results.json'}", file=sys.stderr)
+    return 0

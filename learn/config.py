@@ -1,0 +1,117 @@
+"""Training configuration: the paper's recipe where it says, GOPS's defaults where it is silent.
+
+One flat dataclass so a run's whole configuration is one dict in run.json, in the checkpoint,
+and in a YAML file (`boomd train --config FILE`); CLI flags override single keys.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from boomd import validate as v
+from boomd.errors import ValidationError
+from boomd.task import HORIZON, REPRESENTATIONS, SCALINGS
+
+ALGO_NAMES = ("dsac-t", "sac", "td3", "ddpg")
+REWARDS = ("paper", "shaped")
+BACKENDS = ("kinematic", "mujoco")
+STARTS = ("home", "random", "mixed")
+ACTIVATIONS = ("relu", "tanh", "elu")
+
+
+@dataclass
+class TrainConfig:
+    algo: str = "dsac-t"
+    representation: str = "dh-preview"
+    scaling: str = "precision"
+    seed: int = 0
+    # --- the paper (§V) ---
+    iterations: int = 50_000          # one iteration = one critic gradient step
+    hidden: list = field(default_factory=lambda: [256, 256])
+    activation: str = "relu"
+    lr: float = 1e-3
+    # --- GOPS defaults where the paper is silent (SPEC §4) ---
+    gamma: float = 0.99
+    tau: float = 0.005
+    replay_size: int = 1_000_000
+    warmup: int = 10_000              # samples collected with uniform random actions before iteration 1
+    batch_size: int = 256
+    env_steps_per_iter: int = 20      # = the number of batched envs; one batched step per iteration
+    policy_delay: int = 2             # DSAC-T/TD3: actor, alpha and targets every `delay` critic steps
+    log_alpha_init: float = 1.0
+    target_entropy: float | None = None  # None: −dim(A) = −8
+    # TD3/DDPG exploration, in normalised action units
+    explore_noise: float = 0.1
+    target_noise: float = 0.2
+    target_noise_clip: float = 0.5
+    # --- environment ---
+    backend: str = "kinematic"
+    start: str = "mixed"
+    horizon: int = HORIZON
+    reward: str = "paper"             # "shaped" adds a log precision term (SPEC §12); evaluation reports both
+    shaping_weight: float = 0.02
+    domain_randomization: bool = False
+    # --- evaluation, logging, checkpoints ---
+    eval_every: int = 2_500
+    eval_episodes: int = 20
+    final_eval_episodes: int = 100
+    eval_horizon: int = HORIZON
+    eval_start: str = "home"
+    eval_seed: int = 10_000_019       # a target seed no training run uses (training envs use `seed`)
+    checkpoint_every: int = 10_000
+    log_every: int = 100
+    threads: int = 1
+    device: str = "cpu"
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> None:
+        p = "config"
+        v.string(self.algo, f"{p}.algo")
+        v.string(self.representation, f"{p}.representation", REPRESENTATIONS)
+        v.string(self.scaling, f"{p}.scaling", SCALINGS)
+        v.string(self.reward, f"{p}.reward", REWARDS)
+        v.string(self.backend, f"{p}.backend", BACKENDS)
+        v.string(self.start, f"{p}.start", STARTS)
+        v.string(self.eval_start, f"{p}.eval_start", STARTS)
+        v.string(self.activation, f"{p}.activation", ACTIVATIONS)
+        for name in ("iterations", "batch_size", "env_steps_per_iter", "policy_delay", "eval_every", "eval_episodes",
+                     "final_eval_episodes", "horizon", "eval_horizon", "checkpoint_every", "log_every", "threads",
+                     "replay_size"):
+            v.number(getattr(self, name), f"{p}.{name}", lo=1)
+            if int(getattr(self, name)) != getattr(self, name):
+                raise ValidationError(f"{p}.{name}", f"expected an integer, got {getattr(self, name)!r}")
+        v.number(self.warmup, f"{p}.warmup", lo=0)
+        v.number(self.gamma, f"{p}.gamma", lo=0, hi=1)
+        v.number(self.tau, f"{p}.tau", lo=0, hi=1)
+        v.number(self.lr, f"{p}.lr", lo=0)
+        if not isinstance(self.hidden, (list, tuple)) or not self.hidden:
+            raise ValidationError(f"{p}.hidden", f"expected a list of layer widths, got {self.hidden!r}")
+        for i, h in enumerate(self.hidden):
+            v.number(h, f"{p}.hidden[{i}]", lo=1)
+        if self.warmup < self.batch_size:
+            raise ValidationError(f"{p}.warmup", f"{self.warmup} samples cannot fill one batch of {self.batch_size}")
+
+    @property
+    def num_envs(self) -> int:
+        return self.env_steps_per_iter
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict, path: str = "config") -> "TrainConfig":
+        allowed = {f.name for f in dataclasses.fields(cls)}
+        v.mapping(data, path, set(), allowed)
+        return cls(**data)
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> "TrainConfig":
+        data = v.load_yaml(path) or {}
+        return cls.from_dict(data, str(path))
+
+    def replace(self, **changes) -> "TrainConfig":
+        return dataclasses.replace(self, **{k: val for k, val in changes.items() if val is not None})

@@ -1,0 +1,225 @@
+"""The paper's experiment grid: Table I (four algorithms × seeds, DH+preview) and Table III
+(the four representations × seeds, DSAC-T), run in worker processes on this machine
+(concurrent.futures) or as tasks on an existing Ray cluster, then the tables and the
+learning-curve figure with 95 % confidence bands.
+
+Finished runs (a run directory with run.json) are not run again, so a sweep can be continued.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+ALGOS = ("dsac-t", "sac", "td3", "ddpg")
+REPRS = ("dh-preview", "dh-nonpreview", "cart-preview", "cart-nonpreview")
+TABLES = ("table1", "table3")
+
+# SPEC §11 (the paper's Table I and ablation)
+PAPER_TABLE1 = {
+    "dsac-t": {"return": "−130.2 ± 22.1", "current": "4.29 ± 1.88", "preview": "6.26 ± 2.59"},
+    "sac": {"return": "−328.3 ± 88.4", "current": "31.53 ± 15.00", "preview": "33.95 ± 12.89"},
+    "td3": {"return": "−885.0 ± 149.4", "current": "33.77 ± 17.13", "preview": "40.56 ± 12.40"},
+    "ddpg": {"return": "−1057.7 ± 372.2", "current": "35.94 ± 19.00", "preview": "54.44 ± 18.33"},
+}
+PAPER_ABLATION = {"preview vs non-preview (DH)": (-22.0, -69.7), "DH vs Cartesian (preview)": (-53.1, -58.8)}
+T95 = {2: 12.706, 3: 4.303, 4: 3.182, 5: 2.776, 6: 2.571, 7: 2.447, 8: 2.365, 9: 2.306, 10: 2.262}
+
+
+def jobs(tables, seeds, base: dict) -> list[dict]:
+    """One job per distinct (algo, representation, seed); DSAC-T on DH+preview serves both tables."""
+    out, seen = [], set()
+    for table in tables:
+        pairs = [(a, "dh-preview") for a in ALGOS] if table == "table1" else [("dsac-t", r) for r in REPRS]
+        for algo, rep in pairs:
+            for seed in seeds:
+                key = (algo, rep, seed)
+                if key not in seen:
+                    seen.add(key)
+                    out.append({**base, "algo": algo, "representation": rep, "seed": int(seed)})
+    return out
+
+
+def run_name(job: dict) -> str:
+    return f"{job['algo']}-{job['representation']}-s{job['seed']}"
+
+
+def run_job(job: dict, runs_dir: str, command: str | None = None) -> dict:
+    """Train one configuration (in a worker process or a Ray task) and return its summary."""
+    import os
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    from learn.config import TrainConfig
+    from learn.loop import train
+
+    cfg = TrainConfig.from_dict(job)
+    out = Path(runs_dir) / run_name(job)
+    result = train(cfg, out, command=command)
+    return {"job": job, "name": run_name(job), **{k: result[k] for k in (
+        "return", "current_mm", "preview_mm", "within_10mm", "wall_time_s", "iterations", "curve")}}
+
+
+def _finished(job: dict, runs_dir: Path) -> dict | None:
+    run_json = runs_dir / run_name(job) / "run.json"
+    curve_csv = runs_dir / run_name(job) / "eval.csv"
+    if not run_json.exists() or not curve_csv.exists():
+        return None
+    run = json.loads(run_json.read_text())
+    if run.get("config", {}).get("iterations") != job["iterations"]:
+        return None
+    import csv
+
+    with curve_csv.open() as fh:
+        curve = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+    ev = run["eval"]
+    return {"job": job, "name": run_name(job), "return": ev["return"], "current_mm": ev["current_mm"],
+            "preview_mm": ev["preview_mm"], "within_10mm": ev["within_10mm"], "wall_time_s": run["wall_time_s"],
+            "iterations": run["iterations"], "curve": curve}
+
+
+def run_sweep(job_list, out_dir, workers: int = 1, ray_address: str | None = None, command=None, log=print) -> list[dict]:
+    out_dir = Path(out_dir)
+    runs_dir = out_dir / "runs"
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    results, todo = [], []
+    for job in job_list:
+        done = _finished(job, runs_dir)
+        (results.append(done) if done else todo.append(job))
+    if results:
+        log(f"{len(results)} runs already finished in {runs_dir}; {len(todo)} to run")
+    t0 = time.monotonic()
+
+    def report(res):
+        results.append(res)
+        k = len(results)
+        log(f"[{k}/{len(job_list)}] {res['name']}: return {res['return']:.1f}, ε {res['current_mm']:.1f}/"
+            f"{res['preview_mm']:.1f} mm, {res['wall_time_s']:.0f} s  (sweep {time.monotonic() - t0:.0f} s)")
+
+    if ray_address:
+        try:
+            import ray
+        except ImportError:
+            from boomd.errors import BoomdError
+
+            raise BoomdError("--ray-address needs ray: pip install -e '.[ray]'") from None
+        ray.init(address=ray_address)
+        task = ray.remote(num_cpus=1)(run_job)
+        pending = [task.remote(job, str(runs_dir.resolve()), command) for job in todo]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            report(ray.get(ready[0]))
+    elif workers <= 1:
+        for job in todo:
+            report(run_job(job, str(runs_dir), command))
+    else:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            futures = [pool.submit(run_job, job, str(runs_dir), command) for job in todo]
+            for fut in as_completed(futures):
+                report(fut.result())
+    (out_dir / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+    return results
+
+
+# --- tables and figures -------------------------------------------------------------------
+
+def _ms(values) -> str:
+    a = np.asarray(values, float)
+    return f"{a.mean():.2f} ± {a.std(ddof=1) if len(a) > 1 else 0.0:.2f}"
+
+
+def _group(results, key) -> dict:
+    out = {}
+    for r in results:
+        out.setdefault(key(r), []).append(r)
+    return out
+
+
+def _reduction(a, b) -> float:
+    """Change of error a relative to b, in % (negative: a is better)."""
+    return 100.0 * (a - b) / b
+
+
+def tables_markdown(results, budget_note: str) -> str:
+    lines = [budget_note, ""]
+    t1 = _group([r for r in results if r["job"]["representation"] == "dh-preview"], lambda r: r["job"]["algo"])
+    if all(a in t1 for a in ALGOS):
+        lines += ["### Table I — algorithms (DH + preview)", "",
+                  "| algorithm | seeds | final return | ε_current [mm] | ε_preview [mm] | both ≤ 10 mm | paper return | paper ε_current | paper ε_preview |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        for a in ALGOS:
+            rs = t1[a]
+            p = PAPER_TABLE1[a]
+            lines.append(f"| {a} | {len(rs)} | {_ms([r['return'] for r in rs])} | {_ms([r['current_mm'] for r in rs])} | "
+                         f"{_ms([r['preview_mm'] for r in rs])} | {100 * np.mean([r['within_10mm'] for r in rs]):.0f} % | "
+                         f"{p['return']} | {p['current']} | {p['preview']} |")
+        by_ret = sorted(ALGOS, key=lambda a: -np.mean([r["return"] for r in t1[a]]))
+        by_cur = sorted(ALGOS, key=lambda a: np.mean([r["current_mm"] for r in t1[a]]))
+        lines += ["", f"Ranking by final return: {' > '.join(by_ret)} (DSAC-T is #{by_ret.index('dsac-t') + 1} of 4; "
+                  f"the paper: dsac-t > sac > td3 > ddpg).",
+                  f"Ranking by ε_current: {' < '.join(by_cur)} (DSAC-T is #{by_cur.index('dsac-t') + 1} of 4).", ""]
+    t3 = _group([r for r in results if r["job"]["algo"] == "dsac-t"], lambda r: r["job"]["representation"])
+    if all(rep in t3 for rep in REPRS):
+        lines += ["### Table III — state representations (DSAC-T)", "",
+                  "| representation | seeds | final return | ε_current [mm] | ε_preview [mm] | both ≤ 10 mm |",
+                  "|---|---:|---:|---:|---:|---:|"]
+        for rep in REPRS:
+            rs = t3[rep]
+            lines.append(f"| {rep} | {len(rs)} | {_ms([r['return'] for r in rs])} | {_ms([r['current_mm'] for r in rs])} | "
+                         f"{_ms([r['preview_mm'] for r in rs])} | {100 * np.mean([r['within_10mm'] for r in rs]):.0f} % |")
+        mean = {rep: (np.mean([r["current_mm"] for r in t3[rep]]), np.mean([r["preview_mm"] for r in t3[rep]])) for rep in REPRS}
+        pairs = {"preview vs non-preview (DH)": ("dh-preview", "dh-nonpreview"),
+                 "DH vs Cartesian (preview)": ("dh-preview", "cart-preview")}
+        lines += ["", "| ablation | Δ ε_current (here) | Δ ε_preview (here) | paper Δ ε_current | paper Δ ε_preview |",
+                  "|---|---:|---:|---:|---:|"]
+        for name, (a, b) in pairs.items():
+            dc, dp = _reduction(mean[a][0], mean[b][0]), _reduction(mean[a][1], mean[b][1])
+            pc, pp = PAPER_ABLATION[name]
+            lines.append(f"| {name} | {dc:+.1f} % | {dp:+.1f} % | {pc:+.1f} % | {pp:+.1f} % |")
+        lines.append("")
+        lines.append("Negative: the paper's choice (preview, DH) has the smaller error.")
+    return "\n".join(lines) + "\n"
+
+
+def _band(curves: list[list[dict]], key: str):
+    """Mean and 95 % confidence half-width (Student t over seeds) on the shared iterations."""
+    its = sorted(set.intersection(*[{int(c["iteration"]) for c in cur} for cur in curves]))
+    vals = np.array([[next(c[key] for c in cur if int(c["iteration"]) == it) for it in its] for cur in curves])
+    n = len(curves)
+    half = T95.get(n, 1.96) * vals.std(0, ddof=1) / math.sqrt(n) if n > 1 else np.zeros(len(its))
+    return np.array(its), vals.mean(0), half
+
+
+def plot_curves(results, path, budget_note: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = [("Table I: algorithms (DH + preview)", lambda r: r["job"]["representation"] == "dh-preview", "algo", ALGOS),
+              ("Table III: representations (DSAC-T)", lambda r: r["job"]["algo"] == "dsac-t", "representation", REPRS)]
+    fig, axes = plt.subplots(2, 2, figsize=(12, 8))
+    for row, (title, keep, field, order) in enumerate(groups):
+        by = _group([r for r in results if keep(r)], lambda r: r["job"][field])
+        for name in order:
+            if name not in by:
+                continue
+            curves = [r["curve"] for r in by[name]]
+            for col, key in enumerate(("return", "current_mm")):
+                it, m, h = _band(curves, key)
+                ax = axes[row, col]
+                ax.plot(it, m, label=f"{name} (n={len(curves)})")
+                ax.fill_between(it, m - h, m + h, alpha=0.2)
+        axes[row, 0].set(title=title, xlabel="iteration", ylabel="eval return (paper reward)")
+        axes[row, 1].set(title=title, xlabel="iteration", ylabel="final ε_current [mm]", yscale="log")
+        axes[row, 0].legend(fontsize=8)
+    fig.suptitle(f"mean over seeds, 95 % confidence band — {budget_note}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
