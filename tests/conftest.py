@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from boomd.model import default_model
+from vcan_support import pytest_collection_modifyitems, vcan_bus, vcan_channel  # noqa: F401 (the vcan marker)
 
 
 @pytest.fixture(scope="session")
