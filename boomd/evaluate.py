@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from boomd.bound import UnreachableHole, cached_time_optimal
 from boomd.controllers import Controller
 from boomd.kinematics import forward
 from boomd.model import BoomModel
@@ -39,6 +40,8 @@ class HoleResult:
     moving_steps_hierarchical: int
     final_q: np.ndarray = field(repr=False)
     start_q: np.ndarray = field(repr=False)
+    # The least steps any controller could need (boomd.bound, at the same tolerance); None if not computed.
+    time_optimal_steps: int | None = None
 
     @property
     def aligned(self) -> bool:
@@ -51,6 +54,7 @@ class HoleResult:
             "steps_to_align": self.steps_to_align, "aligned": self.aligned,
             "moving_steps_integrated": self.moving_steps_integrated,
             "moving_steps_hierarchical": self.moving_steps_hierarchical,
+            "time_optimal_steps": self.time_optimal_steps,
             "start_q": [float(x) for x in self.start_q], "final_q": [float(x) for x in self.final_q],
         }
 
@@ -84,7 +88,8 @@ def run_hole(model: BoomModel, controller: Controller, backend, hole, q_start, m
 
 
 def evaluate(model: BoomModel, plan: Plan, controller: Controller, start: str = "home", backend: str = "kinematic",
-             max_steps: int = HORIZON, tol_mm: float = ALIGN_TOL_MM, progress: bool = True) -> dict:
+             max_steps: int = HORIZON, tol_mm: float = ALIGN_TOL_MM, progress: bool = True, bound: bool = True) -> dict:
+    """Run every hole; with `bound`, also each hole's time-optimal bound (seeded with the controller's postures)."""
     if start not in STARTS:
         raise ValueError(f"unknown start {start!r}; choose from {', '.join(STARTS)}")
     sim = make_backend(backend, model)
@@ -93,7 +98,9 @@ def evaluate(model: BoomModel, plan: Plan, controller: Controller, start: str = 
     bar = Progress(len(plan), f"eval {controller.name}", enabled=progress)
     q_start = model.home
     for hole in plan.holes:
-        result, seconds, _ = run_hole(model, controller, sim, hole, q_start, max_steps, tol_mm)
+        result, seconds, trace = run_hole(model, controller, sim, hole, q_start, max_steps, tol_mm)
+        if bound:
+            result.time_optimal_steps = hole_bound(model, hole, result, trace, tol_mm)
         results.append(result)
         decision_s += seconds
         if start == "sequential":
@@ -103,10 +110,24 @@ def evaluate(model: BoomModel, plan: Plan, controller: Controller, start: str = 
     return report(results, decision_s / (len(plan) * max_steps) * 1e3, plan, controller, start, backend, max_steps, tol_mm)
 
 
+def hole_bound(model: BoomModel, hole, result: HoleResult, trace: dict, tol_mm: float) -> int | None:
+    """The hole's time-optimal steps from the episode's start; the controller's aligned and final
+    postures seed the solve (a known reaching posture keeps it from overestimating). None if no
+    posture reaches the hole."""
+    known = [result.final_q]
+    if result.steps_to_align is not None:
+        known.append(trace["q"][result.steps_to_align])
+    try:
+        return cached_time_optimal(model, hole, result.start_q, np.array(known), tol_mm).steps
+    except UnreachableHole:
+        return None
+
+
 def summarize(results: list[HoleResult], decision_ms_per_step: float) -> dict:
     current = np.array([r.current_mm for r in results])
     preview = np.array([r.preview_mm for r in results])
     aligned = [r.steps_to_align for r in results if r.aligned]
+    ratios = [r.steps_to_align / r.time_optimal_steps for r in results if r.aligned and r.time_optimal_steps]
     return {
         "holes": len(results),
         "eps_current_mm": float(current.mean()),
@@ -120,6 +141,8 @@ def summarize(results: list[HoleResult], decision_ms_per_step: float) -> dict:
         "moving_steps_integrated_mean": float(np.mean([r.moving_steps_integrated for r in results])),
         "moving_steps_hierarchical_mean": float(np.mean([r.moving_steps_hierarchical for r in results])),
         "decision_ms_per_step": decision_ms_per_step,
+        # mean of steps_to_align / time_optimal_steps over aligned holes (None without the bound)
+        "steps_ratio_to_bound_mean": float(np.mean(ratios)) if ratios else None,
     }
 
 
@@ -137,11 +160,12 @@ def report(results, decision_ms_per_step, plan, controller, start, backend, max_
 
 
 def format_table(result: dict) -> str:
-    lines = [f"{'hole':<8}{'kind':<9}{'collar mm':>11}{'toe mm':>10}{'align':>7}{'integ':>7}{'hier':>7}"]
+    lines = [f"{'hole':<8}{'kind':<9}{'collar mm':>11}{'toe mm':>10}{'align':>7}{'integ':>7}{'hier':>7}{'bound':>7}"]
     for h in result["holes"]:
         align = "-" if h["steps_to_align"] is None else str(h["steps_to_align"])
         lines.append(f"{h['id']:<8}{(h['kind'] or ''):<9}{h['current_mm']:>11.3f}{h['preview_mm']:>10.3f}{align:>7}"
-                     f"{h['moving_steps_integrated']:>7}{h['moving_steps_hierarchical']:>7}")
+                     f"{h['moving_steps_integrated']:>7}{h['moving_steps_hierarchical']:>7}"
+                     f"{'-' if h.get('time_optimal_steps') is None else h['time_optimal_steps']:>7}")
     s = result["summary"]
     align = "never" if s["steps_to_align_mean"] is None else f"{s['steps_to_align_mean']:.1f}"
     lines += [
@@ -153,4 +177,6 @@ def format_table(result: dict) -> str:
         f"moving steps integrated {s['moving_steps_integrated_mean']:.1f} / hierarchical {s['moving_steps_hierarchical_mean']:.1f}   "
         f"decision {s['decision_ms_per_step']:.4f} ms/step",
     ]
+    if s.get("steps_ratio_to_bound_mean") is not None:
+        lines.append(f"steps to align / time-optimal bound: {s['steps_ratio_to_bound_mean']:.3f} (mean over aligned holes)")
     return "\n".join(lines)

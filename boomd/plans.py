@@ -120,8 +120,8 @@ def default_plan_path() -> Path:
     return Path(str(resources.files("boomd") / "data" / "plans" / f"{DEFAULT_PLAN_NAME}.yaml"))
 
 
-# The reach check. Coarse by design: it rejects what no posture can reach. The IK of
-# boomd.ik can make it exact (see `reach_checker`).
+# The reach check: a coarse test first (what no posture can reach), then the exact one by the
+# IK of boomd.ik; `set_reach_checker` can replace the exact one.
 _REACH_CHECKER = None
 
 
@@ -140,7 +140,9 @@ def unreachable_reason(model: BoomModel, hole: Hole) -> str | None:
         return "the hole points away from the face (its x component is not positive)"
     if _REACH_CHECKER is not None:
         return _REACH_CHECKER(model, hole)
-    return None
+    from boomd.ik import reach_reason  # exact: an IK solve inside the joint ranges (about 1 ms)
+
+    return reach_reason(model, hole)
 
 
 def coarse_reach_mm(model: BoomModel) -> float:

@@ -26,6 +26,7 @@ def add_parser(sub):
     p.add_argument("--json", metavar="OUT", help="write the full result as JSON")
     p.add_argument("--model", help="boom model YAML (default: the packaged one)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-bound", action="store_true", help="skip the per-hole time-optimal bound (faster)")
     p.set_defaults(handler=run)
 
 
@@ -34,7 +35,7 @@ def run(args) -> int:
     plan = load_plan(args.plan, model)
     controller = make_controller(args.controller, model)
     result = evaluate(model, plan, controller, args.start, args.backend, args.max_steps, args.tol_mm,
-                      progress=not args.quiet and sys.stderr.isatty())
+                      progress=not args.quiet and sys.stderr.isatty(), bound=not args.no_bound)
     result["boom_fingerprint"] = model.fingerprint
     print(format_table(result))
     if args.json:

@@ -8,6 +8,7 @@ from boomd.controllers.base import Controller, available, make_controller, regis
 
 # Importing the modules registers their controllers.
 from boomd.controllers import resolved_rate as _resolved_rate  # noqa: F401,E402
+from boomd.controllers import ik_controllers as _ik_controllers  # noqa: F401,E402
 from boomd import policy as _policy  # noqa: F401,E402  (policy:PATH)
 
 __all__ = ["Controller", "available", "make_controller", "register"]
