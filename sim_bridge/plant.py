@@ -40,8 +40,13 @@ class Plant:
     def q_dot(self) -> np.ndarray:
         return self.boom.q_dot
 
-    def reset(self, q) -> np.ndarray:
-        return self.boom.reset(self.model.check_posture(q, "start_q"))
+    def reset(self, q, settle_s: float = 0.5) -> np.ndarray:
+        """Place the boom at q and let it settle under gravity (the servos take up the load)
+        before simulated time starts, so the first feedback frame shows a boom at rest."""
+        self.boom.reset(self.model.check_posture(q, "start_q"))
+        self.boom.step(np.zeros(self.model.n_joints), substeps=int(round(settle_s / self.dt)))
+        self.boom.data.qvel[:] = 0.0
+        return self.boom.q.copy()
 
     def step(self, n: int = 1) -> None:
         """Advance n physics steps: valves (dead time, deadband, gain, saturation, lag) → MuJoCo."""

@@ -1,0 +1,211 @@
+"""The sim bridge: the plant and its eight joint nodes on a python-can bus, in scaled real time.
+
+Every encoder period (10 ms of simulated time) the bridge reads the bus, runs the nodes' checks,
+advances the physics (5 steps at 500 Hz by default) and sends the feedback frames. Simulated time
+runs `time_scale` times faster than the monotonic clock, so a daemon started with the same scale
+sees exactly the timing it would see on the machine. A daemon on another scale is detected from
+the spacing of its command frames and refused: the nodes stop and report a fault.
+
+    bridge = Bridge(load_bridge_config(), bus=can.Bus(interface="virtual", channel="boomd"))
+    bridge.start()          # a thread; or bridge.run() in the foreground
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from boomd.can import Codec, NodeStatus, open_bus
+from boomd.kinematics import forward
+from boomd.model import BoomModel, load_model
+from sim_bridge.config import BridgeConfig
+from sim_bridge.faults import Fault, FaultScript
+from sim_bridge.nodes import JointNodes
+from sim_bridge.plant import Plant
+
+DAEMON_PERIOD_S = 0.1  # the daemon's cycle (SPEC §7: 10 Hz) in simulated time
+
+
+class ScaledClock:
+    """Simulated seconds since start = monotonic seconds × time_scale."""
+
+    def __init__(self, time_scale: float = 1.0):
+        self.time_scale = float(time_scale)
+        self.t0 = time.monotonic()
+
+    def now(self) -> float:
+        return (time.monotonic() - self.t0) * self.time_scale
+
+    def sleep_until(self, t_sim: float) -> float:
+        """Sleep until simulated time t_sim; returns how late (simulated s) we already were."""
+        delay = self.t0 + t_sim / self.time_scale - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+            return 0.0
+        return -delay * self.time_scale
+
+
+class TimeScaleMismatch(Exception):
+    pass
+
+
+@dataclass
+class CycleSample:
+    """One daemon cycle as the boom saw it: when joint 1's command arrived, the true posture."""
+
+    t: float
+    q: np.ndarray
+    rates: np.ndarray  # the set-points the nodes accepted (after the enable logic)
+
+
+class Bridge:
+    def __init__(self, config: BridgeConfig, bus=None, faults: list[Fault] | None = None, model: BoomModel | None = None,
+                 codec: Codec | None = None, check_time_scale: bool = True, record: bool = False):
+        self.config = config
+        self.model = model or load_model(config.boom)
+        self.codec = codec or Codec(model=self.model)
+        self.plant = Plant(self.model, config)
+        self.own_bus = bus is None
+        self.bus = bus if bus is not None else open_bus(config.bus)
+        self.faults = FaultScript(faults)
+        self.nodes = JointNodes(self.plant, self.codec, self.bus, self.faults, config.comm_lost_timeout_s)
+        self.nodes.on_command_cycle = self._command_cycle
+        self.nodes.on_event = self._event
+        self.clock = ScaledClock(config.time_scale)
+        self.check_time_scale = check_time_scale
+        self.period_s = config.encoder.period_s
+        self.events: list[tuple[float, str]] = []
+        self.record = record
+        self.cycles: list[CycleSample] = []
+        self.late_ticks = 0  # ticks that started behind the wall-clock schedule
+        self.max_late_s = 0.0
+        self.slipped_s = 0.0  # simulated seconds the schedule slipped in all
+        self.mismatch: str | None = None
+        self._cmd_wall: deque[float] = deque(maxlen=12)
+        self._fault_marks = list(self.faults.transitions())
+        self._stop = threading.Event()
+        self._realtime = False
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+        self.lock = threading.Lock()  # held while a tick runs: readers of the plant take it
+
+    # --- callbacks ---------------------------------------------------------------------
+
+    def _event(self, t: float, text: str) -> None:
+        self.events.append((round(t, 3), text))
+
+    def _command_cycle(self, t: float, sent_wall_s: float = 0.0) -> None:
+        if self.record:
+            rates = np.array([node.output for node in self.nodes.logic])
+            self.cycles.append(CycleSample(t, self.plant.q.copy(), rates))
+        if not (self.check_time_scale and self._realtime) or self.mismatch:
+            return  # stepped by hand (tests), there is no wall clock to compare with
+        # When the frame was sent (python-can's timestamp, wall clock): independent of how
+        # promptly this thread got to read it.
+        self._cmd_wall.append(sent_wall_s or time.time())
+        if len(self._cmd_wall) == self._cmd_wall.maxlen:
+            gaps = np.diff(np.array(self._cmd_wall)) * self.clock.time_scale
+            period = float(np.median(gaps))
+            if not 0.6 * DAEMON_PERIOD_S <= period <= 1.6 * DAEMON_PERIOD_S:
+                scale = self.clock.time_scale * DAEMON_PERIOD_S / period
+                self.mismatch = (f"time scale mismatch: the daemon cycles every {period * 1000:.0f} ms of the bridge's "
+                                 f"simulated time instead of {DAEMON_PERIOD_S * 1000:.0f} ms, so it runs at about "
+                                 f"{scale:.2g}× while the bridge runs at {self.clock.time_scale:g}×; "
+                                 "start both with the same --time-scale")
+                self._event(t, self.mismatch)
+                for j, node in enumerate(self.nodes.logic):
+                    node.fault = True  # refuse to move: the daemon's timing would be wrong
+                    self.plant.valves.hold(j)
+
+    # --- one tick ----------------------------------------------------------------------
+
+    def tick(self) -> None:
+        """One encoder period: read the bus, node checks, physics, feedback."""
+        with self.lock:
+            t = self.plant.t
+            while self._fault_marks and self._fault_marks[0][0] <= t + 1e-9:
+                when, what, fault = self._fault_marks.pop(0)
+                self._event(when, f"injected fault {what}: {fault.describe()}")
+            self.nodes.drain(t)
+            self.nodes.check(t)
+            self.plant.step(self.plant.steps_per_sample)
+            t = self.plant.t
+            self.nodes.feedback(t)
+            self.nodes.flood(t, self.period_s)
+
+    def run(self, duration_s: float | None = None, stop: threading.Event | None = None) -> None:
+        """Tick in scaled real time until `duration_s` of simulated time, `stop`, or `close()`."""
+        stop = stop or self._stop
+        self.clock = ScaledClock(self.config.time_scale)
+        start = self.plant.t
+        self._realtime = True
+        try:
+            while not stop.is_set() and not self._stop.is_set():
+                due = self.plant.t - start
+                if duration_s is not None and due >= duration_s - 1e-9:
+                    break
+                late = self.clock.sleep_until(due)
+                if late > self.period_s:
+                    # Starved of CPU: a real boom cannot fall behind, and a burst of catch-up
+                    # ticks would be a stretch of simulated time with no commands in it. So
+                    # the schedule slips instead (counted; the demo reports it).
+                    self.late_ticks += 1
+                    self.max_late_s = max(self.max_late_s, late)
+                    self.clock.t0 += late / self.clock.time_scale
+                    self.slipped_s += late
+                self.tick()
+        except BaseException as exc:  # a thread has no one else to tell
+            self.error = exc
+            raise
+        finally:
+            self._realtime = False
+
+    def start(self) -> "Bridge":
+        self._thread = threading.Thread(target=self._run_thread, name="sim-bridge", daemon=True)
+        self._thread.start()
+        return self
+
+    def _run_thread(self) -> None:
+        try:
+            self.run()
+        except BaseException:
+            pass
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+
+    def close(self) -> None:
+        self.stop()
+        if self.own_bus:
+            self.bus.shutdown()
+
+    # --- what the demo and tests read ------------------------------------------------------
+
+    @property
+    def t(self) -> float:
+        return self.plant.t
+
+    def true_pose(self):
+        with self.lock:
+            return forward(self.model, self.plant.q.copy())
+
+    def node_status(self) -> list[int]:
+        return [int(NodeStatus(n.status)) for n in self.nodes.logic]
+
+    def summary(self) -> dict:
+        return {
+            "simulated_s": round(self.plant.t, 3),
+            "time_scale": self.config.time_scale,
+            "late_ticks": self.late_ticks,
+            "max_late_ms": round(self.max_late_s * 1000, 2),
+            "slipped_s": round(self.slipped_s, 3),
+            "time_scale_mismatch": self.mismatch,
+            "gain": [round(float(g), 4) for g in self.plant.valves.gain],
+            **self.nodes.stats,
+        }

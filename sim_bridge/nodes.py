@@ -1,0 +1,204 @@
+"""The eight joint nodes on the CAN bus: what each node's firmware does with frames.
+
+A node receives its RateCommand frame (E2E checked through boomd's own codec, the one the
+daemon uses), hands valid set-points to its valve, stops the joint when no valid command came
+for `comm_lost_timeout_s`, reports CommLostStop and moves again only after Enable toggles
+0 → 1. Every encoder period it sends its JointFeedback frame. Scripted faults (sim_bridge.faults)
+act here, on the frames, or on the plant (a stuck joint).
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+
+import can
+import numpy as np
+
+from boomd.can import AliveCounter, Codec, CommandFrame, CounterCheck, CounterMonitor, E2EError, NodeStatus
+from sim_bridge.faults import FaultScript
+
+FLOOD_ID = 0x055  # a foreign identifier of higher priority than every boomd frame (a babbling node)
+
+
+class NodeLogic:
+    """Command handling of one node, without a bus: enable, set-point and the comm-lost stop."""
+
+    def __init__(self, timeout_s: float):
+        self.timeout_s = timeout_s
+        self.last_valid_s: float | None = None
+        self.comm_lost = False
+        self.fault = False  # the node refuses to move at all (e.g. a time-scale mismatch)
+        self.enabled = False
+        self.rate = 0.0
+        self.monitor = CounterMonitor()
+        self.rejected = 0  # frames refused (bad CRC, repeated counter)
+
+    @property
+    def status(self) -> int:
+        if self.fault:
+            return NodeStatus.FAULT
+        return NodeStatus.COMM_LOST_STOP if self.comm_lost else NodeStatus.OK
+
+    @property
+    def output(self) -> float:
+        """The set-point the valve should get now."""
+        return self.rate if (self.enabled and not self.comm_lost and not self.fault) else 0.0
+
+    def on_command(self, frame: CommandFrame, t: float) -> bool:
+        """A decoded, CRC-valid command at simulated time t. Returns whether it was accepted."""
+        if self.monitor.check(frame.counter) == CounterCheck.REPEATED:
+            self.rejected += 1
+            return False
+        self.last_valid_s = t
+        if self.comm_lost:
+            # Moving again needs Enable to toggle: first a frame with Enable off clears the stop.
+            if frame.enable:
+                return True
+            self.comm_lost = False
+        self.enabled = frame.enable
+        self.rate = frame.rate if frame.enable else 0.0
+        return True
+
+    def check(self, t: float) -> bool:
+        """True when the node has just entered its comm-lost stop."""
+        if self.comm_lost or self.last_valid_s is None:
+            return False
+        if t - self.last_valid_s > self.timeout_s + 1e-9:
+            self.comm_lost = True
+            self.enabled = False
+            self.rate = 0.0
+            self.monitor.reset()
+            return True
+        return False
+
+
+class JointNodes:
+    """All eight nodes on one python-can bus, over one Plant. Call `tick()` every encoder period."""
+
+    def __init__(self, plant, codec: Codec, bus: can.BusABC, faults: FaultScript | None = None,
+                 timeout_s: float = 0.3, rng: np.random.Generator | None = None):
+        self.plant = plant
+        self.codec = codec
+        self.bus = bus
+        self.faults = faults or FaultScript()
+        n = plant.model.n_joints
+        self.logic = [NodeLogic(timeout_s) for _ in range(n)]
+        self.counters = [AliveCounter() for _ in range(n)]
+        self.last_sent: list[can.Message | None] = [None] * n
+        self.rng = rng or np.random.default_rng(plant.config.seed + 1)
+        self._delayed: list[tuple[float, int, can.Message]] = []
+        self._seq = itertools.count()
+        self._flood_credit = 0.0
+        self.stats = {"commands": 0, "bad_frames": 0, "foreign_frames": 0, "feedback_sent": 0, "flood_sent": 0,
+                      "comm_lost": 0, "send_errors": 0}
+        self.on_command_cycle = None  # callback(t, sent_wall_s) when joint 1's command arrived
+        self.on_event = None  # callback(t, text)
+
+    # --- receive -------------------------------------------------------------------------
+
+    def receive(self, msg: can.Message, t: float) -> None:
+        try:
+            frame = self.codec.decode(msg)
+        except E2EError:
+            self.stats["bad_frames"] += 1
+            return
+        if frame is None:
+            self.stats["foreign_frames"] += 1
+            return
+        if not isinstance(frame, CommandFrame):
+            return  # other nodes' traffic
+        node = self.logic[frame.joint]
+        if node.on_command(frame, t):
+            self.stats["commands"] += 1
+            self.plant.valves.command(frame.joint, node.output, t)
+            if frame.joint == 0 and self.on_command_cycle is not None:
+                self.on_command_cycle(t, msg.timestamp)
+
+    def drain(self, t: float, limit: int = 10_000) -> int:
+        """Read every frame waiting on the bus (a node reads its receive buffer each tick)."""
+        n = 0
+        while n < limit:
+            msg = self.bus.recv(0.0)
+            if msg is None:
+                break
+            self.receive(msg, t)
+            n += 1
+        return n
+
+    # --- node checks -----------------------------------------------------------------------
+
+    def check(self, t: float) -> None:
+        for j, node in enumerate(self.logic):
+            if node.check(t):
+                self.plant.valves.hold(j)
+                self.stats["comm_lost"] += 1
+                self._event(t, f"joint {j + 1}: no valid command for {node.timeout_s * 1000:.0f} ms, comm-lost stop")
+        stuck = np.array([self.faults.has("stuck_joint", j, t) for j in range(len(self.logic))]) if self.faults else None
+        if stuck is not None:
+            self.plant.stuck[:] = stuck
+
+    # --- send --------------------------------------------------------------------------------
+
+    def _send(self, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg)
+        except can.CanError:
+            self.stats["send_errors"] += 1
+
+    def feedback(self, t: float) -> None:
+        """Sample the encoders and send every node's feedback frame (faults applied)."""
+        faults = self.faults
+        q = self.plant.sample()
+        q_dot = self.plant.q_dot
+        resolution = self.plant.encoders.resolution
+        for j, node in enumerate(self.logic):
+            if faults and faults.has("node_silent", j, t):
+                continue
+            if faults and faults.has("stale_position", j, t) and self.last_sent[j] is not None:
+                old = self.last_sent[j]  # the very same frame again: position and counter
+                msg = can.Message(arbitration_id=old.arbitration_id, data=bytes(old.data), is_extended_id=False)
+            else:
+                position = q[j]
+                if faults:
+                    sigma = faults.noise_sigma(j, t)
+                    if sigma > 0:
+                        position += self.rng.normal(0.0, sigma)
+                    position += faults.drift(j, t)
+                counter = self.counters[j]
+                if faults and faults.has("frozen_counter", j, t):
+                    count = counter.value  # the counter stops; the data stays fresh
+                else:
+                    count = counter.next()
+                raw = int(np.rint(position / resolution[j]))
+                msg = self.codec.encode_feedback(j, position, float(q_dot[j]), node.status, count, position_raw=raw)
+                self.last_sent[j] = msg
+                if faults and faults.has("bad_crc", j, t):
+                    data = bytearray(msg.data)
+                    data[0] ^= 0x5A
+                    msg = can.Message(arbitration_id=msg.arbitration_id, data=data, is_extended_id=False)
+            delay = faults.delay_s(j, t) if faults else 0.0
+            if delay > 0:
+                heapq.heappush(self._delayed, (t + delay, next(self._seq), msg))
+            else:
+                self._send(msg)
+                self.stats["feedback_sent"] += 1
+        while self._delayed and self._delayed[0][0] <= t + 1e-9:
+            self._send(heapq.heappop(self._delayed)[2])
+            self.stats["feedback_sent"] += 1
+
+    def flood(self, t: float, period_s: float) -> None:
+        rate = self.faults.flood_rate_hz(t) if self.faults else 0.0
+        if rate <= 0:
+            self._flood_credit = 0.0
+            return
+        self._flood_credit += rate * period_s
+        while self._flood_credit >= 1.0:
+            self._flood_credit -= 1.0
+            self._send(can.Message(arbitration_id=FLOOD_ID, data=bytes(self.rng.integers(0, 256, 8).tolist()),
+                                   is_extended_id=False))
+            self.stats["flood_sent"] += 1
+
+    def _event(self, t: float, text: str) -> None:
+        if self.on_event is not None:
+            self.on_event(t, text)
