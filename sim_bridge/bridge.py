@@ -92,11 +92,15 @@ class Bridge:
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
         self.lock = threading.Lock()  # held while a tick runs: readers of the plant take it
+        self.on_event = None  # callable(t, text) for each bridge event (injected faults, comm-lost, …)
+        self.after_tick: list = []  # callables(t) run after each tick (the operator panel, progress)
 
     # --- callbacks ---------------------------------------------------------------------
 
     def _event(self, t: float, text: str) -> None:
         self.events.append((round(t, 3), text))
+        if self.on_event is not None:
+            self.on_event(t, text)
 
     def _command_cycle(self, t: float, sent_wall_s: float = 0.0) -> None:
         if self.record:
@@ -136,6 +140,8 @@ class Bridge:
             t = self.plant.t
             self.nodes.feedback(t)
             self.nodes.flood(t, self.period_s)
+        for hook in self.after_tick:
+            hook(t)
 
     def run(self, duration_s: float | None = None, stop: threading.Event | None = None) -> None:
         """Tick in scaled real time until `duration_s` of simulated time, `stop`, or `close()`."""

@@ -143,49 +143,51 @@ class JointNodes:
     def _send(self, msg: can.Message) -> None:
         try:
             self.bus.send(msg)
+            self.stats["feedback_sent"] += 1
         except can.CanError:
             self.stats["send_errors"] += 1
 
     def feedback(self, t: float) -> None:
         """Sample the encoders and send every node's feedback frame (faults applied)."""
         faults = self.faults
-        q = self.plant.sample()
-        q_dot = self.plant.q_dot
-        resolution = self.plant.encoders.resolution
+        q = self.plant.sample().tolist()
+        q_dot = self.plant.q_dot.tolist()
+        resolution = self.plant.encoders.resolution.tolist()
+        encode = self.codec.encode_feedback
         for j, node in enumerate(self.logic):
-            if faults and faults.has("node_silent", j, t):
+            if not faults:  # the common case, kept lean: it runs 800 times per simulated second
+                msg = encode(j, q[j], q_dot[j], node.status, self.counters[j].next(),
+                             position_raw=round(q[j] / resolution[j]))
+                self.last_sent[j] = msg
+                self._send(msg)
                 continue
-            if faults and faults.has("stale_position", j, t) and self.last_sent[j] is not None:
+            if faults.has("node_silent", j, t):
+                continue
+            if faults.has("stale_position", j, t) and self.last_sent[j] is not None:
                 old = self.last_sent[j]  # the very same frame again: position and counter
                 msg = can.Message(arbitration_id=old.arbitration_id, data=bytes(old.data), is_extended_id=False)
             else:
                 position = q[j]
-                if faults:
-                    sigma = faults.noise_sigma(j, t)
-                    if sigma > 0:
-                        position += self.rng.normal(0.0, sigma)
-                    position += faults.drift(j, t)
+                sigma = faults.noise_sigma(j, t)
+                if sigma > 0:
+                    position += float(self.rng.normal(0.0, sigma))
+                position += faults.drift(j, t)
                 counter = self.counters[j]
-                if faults and faults.has("frozen_counter", j, t):
-                    count = counter.value  # the counter stops; the data stays fresh
-                else:
-                    count = counter.next()
-                raw = int(np.rint(position / resolution[j]))
-                msg = self.codec.encode_feedback(j, position, float(q_dot[j]), node.status, count, position_raw=raw)
+                # frozen_counter: the counter stops, the data stays fresh.
+                count = counter.value if faults.has("frozen_counter", j, t) else counter.next()
+                msg = encode(j, position, q_dot[j], node.status, count, position_raw=round(position / resolution[j]))
                 self.last_sent[j] = msg
-                if faults and faults.has("bad_crc", j, t):
+                if faults.has("bad_crc", j, t):
                     data = bytearray(msg.data)
                     data[0] ^= 0x5A
                     msg = can.Message(arbitration_id=msg.arbitration_id, data=data, is_extended_id=False)
-            delay = faults.delay_s(j, t) if faults else 0.0
+            delay = faults.delay_s(j, t)
             if delay > 0:
                 heapq.heappush(self._delayed, (t + delay, next(self._seq), msg))
             else:
                 self._send(msg)
-                self.stats["feedback_sent"] += 1
         while self._delayed and self._delayed[0][0] <= t + 1e-9:
             self._send(heapq.heappop(self._delayed)[2])
-            self.stats["feedback_sent"] += 1
 
     def flood(self, t: float, period_s: float) -> None:
         rate = self.faults.flood_rate_hz(t) if self.faults else 0.0
@@ -195,9 +197,12 @@ class JointNodes:
         self._flood_credit += rate * period_s
         while self._flood_credit >= 1.0:
             self._flood_credit -= 1.0
-            self._send(can.Message(arbitration_id=FLOOD_ID, data=bytes(self.rng.integers(0, 256, 8).tolist()),
-                                   is_extended_id=False))
-            self.stats["flood_sent"] += 1
+            try:
+                self.bus.send(can.Message(arbitration_id=FLOOD_ID, data=bytes(self.rng.integers(0, 256, 8).tolist()),
+                                          is_extended_id=False))
+                self.stats["flood_sent"] += 1
+            except can.CanError:
+                self.stats["send_errors"] += 1
 
     def _event(self, t: float, text: str) -> None:
         if self.on_event is not None:

@@ -5,6 +5,7 @@ the bus and tell the plant what their valves were commanded.
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 
 from boomd.model import BoomModel
@@ -50,13 +51,17 @@ class Plant:
 
     def step(self, n: int = 1) -> None:
         """Advance n physics steps: valves (dead time, deadband, gain, saturation, lag) → MuJoCo."""
+        ctrl, scale = self.boom.data.ctrl, self.boom.scale
+        mj, data = self.boom.mj, self.boom.data
+        stuck = self.stuck if self.stuck.any() else None
         for _ in range(n):
             self.n += 1
             flow = self.valves.step(self.n * self.dt)
-            if self.stuck.any():
-                self.valves.stop(self.stuck)
-                flow = np.where(self.stuck, 0.0, flow)
-            self.boom.step(flow, substeps=1)
+            if stuck is not None:
+                self.valves.stop(stuck)
+                flow = np.where(stuck, 0.0, flow)
+            np.multiply(flow, scale, out=ctrl)  # MuJoCo units: rad/s and m/s
+            mujoco.mj_step(mj, data)
 
     def sample(self) -> np.ndarray:
         """Encoder reading of all joints now (quantised, with noise), in rad and mm."""

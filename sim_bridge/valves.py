@@ -36,6 +36,7 @@ class ValveBank:
         self.alpha = 1.0 - math.exp(-dt / config.lag_s) if config.lag_s > 0 else 1.0
         self.setpoint = np.zeros_like(self.a_max)  # what the spool currently sees (after dead time)
         self.flow = np.zeros_like(self.a_max)
+        self._target = np.zeros_like(self.a_max)
         self._pending: deque[tuple[float, int, float]] = deque()
 
     def command(self, joint: int, rate: float, t: float) -> None:
@@ -50,6 +51,7 @@ class ValveBank:
         """Stop at once (a node's own stop, e.g. comm-lost): no dead time, the spool centres."""
         self._pending = deque(p for p in self._pending if p[1] != joint)
         self.setpoint[joint] = 0.0
+        self._target = self.target_flow()
 
     def target_flow(self) -> np.ndarray:
         u = self.setpoint
@@ -59,10 +61,12 @@ class ValveBank:
     def step(self, t: float) -> np.ndarray:
         """Advance one physics step ending at t; returns the flow (joint rate) for that step."""
         pending = self._pending
-        while pending and pending[0][0] <= t + 1e-12:
-            _, joint, rate = pending.popleft()
-            self.setpoint[joint] = rate
-        self.flow += self.alpha * (self.target_flow() - self.flow)
+        if pending and pending[0][0] <= t + 1e-12:
+            while pending and pending[0][0] <= t + 1e-12:
+                _, joint, rate = pending.popleft()
+                self.setpoint[joint] = rate
+            self._target = self.target_flow()  # only recomputed when a set-point changed
+        self.flow += self.alpha * (self._target - self.flow)
         return self.flow
 
     def stop(self, joints) -> None:

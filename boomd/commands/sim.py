@@ -1,0 +1,91 @@
+"""`boomd sim`: the MuJoCo sim bridge as its own process, the boom's eight CAN nodes on any
+python-can bus (socketcan, vcan, udp_multicast, …), optionally with the operator panel seeking
+each hole of a plan. The daemon runs elsewhere with the same --time-scale.
+
+python-can's `virtual` bus only connects buses of one process: across processes use vcan
+(`--bus socketcan:vcan0`) or `udp_multicast`; `boomd demo` runs everything in one process.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+
+from boomd.errors import BoomdError
+
+
+def add_parser(sub):
+    p = sub.add_parser("sim", help="the sim bridge: the boom's CAN nodes on a bus (MuJoCo)")
+    p.add_argument("--config", help="bridge YAML (default: the packaged sim_bridge/data/bridge.yaml)")
+    p.add_argument("--bus", metavar="INTERFACE:CHANNEL", help="python-can bus, e.g. socketcan:vcan0 (default: the config's)")
+    p.add_argument("--time-scale", type=float, metavar="K", help="simulated seconds per wall second (the daemon's must match)")
+    p.add_argument("--faults", metavar="FILE", help="fault script YAML (sim_bridge/faults.py describes the format)")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated seconds (default: until SIGINT/SIGTERM)")
+    p.add_argument("--panel", action="store_true", help="also be the operator panel: seek each hole of --plan in turn")
+    p.add_argument("--plan", help="drill plan for --panel (default: the packaged plan); must be the daemon's plan")
+    p.add_argument("--check", action="store_true", help="validate the config and fault script, print them, exit")
+    p.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    try:
+        from sim_bridge.config import load_bridge_config, parse_bus_spec
+        from sim_bridge.faults import load_faults
+    except ImportError as exc:  # the simulator is the optional extra `sim`
+        raise BoomdError(f"the sim bridge needs the `sim` extra (pip install -e '.[sim]'): {exc}") from None
+    config = load_bridge_config(args.config)
+    if args.bus:
+        config = config.with_overrides(bus=parse_bus_spec(args.bus))
+    if args.time_scale is not None:
+        if not 0.01 <= args.time_scale <= 1000:
+            raise BoomdError(f"--time-scale {args.time_scale:g} is outside 0.01…1000")
+        config = config.with_overrides(time_scale=args.time_scale)
+    faults = load_faults(args.faults) if args.faults else []
+    if args.check:
+        print(f"bridge config {config.source}: physics {config.physics_hz:g} Hz, time scale {config.time_scale:g}, bus {config.bus}")
+        for f in faults:
+            print(f"  fault: {f.describe()}")
+        return 0
+    from sim_bridge.bridge import Bridge
+
+    bridge = Bridge(config, faults=faults)
+    panel = None
+    if args.panel:
+        from boomd.can import open_bus
+        from boomd.model import load_model
+        from boomd.plans import load_plan
+        from sim_bridge.operator_panel import OperatorPanel
+
+        plan = load_plan(args.plan, load_model(config.boom))
+        panel = OperatorPanel(bridge.codec, open_bus(config.bus), [h.id for h in plan.holes],
+                              on_event=lambda t, text: print(f"[{t:8.2f} s] {text}", flush=True))
+        bridge.after_tick.append(panel.poll)
+    stop = threading.Event()
+
+    def _stop(signum, frame):
+        stop.set()
+    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    bridge.on_event = lambda t, text: print(f"[{t:8.2f} s] {text}", flush=True)
+    print(f"boomd sim: 8 joint nodes on {config.bus.get('interface')}:{config.bus.get('channel')}, "
+          f"time scale {config.time_scale:g}, {len(faults)} scripted faults", flush=True)
+    if panel is not None:
+        bridge.after_tick.append(lambda t: stop.set() if panel.finished else None)
+    try:
+        bridge.run(duration_s=args.duration, stop=stop)
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        bridge.close()
+        if panel is not None:
+            panel.bus.shutdown()
+    summary = bridge.summary()
+    print("boomd sim: " + ", ".join(f"{k} {v}" for k, v in summary.items() if k != "gain"))
+    if panel is not None:
+        for v in panel.visits:
+            state = "aligned" if v.aligned else "not aligned"
+            print(f"  hole {v.id}: {state}, steps {v.steps}, {v.seconds or 0:.1f} s")
+    if bridge.mismatch:
+        print(f"boomd sim: error: {bridge.mismatch}", file=sys.stderr)
+        return 2
+    return 0
