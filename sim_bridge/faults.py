@@ -27,7 +27,7 @@ KINDS: dict[str, tuple[str, tuple[str, ...]]] = {
     "node_silent": ("required", ()),  # the node sends no feedback
     "frozen_counter": ("required", ()),  # feedback keeps coming, its alive counter stops
     "bad_crc": ("required", ()),  # feedback with a wrong CRC
-    "stale_position": ("required", ()),  # the node repeats its last frame (position and counter)
+    "stale_position": ("required", ()),  # the reading freezes (counter and CRC stay fresh)
     "noise_burst": ("required", ("noise",)),  # Gaussian noise of this σ (rad or mm) on the position
     "stuck_joint": ("required", ()),  # the joint does not move whatever the valve is told
     "encoder_drift": ("required", ("drift_per_s",)),  # the reading drifts (rad/s or mm/s)

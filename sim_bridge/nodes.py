@@ -86,6 +86,7 @@ class JointNodes:
         self.logic = [NodeLogic(timeout_s) for _ in range(n)]
         self.counters = [AliveCounter() for _ in range(n)]
         self.last_sent: list[can.Message | None] = [None] * n
+        self.last_raw: list[int | None] = [None] * n  # the last encoder reading sent (counts)
         self.rng = rng or np.random.default_rng(plant.config.seed + 1)
         self._delayed: list[tuple[float, int, can.Message]] = []
         self._seq = itertools.count()
@@ -156,31 +157,35 @@ class JointNodes:
         encode = self.codec.encode_feedback
         for j, node in enumerate(self.logic):
             if not faults:  # the common case, kept lean: it runs 800 times per simulated second
-                msg = encode(j, q[j], q_dot[j], node.status, self.counters[j].next(),
-                             position_raw=round(q[j] / resolution[j]))
+                raw = round(q[j] / resolution[j])
+                msg = encode(j, q[j], q_dot[j], node.status, self.counters[j].next(), position_raw=raw)
                 self.last_sent[j] = msg
+                self.last_raw[j] = raw
                 self._send(msg)
                 continue
             if faults.has("node_silent", j, t):
                 continue
-            if faults.has("stale_position", j, t) and self.last_sent[j] is not None:
-                old = self.last_sent[j]  # the very same frame again: position and counter
-                msg = can.Message(arbitration_id=old.arbitration_id, data=bytes(old.data), is_extended_id=False)
+            velocity = q_dot[j]
+            if faults.has("stale_position", j, t) and self.last_raw[j] is not None:
+                # The encoder's reading froze; the node itself is fine (fresh counter and CRC).
+                raw, velocity = self.last_raw[j], 0.0
             else:
                 position = q[j]
                 sigma = faults.noise_sigma(j, t)
                 if sigma > 0:
                     position += float(self.rng.normal(0.0, sigma))
                 position += faults.drift(j, t)
-                counter = self.counters[j]
-                # frozen_counter: the counter stops, the data stays fresh.
-                count = counter.value if faults.has("frozen_counter", j, t) else counter.next()
-                msg = encode(j, position, q_dot[j], node.status, count, position_raw=round(position / resolution[j]))
-                self.last_sent[j] = msg
-                if faults.has("bad_crc", j, t):
-                    data = bytearray(msg.data)
-                    data[0] ^= 0x5A
-                    msg = can.Message(arbitration_id=msg.arbitration_id, data=data, is_extended_id=False)
+                raw = round(position / resolution[j])
+                self.last_raw[j] = raw
+            counter = self.counters[j]
+            # frozen_counter: the counter stops, the data stays fresh.
+            count = counter.value if faults.has("frozen_counter", j, t) else counter.next()
+            msg = encode(j, raw * resolution[j], velocity, node.status, count, position_raw=raw)
+            self.last_sent[j] = msg
+            if faults.has("bad_crc", j, t):
+                data = bytearray(msg.data)
+                data[0] ^= 0x5A
+                msg = can.Message(arbitration_id=msg.arbitration_id, data=data, is_extended_id=False)
             delay = faults.delay_s(j, t)
             if delay > 0:
                 heapq.heappush(self._delayed, (t + delay, next(self._seq), msg))

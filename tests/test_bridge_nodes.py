@@ -191,12 +191,15 @@ def test_bad_crc(rig):
     assert got.count("bad") == 20 and all(g == "bad" for g in got[49:69])  # frame i leaves at (i + 1)·10 ms
 
 
-def test_stale_position_repeats_the_frame(rig, model):
+def test_stale_position_freezes_the_reading(rig, model):
     make, peer = rig
     rates = 0.5 * model.a_max
     _, frames = _fault_run(make, peer, Fault(0.5, "stale_position", joint=1, duration_s=0.3), rates=rates)
-    data = [bytes(m.data) for m in frames if m.arbitration_id == peer.codec.feedback_ids[0]]
-    assert len(set(data[48:79])) == 1 and len(set(data[79:])) == len(data[79:])
+    got = _decoded(peer.codec, frames, 0)
+    raws = [f.position_raw for f in got]
+    assert len(set(raws[48:79])) == 1 and len(set(raws[79:])) == len(raws[79:])  # frozen, then moving again
+    counters = [f.counter for f in got]
+    assert all((b - a) % 16 == 1 for a, b in zip(counters, counters[1:]))  # the node itself is alive
 
 
 def test_noise_burst_and_drift(rig, model):
