@@ -60,11 +60,12 @@ def evaluate_policy(act, cfg: TrainConfig, model, episodes: int, holes: list[Hol
 class Trainer:
     """Holds everything a run is: env, agent, replay, counters, RNGs, logs."""
 
-    def __init__(self, cfg: TrainConfig, out_dir: str | Path | None = None, tensorboard: bool = True):
+    def __init__(self, cfg: TrainConfig, out_dir: str | Path | None = None, tensorboard: bool = True, env=None):
         self.cfg = cfg
         torch.set_num_threads(cfg.threads)
         self.model = default_model()
-        self.env = Batched(cfg.num_envs, self.model, cfg.representation, cfg.scaling, cfg.start, cfg.horizon,
+        # `env`: any batched env with this interface (tests use a tiny reach task)
+        self.env = env or Batched(cfg.num_envs, self.model, cfg.representation, cfg.scaling, cfg.start, cfg.horizon,
                            seed=cfg.seed, reward=cfg.reward, shaping_weight=cfg.shaping_weight,
                            domain_randomization=cfg.domain_randomization, backend=cfg.backend)
         self.agent = make_agent(cfg.algo, self.env.obs_dim, self.env.act_dim, cfg, cfg.device)

@@ -1,0 +1,179 @@
+"""Each algorithm learns a tiny task through the real training loop; exact checkpoint resume;
+`boomd train` end to end (run files per learn.export's contract, logs, figure, resume)."""
+
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from learn.config import TrainConfig  # noqa: E402
+from learn.loop import Trainer  # noqa: E402
+
+
+class ReachEnv:
+    """A point in 2-D reaching a random target in 25 steps of ≤ 0.15: the tiny task."""
+
+    def __init__(self, n=8, dim=2, horizon=25, seed=0):
+        self.n, self.dim, self.horizon = n, dim, horizon
+        self.obs_dim, self.act_dim = 2 * dim, dim
+        self.rng = np.random.default_rng(seed)
+        self.pos, self.target, self.t = np.zeros((n, dim)), np.zeros((n, dim)), np.zeros(n, int)
+
+    def _reset(self, idx):
+        self.pos[idx] = self.rng.uniform(-1, 1, (len(idx), self.dim))
+        self.target[idx] = self.rng.uniform(-1, 1, (len(idx), self.dim))
+        self.t[idx] = 0
+
+    def _obs(self):
+        return np.concatenate([self.target - self.pos, self.pos], 1)
+
+    def reset(self):
+        self._reset(np.arange(self.n))
+        return self._obs()
+
+    def step(self, a):
+        self.pos = np.clip(self.pos + 0.15 * np.clip(a, -1, 1), -1.5, 1.5)
+        self.t += 1
+        dist = np.linalg.norm(self.pos - self.target, axis=1)
+        obs, trunc = self._obs(), self.t >= self.horizon
+        info = {"current_mm": dist * 1000, "preview_mm": dist * 1000, "paper_reward": -dist}
+        done = np.flatnonzero(trunc)
+        if done.size:
+            info["final_obs"] = obs[done].copy()
+            self._reset(done)
+            obs[done] = self._obs()[done]
+        return obs, -dist, np.zeros(self.n, bool), trunc, info
+
+    def get_state(self):
+        return {"rng": self.rng.bit_generator.state, "pos": self.pos.copy(), "target": self.target.copy(), "t": self.t.copy()}
+
+    def set_state(self, s):
+        self.rng.bit_generator.state = s["rng"]
+        self.pos, self.target, self.t = s["pos"].copy(), s["target"].copy(), s["t"].copy()
+
+
+def rollout(act, episodes=64, seed=123):
+    env = ReachEnv(episodes, seed=seed)
+    obs, ret = env.reset(), np.zeros(episodes)
+    for _ in range(env.horizon):
+        obs, r, _, _, info = env.step(act(obs))
+        ret += r
+    return ret.mean(), info["current_mm"].mean() / 1000
+
+
+@pytest.mark.parametrize("algo", ["dsac-t", "sac", "td3", "ddpg"])
+def test_each_algorithm_learns_the_reach_task(algo):
+    cfg = TrainConfig(algo=algo, hidden=[64, 64], batch_size=64, warmup=400, env_steps_per_iter=8, gamma=0.9,
+                      log_alpha_init=-2.0, iterations=500, seed=0)
+    tr = Trainer(cfg, None, env=ReachEnv(8, seed=0))
+    zero_return, zero_dist = rollout(lambda o: np.zeros((len(o), 2)))
+    init_return, _ = rollout(tr.act_numpy)
+    for _ in range(cfg.iterations):
+        tr.train_iteration()
+    final_return, final_dist = rollout(tr.act_numpy)
+    # standing still scores about −24.5 with 0.98 left; a good policy about −6 with ≈ 0.1 left
+    assert final_return > 0.55 * zero_return and final_return > 0.55 * init_return, (final_return, zero_return)
+    assert final_dist < 0.5 * zero_dist, (final_dist, zero_dist)
+
+
+def _boom_cfg(algo, **kw):
+    base = dict(algo=algo, hidden=[32, 32], batch_size=32, warmup=64, env_steps_per_iter=4, horizon=15,
+                eval_horizon=10, eval_episodes=3, final_eval_episodes=3, eval_every=1000, log_every=5, seed=3)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+@pytest.mark.parametrize("algo", ["dsac-t", "td3"])
+def test_checkpoint_resume_restores_the_run_exactly(tmp_path, algo):
+    # the boom env with domain randomisation and the shaped reward: all their state is saved too
+    cfg = _boom_cfg(algo, reward="shaped", domain_randomization=True)
+    tr = Trainer(cfg, None)
+    for _ in range(25):  # past several episode ends (horizon 15 ≈ every 15 iterations)
+        tr.train_iteration()
+    ckpt = tr.save_checkpoint(tmp_path / "ckpt.pt")
+    obs = tr.obs.copy()
+
+    def go(trainer, n=12):
+        out = []
+        for _ in range(n):
+            info = trainer.train_iteration()
+            out.append((sorted(info.items()), trainer.buffer.act[(trainer.buffer.pos - 1) % trainer.buffer.capacity].copy()))
+        return out
+
+    first = go(tr)
+    resumed = Trainer.from_checkpoint(ckpt)
+    np.testing.assert_array_equal(resumed.obs, obs)
+    second = go(resumed)
+    for (la, aa), (lb, ab) in zip(first, second):
+        assert la == lb  # the very same losses, bit for bit
+        np.testing.assert_array_equal(aa, ab)  # and the same exploration actions
+    probe = np.random.default_rng(0).normal(size=(4, tr.env.obs_dim))
+    np.testing.assert_array_equal(tr.act_numpy(probe), resumed.act_numpy(probe))
+    # a fresh trainer (not resumed) would have drifted: the comparison can fail
+    fresh = Trainer(cfg, None)
+    fresh.warmup()
+    assert sorted(fresh.train_iteration().items()) != first[0][0]
+
+
+def test_boomd_train_cli_writes_the_run_and_resumes(tmp_path):
+    from boomd.cli import main
+    from boomd.policy import load_policy
+    from boomd.task import ObservationLayout
+
+    out = tmp_path / "run"
+    cfg_file = tmp_path / "tiny.yaml"
+    cfg_file.write_text("hidden: [32, 32]\nbatch_size: 32\nwarmup: 64\nhorizon: 15\neval_horizon: 10\n"
+                        "eval_episodes: 3\nfinal_eval_episodes: 4\nlog_every: 10\ncheckpoint_every: 20\n")
+    argv = ["train", "--algo", "sac", "--repr", "cart-nonpreview", "--seed", "2", "--iterations", "20",
+            "--env-steps-per-iter", "4", "--eval-every", "10", "--config", str(cfg_file), "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    for name in ("run.json", "policy_layers.npz", "progress.csv", "eval.csv", "learning_curve.png",
+                 "checkpoints/iter_0000020.pt", "config.yaml"):
+        assert (out / name).exists(), name
+    run = json.loads((out / "run.json").read_text())
+    assert run["algo"] == "sac" and run["seed"] == 2 and run["iterations"] == 20
+    assert run["observation"]["representation"] == "cart-nonpreview" and run["config"]["hidden"] == [32, 32]
+    assert run["eval"]["episodes"] == 4 and run["command"] and run["wall_time_s"] > 0
+    with np.load(out / "policy_layers.npz") as z:
+        assert z["W0"].shape == (32, ObservationLayout("cart-nonpreview").dim) and z["W2"].shape == (8, 32)
+    evals = (out / "eval.csv").read_text().strip().splitlines()
+    assert [int(r.split(",")[0]) for r in evals[1:]] == [0, 10, 20]
+    # resume to 40 iterations: the CSV continues from the checkpoint, the run files are rewritten
+    assert main(["train", "--resume", str(out / "checkpoints" / "iter_0000020.pt"), "--iterations", "40", "--quiet"]) == 0
+    assert json.loads((out / "run.json").read_text())["iterations"] == 40
+    evals = (out / "eval.csv").read_text().strip().splitlines()
+    assert [int(r.split(",")[0]) for r in evals[1:]] == [0, 10, 20, 30, 40]
+    del load_policy  # the numpy runtime's own tests cover the exported file
+
+
+def test_config_errors_name_the_key(tmp_path):
+    from boomd.errors import ValidationError
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("batch_sise: 12\n")
+    with pytest.raises(ValidationError, match="batch_sise"):
+        TrainConfig.from_yaml(bad)
+    with pytest.raises(ValidationError, match="config.gamma"):
+        TrainConfig(gamma=1.5)
+    with pytest.raises(ValidationError, match="config.representation"):
+        TrainConfig(representation="polar")
+
+
+def test_train_without_torch_says_so(monkeypatch):
+    import sys
+
+    from boomd.commands import train
+    from boomd.errors import BoomdError
+
+    monkeypatch.setitem(sys.modules, "torch", None)
+    with pytest.raises(BoomdError, match="needs torch"):
+        train._require_torch()
+
+
+def test_defaults_are_the_papers_and_gops():
+    cfg = TrainConfig()
+    assert (cfg.hidden, cfg.lr, cfg.iterations) == ([256, 256], 1e-3, 50_000)
+    assert (cfg.gamma, cfg.tau, cfg.replay_size, cfg.warmup, cfg.batch_size, cfg.env_steps_per_iter,
+            cfg.policy_delay) == (0.99, 0.005, 1_000_000, 10_000, 256, 20, 2)
