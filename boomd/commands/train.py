@@ -19,6 +19,7 @@ TRAINERS = {
     "sac": "learn.loop",
     "td3": "learn.loop",
     "ddpg": "learn.loop",
+    "bptt": "learn.bptt",  # model-based: back-propagation through the kinematic model (SPEC §12)
 }
 
 

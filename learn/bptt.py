@@ -1,0 +1,528 @@
+"""Model-based policy training: truncated back-propagation through the differentiable boom model.
+
+The boom's kinematic model is known and differentiable (`boomd.kinematics.forward(xp=torch)`),
+so instead of estimating the value of an action from sampled returns (the paper's DSAC-T), the
+actor's gradient comes straight from the model: roll 256 booms forward under the policy for a
+window of H steps, sum the task cost, back-propagate to every action through the joint
+trajectory, step Adam, continue the rollouts from where they stopped (SPEC §12). The result is
+still the paper's kind of policy — one MLP that commands all eight joints at once from the
+observation, no IK at run time — and it is exported through the same contract as the RL
+trainers (`learn.export.write_run_policy`).
+
+Recipe (SPEC §12): actor 2×256, tanh output × a_max; observation `dh-preview` with `precision`
+scaling; 256 rollouts, half from home, half from random postures, 600-step episodes run on from
+the policy's own states; windows H = 20; per-step cost = the paper's cost
+3‖δc‖ + 3‖δp‖ (m) + 0.005‖a‖ plus 0.1·[ln(1 + ‖δc‖/1 mm) + ln(1 + ‖δp‖/1 mm)] (keeps a signal at
+millimetres); 30× the per-step cost again at each window's end (without it the extension
+joints' action cost outweighs 20 steps of progress and targets stall short); the observation
+is detached (the gradient reaches the actions only through q — the full closed-loop gradient
+explodes); gradient norm clipped to 1; Adam 5e-4 with cosine decay.
+
+Domain randomisation (`--domain-randomization`): a fraction of the rollouts run through the sim
+bridge's actuator model (SPEC §9), written differentiably at the 10 Hz control step — dead time
+(the previous command holds for the first d seconds of a step), the residual deadband
+(piecewise: no flow, no gradient below it), a per-joint gain error, saturation at a_max and a
+first-order lag on the flow, integrated exactly over each step — with parameters drawn per
+episode, and the policy sees encoder-quantised positions with one-count noise.
+
+Run: `boomd train --algo bptt …` (or `python -m learn.bptt …`); `--help` lists the options.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from boomd.errors import BoomdError
+from boomd.kinematics import Pose, forward
+from boomd.model import BoomModel, load_model
+from boomd.plans import sample_holes
+from boomd.progress import Progress
+from boomd.task import ALIGN_TOL_MM, CONTROL_HZ, HORIZON, ObservationLayout
+from learn.export import command_line, cpu_name, source_revision, write_run_policy
+
+ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
+# Encoder resolutions of SPEC §6: 2^-18 turn (revolute), 0.05 mm (linear).
+REVOLUTE_RESOLUTION_RAD = 2.0 * math.pi / 2 ** 18
+LINEAR_RESOLUTION_MM = 0.05
+EVAL_SEED_OFFSET = 1_000_003  # the in-training evaluation targets never overlap the training targets
+
+
+@dataclass
+class BpttConfig:
+    seed: int = 0
+    iterations: int = 6000            # gradient steps (one per window)
+    rollouts: int = 256
+    window: int = 20                  # H
+    horizon: int = HORIZON            # episode length in steps
+    home_fraction: float = 0.5        # rollouts that restart from home; the rest from random postures
+    hidden: list = field(default_factory=lambda: [256, 256])
+    activation: str = "relu"
+    representation: str = "dh-preview"
+    scaling: str = "precision"
+    lr: float = 5e-4
+    lr_final_fraction: float = 0.0    # cosine decay to lr · this
+    grad_clip: float = 1.0
+    precision_weight: float = 0.1     # weight of ln(1 + ‖δ‖/scale) per error
+    precision_scale_mm: float = 1.0
+    terminal_weight: float = 30.0     # extra multiple of the per-step cost at each window's end
+    target_pool: int = 20000
+    # --- domain randomisation (the bridge's actuator model, SPEC §9) ---
+    domain_randomization: bool = False
+    dr_fraction: float = 0.5          # fraction of rollouts with the actuator model (the rest: ideal kinematics)
+    dr_lag_s: list = field(default_factory=lambda: [0.10, 0.20])
+    dr_dead_time_s: list = field(default_factory=lambda: [0.0, 0.04])
+    dr_gain_error: float = 0.05
+    dr_deadband_fraction: list = field(default_factory=lambda: [0.0, 0.03])
+    dr_encoder_noise_counts: int = 1
+    # --- evaluation, logging, checkpoints ---
+    eval_every: int = 250
+    eval_targets: int = 64
+    log_every: int = 10
+    checkpoint_every: int = 500
+    compile: bool = False             # torch.compile: measured slower here after a 5-minute compile
+    threads: int = 1
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "BpttConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - names
+        if unknown:
+            raise BoomdError(f"unknown bptt config keys: {', '.join(sorted(unknown))}")
+        return cls(**data)
+
+
+class Actor(nn.Module):
+    """a = tanh(MLP(obs)) ∈ [−1, 1]^8, the contract's deterministic actor."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden, activation: str):
+        super().__init__()
+        layers, last = [], obs_dim
+        for width in hidden:
+            layers += [nn.Linear(last, int(width)), ACTIVATIONS[activation]()]
+            last = int(width)
+        layers.append(nn.Linear(last, act_dim))
+        self.net = nn.Sequential(*layers)
+        self.activation = activation
+        with torch.no_grad():  # start near zero rates: a calm boom, not a random full-speed one
+            self.net[-1].weight.mul_(0.1)
+            self.net[-1].bias.zero_()
+
+    def forward(self, obs):
+        return torch.tanh(self.net(obs))
+
+    def export_layers(self):
+        return [(m.weight.detach().cpu().double().numpy().copy(), m.bias.detach().cpu().double().numpy().copy())
+                for m in self.net if isinstance(m, nn.Linear)]
+
+
+def _norm(x):
+    return torch.sqrt((x * x).sum(-1) + 1e-12)
+
+
+class Rollouts:
+    """The 256 booms: posture, target, step count and (with randomisation) actuator state."""
+
+    def __init__(self, model: BoomModel, cfg: BpttConfig, rng: np.random.Generator, dtype=torch.float64):
+        self.model, self.cfg, self.rng = model, cfg, rng
+        n = cfg.rollouts
+        holes = sample_holes(rng, cfg.target_pool)
+        self.pool_collar = torch.tensor(np.array([h.collar_mm for h in holes]), dtype=dtype)
+        self.pool_toe = torch.tensor(np.array([h.toe_mm for h in holes]), dtype=dtype)
+        self.q_min = torch.tensor(model.q_min, dtype=dtype)
+        self.q_max = torch.tensor(model.q_max, dtype=dtype)
+        self.a_max = torch.tensor(model.a_max, dtype=dtype)
+        self.resolution = torch.tensor(np.where(model.prismatic, LINEAR_RESOLUTION_MM, REVOLUTE_RESOLUTION_RAD), dtype=dtype)
+        self.home_start = torch.arange(n) < int(round(cfg.home_fraction * n))
+        self.dr = torch.zeros(n, dtype=torch.bool)
+        if cfg.domain_randomization:
+            # Interleave so both home and random starts get the actuator model.
+            self.dr = (torch.arange(n) % max(1, round(1 / cfg.dr_fraction)) == 0) if cfg.dr_fraction > 0 else self.dr
+        self.q = torch.zeros(n, model.n_joints, dtype=dtype)
+        self.collar = torch.zeros(n, 3, dtype=dtype)
+        self.toe = torch.zeros(n, 3, dtype=dtype)
+        self.t = np.zeros(n, dtype=int)
+        # actuator state and parameters (used where self.dr)
+        self.flow = torch.zeros(n, model.n_joints, dtype=dtype)
+        self.prev_u = torch.zeros(n, model.n_joints, dtype=dtype)
+        self.lag = torch.full((n, 1), 0.15, dtype=dtype)
+        self.dead = torch.full((n, 1), 0.02, dtype=dtype)
+        self.gain = torch.ones(n, model.n_joints, dtype=dtype)
+        self.deadband = torch.zeros(n, model.n_joints, dtype=dtype)
+        self.reset(np.arange(n))
+        # Stagger the episodes so a batch mixes far-away and nearly-aligned booms.
+        self.t[:] = rng.integers(0, cfg.horizon // cfg.window, n) * cfg.window
+
+    def reset(self, idx: np.ndarray) -> None:
+        k = len(idx)
+        if k == 0:
+            return
+        cfg, rng = self.cfg, self.rng
+        pick = torch.as_tensor(rng.integers(len(self.pool_collar), size=k))
+        ti = torch.as_tensor(idx)
+        self.collar[ti], self.toe[ti] = self.pool_collar[pick], self.pool_toe[pick]
+        q = torch.as_tensor(rng.uniform(self.model.q_min, self.model.q_max, (k, self.model.n_joints)), dtype=self.q.dtype)
+        q[self.home_start[ti]] = 0.0
+        self.q[ti] = q
+        self.t[idx] = 0
+        self.flow[ti] = 0.0
+        self.prev_u[ti] = 0.0
+        if cfg.domain_randomization:
+            self.lag[ti] = torch.as_tensor(rng.uniform(*cfg.dr_lag_s, (k, 1)), dtype=self.q.dtype)
+            self.dead[ti] = torch.as_tensor(rng.uniform(*cfg.dr_dead_time_s, (k, 1)), dtype=self.q.dtype)
+            self.gain[ti] = torch.as_tensor(1.0 + rng.uniform(-cfg.dr_gain_error, cfg.dr_gain_error, (k, self.model.n_joints)), dtype=self.q.dtype)
+            self.deadband[ti] = torch.as_tensor(rng.uniform(*cfg.dr_deadband_fraction, (k, 1)) * self.model.a_max, dtype=self.q.dtype)
+
+
+def actuator_step(u, prev_u, flow, gain, deadband, lag_s, dead_s, a_max, dt):
+    """Joint displacement over one control step through the valve model, and the flow at its end.
+
+    Target flow w(u) = clip(gain · u · [|u| ≥ deadband], ±a_max); the previous command's target
+    holds for the first dead_s seconds, the new one for the rest; the flow follows with a
+    first-order lag, integrated exactly over both pieces.
+    """
+    def target(x):
+        return torch.clamp(torch.where(torch.abs(x) < deadband, x * 0.0, x) * gain, -a_max, a_max)
+
+    def piece(v0, w, s):
+        decay = torch.exp(-s / lag_s)
+        return w * s + (v0 - w) * lag_s * (1.0 - decay), w + (v0 - w) * decay
+
+    d1, v1 = piece(flow, target(prev_u), dead_s)
+    d2, v2 = piece(v1, target(u), dt - dead_s)
+    return d1 + d2, v2
+
+
+class Trainer:
+    def __init__(self, cfg: BpttConfig, model: BoomModel, out: Path):
+        self.cfg, self.model, self.out = cfg, model, out
+        torch.manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.layout = ObservationLayout(cfg.representation, cfg.scaling)
+        self.actor = Actor(self.layout.dim, model.n_joints, cfg.hidden, cfg.activation)
+        self.opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
+        final = cfg.lr * cfg.lr_final_fraction
+        self.sched = torch.optim.lr_scheduler.CosineAnnealingLR(self.opt, T_max=max(1, cfg.iterations), eta_min=final)
+        self.roll = Rollouts(model, cfg, self.rng)
+        self.dt = 1.0 / CONTROL_HZ
+        self.iteration = 0
+        self.wall_s = 0.0
+        self.history: list[dict] = []
+        eval_holes = sample_holes(np.random.default_rng(cfg.seed + EVAL_SEED_OFFSET), cfg.eval_targets)
+        self.eval_collar = torch.tensor(np.array([h.collar_mm for h in eval_holes]))
+        self.eval_toe = torch.tensor(np.array([h.toe_mm for h in eval_holes]))
+        self._window = self._window_loss
+        if cfg.compile:
+            try:
+                self._window = torch.compile(self._window_loss, dynamic=False)
+            except Exception as exc:  # noqa: BLE001 - compile is an optimisation only
+                print(f"torch.compile unavailable ({exc}); running eagerly", file=sys.stderr)
+
+    # --- the cost --------------------------------------------------------------------------
+    def step_cost(self, pose: Pose, collar, toe, rates):
+        axis = toe - collar
+        length = _norm(axis)
+        dc = _norm(pose.tip_mm - collar)
+        dp = _norm(pose.preview_point_mm(length) - toe)
+        paper = 3.0 * dc / 1000.0 + 3.0 * dp / 1000.0 + 0.005 * _norm(rates)
+        s = self.cfg.precision_scale_mm
+        return paper + self.cfg.precision_weight * (torch.log1p(dc / s) + torch.log1p(dp / s)), dc, dp
+
+    def _window_loss(self, q, flow, prev_u, collar, toe, dr, gain, deadband, lag, dead):
+        """H steps from q under the current actor; the summed cost and the end state."""
+        model, cfg, r = self.model, self.cfg, self.roll
+        a_max, q_min, q_max = r.a_max, r.q_min, r.q_max
+        noisy = cfg.domain_randomization and cfg.dr_encoder_noise_counts > 0
+        total = q.new_zeros(q.shape[0])
+        pose = forward(model, q, xp=torch)
+        cost = dc = dp = total
+        for _ in range(cfg.window):
+            q_seen = q.detach()
+            if noisy:  # encoder counts with ±n counts of noise, on the randomised rollouts only
+                n = cfg.dr_encoder_noise_counts
+                counts = torch.round(q_seen / r.resolution) + torch.randint(-n, n + 1, q_seen.shape, dtype=q.dtype)
+                q_seen = torch.where(dr[:, None], counts * r.resolution, q_seen)
+                obs = self.layout.build(model, q_seen, collar, toe, xp=torch)
+            else:
+                obs = self.layout.build(model, q_seen, collar, toe, xp=torch, pose=Pose(pose.frames.detach()))
+            u = self.actor(obs.float()).double() * a_max
+            step = u * self.dt
+            if cfg.domain_randomization:
+                moved, new_flow = actuator_step(u, prev_u, flow, gain, deadband, lag, dead, a_max, self.dt)
+                step = torch.where(dr[:, None], moved, step)
+                flow = torch.where(dr[:, None], new_flow, u)
+                prev_u = u
+            q = torch.maximum(torch.minimum(q + step, q_max), q_min)
+            pose = forward(model, q, xp=torch)
+            cost, dc, dp = self.step_cost(pose, collar, toe, u)
+            total = total + cost
+        total = total + cfg.terminal_weight * cost
+        return total.mean() / cfg.window, q, flow, prev_u, dc, dp
+
+    def train_step(self) -> dict:
+        r, cfg = self.roll, self.cfg
+        loss, q, flow, prev_u, dc, dp = self._window(r.q, r.flow, r.prev_u, r.collar, r.toe, r.dr, r.gain,
+                                                     r.deadband, r.lag, r.dead)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = float(torch.nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip))
+        self.opt.step()
+        self.sched.step()
+        r.q, r.flow, r.prev_u = q.detach(), flow.detach(), prev_u.detach()
+        r.t += cfg.window
+        done = np.flatnonzero(r.t >= cfg.horizon)
+        ended = done.size
+        end_dc = float(dc.detach()[torch.as_tensor(done)].mean()) if ended else float("nan")
+        end_dp = float(dp.detach()[torch.as_tensor(done)].mean()) if ended else float("nan")
+        r.reset(done)
+        self.iteration += 1
+        return {"loss": float(loss.detach()), "grad_norm": grad_norm, "lr": self.sched.get_last_lr()[0],
+                "window_current_mm": float(dc.detach().mean()), "window_preview_mm": float(dp.detach().mean()),
+                "episode_end_current_mm": end_dc, "episode_end_preview_mm": end_dp}
+
+    # --- evaluation: deterministic, ideal kinematics, from home, on held-out sampled targets ----
+    @torch.no_grad()
+    def evaluate(self, collar=None, toe=None, horizon: int | None = None) -> dict:
+        collar = self.eval_collar if collar is None else collar
+        toe = self.eval_toe if toe is None else toe
+        horizon = horizon or self.cfg.horizon
+        n = collar.shape[0]
+        q = torch.zeros(n, self.model.n_joints, dtype=torch.float64)
+        last_outside = np.full(n, -1)
+        ret = torch.zeros(n, dtype=torch.float64)
+        dc = dp = None
+        for t in range(horizon):
+            obs = self.layout.build(self.model, q, collar, toe, xp=torch)
+            u = self.actor(obs.float()).double() * self.roll.a_max
+            q = torch.maximum(torch.minimum(q + u * self.dt, self.roll.q_max), self.roll.q_min)
+            pose = forward(self.model, q, xp=torch)
+            _, dc, dp = self.step_cost(pose, collar, toe, u)
+            ret -= 3.0 * dc / 1000.0 + 3.0 * dp / 1000.0 + 0.005 * _norm(u)
+            outside = ((dc > ALIGN_TOL_MM) | (dp > ALIGN_TOL_MM)).numpy()
+            last_outside[outside] = t
+        aligned = last_outside < horizon - 1
+        steps = last_outside[aligned] + 2
+        return {"eval_current_mm": float(dc.mean()), "eval_preview_mm": float(dp.mean()),
+                "eval_current_mm_max": float(dc.max()), "eval_preview_mm_max": float(dp.max()),
+                "eval_aligned_fraction": float(aligned.mean()), "eval_return": float(ret.mean()),
+                "eval_within_10mm": float(((dc <= ALIGN_TOL_MM) & (dp <= ALIGN_TOL_MM)).double().mean()),
+                "eval_steps_to_align_mean": float(steps.mean()) if aligned.any() else None}
+
+    # --- checkpoints -----------------------------------------------------------------------
+    def checkpoint_path(self) -> Path:
+        return self.out / "checkpoint.pt"
+
+    def save_checkpoint(self) -> None:
+        r = self.roll
+        state = {"config": self.cfg.to_dict(), "iteration": self.iteration, "wall_s": self.wall_s,
+                 "actor": self.actor.state_dict(), "opt": self.opt.state_dict(), "sched": self.sched.state_dict(),
+                 "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "history": self.history,
+                 "roll": {k: getattr(r, k) for k in ("q", "collar", "toe", "t", "flow", "prev_u", "lag", "dead", "gain", "deadband")}}
+        tmp = self.checkpoint_path().with_suffix(".tmp")
+        torch.save(state, tmp)
+        tmp.replace(self.checkpoint_path())
+
+    def load_checkpoint(self, path: Path) -> None:
+        state = torch.load(path, weights_only=False)
+        self.actor.load_state_dict(state["actor"])
+        self.opt.load_state_dict(state["opt"])
+        self.sched.load_state_dict(state["sched"])
+        self.rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        self.iteration, self.wall_s, self.history = state["iteration"], state["wall_s"], state["history"]
+        for k, v in state["roll"].items():
+            setattr(self.roll, k, v)
+
+
+CSV_FIELDS = ["iteration", "wall_s", "loss", "grad_norm", "lr", "window_current_mm", "window_preview_mm",
+              "episode_end_current_mm", "episode_end_preview_mm", "eval_current_mm", "eval_preview_mm",
+              "eval_current_mm_max", "eval_preview_mm_max", "eval_aligned_fraction", "eval_steps_to_align_mean"]
+
+
+def plot_curve(history: list[dict], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ev = [h for h in history if h.get("eval_current_mm") is not None]
+    tr = [h for h in history if h.get("loss") is not None]
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    ax1.plot([h["iteration"] for h in tr], [h["loss"] for h in tr], lw=0.8)
+    ax1.set_xlabel("gradient step")
+    ax1.set_ylabel("window cost (per step, mean)")
+    ax1.set_yscale("log")
+    ax1.set_title("training cost")
+    if ev:
+        it = [h["iteration"] for h in ev]
+        ax2.plot(it, [h["eval_current_mm"] for h in ev], label="ε_current (collar)")
+        ax2.plot(it, [h["eval_preview_mm"] for h in ev], label="ε_preview (toe)")
+        ax2.set_yscale("log")
+        ax2.axhline(2.0, color="grey", ls=":", lw=0.8)
+        ax2.legend()
+    ax2.set_xlabel("gradient step")
+    ax2.set_ylabel("mm after 600 steps from home (held-out targets)")
+    ax2.set_title("deterministic evaluation")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def train_bptt(cfg: BpttConfig, out: Path, model: BoomModel | None = None, resume: Path | None = None,
+               progress: bool = True, command: str | None = None) -> dict:
+    """Train, log (CSV, PNG), checkpoint, and write RUN/run.json + RUN/policy_layers.npz."""
+    model = model or load_model()
+    torch.set_num_threads(max(1, cfg.threads))
+    out.mkdir(parents=True, exist_ok=True)
+    trainer = Trainer(cfg, model, out)
+    if resume is not None:
+        trainer.load_checkpoint(resume)
+    csv_path = out / "log.csv"
+    new_csv = resume is None or not csv_path.exists()
+    fh = csv_path.open("w" if new_csv else "a", newline="")
+    writer = csv.DictWriter(fh, CSV_FIELDS, extrasaction="ignore")
+    if new_csv:
+        writer.writeheader()
+    bar = Progress(cfg.iterations, "bptt", enabled=progress)
+    bar.update(trainer.iteration)
+    t_start = time.monotonic() - trainer.wall_s
+    last = {}
+    try:
+        while trainer.iteration < cfg.iterations:
+            row = trainer.train_step()
+            it = trainer.iteration
+            trainer.wall_s = time.monotonic() - t_start
+            row.update(iteration=it, wall_s=round(trainer.wall_s, 2))
+            if it % cfg.eval_every == 0 or it == cfg.iterations:
+                row.update(trainer.evaluate())
+                last = row
+            if it % cfg.log_every == 0 or "eval_current_mm" in row:
+                writer.writerow(row)
+                fh.flush()
+                trainer.history.append(row)
+            note = f"{it / max(trainer.wall_s, 1e-9):.1f} it/s cost {row['loss']:.4f}"
+            if last:
+                note += f" eval {last['eval_current_mm']:.3f}/{last['eval_preview_mm']:.3f} mm"
+            bar.update(1, note)
+            if it % cfg.checkpoint_every == 0:
+                trainer.save_checkpoint()
+    finally:
+        fh.close()
+        bar.close()
+    trainer.save_checkpoint()
+    final = trainer.evaluate()
+    plot_curve(trainer.history, out / "learning_curve.png", f"bptt seed {cfg.seed}, {cfg.iterations} steps")
+    meta = {"algo": "bptt", "seed": cfg.seed, "iterations": cfg.iterations, "wall_time_s": round(trainer.wall_s, 1),
+            "cpu": cpu_name(), "command": command or command_line(), "source_revision": source_revision(),
+            "config": cfg.to_dict(), "eval": {"what": f"{cfg.eval_targets} sampled targets (seed {cfg.seed + EVAL_SEED_OFFSET}) "
+                                                     f"from home, ideal kinematics, {cfg.horizon} steps", **final},
+            "threads": torch.get_num_threads(), "torch": torch.__version__}
+    write_run_policy(out, trainer.actor.export_layers(), cfg.activation, trainer.layout, model, meta)
+    return meta
+
+
+def train(cfg, out, resume=None, progress=None, command=None, iterations=None) -> dict:
+    """`boomd train --algo bptt`: the off-policy CLI's trainer interface (learn.config.TrainConfig in).
+
+    Takes representation, scaling, seed, domain randomisation, horizon, eval interval and threads
+    from the shared config; iterations only when given on the command line (the RL default of
+    5×10⁴ critic steps means nothing here); every other knob keeps BpttConfig's SPEC §12 value
+    (`python -m learn.bptt --help` sets them all).
+    """
+    if resume is not None:
+        state = torch.load(resume, weights_only=False)
+        bcfg = BpttConfig.from_dict(state["config"])
+        out = Path(out) if out else Path(resume).parent
+    else:
+        d = BpttConfig()
+        bcfg = dataclasses.replace(
+            d, seed=cfg.seed, representation=cfg.representation, scaling=cfg.scaling,
+            domain_randomization=bool(cfg.domain_randomization), horizon=cfg.horizon, threads=cfg.threads,
+            iterations=int(iterations) if iterations else d.iterations,
+            eval_every=d.eval_every if cfg.eval_every == type(cfg)().eval_every else cfg.eval_every)
+        out = Path(out)
+    meta = train_bptt(bcfg, out, resume=Path(resume) if resume else None, progress=progress is not False, command=command)
+    ev = meta["eval"]
+    return {"run_dir": str(out), "iterations": meta["iterations"], "wall_time_s": meta["wall_time_s"],
+            "episodes": bcfg.eval_targets, "return": ev["eval_return"], "current_mm": ev["eval_current_mm"],
+            "preview_mm": ev["eval_preview_mm"], "within_10mm": ev["eval_within_10mm"]}
+
+
+# --- command line --------------------------------------------------------------------------
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    d = BpttConfig()
+    p.add_argument("--out", default=None, help="run directory (default: runs/bptt-seed<N>)")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--iterations", type=int, default=d.iterations, help="gradient steps (default %(default)s)")
+    p.add_argument("--rollouts", type=int, default=d.rollouts)
+    p.add_argument("--window", type=int, default=d.window)
+    p.add_argument("--horizon", type=int, default=d.horizon)
+    p.add_argument("--lr", type=float, default=d.lr)
+    p.add_argument("--hidden", type=int, nargs="+", default=d.hidden)
+    p.add_argument("--activation", choices=sorted(ACTIVATIONS), default=d.activation)
+    p.add_argument("--repr", dest="representation", default=d.representation)
+    p.add_argument("--scaling", default=d.scaling)
+    p.add_argument("--terminal-weight", type=float, default=d.terminal_weight)
+    p.add_argument("--precision-weight", type=float, default=d.precision_weight)
+    p.add_argument("--domain-randomization", action="store_true", help="train part of the rollouts through the bridge's actuator model")
+    p.add_argument("--dr-fraction", type=float, default=d.dr_fraction)
+    p.add_argument("--eval-every", type=int, default=d.eval_every)
+    p.add_argument("--eval-targets", type=int, default=d.eval_targets)
+    p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
+    p.add_argument("--compile", action="store_true", help="torch.compile the window (a long warm-up; not faster on this CPU)")
+    p.add_argument("--threads", type=int, default=d.threads, help="torch threads (default 1: the machine is shared)")
+    p.add_argument("--resume", metavar="CHECKPOINT", help="continue from RUN/checkpoint.pt (its config wins)")
+    p.add_argument("--quiet", action="store_true")
+
+
+def config_from_args(args) -> BpttConfig:
+    keys = {f.name for f in dataclasses.fields(BpttConfig)}
+    values = {k: getattr(args, k) for k in keys if hasattr(args, k)}
+    values["compile"] = bool(args.compile)
+    return BpttConfig(**values)
+
+
+def run_args(args) -> int:
+    if args.resume:
+        state = torch.load(args.resume, weights_only=False)
+        cfg = BpttConfig.from_dict(state["config"])
+        out = Path(args.out) if args.out else Path(args.resume).parent
+    else:
+        cfg = config_from_args(args)
+        out = Path(args.out or f"runs/bptt-seed{cfg.seed}")
+    os.environ.setdefault("OMP_NUM_THREADS", str(cfg.threads))
+    meta = train_bptt(cfg, out, load_model(getattr(args, "model", None)), Path(args.resume) if args.resume else None,
+                 progress=not args.quiet)
+    ev = meta["eval"]
+    print(f"wrote {out}/run.json and {out}/policy_layers.npz in {meta['wall_time_s']:.0f} s; "
+          f"eval ε_current {ev['eval_current_mm']:.3f} mm, ε_preview {ev['eval_preview_mm']:.3f} mm, "
+          f"aligned {100 * ev['eval_aligned_fraction']:.0f} %")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m learn.bptt", description=__doc__.split("\n\n")[0])
+    add_arguments(p)
+    p.add_argument("--model", help="boom model YAML (default: the packaged one)")
+    return run_args(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
