@@ -73,7 +73,6 @@ class Bridge:
         self.bus = bus if bus is not None else open_bus(config.bus)
         self.faults = FaultScript(faults)
         self.nodes = JointNodes(self.plant, self.codec, self.bus, self.faults, config.comm_lost_timeout_s)
-        self.nodes.on_command_cycle = self._command_cycle
         self.nodes.on_event = self._event
         self.clock = ScaledClock(config.time_scale)
         self.check_time_scale = check_time_scale
@@ -135,6 +134,9 @@ class Bridge:
                 when, what, fault = self._fault_marks.pop(0)
                 self._event(when, f"injected fault {what}: {fault.describe()}")
             self.nodes.drain(t)
+            if self.nodes.cycle_seen is not None:
+                self._command_cycle(t, self.nodes.cycle_seen)
+                self.nodes.cycle_seen = None
             self.nodes.check(t)
             self.plant.step(self.plant.steps_per_sample)
             t = self.plant.t

@@ -93,7 +93,7 @@ class JointNodes:
         self._flood_credit = 0.0
         self.stats = {"commands": 0, "bad_frames": 0, "foreign_frames": 0, "feedback_sent": 0, "flood_sent": 0,
                       "comm_lost": 0, "send_errors": 0}
-        self.on_command_cycle = None  # callback(t, sent_wall_s) when joint 1's command arrived
+        self.cycle_seen: float | None = None  # set when joint 1's command arrived (its send time, wall s)
         self.on_event = None  # callback(t, text)
 
     # --- receive -------------------------------------------------------------------------
@@ -113,8 +113,8 @@ class JointNodes:
         if node.on_command(frame, t):
             self.stats["commands"] += 1
             self.plant.valves.command(frame.joint, node.output, t)
-            if frame.joint == 0 and self.on_command_cycle is not None:
-                self.on_command_cycle(t, msg.timestamp)
+            if frame.joint == 0:
+                self.cycle_seen = msg.timestamp or 0.0  # the bridge records the cycle after the drain
 
     def drain(self, t: float, limit: int = 10_000) -> int:
         """Read every frame waiting on the bus (a node reads its receive buffer each tick)."""

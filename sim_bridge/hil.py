@@ -1,0 +1,131 @@
+"""Hardware-in-the-loop results: per-hole metrics of a bridge + daemon run, its table and figure.
+
+The errors are the true ones, from the simulated boom's posture (MuJoCo), not what the daemon
+believed; the metrics are boomd.task's (`episode_metrics`) and the summary boomd.evaluate's
+(`summarize`), so a HIL run and `boomd eval` report the same keys, computed the same way.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from boomd.evaluate import HoleResult, summarize
+from boomd.kinematics import forward
+from boomd.model import BoomModel
+from boomd.plans import Plan
+from boomd.task import episode_metrics, hole_errors
+
+
+def _trace(model: BoomModel, cycles, hole):
+    q = np.array([c.q for c in cycles])
+    rates = np.array([c.rates for c in cycles])
+    err = hole_errors(forward(model, q), hole.collar_mm, hole.toe_mm)
+    return q, rates, err.current_norm_mm, err.preview_norm_mm
+
+
+def hole_results(model: BoomModel, plan: Plan, visits, cycles, tol_mm: float) -> tuple[list[HoleResult], list[dict]]:
+    """One HoleResult per visited hole (the cycles between its seek and the panel moving on),
+    and the per-hole extras the demo prints (daemon steps, seconds, faults)."""
+    results, extras = [], []
+    times = np.array([c.t for c in cycles]) if cycles else np.zeros(0)
+    for visit in visits:
+        hole = plan.holes[visit.index]
+        end = visit.end_s if visit.end_s is not None else np.inf
+        pick = [i for i in np.flatnonzero((times >= visit.seek_s) & (times <= end))]
+        if not pick:
+            continue
+        sel = [cycles[i] for i in pick]
+        q, rates, current, preview = _trace(model, sel, hole)
+        m = episode_metrics(current, preview, rates, model.a_max, tol_mm)
+        results.append(HoleResult(hole.id, hole.kind, m.current_mm, m.preview_mm, m.steps_to_align,
+                                  m.moving_steps_integrated, m.moving_steps_hierarchical, q[-1].copy(), q[0].copy()))
+        extras.append({"id": hole.id, "daemon_aligned": visit.aligned, "daemon_steps": visit.steps,
+                       "seconds": None if visit.seconds is None else round(visit.seconds, 2),
+                       "cycles": len(sel), "faults": list(visit.faults), "resets": visit.resets,
+                       "daemon_collar_mm": visit.daemon_collar_mm, "daemon_toe_mm": visit.daemon_toe_mm})
+    return results, extras
+
+
+def report(results, extras, decision_ms_per_step, plan, controller: dict, start: str, tol_mm: float) -> dict:
+    """The `boomd eval` JSON layout (plan, controller, start, backend, max_steps, tol_mm, summary,
+    holes), backend "hil"; each hole also carries the daemon's view (steps, seconds, faults)."""
+    holes = []
+    for r, x in zip(results, extras):
+        d = r.to_dict()
+        d.update({k: val for k, val in x.items() if k != "id"})
+        holes.append(d)
+    return {
+        "plan": plan.name,
+        "controller": controller,
+        "start": start,
+        "backend": "hil",
+        "max_steps": max((x["cycles"] for x in extras), default=0),
+        "tol_mm": tol_mm,
+        "summary": summarize(results, decision_ms_per_step) if results else None,
+        "holes": holes,
+    }
+
+
+def format_table(result: dict) -> str:
+    lines = [f"{'hole':<8}{'kind':<9}{'collar mm':>11}{'toe mm':>10}{'steps':>7}{'seconds':>9}  daemon"]
+    for h in result["holes"]:
+        steps = "-" if h["daemon_steps"] is None else str(h["daemon_steps"])
+        secs = "-" if h["seconds"] is None else f"{h['seconds']:.1f}"
+        note = "aligned" if h["daemon_aligned"] else "NOT aligned"
+        if h["faults"]:
+            note += "; faults: " + ", ".join(h["faults"])
+        lines.append(f"{h['id']:<8}{(h['kind'] or ''):<9}{h['current_mm']:>11.3f}{h['preview_mm']:>10.3f}{steps:>7}{secs:>9}  {note}")
+    s = result["summary"]
+    if s is None:
+        return "\n".join(lines + ["", "no hole was visited"])
+    align = "never" if s["steps_to_align_mean"] is None else f"{s['steps_to_align_mean']:.1f}"
+    lines += [
+        "",
+        f"HIL: controller {result['controller']['name']}, plan {result['plan']}, start {result['start']}",
+        f"holes {s['holes']}   eps_current {s['eps_current_mm']:.3f} ± {s['eps_current_mm_std']:.3f} mm   "
+        f"eps_preview {s['eps_preview_mm']:.3f} ± {s['eps_preview_mm_std']:.3f} mm   (true errors, from the simulated boom)",
+        f"aligned {100 * s['aligned_fraction']:.1f} % (≤ {result['tol_mm']:g} mm)   steps to align {align}   "
+        f"moving steps integrated {s['moving_steps_integrated_mean']:.1f} / hierarchical {s['moving_steps_hierarchical_mean']:.1f}",
+    ]
+    return "\n".join(lines)
+
+
+def plot(path, model: BoomModel, plan: Plan, visits, cycles, events=()) -> None:
+    """Joint trajectories (fraction of each range) and collar/toe errors over simulated time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_q, ax_e) = plt.subplots(2, 1, figsize=(12, 8), sharex=True, constrained_layout=True)
+    if cycles:
+        t = np.array([c.t for c in cycles])
+        q = np.array([c.q for c in cycles])
+        frac = (q - model.q_min) / (model.q_max - model.q_min)
+        for j, name in enumerate(model.joint_names):
+            ax_q.plot(t, frac[:, j], lw=1, label=f"{j + 1} {name}")
+        for visit in visits:
+            hole = plan.holes[visit.index]
+            end = visit.end_s if visit.end_s is not None else t[-1]
+            sel = (t >= visit.seek_s) & (t <= end)
+            if sel.any():
+                _, _, cur, pre = _trace(model, [c for c, s in zip(cycles, sel) if s], hole)
+                ax_e.semilogy(t[sel], np.maximum(cur, 1e-2), color="tab:blue", lw=1)
+                ax_e.semilogy(t[sel], np.maximum(pre, 1e-2), color="tab:orange", lw=1)
+            ax_q.axvline(visit.seek_s, color="0.85", lw=0.5)
+            ax_e.axvline(visit.seek_s, color="0.85", lw=0.5)
+    for when, text in events:
+        if "fault" in text.lower():
+            ax_e.axvline(when, color="tab:red", lw=0.8, alpha=0.6)
+    ax_e.axhline(10.0, color="0.4", ls="--", lw=0.8)
+    ax_q.set_ylabel("joint position (fraction of range)")
+    ax_q.legend(ncol=4, fontsize=7, loc="upper right")
+    ax_e.set_ylabel("error, mm (log)")
+    ax_e.set_xlabel("simulated time, s")
+    ax_e.plot([], [], color="tab:blue", label="collar ‖δ_current‖")
+    ax_e.plot([], [], color="tab:orange", label="toe ‖δ_preview‖")
+    ax_e.plot([], [], color="tab:red", label="fault")
+    ax_e.legend(fontsize=8, loc="upper right")
+    ax_q.set_title(f"HIL run: {plan.name}, {len(visits)} holes (true posture from the simulated boom)")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
