@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 
 # name -> module under boomd.benchmarks with run(args) -> int
-BENCHES = {"kinematics": "boomd.benchmarks.kinematics", "policy": "boomd.benchmarks.policy"}
+BENCHES = {"kinematics": "boomd.benchmarks.kinematics", "baselines": "boomd.benchmarks.baselines", "policy": "boomd.benchmarks.policy", "training": "boomd.benchmarks.training"}
 
 
 def add_parser(sub):
