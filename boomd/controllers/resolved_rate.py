@@ -4,6 +4,13 @@ An integrated controller with no full IK: each cycle it asks for the joint rates
 bit tip toward the collar and the preview point toward the toe, weighted by each joint's a_max
 so radians and millimetres are comparable, and scales the whole vector down to respect a_max
 (keeping its direction).
+
+The boom has 8 joints for a 5-D task, so the rates have a 3-D null space; it is used to keep
+the joints away from their limits: a joint in the outer part of its range is pushed back toward
+the middle by a rate projected into the null space of the task (so, to first order, the tip and
+the preview point don't feel it), and only with the speed the task leaves unused, so the
+alignment is never slowed down for it. The push fades out over the last `limit_fade_mm` of the
+approach, so a posture that must sit near a limit is held still, not leaked out of alignment.
 """
 
 from __future__ import annotations
@@ -19,11 +26,27 @@ from boomd.task import CONTROL_HZ
 class ResolvedRate(Controller):
     name = "resolved-rate"
 
-    def __init__(self, model, gain_per_s: float = 3.0, damping: float = 0.05, control_hz: float = CONTROL_HZ):
+    def __init__(self, model, gain_per_s: float = 3.0, damping: float = 0.05, control_hz: float = CONTROL_HZ,
+                 limit_gain: float = 1.0, limit_zone: float = 0.6, limit_fade_mm: float = 20.0):
         super().__init__(model)
         self.gain = gain_per_s
         self.damping = damping
         self.dt = 1.0 / control_hz
+        self.limit_gain = limit_gain  # null-space rate (fraction of a_max) at a joint limit; 0 turns it off
+        self.limit_zone = limit_zone  # the push starts this far out from the middle (fraction of half-range)
+        self.limit_fade_mm = limit_fade_mm
+        self._mid = 0.5 * (model.q_max + model.q_min)
+        self._half = 0.5 * (model.q_max - model.q_min)
+
+    def limit_push(self, q):
+        """Wanted rates (fractions of a_max) away from the limits: zero in the middle of each range,
+        growing linearly to limit_gain at a limit."""
+        rho = (np.asarray(q, float) - self._mid) / self._half
+        excess = np.clip((np.abs(rho) - self.limit_zone) / (1.0 - self.limit_zone), 0.0, 1.0)
+        return -self.limit_gain * np.sign(rho) * excess
+
+    def describe(self):
+        return {"name": self.name, "gain_per_s": self.gain, "damping": self.damping, "limit_gain": self.limit_gain}
 
     def command(self, q, hole):
         q = np.asarray(q, dtype=float)
@@ -45,4 +68,23 @@ class ResolvedRate(Controller):
         peak = np.max(np.abs(fraction))
         if peak > 1.0:
             fraction = fraction / peak
+        if self.limit_gain > 0.0:
+            fade = min(1.0, float(np.linalg.norm(error)) / self.limit_fade_mm)
+            fraction = fraction + self._null_motion(weighted, q, fraction, blocked, fade)
         return fraction * self.model.a_max
+
+    def _null_motion(self, weighted, q, fraction, blocked, fade):
+        """The limit push projected into the task's null space, scaled to the speed left over."""
+        push = self.limit_push(q) * fade
+        push[blocked] = 0.0
+        if not push.any():
+            return push
+        # An exact projector (not the damped one above, which would leak the push into the task).
+        _, sv, vt = np.linalg.svd(weighted)
+        rows = vt[: int(np.sum(sv > 1e-4 * sv[0]))]
+        null = push - rows.T @ (rows @ push)
+        # Largest share s ≤ 1 of it that keeps every joint within ±a_max on top of the task's rates.
+        room = np.where(null > 0, 1.0 - fraction, -1.0 - fraction)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            share = np.where(np.abs(null) > 1e-12, room / null, np.inf)
+        return null * float(np.clip(np.min(share), 0.0, 1.0))
