@@ -98,6 +98,11 @@ class Batched:
         from sim_bridge.envs import BatchedHoleSeekingEnv
 
         model = model or default_model()
+        if backend == "mujoco" and domain_randomization:
+            from boomd.errors import ValidationError
+
+            raise ValidationError("config.domain_randomization", "applies to the kinematic backend (the MuJoCo "
+                                  "plant gets its valve and encoder models from the sim bridge)")
         if backend == "mujoco":
             base = MujocoBatch(n, model, representation, scaling, start, horizon, seed)
         else:

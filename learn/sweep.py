@@ -31,11 +31,12 @@ PAPER_ABLATION = {"preview vs non-preview (DH)": (-22.0, -69.7), "DH vs Cartesia
 T95 = {2: 12.706, 3: 4.303, 4: 3.182, 5: 2.776, 6: 2.571, 7: 2.447, 8: 2.365, 9: 2.306, 10: 2.262}
 
 
-def jobs(tables, seeds, base: dict) -> list[dict]:
-    """One job per distinct (algo, representation, seed); DSAC-T on DH+preview serves both tables."""
+def jobs(tables, seeds, base: dict, algos=ALGOS, reprs=REPRS) -> list[dict]:
+    """One job per distinct (algo, representation, seed); DSAC-T on DH+preview serves both tables.
+    `algos`/`reprs` restrict Table I's rows and Table III's rows."""
     out, seen = [], set()
     for table in tables:
-        pairs = [(a, "dh-preview") for a in ALGOS] if table == "table1" else [("dsac-t", r) for r in REPRS]
+        pairs = [(a, "dh-preview") for a in algos] if table == "table1" else [("dsac-t", r) for r in reprs]
         for algo, rep in pairs:
             for seed in seeds:
                 key = (algo, rep, seed)
@@ -149,19 +150,21 @@ def _reduction(a, b) -> float:
 def tables_markdown(results, budget_note: str) -> str:
     lines = [budget_note, ""]
     t1 = _group([r for r in results if r["job"]["representation"] == "dh-preview"], lambda r: r["job"]["algo"])
-    if all(a in t1 for a in ALGOS):
+    if t1:
         lines += ["### Table I — algorithms (DH + preview)", "",
                   "| algorithm | seeds | final return | ε_current [mm] | ε_preview [mm] | both ≤ 10 mm | paper return | paper ε_current | paper ε_preview |",
                   "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
-        for a in ALGOS:
+        for a in [a for a in ALGOS if a in t1]:
             rs = t1[a]
             p = PAPER_TABLE1[a]
             lines.append(f"| {a} | {len(rs)} | {_ms([r['return'] for r in rs])} | {_ms([r['current_mm'] for r in rs])} | "
                          f"{_ms([r['preview_mm'] for r in rs])} | {100 * np.mean([r['within_10mm'] for r in rs]):.0f} % | "
                          f"{p['return']} | {p['current']} | {p['preview']} |")
+        lines.append("")
+    if all(a in t1 for a in ALGOS):
         by_ret = sorted(ALGOS, key=lambda a: -np.mean([r["return"] for r in t1[a]]))
         by_cur = sorted(ALGOS, key=lambda a: np.mean([r["current_mm"] for r in t1[a]]))
-        lines += ["", f"Ranking by final return: {' > '.join(by_ret)} (DSAC-T is #{by_ret.index('dsac-t') + 1} of 4; "
+        lines += [f"Ranking by final return: {' > '.join(by_ret)} (DSAC-T is #{by_ret.index('dsac-t') + 1} of 4; "
                   f"the paper: dsac-t > sac > td3 > ddpg).",
                   f"Ranking by ε_current: {' < '.join(by_cur)} (DSAC-T is #{by_cur.index('dsac-t') + 1} of 4).", ""]
     t3 = _group([r for r in results if r["job"]["algo"] == "dsac-t"], lambda r: r["job"]["representation"])

@@ -21,6 +21,9 @@ def add_parser(sub):
     p.add_argument("--eval-episodes", type=int, help="targets per periodic evaluation (default 20)")
     p.add_argument("--final-eval-episodes", type=int, help="targets in the final evaluation (default 100)")
     p.add_argument("--reward", choices=("paper", "shaped"), default="paper")
+    p.add_argument("--algos", nargs="+", choices=("dsac-t", "sac", "td3", "ddpg"), help="Table I rows (default all four)")
+    p.add_argument("--reprs", nargs="+", choices=("dh-preview", "dh-nonpreview", "cart-preview", "cart-nonpreview"),
+                   help="Table III rows (default all four)")
     p.add_argument("--workers", type=int, default=1, help="worker processes on this machine (one torch thread each)")
     p.add_argument("--ray-address", help="run the jobs on an existing Ray cluster (e.g. auto or ray://HOST:10001)")
     p.add_argument("--out", default="results/sweep")
@@ -47,7 +50,7 @@ def run(args) -> int:
             base[key] = getattr(args, key)
     base["checkpoint_every"] = args.iterations  # one checkpoint, at the end
     TrainConfig.from_dict(dict(base, algo="dsac-t"))  # validate once, before any worker starts
-    job_list = sweep.jobs(args.tables, range(args.seeds), base)
+    job_list = sweep.jobs(args.tables, range(args.seeds), base, args.algos or sweep.ALGOS, args.reprs or sweep.REPRS)
     if args.list:
         for job in job_list:
             print(sweep.run_name(job))
