@@ -3,11 +3,11 @@
 Bounded damped least squares on the 6-vector (bit tip − collar, preview point − toe). The
 boom has 8 joints and the hole fixes 5 of them (a point and an axis), so there is a 3-D family
 of answers. Each iteration is the minimal-norm Gauss–Newton step measured in *steps of
-travel* (joint motion divided by a_max/f), taken about the start posture, so the iterate that
-converges is the reaching posture nearest the start in travel time, not an arbitrary one.
-Joint ranges are an active set: a joint at a bound that the step would push out is frozen and
-the step solved again without it. Several seeds run together as one numpy batch (a restart
-costs almost nothing), and the converged seed nearest the start wins.
+travel* (joint motion divided by a_max/f), so from the start posture the iterate converges to
+a reaching posture near the start in travel time, not an arbitrary one. Joint ranges are an
+active set: a joint at a bound that the step would push out is frozen and the step solved
+again without it. If the start alone fails, a batch of restarts runs as one numpy batch (a
+restart costs almost nothing) and the converged seed nearest the start wins.
 
 A hole that no seed reaches returns `IKResult.reached == False` with how far the best attempt
 stays from the collar and the toe — never a silent best effort.

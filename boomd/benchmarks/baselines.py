@@ -112,7 +112,7 @@ def _fmt(x, spec=".1f"):
 
 def _markdown(report: dict) -> str:
     lines = [f"# Classical baselines and the time-optimal bound (boom {report['boom_fingerprint']})", "",
-             f"Made by `{report['command']}`; every hole from home, kinematic backend, alignment within "
+             f"Made by `{report['command']}` (this markdown is its stdout); every hole from home, kinematic backend, alignment within "
              f"{ALIGN_TOL_MM:g} mm; held-out sample = `sample_plan({HELD_OUT_SEED}, {HELD_OUT_HOLES})`.", ""]
     lines += ["## IK (bounded damped least squares, batched restarts)", "",
               "| plan | holes | worst collar / toe residual (mm) | in ranges | restarts needed | "
