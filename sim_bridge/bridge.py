@@ -193,6 +193,19 @@ class Bridge:
         if self.own_bus:
             self.bus.shutdown()
 
+    # --- manual mode -------------------------------------------------------------------------
+
+    def drive_home(self, t: float | None = None, tol_fraction: float = 0.002) -> bool:
+        """The operator drives the boom home by hand (the nodes' manual mode, the daemon IDLE):
+        call each tick until it returns True. Rates at most a_max, so the daemon sees only
+        plausible motion; daemon commands are ignored meanwhile."""
+        model, plant = self.model, self.plant
+        error = model.home - plant.q
+        done = bool(np.all(np.abs(error) <= tol_fraction * (model.q_max - model.q_min)))
+        rates = np.zeros(model.n_joints) if done else np.clip(2.0 * error, -model.a_max, model.a_max)
+        self.plant.valves.set_manual(None if done else rates)
+        return done
+
     # --- what the demo and tests read ------------------------------------------------------
 
     @property

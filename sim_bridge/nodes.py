@@ -93,6 +93,7 @@ class JointNodes:
         self._flood_credit = 0.0
         self.stats = {"commands": 0, "bad_frames": 0, "foreign_frames": 0, "feedback_sent": 0, "flood_sent": 0,
                       "comm_lost": 0, "send_errors": 0}
+        self.on_other = None  # callable(decoded frame) for valid frames that are not rate commands
         self.cycle_seen: float | None = None  # set when joint 1's command arrived (its send time, wall s)
         self.on_event = None  # callback(t, text)
 
@@ -108,7 +109,9 @@ class JointNodes:
             self.stats["foreign_frames"] += 1
             return
         if not isinstance(frame, CommandFrame):
-            return  # other nodes' traffic
+            if self.on_other is not None:
+                self.on_other(frame)  # e.g. the operator panel hosted on this bus connection
+            return
         node = self.logic[frame.joint]
         if node.on_command(frame, t):
             self.stats["commands"] += 1

@@ -1,7 +1,9 @@
 """The jumbo's operator panel, simulated: seek each hole of the plan in turn, as an operator would.
 
 It is one more node on the bus. It sends OperatorCommand frames (seek hole N, reset, stop) and
-reads the daemon's BoomdStatus and BoomdErrors frames, all through boomd's codec. Per hole:
+reads the daemon's BoomdStatus and BoomdErrors frames, all through boomd's codec. It can have
+its own bus connection, or share the bridge's (`host(bridge)`: one process, one connection, as
+a gateway hosting several nodes would; it saves a copy of every frame on python-can's virtual bus). Per hole:
 seek → wait until the daemon reports ALIGNED on that hole (held for `dwell_s`) → next hole. A
 hole the daemon does not align within `hole_timeout_s` is given up. On FAULT the panel waits
 `fault_wait_s`, sends a reset, and seeks the hole again once the daemon is IDLE (at most
@@ -38,12 +40,15 @@ class HoleVisit:
 
 
 class OperatorPanel:
-    def __init__(self, codec: Codec, bus: can.BusABC, hole_ids: list[str], dwell_s: float = 0.5,
+    def __init__(self, codec: Codec, bus: can.BusABC | None, hole_ids: list[str], dwell_s: float = 0.5,
                  hole_timeout_s: float = 75.0, fault_wait_s: float = 1.0, max_resets: int = 3,
-                 ack_timeout_s: float = 1.0, on_event=None):
+                 ack_timeout_s: float = 1.0, on_event=None, plan_indices: list[int] | None = None):
         self.codec = codec
-        self.bus = bus
+        self.bus = bus  # None: hosted on another node's bus connection (`host`)
+        self.host_bus = None
         self.hole_ids = list(hole_ids)
+        # The daemon's plan index of each hole the panel visits (the same plan, maybe a part of it).
+        self.plan_indices = list(plan_indices) if plan_indices is not None else list(range(len(self.hole_ids)))
         self.dwell_s = dwell_s
         self.hole_timeout_s = hole_timeout_s
         self.fault_wait_s = fault_wait_s
@@ -55,29 +60,42 @@ class OperatorPanel:
         self.errors: ErrorsFrame | None = None
         self.visits: list[HoleVisit] = []
         self.index = 0
-        self.phase = "wait_ready"  # wait_ready | seeking | dwell | fault | wait_idle | done
+        self.phase = "wait_ready"  # wait_ready | seeking | dwell | prepare | fault | wait_idle | done
         self._since = 0.0
         self._last_state: int | None = None
         self._last_fault: int | None = None
         self.bad_frames = 0
         self.finished = False
+        self.prepare = None  # callable(t) -> bool, between holes: True when the next seek may go
 
     # --- bus ---------------------------------------------------------------------------
 
+    def host(self, bridge) -> "OperatorPanel":
+        """Share the bridge's bus connection: it hands over the daemon's status frames."""
+        self.bus, self.host_bus = None, bridge.bus
+        bridge.nodes.on_other = self.take
+        return self
+
     def send(self, command: int, hole_index: int | None = None) -> None:
-        self.bus.send(self.codec.encode_operator(command, hole_index, self.counter.next()))
+        (self.bus or self.host_bus).send(self.codec.encode_operator(command, hole_index, self.counter.next()))
 
     def _read(self) -> None:
+        if self.bus is None:
+            return  # hosted: the host's bus connection hands frames to `take`
         while (msg := self.bus.recv(0.0)) is not None:
             try:
                 frame = self.codec.decode(msg)
             except E2EError:
                 self.bad_frames += 1
                 continue
-            if isinstance(frame, StatusFrame):
-                self.status = frame
-            elif isinstance(frame, ErrorsFrame):
-                self.errors = frame
+            self.take(frame)
+
+    def take(self, frame) -> None:
+        """A decoded frame from the bus (the panel keeps the daemon's latest status and errors)."""
+        if isinstance(frame, StatusFrame):
+            self.status = frame
+        elif isinstance(frame, ErrorsFrame):
+            self.errors = frame
 
     def _event(self, t: float, text: str) -> None:
         if self.on_event is not None:
@@ -87,12 +105,16 @@ class OperatorPanel:
 
     @property
     def current(self) -> HoleVisit | None:
-        return self.visits[-1] if self.visits and self.visits[-1].index == self.index else None
+        return self.visits[-1] if self.visits and self.visits[-1].index == self._target else None
+
+    @property
+    def _target(self) -> int:
+        return self.plan_indices[min(self.index, len(self.plan_indices) - 1)]
 
     def _seek(self, t: float) -> None:
         if self.current is None:
-            self.visits.append(HoleVisit(self.index, self.hole_ids[self.index], t))
-        self.send(OperatorCommand.SEEK, self.index)
+            self.visits.append(HoleVisit(self._target, self.hole_ids[self.index], t))
+        self.send(OperatorCommand.SEEK, self._target)
         self.phase, self._since = "seeking", t
 
     def _next(self, t: float) -> None:
@@ -101,6 +123,9 @@ class OperatorPanel:
             self.send(OperatorCommand.STOP)
             self.phase, self.finished = "done", True
             self._event(t, "operator: plan finished")
+        elif self.prepare is not None:
+            self.send(OperatorCommand.STOP)  # the daemon lets go (IDLE, enable off) ...
+            self.phase, self._since = "prepare", t  # ... while e.g. the boom is driven home by hand
         else:
             self._seek(t)
 
@@ -126,20 +151,23 @@ class OperatorPanel:
             if s.state == DaemonState.IDLE:
                 self._seek(t)
         elif self.phase == "seeking":
-            on_hole = s.hole_index == self.index
+            on_hole = s.hole_index == self._target
             if on_hole and s.state == DaemonState.SEEKING and visit.start_s is None:
                 visit.start_s = t
             if on_hole and s.state == DaemonState.ALIGNED:
                 visit.steps = s.step_count
                 self.phase, self._since = "dwell", t
             elif visit.start_s is None and t - self._since > self.ack_timeout_s:
-                self.send(OperatorCommand.SEEK, self.index)  # not taken up: say it again
+                self.send(OperatorCommand.SEEK, self._target)  # not taken up: say it again
                 self._since = t
             elif visit.start_s is not None and t - visit.start_s > self.hole_timeout_s:
                 visit.end_s = t
                 self._event(t, f"operator: hole {visit.id} not aligned after {self.hole_timeout_s:g} s, next hole")
                 self.send(OperatorCommand.STOP)
                 self._next(t)
+        elif self.phase == "prepare":
+            if s.state == DaemonState.IDLE and self.prepare(t):
+                self._seek(t)
         elif self.phase == "dwell":
             if t - self._since >= self.dwell_s:
                 visit.end_s, visit.aligned = t, True
@@ -172,4 +200,4 @@ class OperatorPanel:
         else:
             self.send(OperatorCommand.RESET)
             self.phase, self._since = "wait_idle", t
-            self.visits.append(HoleVisit(self.index, self.hole_ids[self.index], t))
+            self.visits.append(HoleVisit(self._target, self.hole_ids[self.index], t))

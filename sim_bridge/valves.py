@@ -37,6 +37,7 @@ class ValveBank:
         self.setpoint = np.zeros_like(self.a_max)  # what the spool currently sees (after dead time)
         self.flow = np.zeros_like(self.a_max)
         self._target = np.zeros_like(self.a_max)
+        self.manual: np.ndarray | None = None
         self._pending: deque[tuple[float, int, float]] = deque()
 
     def command(self, joint: int, rate: float, t: float) -> None:
@@ -53,8 +54,13 @@ class ValveBank:
         self.setpoint[joint] = 0.0
         self._target = self.target_flow()
 
+    def set_manual(self, rates) -> None:
+        """Manual mode (the operator's levers) overrides the CAN set-points; None ends it."""
+        self.manual = None if rates is None else np.asarray(rates, float)
+        self._target = self.target_flow()
+
     def target_flow(self) -> np.ndarray:
-        u = self.setpoint
+        u = self.setpoint if self.manual is None else self.manual
         u = np.where(np.abs(u) < self.deadband, 0.0, u) * self.gain
         return np.clip(u, -self.limit, self.limit)
 

@@ -1,0 +1,228 @@
+"""A HIL session: the sim bridge, the real boomd daemon and the operator panel on one CAN bus.
+
+Two ways to run them together:
+
+- **scaled real time** (`time_scale=K`): the bridge ticks in its own thread on its clock, the
+  daemon runs its own absolute-deadline schedule (`Daemon.run`) on a `boomd.clock.ScaledClock`
+  of the same scale, each only sees the other's frames on the bus — as on the machine. Needs
+  the CPU to keep up: what is late is counted (daemon overruns, bridge slips) and reported.
+- **lock step** (`time_scale=None`): one thread steps the bridge ten encoder periods, then one
+  daemon cycle (`Daemon.step` on a `ManualClock`), and so on: the same frames, codec, checks,
+  limits and log, deterministic and as fast as the CPU allows, whatever else the machine runs.
+  Tests and the accuracy report use it.
+
+The daemon is boomd.daemon.Daemon unchanged; the bridge never reads its state (only the panel
+and the progress line read the bus, like an operator would).
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+
+from boomd.can import DaemonState, FaultCode
+from sim_bridge.bridge import DAEMON_PERIOD_S, Bridge
+from sim_bridge.config import BridgeConfig
+from sim_bridge.operator_panel import OperatorPanel
+
+
+@dataclass
+class Event:
+    t: float  # simulated seconds since the run started
+    state: str  # the daemon's state at that moment
+    fault_code: str  # FaultCode name, NONE when none
+    reason: str
+    source: str  # daemon | bridge | operator
+
+    def to_dict(self) -> dict:
+        return {"t": round(self.t, 3), "state": self.state, "fault_code": self.fault_code, "reason": self.reason,
+                "source": self.source}
+
+
+@dataclass
+class SessionResult:
+    wall_s: float
+    simulated_s: float
+    finished: bool
+    daemon: dict
+    bridge: dict
+    events: list[Event] = field(default_factory=list)
+    log_paths: list[str] = field(default_factory=list)
+
+
+class Session:
+    def __init__(self, daemon_config, bridge_config: BridgeConfig, plan_hole_ids: list[str] | None = None,
+                 faults=None, time_scale: float | None = None, bus: dict | None = None, log_dir=None,
+                 hole_indices: list[int] | None = None, panel_options: dict | None = None, progress=None,
+                 max_simulated_s: float | None = None):
+        from boomd.clock import ManualClock, ScaledClock
+        from boomd.config import resolve
+        from boomd.daemon import Daemon
+
+        self.lockstep = time_scale is None
+        scale = 1.0 if self.lockstep else float(time_scale)
+        bus = dict(bus or {"interface": "virtual", "channel": f"boomd-demo-{uuid.uuid4().hex[:8]}"})
+        daemon_config.bus = {k: v for k, v in daemon_config.bus.items() if k not in ("interface", "channel")} | bus
+        daemon_config.timing["time_scale"] = scale
+        resolved = resolve(daemon_config)
+        self.model, self.plan = resolved.model, resolved.plan
+        self.bridge = Bridge(bridge_config.with_overrides(time_scale=scale, bus=bus), faults=faults, model=self.model,
+                             record=True)
+        clock = ManualClock() if self.lockstep else ScaledClock(scale)
+        self.daemon = Daemon(daemon_config, resolved, clock=clock, log_dir=log_dir)
+        self.clock = clock
+        indices = hole_indices if hole_indices is not None else list(range(len(self.plan)))
+        self.hole_indices = indices
+        self.panel = OperatorPanel(self.bridge.codec, None, [self.plan.holes[i].id for i in indices],
+                                   on_event=self._panel_event, plan_indices=indices,
+                                   **(panel_options or {})).host(self.bridge)
+        self.events: list[Event] = []
+        self._state = None
+        self.progress = progress
+        self.max_simulated_s = max_simulated_s
+        self.daemon.on_cycle = self._on_cycle
+        self.bridge.on_event = self._bridge_event
+        self.records = 0
+        self.last_record: dict = {}
+
+    @staticmethod
+    def _open(bus: dict) -> can.BusABC:
+        return can.Bus(**bus)
+
+    # --- events ------------------------------------------------------------------------
+
+    def _now(self) -> float:
+        return self.bridge.t
+
+    def _add(self, t, reason, source, fault_code=None):
+        state = self._state or "STARTUP"
+        self.events.append(Event(t, state, fault_code or "NONE", reason, source))
+
+    def _on_cycle(self, record: dict) -> None:
+        """Every daemon state change, and every fault the daemon detected (its reason text)."""
+        self.records += 1
+        self.last_record = record
+        t = self._now()
+        state, fault = record["state"], record["fault"]
+        if state != self._state:
+            self._state = state
+            reason = fault if state == "FAULT" and fault else f"daemon enters {state}"
+            self.events.append(Event(t, state, _code(fault) if state == "FAULT" else "NONE", reason, "daemon"))
+        for text in record["faults"]:
+            if not (self.events and self.events[-1].reason == text and self.events[-1].t == t):
+                self.events.append(Event(t, state, _code(text), text, "daemon"))
+
+    def _bridge_event(self, t: float, text: str) -> None:
+        self._add(t, text, "bridge")
+
+    def _panel_event(self, t: float, text: str) -> None:
+        self._add(t, text, "operator")
+
+    # --- running -------------------------------------------------------------------------
+
+    def run(self) -> SessionResult:
+        self.bridge.after_tick.append(self._panel_poll)
+        t0 = time.monotonic()
+        try:
+            if self.lockstep:
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        finally:
+            self._close()
+        return SessionResult(
+            wall_s=time.monotonic() - t0, simulated_s=self.bridge.t, finished=self.panel.finished,
+            daemon={"cycles": self.daemon.stats.cycles, "overruns": self.daemon.stats.overruns,
+                    "good_cycles": self.daemon.stats.good_cycles, "drops": dict(self.daemon.stats.drops),
+                    "time_scale": self.clock.scale if not self.lockstep else None},
+            bridge=self.bridge.summary() | {"mode": "lockstep" if self.lockstep else "scaled real time"},
+            events=self.events, log_paths=self.log_paths())
+
+    def _panel_poll(self, t: float) -> None:
+        self.panel.poll(t)
+
+    def _limit_reached(self) -> bool:
+        return self.max_simulated_s is not None and self.bridge.t >= self.max_simulated_s
+
+    def _run_lockstep(self) -> None:
+        daemon, bridge = self.daemon, self.bridge
+        ticks = int(round(DAEMON_PERIOD_S / bridge.period_s))
+        daemon.open()
+        # The daemon's clock and the bridge's simulated time are the same number.
+        while not self.panel.finished and not self._limit_reached():
+            for _ in range(ticks):
+                bridge.tick()
+            self.clock.sleep_until(bridge.t)
+            daemon.step()
+            if self.progress is not None:
+                self.progress(self)
+        daemon.shutdown("demo finished")
+        for _ in range(ticks):  # the nodes read the safe frames
+            bridge.tick()
+
+    def _run_realtime(self) -> None:
+        daemon, bridge = self.daemon, self.bridge
+        previous = sys.getswitchinterval()
+        sys.setswitchinterval(0.0005)  # the bridge thread must not wait 5 ms for the GIL at 0.5 ms ticks
+        runner = threading.Thread(target=daemon.run, kwargs={"install_signals": False}, name="boomd-daemon",
+                                  daemon=True)
+        try:
+            daemon.open()
+            bridge.start()
+            runner.start()
+            while not self.panel.finished and not self._limit_reached() and runner.is_alive():
+                time.sleep(0.05)
+                if self.progress is not None:
+                    self.progress(self)
+                if bridge.error is not None:
+                    raise bridge.error
+        finally:
+            daemon.request_stop()
+            runner.join(timeout=10.0)
+            time.sleep(0.05)
+            bridge.stop()
+            sys.setswitchinterval(previous)
+
+    def _close(self) -> None:
+        self.bridge.close()
+
+    def log_paths(self) -> list[str]:
+        log = self.daemon.log
+        if log is None:
+            return []
+        paths = getattr(log, "paths", None)
+        if paths:
+            return [str(p) for p in paths]
+        return [str(log.path)] if getattr(log, "path", None) else []
+
+    # --- what the progress line shows --------------------------------------------------------
+
+    def status_line(self) -> str:
+        p = self.panel
+        s = p.status
+        n = len(self.hole_indices)
+        done = min(p.index, n)
+        hole = self.plan.holes[self.hole_indices[min(p.index, n - 1)]].id
+        state = DaemonState(s.state).name if s else "—"
+        err = f"collar {p.errors.collar_error_mm:7.1f} mm toe {p.errors.toe_error_mm:7.1f} mm" if p.errors else ""
+        step = f"step {s.step_count:4d}" if s else ""
+        fault = f" {FaultCode(s.fault_code).name}" if s and s.fault_code else ""
+        late = "" if self.lockstep else f" overruns {self.daemon.stats.overruns} slips {self.bridge.late_ticks}"
+        return (f"hole {done + (0 if p.finished else 1)}/{n} {hole} {state}{fault} {step} {err} | "
+                f"sim {self.bridge.t:7.1f} s{late}")
+
+
+def _code(text: str) -> str:
+    """The FaultCode name a daemon fault text starts with ("FEEDBACK_SILENT joint 1 …: …")."""
+    head = text.split(":", 1)[0].split(" ", 1)[0]
+    return head if head in FaultCode.__members__ else "NONE"
+
+
+def result_paths(directory) -> list[Path]:
+    return sorted(Path(directory).glob("*.mcap"))
