@@ -181,6 +181,7 @@ class Codec:
         except KeyError as exc:
             raise BoomdError(f"{self.dbc_path}: missing message {exc}") from None
         self._data_id = {m.frame_id: self._e2e_data_id(m) for m in self.db.messages}
+        self._check_layout()
         self._pos = [_Signal(m, "Position") for m in self.feedback_msgs]
         self._vel = [_Signal(m, "Velocity") for m in self.feedback_msgs]
         self._rate = [_Signal(m, "RateSetpoint") for m in self.command_msgs]
@@ -208,6 +209,17 @@ class Codec:
         if attr is None:
             raise BoomdError(f"{self.dbc_path}: message {message.name} has no E2EDataID attribute")
         return int(attr.value)
+
+    def _check_layout(self) -> None:
+        """Every message must carry the E2E profile-2 layout this codec and `check_e2e` rely on."""
+        for m in self.db.messages:
+            for name, start, length in (("CRC", 0, 8), ("Counter", 8, 4)):
+                try:
+                    sig = m.get_signal_by_name(name)
+                except KeyError:
+                    raise BoomdError(f"{self.dbc_path}: message {m.name} has no {name} signal") from None
+                if (sig.start, sig.length, sig.byte_order) != (start, length, "little_endian") or m.length != 8:
+                    raise BoomdError(f"{self.dbc_path}: {m.name}.{name} must be {start}|{length} little-endian in 8 bytes")
 
     def check_model(self, model) -> None:
         """Refuse a boom model whose joint types disagree with the DBC's units."""
@@ -239,11 +251,15 @@ class Codec:
         buf[0] = compute_profile2_crc(bytes(buf), self._data_id[message.frame_id])
         return can.Message(arbitration_id=message.frame_id, data=buf, is_extended_id=False)
 
-    def check_e2e(self, frame_id: int, data: bytes) -> None:
+    def check_e2e(self, frame_id: int, data: bytes) -> int:
+        """Verify length and CRC; return the alive counter (profile 2: low nibble of byte 1,
+        the DBC's Counter signal 8|4, checked at load). Cheap enough for every frame, so the
+        daemon checks all of them and decodes only the newest of each joint."""
         if len(data) != 8:
             raise E2EError(frame_id, f"length {len(data)}, expected 8")
         if compute_profile2_crc(bytes(data), self._data_id[frame_id]) != data[0]:
             raise E2EError(frame_id, "bad CRC")
+        return data[1] & 0x0F
 
     # --- encoding (model units in) -------------------------------------------------------
 

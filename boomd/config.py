@@ -1,0 +1,208 @@
+"""The daemon's configuration: one YAML file, validated with the key path in every message.
+
+`load_config(path)` → `Config`; `load_config(None)` reads the packaged boomd/data/boomd.yaml.
+Every key must be present (the packaged file is the starting point: `boomd config show`),
+unknown keys are refused, numbers are range-checked. Model, plan and controller files are
+loaded by `resolve()` so that `boomd config check` reports a bad plan or policy file too.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from boomd import validate as v
+from boomd.errors import BoomdError, ValidationError
+
+
+def default_config_path() -> Path:
+    return Path(str(resources.files("boomd") / "data" / "boomd.yaml"))
+
+
+# section → key → (type, lo, hi); type is "number", "int", "bool", "str"
+_SCHEMA: dict[str, dict[str, tuple]] = {
+    "limits": {
+        "rate_scale": ("number", 0.01, 1.0),
+        "ramp_time_s": ("number", 0.05, 10.0),
+        "valve_lag_s": ("number", 0.0, 2.0),
+        "dead_time_s": ("number", 0.0, 1.0),
+        "gain_margin": ("number", 0.0, 0.5),
+        "position_margin_deg": ("number", 0.0, 10.0),
+        "position_margin_mm": ("number", 0.0, 100.0),
+    },
+    "feedback": {
+        "max_age_ms": ("number", 5.0, 1000.0),
+        "max_bad_in_row": ("int", 1, 100),
+        "counter_max_delta": ("int", 1, 14),
+        "range_margin_deg": ("number", 0.0, 30.0),
+        "range_margin_mm": ("number", 0.0, 500.0),
+        "jump_factor": ("number", 1.0, 100.0),
+        "jump_counts": ("int", 0, 10000),
+        "stale_position_ms": ("number", 50.0, 10000.0),
+        "stale_rate_fraction": ("number", 0.01, 1.0),
+        "comm_lost_grace_cycles": ("int", 0, 100),
+    },
+    "alignment": {
+        "tol_mm": ("number", 0.1, 1000.0),
+        "hold_cycles": ("int", 1, 1000),
+    },
+    "timing": {
+        "rate_hz": ("number", 1.0, 100.0),
+        "time_scale": ("number", 0.01, 1000.0),
+        "sched_fifo": ("bool",),
+        "sched_priority": ("int", 1, 99),
+        "status_every_cycles": ("int", 1, 100),
+    },
+    "logging": {
+        "enabled": ("bool",),
+        "dir": ("str",),
+        "rotate_mb": ("number", 0.1, 100000.0),
+        "rotate_s": ("number", 1.0, 7 * 86400.0),
+        "chunk_kb": ("int", 1, 65536),
+        "flush_interval_s": ("number", 0.01, 10.0),
+        "raw_frames": ("bool",),
+        "transforms": ("bool",),
+    },
+    "systemd": {
+        "notify": ("bool",),
+    },
+}
+_TOP = {"bus", "model", "plan", "controller", *_SCHEMA}
+_BUS_KEYS = {"interface", "channel"}
+_BUS_OPTIONAL = {"bitrate", "receive_own_messages", "preserve_timestamps", "fd", "options"}
+
+
+@dataclass
+class Config:
+    """Validated configuration. Sections are plain dicts with every key present."""
+
+    bus: dict
+    model: str | None
+    plan: str | None
+    controller: str
+    limits: dict
+    feedback: dict
+    alignment: dict
+    timing: dict
+    logging: dict
+    systemd: dict
+    source: str = ""
+    base_dir: Path = field(default_factory=Path.cwd)
+    raw: dict = field(default_factory=dict)
+
+    @property
+    def dt(self) -> float:
+        """Control period in daemon time, s."""
+        return 1.0 / self.timing["rate_hz"]
+
+    def path(self, value: str | None) -> Path | None:
+        """A model/plan/policy path from the config, relative to the config file's folder."""
+        if value is None:
+            return None
+        p = Path(value).expanduser()
+        return p if p.is_absolute() else self.base_dir / p
+
+    def controller_spec(self) -> str:
+        """`policy:FILE` with FILE resolved against the config folder when it names a file."""
+        head, sep, arg = self.controller.partition(":")
+        if sep and head == "policy" and arg not in ("", "default") and not Path(arg).is_absolute():
+            beside = self.path(arg)
+            if beside.is_file():
+                return f"policy:{beside}"
+        return self.controller
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.raw, sort_keys=False)
+
+
+def _value(value: Any, path: str, spec: tuple):
+    kind = spec[0]
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ValidationError(path, f"expected true or false, got {value!r}")
+        return value
+    if kind == "str":
+        return v.string(value, path)
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValidationError(path, f"expected an integer, got {value!r}")
+        v.number(value, path, spec[1], spec[2])
+        return int(value)
+    return v.number(value, path, spec[1], spec[2])
+
+
+def parse_config(data: Any, source: str, base_dir: Path | None = None) -> Config:
+    v.mapping(data, source, _TOP)
+    bus = v.mapping(data["bus"], f"{source}.bus", _BUS_KEYS, _BUS_OPTIONAL)
+    import can
+
+    interface = v.string(bus["interface"], f"{source}.bus.interface")
+    if interface not in can.VALID_INTERFACES:
+        raise ValidationError(f"{source}.bus.interface", f"{interface!r} is not a python-can interface "
+                              f"(known: {', '.join(sorted(can.VALID_INTERFACES))})")
+    if not isinstance(bus["channel"], (str, int)) or isinstance(bus["channel"], bool):
+        raise ValidationError(f"{source}.bus.channel", f"expected a channel name, got {bus['channel']!r}")
+    if "bitrate" in bus:
+        _value(bus["bitrate"], f"{source}.bus.bitrate", ("int", 10000, 1000000))
+    for key in ("receive_own_messages", "preserve_timestamps"):
+        if key in bus:
+            _value(bus[key], f"{source}.bus.{key}", ("bool",))
+    if bus.get("fd"):
+        raise ValidationError(f"{source}.bus.fd", "the boomd protocol is classic CAN; fd must be false")
+    if "options" in bus and not isinstance(bus["options"], dict):
+        raise ValidationError(f"{source}.bus.options", f"expected a mapping of python-can arguments, got {bus['options']!r}")
+    for key in ("model", "plan"):
+        if data[key] is not None:
+            v.string(data[key], f"{source}.{key}")
+    controller = v.string(data["controller"], f"{source}.controller")
+    sections = {}
+    for name, schema in _SCHEMA.items():
+        section = v.mapping(data[name], f"{source}.{name}", set(schema))
+        sections[name] = {k: _value(section[k], f"{source}.{name}.{k}", spec) for k, spec in schema.items()}
+    t = sections["timing"]
+    if t["sched_fifo"] and t["time_scale"] != 1.0:
+        raise ValidationError(f"{source}.timing.time_scale", "must be 1.0 when sched_fifo is on (a real-time run)")
+    return Config(bus=dict(bus), model=data["model"], plan=data["plan"], controller=controller,
+                  source=source, base_dir=base_dir or Path.cwd(), raw=copy.deepcopy(data), **sections)
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    path = Path(path) if path is not None else default_config_path()
+    data = v.load_yaml(path)
+    if data is None:
+        raise ValidationError(str(path), "empty file")
+    return parse_config(data, str(path), path.resolve().parent)
+
+
+@dataclass
+class Resolved:
+    """The files a config names, loaded and checked together."""
+
+    config: Config
+    model: Any
+    plan: Any
+    controller: Any
+
+
+def resolve(config: Config) -> Resolved:
+    """Load model, plan and controller; errors name the config key and the file."""
+    from boomd.controllers import make_controller
+    from boomd.model import load_model
+    from boomd.plans import load_plan
+
+    model = load_model(config.path(config.model))
+    plan = load_plan(config.path(config.plan), model)
+    if len(plan) == 0:
+        raise ValidationError(f"{config.source}.plan", "the plan has no holes")
+    try:
+        controller = make_controller(config.controller_spec(), model)
+    except BoomdError as exc:
+        raise ValidationError(f"{config.source}.controller", str(exc)) from None
+    except (OSError, ValueError, KeyError) as exc:
+        raise ValidationError(f"{config.source}.controller", f"cannot load {config.controller!r}: {exc}") from None
+    return Resolved(config, model, plan, controller)

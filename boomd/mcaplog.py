@@ -1,0 +1,253 @@
+"""The daemon's MCAP log (SPEC §8): JSON-encoded channels, Foxglove well-known schemas where
+there is one, crash-safe by small chunks flushed on a timer, rotated by size or duration.
+
+The python `mcap` Writer keeps a chunk in memory until it is full; `McapLog.maybe_flush`
+finishes the chunk every `flush_interval_s`, so a SIGKILL loses at most that much. A killed
+file has no summary section: `read_log` reads any file record by record and stops at the
+last whole record, so a truncated log still reads back.
+
+Channels
+    /boomd/cycle        boomd.Cycle: one record per control cycle
+    /can/rx, /can/tx    boomd.CanFrames: every raw frame received / sent in the cycle
+    /boomd/joint_states boomd.JointStates: name, position, velocity (rad, mm)
+    /tf                 foxglove.FrameTransforms: the DH frames, for Foxglove's 3-D panel (m)
+    /boomd/log          foxglove.Log: events (state changes, faults, operator commands)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.records import Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+# foxglove.Log levels
+DEBUG, INFO, WARNING, ERROR, FATAL = 1, 2, 3, 4, 5
+
+_TIME = {"type": "object", "title": "time", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}}
+_VEC3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
+_QUAT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}}
+_NUMS = {"type": "array", "items": {"type": "number"}}
+
+SCHEMAS: dict[str, dict] = {
+    "foxglove.FrameTransforms": {
+        "title": "foxglove.FrameTransforms", "type": "object",
+        "properties": {"transforms": {"type": "array", "items": {
+            "title": "foxglove.FrameTransform", "type": "object",
+            "properties": {"timestamp": _TIME, "parent_frame_id": {"type": "string"},
+                           "child_frame_id": {"type": "string"}, "translation": _VEC3, "rotation": _QUAT}}}},
+    },
+    "foxglove.Log": {
+        "title": "foxglove.Log", "type": "object",
+        "properties": {"timestamp": _TIME, "level": {"type": "integer", "description": "1 debug … 5 fatal"},
+                       "message": {"type": "string"}, "name": {"type": "string"}, "file": {"type": "string"},
+                       "line": {"type": "integer"}},
+    },
+    "boomd.JointStates": {
+        "title": "boomd.JointStates", "type": "object",
+        "properties": {"timestamp": _TIME, "name": {"type": "array", "items": {"type": "string"}},
+                       "position": _NUMS, "velocity": _NUMS, "unit": {"type": "array", "items": {"type": "string"}}},
+    },
+    "boomd.CanFrames": {
+        "title": "boomd.CanFrames", "type": "object",
+        "properties": {"cycle": {"type": "integer"}, "frames": {"type": "array", "items": {
+            "type": "object", "properties": {"t": {"type": "number", "description": "daemon time, s"},
+                                             "id": {"type": "integer"}, "dlc": {"type": "integer"},
+                                             "data": {"type": "string", "description": "hex"}}}}},
+    },
+    "boomd.Cycle": {
+        "title": "boomd.Cycle", "type": "object",
+        "properties": {
+            "t": {"type": "number", "description": "daemon monotonic time, s"},
+            "cycle": {"type": "integer"}, "jitter_ms": {"type": "number"}, "compute_ms": {"type": "number"},
+            "overruns": {"type": "integer"}, "state": {"type": "string"}, "fault": {"type": "string"},
+            "fault_joint": {"type": "integer"}, "hole_index": {"type": ["integer", "null"]},
+            "hole_id": {"type": ["string", "null"]}, "q": _NUMS, "qd": _NUMS, "target_collar_mm": _NUMS,
+            "target_toe_mm": _NUMS, "delta_current_mm": _NUMS, "delta_preview_mm": _NUMS,
+            "controller_output": _NUMS, "limited_output": _NUMS, "enable": {"type": "boolean"},
+            "limits_acted": {"type": "array", "items": {"type": "array", "items": {"type": "string"}}},
+            "faults": {"type": "array", "items": {"type": "string"}},
+            "drops": {"type": "object"}, "step_count": {"type": "integer"},
+        },
+    },
+}
+
+TOPICS = {
+    "/boomd/cycle": "boomd.Cycle",
+    "/can/rx": "boomd.CanFrames",
+    "/can/tx": "boomd.CanFrames",
+    "/boomd/joint_states": "boomd.JointStates",
+    "/tf": "foxglove.FrameTransforms",
+    "/boomd/log": "foxglove.Log",
+}
+
+
+def stamp(ns: int) -> dict:
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def quaternions(rot: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) → unit quaternions (..., 4) as x, y, z, w."""
+    m = rot
+    w = np.sqrt(np.maximum(0.0, 1.0 + m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2])) / 2
+    x = np.sqrt(np.maximum(0.0, 1.0 + m[..., 0, 0] - m[..., 1, 1] - m[..., 2, 2])) / 2
+    y = np.sqrt(np.maximum(0.0, 1.0 - m[..., 0, 0] + m[..., 1, 1] - m[..., 2, 2])) / 2
+    z = np.sqrt(np.maximum(0.0, 1.0 - m[..., 0, 0] - m[..., 1, 1] + m[..., 2, 2])) / 2
+    x = np.copysign(x, m[..., 2, 1] - m[..., 1, 2])
+    y = np.copysign(y, m[..., 0, 2] - m[..., 2, 0])
+    z = np.copysign(z, m[..., 1, 0] - m[..., 0, 1])
+    q = np.stack([x, y, z, w], -1)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def frame_transforms(frames_mm: np.ndarray, ns: int, pivot_height_mm: float) -> dict:
+    """foxglove.FrameTransforms for the DH chain: tunnel → boom_base → joint_1 … joint_8 (m)."""
+    links = np.linalg.inv(frames_mm[:-1]) @ frames_mm[1:]  # frame i-1 → frame i
+    quat = quaternions(links[:, :3, :3])
+    trans = links[:, :3, 3] / 1000.0
+    ts = stamp(ns)
+    out = [{"timestamp": ts, "parent_frame_id": "tunnel", "child_frame_id": "boom_base",
+            "translation": {"x": 0.0, "y": 0.0, "z": pivot_height_mm / 1000.0},
+            "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}]
+    parent = "boom_base"
+    for i in range(links.shape[0]):
+        child = f"joint_{i + 1}" if i + 1 < links.shape[0] else "drill_end"
+        t, r = trans[i], quat[i]
+        out.append({"timestamp": ts, "parent_frame_id": parent, "child_frame_id": child,
+                    "translation": {"x": float(t[0]), "y": float(t[1]), "z": float(t[2])},
+                    "rotation": {"x": float(r[0]), "y": float(r[1]), "z": float(r[2]), "w": float(r[3])}})
+        parent = child
+    return {"transforms": out}
+
+
+class McapLog:
+    """One run's log, rotated into files `<prefix>-<start>-<n>.mcap` under `directory`."""
+
+    def __init__(self, directory: str | Path, metadata: dict[str, dict[str, str]], *, rotate_bytes: float = 256e6,
+                 rotate_s: float = 3600.0, chunk_size: int = 65536, flush_interval_s: float = 0.5,
+                 prefix: str = "boomd"):
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.metadata = metadata
+        self.rotate_bytes = rotate_bytes
+        self.rotate_s = rotate_s
+        self.chunk_size = int(chunk_size)
+        self.flush_interval_s = flush_interval_s
+        self.prefix = f"{prefix}-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}-{os.getpid()}"
+        self.files: list[Path] = []
+        self.messages = 0
+        self._stream = None
+        self._writer: Writer | None = None
+        self._open()
+
+    def _open(self) -> None:
+        path = self.directory / f"{self.prefix}-{len(self.files):03d}.mcap"
+        self.files.append(path)
+        self._stream = open(path, "wb")
+        w = Writer(self._stream, chunk_size=self.chunk_size, compression=CompressionType.NONE)
+        w.start(profile="", library="boomd")
+        for name, data in self.metadata.items():
+            w.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        self._channels = {}
+        schema_ids = {name: w.register_schema(name, "jsonschema", json.dumps(s).encode()) for name, s in SCHEMAS.items()}
+        for topic, schema in TOPICS.items():
+            self._channels[topic] = w.register_channel(topic, "json", schema_ids[schema])
+        self._writer = w
+        self._opened_at = time.monotonic()
+        self._last_flush = time.monotonic()
+        self._seq = 0
+        self._stream.flush()
+
+    @property
+    def path(self) -> Path:
+        return self.files[-1]
+
+    def write(self, topic: str, log_time_ns: int, obj: dict) -> None:
+        self._seq += 1
+        self._writer.add_message(self._channels[topic], log_time=log_time_ns, publish_time=log_time_ns,
+                                 data=json.dumps(obj, separators=(",", ":"), allow_nan=True).encode(), sequence=self._seq)
+        self.messages += 1
+
+    def event(self, log_time_ns: int, level: int, message: str, name: str = "boomd") -> None:
+        self.write("/boomd/log", log_time_ns, {"timestamp": stamp(log_time_ns), "level": level, "message": message,
+                                               "name": name, "file": "", "line": 0})
+
+    def maybe_flush(self) -> None:
+        """Finish the chunk on the timer (crash safety) and rotate when the file is due."""
+        now = time.monotonic()
+        if now - self._last_flush >= self.flush_interval_s:
+            self._writer.flush()
+            self._last_flush = now
+            if self._stream.tell() >= self.rotate_bytes or now - self._opened_at >= self.rotate_s:
+                self._writer.finish()
+                self._stream.close()
+                self._open()
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.finish()
+            self._stream.close()
+            self._writer = None
+
+
+# --- reading -----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class LogMessage:
+    topic: str
+    schema: str
+    log_time_ns: int
+    data: dict
+
+
+@dataclass
+class LogContents:
+    messages: list[LogMessage]
+    metadata: dict[str, dict[str, str]]
+    truncated: bool  # the file ended inside a record or without its footer
+
+    def topic(self, topic: str) -> list[dict]:
+        return [m.data for m in self.messages if m.topic == topic]
+
+
+def read_log(path: str | Path) -> LogContents:
+    """Every whole record of an MCAP file, also of one cut short by a crash."""
+    messages: list[LogMessage] = []
+    metadata: dict[str, dict[str, str]] = {}
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    truncated = True
+    with open(path, "rb") as f:
+        reader = StreamReader(f, record_size_limit=1 << 30)
+        try:
+            for record in reader.records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record.name
+                elif isinstance(record, Channel):
+                    channels[record.id] = (record.topic, schemas.get(record.schema_id, ""))
+                elif isinstance(record, Message):
+                    topic, schema = channels.get(record.channel_id, ("?", ""))
+                    try:
+                        data = json.loads(record.data)
+                    except ValueError:
+                        continue
+                    messages.append(LogMessage(topic, schema, record.log_time, data))
+                elif isinstance(record, Metadata):
+                    metadata[record.name] = dict(record.metadata)
+            truncated = False
+        except (McapError, EOFError, ValueError, IndexError, OSError, Exception):  # noqa: B014 - any cut
+            truncated = True
+    return LogContents(messages, metadata, truncated)
+
+
+def read_logs(paths) -> Iterator[LogContents]:
+    for p in paths:
+        yield read_log(p)

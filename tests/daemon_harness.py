@@ -1,0 +1,109 @@
+"""Shared set-up for the daemon tests: a config, a virtual bus, scripted joint nodes."""
+
+from __future__ import annotations
+
+import copy
+import uuid
+from pathlib import Path
+
+import can
+import numpy as np
+import yaml
+
+from boomd.can import Codec, OperatorCommand
+from boomd.clock import ManualClock
+from boomd.config import default_config_path, parse_config
+from boomd.daemon import Daemon
+from boomd.kinematics import forward
+from boomd.notify import Notifier
+from joint_nodes import JointNodes
+
+# A posture a little away from home: the test hole is where the bit is there.
+Q_NEAR = np.array([0.03, 0.02, 40.0, 0.0, -0.02, 0.0, 0.0, 30.0])
+
+
+def config_dict(**sections) -> dict:
+    data = yaml.safe_load(default_config_path().read_text())
+    data = copy.deepcopy(data)
+    for key, value in sections.items():
+        if isinstance(value, dict) and isinstance(data.get(key), dict):
+            data[key].update(value)
+        else:
+            data[key] = value
+    return data
+
+
+def near_plan(tmp_path: Path, model) -> Path:
+    pose = forward(model, Q_NEAR)
+    tip = pose.tip_mm
+    toe = tip + 3000.0 * pose.direction
+    far = forward(model, np.array([-0.2, 0.3, 600.0, 0.5, 0.2, -0.3, 0.4, 700.0]))
+    plan = {"name": "test-near", "holes": [
+        {"id": "N1", "collar_mm": [round(float(x), 3) for x in tip], "toe_mm": [round(float(x), 3) for x in toe]},
+        {"id": "F2", "collar_mm": [round(float(x), 3) for x in far.tip_mm],
+         "toe_mm": [round(float(x), 3) for x in far.tip_mm + 3000.0 * far.direction]},
+    ]}
+    path = tmp_path / "plan.yaml"
+    path.write_text(yaml.safe_dump(plan))
+    return path
+
+
+class Rig:
+    """A daemon stepped by hand on a ManualClock, with joint nodes on a virtual bus."""
+
+    def __init__(self, tmp_path: Path, model, q0=None, log: bool = False, **sections):
+        self.channel = f"rig-{uuid.uuid4().hex[:8]}"
+        sections.setdefault("plan", str(near_plan(tmp_path, model)))
+        sections.setdefault("bus", {"interface": "virtual", "channel": self.channel})
+        sections.setdefault("logging", {"dir": str(tmp_path / "logs")})
+        path = tmp_path / "boomd.yaml"
+        path.write_text(yaml.safe_dump(config_dict(**sections)))
+        from boomd.config import load_config
+
+        self.config = load_config(path)
+        self.codec = Codec(model=model)
+        self.clock = ManualClock()
+        self.daemon_bus = can.Bus(interface="virtual", channel=self.channel, can_filters=self.codec.can_filters())
+        self.node_bus = can.Bus(interface="virtual", channel=self.channel)
+        self.panel_bus = can.Bus(interface="virtual", channel=self.channel)
+        self.nodes = JointNodes(self.node_bus, self.codec, model, q0=q0)
+        self.daemon = Daemon(self.config, bus=self.daemon_bus, clock=self.clock, notifier=Notifier(enabled=False),
+                             enable_log=log)
+        self.dt = self.daemon.dt
+        self.records = []
+        self._op_counter = 0
+
+    def open(self):
+        self.daemon.open()
+        return self
+
+    def cycle(self, n: int = 1, nodes: bool = True):
+        rec = None
+        for _ in range(n):
+            if nodes:
+                self.nodes.advance(self.dt)
+            else:
+                self.nodes._take_commands()
+            self.clock.advance(self.dt)
+            rec = self.daemon.step()
+            self.records.append(rec)
+        return rec
+
+    def until(self, state: str, max_cycles: int = 400) -> int:
+        for i in range(max_cycles):
+            if self.cycle()["state"] == state:
+                return i + 1
+        raise AssertionError(f"not {state} after {max_cycles} cycles: {self.daemon.status_text()}")
+
+    def operator(self, command: OperatorCommand, hole: int | None = None) -> None:
+        self._op_counter = (self._op_counter + 1) & 0xF
+        self.panel_bus.send(self.codec.encode_operator(command, hole, self._op_counter))
+
+    def commands_since(self, t: float):
+        """Command frames the nodes decoded at node time ≥ t: (t, joint, rate, enable)."""
+        self.nodes._take_commands()
+        return [c for c in self.nodes.commands if c[0] >= t - 1e-9]
+
+    def close(self):
+        for b in (self.daemon_bus, self.node_bus, self.panel_bus):
+            b.shutdown()

@@ -1,0 +1,348 @@
+"""The daemon on python-can's virtual bus with scripted joint nodes, stepped on a manual clock."""
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+import yaml
+
+from boomd.can import Codec, FaultCode, OperatorCommand
+from boomd.clock import ScaledClock
+from daemon_harness import Q_NEAR, Rig, config_dict, near_plan
+from joint_nodes import JointNodes
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def rig(tmp_path, model):
+    r = Rig(tmp_path, model)
+    yield r
+    r.close()
+
+
+def assert_safe_since(rig, t):
+    cmds = rig.commands_since(t)
+    assert cmds, "no command frames after the fault"
+    assert all(rate == 0.0 and not enable for _, _, rate, enable in cmds), \
+        [c for c in cmds if c[2] != 0.0 or c[3]][:3]
+
+
+def seeking(rig, hole=1, cycles=8):
+    """Bring the rig to SEEKING toward a far hole, joints moving."""
+    rig.open()
+    rig.until("IDLE", 5)
+    rig.operator(OperatorCommand.SEEK, hole)
+    rig.cycle(cycles)
+    assert rig.daemon.state.name == "SEEKING"
+    assert np.any(np.abs(rig.nodes.v) > 0.0)
+
+
+def test_every_state_transition(rig):
+    d = rig.daemon
+    assert d.state.name == "STARTUP"
+    rig.open()
+    assert d.state.name == "WAITING"
+    rig.cycle(3, nodes=False)  # nodes silent: keeps waiting, commands are safe
+    assert d.state.name == "WAITING"
+    assert all(rate == 0.0 and not en for _, _, rate, en in rig.commands_since(0.0))
+    assert rig.until("IDLE", 3) <= 2
+    # IDLE → SEEKING → ALIGNED → IDLE
+    rig.operator(OperatorCommand.SEEK, 0)
+    rig.cycle()
+    assert d.state.name == "SEEKING" and d.hole_index == 0
+    t_seek = rig.nodes.t
+    rig.until("ALIGNED", 300)
+    assert any(en for _, _, _, en in rig.commands_since(t_seek))
+    rec = d.last_record
+    tol = rig.config.alignment["tol_mm"]
+    assert math.dist(rec["delta_current_mm"], [0, 0, 0]) <= tol and math.dist(rec["delta_preview_mm"], [0, 0, 0]) <= tol
+    rig.operator(OperatorCommand.STOP)
+    rig.cycle()
+    assert d.state.name == "IDLE"
+    # SEEKING → IDLE (stop while moving); ALIGNED → SEEKING (a new seek) via seek of hole 1
+    rig.operator(OperatorCommand.SEEK, 1)
+    rig.cycle(3)
+    assert d.state.name == "SEEKING" and d.hole_index == 1
+    rig.operator(OperatorCommand.STOP)
+    rig.cycle()
+    assert d.state.name == "IDLE"
+    # IDLE → ESTOP → (reset) IDLE
+    rig.operator(OperatorCommand.ESTOP)
+    rig.cycle()
+    assert d.state.name == "ESTOP"
+    rig.operator(OperatorCommand.SEEK, 0)
+    rig.cycle()
+    assert d.state.name == "ESTOP"  # seek refused
+    rig.operator(OperatorCommand.RESET)
+    rig.cycle()
+    assert d.state.name == "IDLE"
+    # IDLE → FAULT → (reset) IDLE
+    rig.nodes.inject(4, "silent")
+    rig.cycle(2)
+    assert d.state.name == "FAULT" and d.fault_code == FaultCode.FEEDBACK_SILENT and d.fault_joint == 5
+    rig.nodes.clear()
+    rig.cycle(2)
+    assert d.state.name == "FAULT"  # latched
+    rig.operator(OperatorCommand.RESET)
+    rig.cycle()
+    assert d.state.name == "IDLE" and d.fault_code == FaultCode.NONE
+    # → SHUTDOWN: zero rates, enable off
+    t = rig.nodes.t
+    d.shutdown("test")
+    assert d.state.name == "SHUTDOWN"
+    cmds = rig.commands_since(t)
+    assert len({c[1] for c in cmds}) == 8 and all(c[2] == 0.0 and not c[3] for c in cmds)
+
+
+FAULT_CASES = [
+    ("silent", {}, FaultCode.FEEDBACK_SILENT),
+    ("bad_crc", {}, FaultCode.FEEDBACK_BAD_CRC),
+    ("frozen_counter", {}, FaultCode.FEEDBACK_FROZEN_COUNTER),
+    ("jump", {}, FaultCode.FEEDBACK_JUMP),
+    ("out_of_range", {}, FaultCode.FEEDBACK_OUT_OF_RANGE),
+    ("node_fault", {}, FaultCode.NODE_FAULT),
+]
+
+
+@pytest.mark.parametrize("kind,args,code", FAULT_CASES, ids=[c[0] for c in FAULT_CASES])
+@pytest.mark.parametrize("joint", [0, 2])
+def test_feedback_fault_within_two_cycles(rig, kind, args, code, joint):
+    seeking(rig)
+    t_fault = rig.nodes.t
+    rig.nodes.inject(joint, kind, **args)
+    states = [rig.cycle()["state"] for _ in range(2)]
+    assert "FAULT" in states, states
+    d = rig.daemon
+    assert d.fault_code == code and d.fault_joint == joint + 1, d.fault_reason
+    first_fault_cycle = rig.records[-2:][states.index("FAULT")]
+    assert first_fault_cycle["limited_output"] == [0.0] * 8 and not first_fault_cycle["enable"]
+    rig.cycle(3)
+    # every command frame sent after the cycle that saw the fault: zero rate, enable off
+    t_seen = t_fault + rig.dt * (states.index("FAULT") + 1)
+    assert_safe_since(rig, t_seen)
+
+
+def test_stale_feedback_frames_arrive_but_none_valid(tmp_path, model):
+    """SPEC §7.5: the last valid frame older than max_age → FAULT, even with frames arriving."""
+    r = Rig(tmp_path, model, feedback={"max_bad_in_row": 100})
+    try:
+        seeking(r)
+        t = r.nodes.t
+        r.nodes.inject(3, "stale")
+        states = [r.cycle()["state"] for _ in range(2)]
+        assert "FAULT" in states and r.daemon.fault_code == FaultCode.FEEDBACK_STALE, r.daemon.fault_reason
+        r.cycle(2)
+        assert_safe_since(r, t + 2 * r.dt)
+    finally:
+        r.close()
+
+
+def test_stale_position_while_commanded(tmp_path, model):
+    """A node that keeps sending a frozen encoder value while its joint is driven."""
+    r = Rig(tmp_path, model, feedback={"stale_position_ms": 100})
+    try:
+        seeking(r, cycles=10)
+        moving = [j for j in range(8) if abs(r.daemon.u_prev[j]) >= 0.25 * model.a_max[j]]
+        assert moving
+        j = moving[0]
+        r.nodes.inject(j, "freeze_position")
+        states = [r.cycle()["state"] for _ in range(2)]
+        assert "FAULT" in states and r.daemon.fault_code == FaultCode.STALE_POSITION, r.daemon.fault_reason
+        assert r.daemon.fault_joint == j + 1
+    finally:
+        r.close()
+
+
+def test_a_node_at_rest_is_not_stale(rig):
+    rig.open()
+    rig.until("IDLE", 5)
+    rig.cycle(20)  # positions never change at rest: no fault
+    assert rig.daemon.state.name == "IDLE"
+
+
+def test_reset_only_with_healthy_feedback(rig):
+    seeking(rig)
+    rig.nodes.inject(6, "bad_crc")
+    rig.cycle(2)
+    assert rig.daemon.state.name == "FAULT"
+    rig.operator(OperatorCommand.RESET)
+    rig.cycle()
+    assert rig.daemon.state.name == "FAULT"  # the node still sends bad frames
+    rig.nodes.clear()
+    rig.cycle()
+    rig.operator(OperatorCommand.RESET)
+    rig.cycle()
+    assert rig.daemon.state.name == "IDLE"
+    # and from IDLE the boom can seek again
+    rig.operator(OperatorCommand.SEEK, 1)
+    rig.cycle(2)
+    assert rig.daemon.state.name == "SEEKING"
+
+
+def test_emergency_stop_while_seeking(rig):
+    seeking(rig)
+    t = rig.nodes.t
+    rig.operator(OperatorCommand.ESTOP)
+    rec = rig.cycle()
+    assert rec["state"] == "ESTOP" and rec["limited_output"] == [0.0] * 8 and not rec["enable"]
+    rig.cycle(3)
+    assert_safe_since(rig, t + rig.dt)  # frames sent from the ESTOP cycle on
+    rig.nodes.inject(1, "silent")
+    rig.cycle(2)
+    assert rig.daemon.state.name == "ESTOP"  # a fault does not replace the emergency stop
+    rig.operator(OperatorCommand.RESET)
+    rig.cycle()
+    assert rig.daemon.state.name == "ESTOP"  # not healthy
+    rig.nodes.clear()
+    rig.cycle()
+    rig.operator(OperatorCommand.RESET)
+    rig.cycle()
+    assert rig.daemon.state.name == "IDLE"
+
+
+def test_seek_of_a_hole_not_in_the_plan_is_refused(rig):
+    rig.open()
+    rig.until("IDLE", 5)
+    rig.operator(OperatorCommand.SEEK, 7)
+    rig.cycle()
+    assert rig.daemon.state.name == "IDLE"
+
+
+def test_bad_operator_frame_is_dropped(rig):
+    rig.open()
+    rig.until("IDLE", 5)
+    msg = rig.codec.encode_operator(OperatorCommand.SEEK, 0, 5)
+    bad = bytearray(msg.data)
+    bad[2] ^= 1
+    rig.panel_bus.send(can.Message(arbitration_id=msg.arbitration_id, data=bad, is_extended_id=False))
+    rig.cycle()
+    assert rig.daemon.state.name == "IDLE" and rig.daemon.stats.drops["operator_bad"] == 1
+
+
+class NaNController:
+    name = "nan"
+
+    def reset(self, q, hole):
+        pass
+
+    def command(self, q, hole):
+        return np.full(8, np.nan)
+
+    def describe(self):
+        return {"name": self.name}
+
+
+def test_non_finite_controller_output_faults(rig):
+    rig.open()
+    rig.until("IDLE", 5)
+    rig.daemon.controller = NaNController()
+    rig.operator(OperatorCommand.SEEK, 1)
+    rec = rig.cycle()
+    assert rec["state"] == "FAULT" and rig.daemon.fault_code == FaultCode.CONTROLLER_NONFINITE
+    assert rec["limited_output"] == [0.0] * 8 and not rec["enable"]
+
+
+def test_comm_lost_node_while_seeking_faults(rig):
+    seeking(rig)
+    rig.nodes.comm_lost[5] = True  # the node stopped itself
+    states = [rig.cycle()["state"] for _ in range(5)]
+    assert "FAULT" in states and rig.daemon.fault_code == FaultCode.NODE_COMM_LOST
+
+
+def test_seeking_respects_the_limit_layer(rig, model):
+    seeking(rig, cycles=30)
+    out = np.array([r["limited_output"] for r in rig.records if r["enable"]])
+    assert np.all(np.abs(out) <= model.a_max * (1 + 1e-12))
+    assert np.all(np.abs(np.diff(out, axis=0)) <= rig.daemon.limit_params.accel * rig.dt * (1 + 1e-9) + 1e-12)
+
+
+def test_overruns_are_counted_and_skipped(tmp_path, model):
+    """A cycle that takes 3.5 periods: the missed deadlines are skipped, never caught up."""
+    r = Rig(tmp_path, model)
+    try:
+        r.open()
+        slow = {"at": 5}
+
+        def on_cycle(rec):
+            r.nodes.advance(r.dt)
+            if rec["cycle"] == slow["at"]:
+                r.clock.advance(3.5 * r.dt)
+
+        r.daemon.on_cycle = on_cycle
+        r.daemon.run(max_cycles=10, install_signals=False)
+        starts = [rec["t"] for rec in r.records] if r.records else None
+        assert r.daemon.stats.overruns == 3
+        assert r.daemon.stats.cycles == 10
+    finally:
+        r.close()
+
+
+def _udp_channel():
+    return f"239.{np.random.randint(1, 255)}.{np.random.randint(1, 255)}.{np.random.randint(1, 255)}"
+
+
+def test_sigterm_sends_the_safe_frames_before_exit(tmp_path, model):
+    """The daemon as a subprocess (python-can udp_multicast bus across processes): seeking,
+    SIGTERM → zero rates with enable off on every joint, the log closed, exit 0."""
+    pytest.importorskip("msgpack")
+    channel = _udp_channel()
+    scale = 2.0
+    bus_cfg = {"interface": "udp_multicast", "channel": channel, "receive_own_messages": False}
+    cfg = tmp_path / "boomd.yaml"
+    # Generous feedback ages: this machine is shared and the test is about the shutdown path.
+    cfg.write_text(yaml.safe_dump(config_dict(bus=bus_cfg, plan=str(near_plan(tmp_path, model)),
+                                              feedback={"max_age_ms": 1000, "stale_position_ms": 5000},
+                                              logging={"dir": str(tmp_path / "logs")})))
+    codec = Codec(model=model)
+    node_bus = can.Bus(**bus_cfg)
+    clock = ScaledClock(scale)
+    nodes = JointNodes(node_bus, codec, model)
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    env.pop("NOTIFY_SOCKET", None)
+    proc = subprocess.Popen([sys.executable, "-m", "boomd", "run", "--config", str(cfg), "--time-scale", str(scale)],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        nodes.start(clock)
+        deadline = time.monotonic() + 20
+        counter = 0
+        while time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+            if any(en for *_, en in nodes.commands[-8:]):
+                break
+            if nodes.commands:  # the daemon is up: ask it to seek (again, until it does)
+                counter += 1
+                node_bus.send(codec.encode_operator(OperatorCommand.RESET, None, counter & 0xF))
+                counter += 1
+                node_bus.send(codec.encode_operator(OperatorCommand.SEEK, 1, counter & 0xF))
+        if not any(en for *_, en in nodes.commands):
+            proc.kill()
+            pytest.fail(f"daemon never enabled: {proc.communicate()}")
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=10)
+        assert proc.returncode == 0, err
+        time.sleep(0.2)
+    finally:
+        nodes.stop()
+        if proc.poll() is None:
+            proc.kill()
+    last = {}
+    for _, j, rate, en in nodes.commands:
+        last[j] = (rate, en)
+    assert sorted(last) == list(range(8))
+    assert all(rate == 0.0 and not en for rate, en in last.values()), last
+    node_bus.shutdown()
+    from boomd.mcaplog import read_log
+
+    logs = sorted((tmp_path / "logs").glob("*.mcap"))
+    content = read_log(logs[-1])
+    assert not content.truncated  # closed properly after the safe frames
+    assert any("SHUTDOWN" in m["message"] for m in content.topic("/boomd/log"))
