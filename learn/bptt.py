@@ -12,8 +12,11 @@ trainers (`learn.export.write_run_policy`).
 Recipe (SPEC §12): actor 2×256, tanh output × a_max; observation `dh-preview` with `precision`
 scaling; 256 rollouts, half from home, half from random postures, 600-step episodes run on from
 the policy's own states; windows H = 20; per-step cost = the paper's cost
-3‖δc‖ + 3‖δp‖ (m) + 0.005‖a‖ plus 0.1·[ln(1 + ‖δc‖/1 mm) + ln(1 + ‖δp‖/1 mm)] (keeps a signal at
-millimetres); 30× the per-step cost again at each window's end (without it the extension
+3‖δc‖ + 3‖δp‖ (m) + 0.005‖a‖ plus a precision term that keeps a signal at millimetres. SPEC §12
+writes it 0.1·[ln(1 + ‖δc‖/1 mm) + ln(1 + ‖δp‖/1 mm)] (`--precision-form separate`); on this task's
+targets that form trapped the policy with the toe exact and the collar 0.2–0.5 m off (an error at
+zero is held with 0.1 per mm, the far one pulls with 0.003 per mm), so the default is the joint form
+0.2·ln(1 + (‖δc‖ + ‖δp‖)/2 mm), equal to it when both errors are small; 30× the per-step cost again at each window's end (without it the extension
 joints' action cost outweighs 20 steps of progress and targets stall short); the observation
 is detached (the gradient reaches the actions only through q — the full closed-loop gradient
 explodes); gradient norm clipped to 1; Adam 5e-4 with cosine decay.
@@ -77,6 +80,7 @@ class BpttConfig:
     grad_clip: float = 1.0
     precision_weight: float = 0.1     # weight of ln(1 + ‖δ‖/scale) per error
     precision_scale_mm: float = 1.0
+    precision_form: str = "joint"     # "joint": 2w·ln(1 + (‖δc‖+‖δp‖)/2s); "separate": w·[ln(1+‖δc‖/s) + ln(1+‖δp‖/s)]
     terminal_weight: float = 30.0     # extra multiple of the per-step cost at each window's end
     target_pool: int = 20000
     # --- domain randomisation (the bridge's actuator model, SPEC §9) ---
@@ -240,8 +244,13 @@ class Trainer:
         dc = _norm(pose.tip_mm - collar)
         dp = _norm(pose.preview_point_mm(length) - toe)
         paper = 3.0 * dc / 1000.0 + 3.0 * dp / 1000.0 + 0.005 * _norm(rates)
-        s = self.cfg.precision_scale_mm
-        return paper + self.cfg.precision_weight * (torch.log1p(dc / s) + torch.log1p(dp / s)), dc, dp
+        s, w = self.cfg.precision_scale_mm, self.cfg.precision_weight
+        if self.cfg.precision_form == "separate":
+            return paper + w * (torch.log1p(dc / s) + torch.log1p(dp / s)), dc, dp
+        # One log of the summed error: the same millimetre-scale signal once both are small, but an
+        # error already at zero is not held there with a pull of w/s per mm while the other is still
+        # far off (the separate form's trap here: toe exact, collar stalled ~0.2–0.5 m away).
+        return paper + 2.0 * w * torch.log1p((dc + dp) / (2.0 * s)), dc, dp
 
     def _window_loss(self, q, flow, prev_u, collar, toe, dr, gain, deadband, lag, dead):
         """H steps from q under the current actor; the summed cost and the end state."""
@@ -481,6 +490,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scaling", default=d.scaling)
     p.add_argument("--terminal-weight", type=float, default=d.terminal_weight)
     p.add_argument("--precision-weight", type=float, default=d.precision_weight)
+    p.add_argument("--precision-form", choices=("joint", "separate"), default=d.precision_form)
     p.add_argument("--domain-randomization", action="store_true", help="train part of the rollouts through the bridge's actuator model")
     p.add_argument("--dr-fraction", type=float, default=d.dr_fraction)
     p.add_argument("--eval-every", type=int, default=d.eval_every)
