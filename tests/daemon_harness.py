@@ -51,7 +51,7 @@ def near_plan(tmp_path: Path, model) -> Path:
 class Rig:
     """A daemon stepped by hand on a ManualClock, with joint nodes on a virtual bus."""
 
-    def __init__(self, tmp_path: Path, model, q0=None, log: bool = False, **sections):
+    def __init__(self, tmp_path: Path, model, q0=None, log: bool = False, notifier=None, **sections):
         self.channel = f"rig-{uuid.uuid4().hex[:8]}"
         sections.setdefault("plan", str(near_plan(tmp_path, model)))
         sections.setdefault("bus", {"interface": "virtual", "channel": self.channel})
@@ -67,7 +67,7 @@ class Rig:
         self.node_bus = can.Bus(interface="virtual", channel=self.channel)
         self.panel_bus = can.Bus(interface="virtual", channel=self.channel)
         self.nodes = JointNodes(self.node_bus, self.codec, model, q0=q0)
-        self.daemon = Daemon(self.config, bus=self.daemon_bus, clock=self.clock, notifier=Notifier(enabled=False),
+        self.daemon = Daemon(self.config, bus=self.daemon_bus, clock=self.clock, notifier=notifier or Notifier(enabled=False),
                              enable_log=log)
         self.dt = self.daemon.dt
         self.records = []

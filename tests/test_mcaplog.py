@@ -1,0 +1,185 @@
+"""The MCAP log: channels, metadata, rotation, truncated files, and a SIGKILL mid-run."""
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from boomd.can import OperatorCommand
+from boomd.kinematics import forward
+from boomd.mcaplog import McapLog, TOPICS, frame_transforms, quaternions, read_log
+from daemon_harness import Rig, config_dict
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def rotation_from_quaternion(q):
+    x, y, z, w = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def test_quaternions_and_frame_transforms(model, rng):
+    for _ in range(20):
+        q = rng.uniform(model.q_min, model.q_max)
+        frames = forward(model, q).frames
+        for rot in frames[1:, :3, :3]:
+            assert np.allclose(rotation_from_quaternion(quaternions(rot)), rot, atol=1e-9)
+        tf = frame_transforms(frames, 123, model.pivot_height_mm)["transforms"]
+        assert [t["child_frame_id"] for t in tf][-1] == "drill_end" and len(tf) == 9
+        # Composing the chain gives the drill end in the base frame (metres).
+        T = np.eye(4)
+        for t in tf[1:]:
+            step = np.eye(4)
+            r = t["rotation"]
+            step[:3, :3] = rotation_from_quaternion([r["x"], r["y"], r["z"], r["w"]])
+            step[:3, 3] = [t["translation"][k] for k in "xyz"]
+            T = T @ step
+        assert np.allclose(T[:3, 3] * 1000.0, frames[8, :3, 3], atol=1e-6)
+
+
+def test_a_run_logs_every_cycle_with_metadata(tmp_path, model):
+    r = Rig(tmp_path, model, log=True).open()
+    try:
+        r.until("IDLE", 5)
+        r.operator(OperatorCommand.SEEK, 0)
+        r.until("ALIGNED", 300)
+        n = r.daemon.stats.cycles
+        r.daemon.shutdown("test")
+    finally:
+        r.close()
+    files = r.daemon.log.files
+    content = read_log(files[0])
+    assert not content.truncated
+    cycles = content.topic("/boomd/cycle")
+    assert [c["cycle"] for c in cycles] == list(range(1, n + 1))
+    states = {c["state"] for c in cycles}
+    assert {"IDLE", "SEEKING", "ALIGNED"} <= states
+    seek = next(c for c in cycles if c["state"] == "SEEKING")
+    for key in ("t", "jitter_ms", "compute_ms", "q", "qd", "target_collar_mm", "delta_current_mm", "delta_preview_mm",
+                "controller_output", "limited_output", "limits_acted", "faults"):
+        assert key in seek
+    rx = content.topic("/can/rx")
+    tx = content.topic("/can/tx")
+    assert sum(len(m["frames"]) for m in rx) >= 8 * 10 * (n - 1)  # 100 Hz from 8 joints
+    assert all(len(m["frames"]) >= 8 for m in tx)
+    assert content.topic("/tf")[0]["transforms"][0]["parent_frame_id"] == "tunnel"
+    assert content.topic("/boomd/joint_states")[0]["name"] == list(model.joint_names)
+    logs = [m["message"] for m in content.topic("/boomd/log")]
+    assert any("WAITING -> IDLE" in m for m in logs) and any("IDLE -> SEEKING" in m for m in logs)
+    assert any("SHUTDOWN" in m for m in logs)
+    schemas = {m.topic: m.schema for m in content.messages}
+    assert schemas["/tf"] == "foxglove.FrameTransforms" and schemas["/boomd/log"] == "foxglove.Log"
+    meta = content.metadata
+    dbc = (REPO / "dbc" / "boom.dbc").read_bytes()
+    assert meta["dbc"]["sha256"] == hashlib.sha256(dbc).hexdigest()
+    assert meta["boom_model"]["fingerprint"] == model.fingerprint and "joints" in meta["boom_model"]["yaml"]
+    assert yaml.safe_load(meta["config"]["yaml"])["controller"] == "resolved-rate"
+    assert meta["software"]["boomd"]
+
+
+def test_truncated_file_reads_up_to_the_last_whole_record(tmp_path):
+    log = McapLog(tmp_path, {"x": {"a": "b"}}, chunk_size=512, flush_interval_s=0.0)
+    for i in range(200):
+        log.write("/boomd/cycle", i * 1000, {"cycle": i, "pad": "x" * 50})
+        log.maybe_flush()
+    log.close()
+    data = log.path.read_bytes()
+    whole = read_log(log.path)
+    assert not whole.truncated and len(whole.messages) == 200
+    counts = []
+    for cut in (len(data) // 4, len(data) // 2, len(data) - 100, len(data) - 1):
+        p = tmp_path / f"cut{cut}.mcap"
+        p.write_bytes(data[:cut])
+        got = read_log(p)
+        assert got.truncated and got.metadata["x"] == {"a": "b"}
+        cycles = [d["cycle"] for d in got.topic("/boomd/cycle")]
+        assert cycles == list(range(len(cycles)))  # a prefix, in order
+        counts.append(len(cycles))
+    assert counts == sorted(counts) and counts[0] > 0 and counts[-1] >= 190
+
+
+def test_rotation_by_size(tmp_path):
+    log = McapLog(tmp_path, {"m": {"k": "v"}}, rotate_bytes=20_000, chunk_size=1024, flush_interval_s=0.0)
+    for i in range(600):
+        log.write("/boomd/cycle", i, {"cycle": i, "pad": "y" * 100})
+        log.maybe_flush()
+    log.close()
+    assert len(log.files) >= 3
+    seen = []
+    for f in log.files:
+        c = read_log(f)
+        assert not c.truncated and c.metadata["m"] == {"k": "v"}
+        seen += [d["cycle"] for d in c.topic("/boomd/cycle")]
+    assert seen == list(range(600))
+
+
+def test_sigkill_loses_at_most_about_a_second(tmp_path):
+    """A daemon on a virtual bus (no nodes: it logs every cycle while WAITING), SIGKILLed."""
+    cfg = tmp_path / "boomd.yaml"
+    cfg.write_text(yaml.safe_dump(config_dict(bus={"interface": "virtual", "channel": f"kill-{uuid.uuid4().hex[:6]}"},
+                                              logging={"dir": str(tmp_path / "logs")})))
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    env.pop("NOTIFY_SOCKET", None)
+    proc = subprocess.Popen([sys.executable, "-m", "boomd", "run", "--config", str(cfg)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        end = time.monotonic() + 30
+        while time.monotonic() < end:
+            files = list((tmp_path / "logs").glob("*.mcap"))
+            if files and read_log(files[0]).topic("/boomd/cycle")[-1:] and \
+                    read_log(files[0]).topic("/boomd/cycle")[-1]["cycle"] >= 20:
+                break
+            time.sleep(0.2)
+        time.sleep(0.35)
+        killed_at = time.time()
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    content = read_log(files[0])
+    assert content.truncated  # no footer: it was killed
+    cycles = [m for m in content.messages if m.topic == "/boomd/cycle"]
+    numbers = [m.data["cycle"] for m in cycles]
+    assert numbers == list(range(1, len(numbers) + 1))  # every cycle up to the last one kept
+    lost_s = killed_at - cycles[-1].log_time_ns / 1e9
+    assert lost_s <= 1.0, f"{lost_s:.2f} s of log lost"
+    assert "dbc" in content.metadata
+
+
+def _policy_file(path: Path, model) -> Path:
+    from boomd.task import ObservationLayout
+
+    layout = ObservationLayout("dh-preview", "precision")
+    rng = np.random.default_rng(0)
+    meta = {"format": "boomd-policy/1", "boom_fingerprint": model.fingerprint, "observation": layout.to_dict(),
+            "action_scale": model.a_max.tolist(), "activation": "relu", "algo": "test"}
+    np.savez(path, metadata=np.array(json.dumps(meta)), W0=rng.normal(0, 0.1, (16, layout.dim)), b0=np.zeros(16),
+             W1=rng.normal(0, 0.1, (8, 16)), b1=np.zeros(8))
+    return path
+
+
+def test_policy_metadata_and_sha256_are_logged(tmp_path, model):
+    policy = _policy_file(tmp_path / "p.npz", model)
+    r = Rig(tmp_path, model, log=True, controller=f"policy:{policy}").open()
+    try:
+        r.cycle(2)
+        r.daemon.shutdown("test")
+    finally:
+        r.close()
+    meta = read_log(r.daemon.log.path).metadata
+    assert meta["policy"]["sha256"] == hashlib.sha256(policy.read_bytes()).hexdigest()
+    assert json.loads(meta["policy"]["metadata"])["algo"] == "test"
