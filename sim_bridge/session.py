@@ -60,7 +60,7 @@ class Session:
     def __init__(self, daemon_config, bridge_config: BridgeConfig, plan_hole_ids: list[str] | None = None,
                  faults=None, time_scale: float | None = None, bus: dict | None = None, log_dir=None,
                  hole_indices: list[int] | None = None, panel_options: dict | None = None, progress=None,
-                 max_simulated_s: float | None = None):
+                 max_simulated_s: float | None = None, max_holes: int | None = None):
         from boomd.clock import ManualClock, ScaledClock
         from boomd.config import resolve
         from boomd.daemon import Daemon
@@ -78,6 +78,8 @@ class Session:
         self.daemon = Daemon(daemon_config, resolved, clock=clock, log_dir=log_dir)
         self.clock = clock
         indices = hole_indices if hole_indices is not None else list(range(len(self.plan)))
+        if max_holes is not None:
+            indices = indices[:max_holes]
         self.hole_indices = indices
         self.panel = OperatorPanel(self.bridge.codec, None, [self.plan.holes[i].id for i in indices],
                                    on_event=self._panel_event, plan_indices=indices,

@@ -1,25 +1,194 @@
-"""`boomd demo`: the main job on embedded defaults.
+"""`boomd demo`: the main job on embedded defaults, hardware-in-the-loop.
 
-Until the sim bridge and daemon exist this evaluates the default controller on the default plan;
-the HIL issue turns it into bridge + daemon + shipped policy.
+The MuJoCo sim bridge plays the boom's eight CAN nodes (valve lag, deadband, gain error, dead
+time, encoder quantisation), the real boomd daemon runs the controller through its limit layer
+and logs every cycle to MCAP, and the simulated operator panel seeks each hole of the plan in
+turn. It prints a live progress line and a per-hole table, and writes the MCAP log, a PNG of
+joint trajectories and errors over time and, with --json, a summary with the keys of
+`boomd eval` plus the log's path and every state change and fault.
+
+Time: `--time-scale max` (the default) steps bridge and daemon in lock step, deterministic and
+as fast as the CPU allows; `--time-scale K` runs both on their own clocks K times faster than
+real time (the daemon's own 10 Hz schedule; overruns are counted and reported).
 """
 
 from __future__ import annotations
 
-import argparse
+import json
+import sys
+import time
+from pathlib import Path
 
-from boomd.commands import eval as eval_command
+from boomd.errors import BoomdError
+
+DEFAULT_LOG_DIR = "boomd-demo"
 
 
 def add_parser(sub):
-    p = sub.add_parser("demo", help="the main job: the default controller on the default plan")
+    p = sub.add_parser("demo", help="the main job: bridge + daemon + operator panel on the default plan (HIL)")
     p.add_argument("--plan", help="drill plan YAML (default: the packaged default plan)")
-    p.add_argument("--start", choices=("home", "sequential"), default="sequential")
-    p.add_argument("--json", metavar="OUT")
+    p.add_argument("--bus", metavar="INTERFACE:CHANNEL", help="python-can bus (default: in-process virtual)")
+    p.add_argument("--start", choices=("home", "sequential"), default="sequential",
+                   help="each hole from where the last one ended (default), or from home: the operator drives "
+                        "the boom home by hand between holes")
+    p.add_argument("--time-scale", default="max", metavar="K|max",
+                   help="K: bridge and daemon on their own clocks, K× real time; max: lock step (default)")
+    p.add_argument("--faults", metavar="FILE", help="fault script YAML for the bridge")
+    p.add_argument("--log-dir", default=DEFAULT_LOG_DIR, help="where the MCAP log, the PNG and the JSON go "
+                   "(default: %(default)s)")
+    p.add_argument("--json", metavar="OUT", help="write the summary as JSON")
+    p.add_argument("--controller", help="controller spec (default: the daemon config's, policy:default when shipped)")
+    p.add_argument("--config", help="daemon config YAML (default: the packaged one)")
+    p.add_argument("--bridge-config", help="bridge YAML (default: the packaged one)")
+    p.add_argument("--holes", type=int, metavar="N", help="only the first N holes of the plan")
+    p.add_argument("--png", metavar="FILE", help="figure path (default: LOG_DIR/demo.png)")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(handler=run)
 
 
+def parse_time_scale(text: str) -> float | None:
+    if str(text).lower() in ("max", "lockstep", "lock-step"):
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise BoomdError(f"--time-scale: expected a number or 'max', got {text!r}") from None
+    if not 0.01 <= value <= 1000:
+        raise BoomdError(f"--time-scale {value:g} is outside 0.01…1000")
+    return value
+
+
+def default_controller() -> str:
+    """The shipped policy when it is there, else the classical resolved-rate controller."""
+    try:
+        from boomd.policy import resolve_policy_path
+
+        resolve_policy_path("default")
+        return "policy:default"
+    except (ImportError, BoomdError):
+        return "resolved-rate"
+
+
 def run(args) -> int:
-    ns = argparse.Namespace(plan=args.plan, controller=eval_command.DEFAULT_CONTROLLER, start=args.start,
-                            backend="kinematic", max_steps=600, tol_mm=10.0, json=args.json, model=None, quiet=False)
-    return eval_command.run(ns)
+    try:
+        from sim_bridge.config import load_bridge_config, parse_bus_spec
+        from sim_bridge.faults import load_faults
+        from sim_bridge.session import Session
+    except ImportError as exc:
+        raise BoomdError(f"the demo needs the `sim` extra (pip install -e '.[sim]'): {exc}") from None
+    from boomd.config import load_config
+    from boomd.progress import Progress
+
+    time_scale = parse_time_scale(args.time_scale)
+    config = load_config(args.config)
+    if args.plan:
+        config.plan = str(Path(args.plan).resolve())
+    if args.controller:
+        config.controller = args.controller
+    elif args.config is None:
+        config.controller = default_controller()
+    bus = parse_bus_spec(args.bus) if args.bus else None
+    if bus is not None and bus["interface"] != "virtual" and time_scale is None:
+        time_scale = 10.0  # another process may be on a real bus: lock step needs everyone in this one
+    bridge_config = load_bridge_config(args.bridge_config)
+    faults = load_faults(args.faults) if args.faults else []
+    log_dir = Path(args.log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    config.logging["dir"] = str(log_dir)
+    config.systemd["notify"] = False
+
+    holder: dict = {}
+    show = not args.quiet and sys.stderr.isatty()
+
+    def progress(session):
+        now = time.monotonic()
+        if now - holder.get("last", 0.0) < 0.2:
+            return
+        holder["last"] = now
+        if show:
+            sys.stderr.write("\r" + session.status_line()[:160] + "\033[K")
+            sys.stderr.flush()
+        elif not args.quiet and now - holder.get("printed", 0.0) >= 10.0:
+            holder["printed"] = now
+            print(session.status_line(), file=sys.stderr, flush=True)
+
+    if args.holes is not None and args.holes < 1:
+        raise BoomdError(f"--holes {args.holes}: expected at least 1")
+    session = Session(config, bridge_config, faults=faults, time_scale=time_scale, bus=bus, log_dir=log_dir,
+                      max_holes=args.holes, progress=progress)
+    plan = session.plan
+    n = len(session.hole_indices)
+    if args.start == "home":
+        session.panel.prepare = session.bridge.drive_home
+    mode = "lock step" if time_scale is None else f"time scale {time_scale:g}"
+    print(f"boomd demo: {n} holes of {plan.name}, controller {session.daemon.controller.describe()['name']}, "
+          f"{mode}, bus {session.bridge.config.bus['interface']}:{session.bridge.config.bus.get('channel')}"
+          + (f", {len(faults)} scripted faults" if faults else ""), file=sys.stderr, flush=True)
+    result = session.run()
+    if show:
+        sys.stderr.write("\n")
+    return finish(args, session, result, log_dir, time_scale)
+
+
+def finish(args, session, result, log_dir: Path, time_scale) -> int:
+    from sim_bridge import hil
+
+    tol = session.daemon.cfg.alignment["tol_mm"]
+    plan = session.plan
+    results, extras = hil.hole_results(session.model, plan, session.panel.visits, session.bridge.cycles, tol)
+    controller = session.daemon.controller.describe()
+    decision_ms = _decision_ms(result.log_paths)
+    report = hil.report(results, extras, decision_ms, plan, controller, args.start, tol)
+    report.update({
+        "log": result.log_paths[0] if result.log_paths else None,
+        "logs": result.log_paths,
+        "events": [e.to_dict() for e in result.events],
+        "time_scale": "max (lock step)" if time_scale is None else time_scale,
+        "wall_s": round(result.wall_s, 2),
+        "simulated_s": round(result.simulated_s, 2),
+        "finished": result.finished,
+        "daemon": result.daemon,
+        "bridge": result.bridge,
+        "boom_fingerprint": session.model.fingerprint,
+    })
+    png = Path(args.png) if args.png else log_dir / "demo.png"
+    try:
+        hil.plot(png, session.model, plan, session.panel.visits, session.bridge.cycles,
+                 [(e.t, f"fault {e.reason}") for e in result.events if e.fault_code != "NONE"])
+        report["png"] = str(png)
+    except ImportError:
+        report["png"] = None
+        print("boomd demo: matplotlib is not installed: no figure", file=sys.stderr)
+    print(hil.format_table(report))
+    faults = [e for e in result.events if e.fault_code != "NONE"]
+    d = result.daemon
+    print(f"run: {result.simulated_s:.1f} s simulated in {result.wall_s:.1f} s wall; daemon {d['cycles']} cycles, "
+          f"{d['overruns']} overruns; bridge slips {result.bridge['late_ticks']}; {len(faults)} fault events")
+    for e in result.events:
+        if e.fault_code != "NONE" or e.source != "daemon":
+            print(f"  [{e.t:8.2f} s] {e.state:<8} {e.fault_code:<24} {e.reason}")
+    print(f"log: {report['log']}" + (f"\nfigure: {report['png']}" if report.get("png") else ""))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(report, indent=2, default=str))
+        print(f"wrote {args.json}", file=sys.stderr)
+    session.report = report
+    if result.bridge.get("time_scale_mismatch"):
+        print(f"boomd demo: error: {result.bridge['time_scale_mismatch']}", file=sys.stderr)
+        return 2
+    return 0 if result.finished else 1
+
+
+def _decision_ms(paths) -> float:
+    """Mean controller+limits compute time per cycle from the daemon's log (compute_ms)."""
+    try:
+        from boomd.mcaplog import read_log
+    except ImportError:
+        return float("nan")
+    values = []
+    for path in paths:
+        try:
+            values += [r["compute_ms"] for r in read_log(path).topic("/boomd/cycle") if r.get("state") == "SEEKING"]
+        except Exception:  # noqa: BLE001 - a figure, not a reason to fail the demo
+            continue
+    return float(sum(values) / len(values)) if values else float("nan")
