@@ -167,7 +167,7 @@ def _slsqp(model, collar, toe, q_start, cands, tol_mm, control_hz):
 
     def pose_residual(x):
         q = q_start + x[:-1] * s
-        err, jac = ik._error_and_jacobian(model, q[None], collar, toe, length)
+        err, jac = ik.error_and_jacobian(model, q[None], collar, toe, length)
         # collar (3) and the toe's offset across the axis (2): five independent equations, in mm
         res = np.concatenate([err[0, :3], basis @ err[0, 3:]])
         dres = np.concatenate([-jac[0, :3], -basis @ jac[0, 3:]]) * s

@@ -67,8 +67,9 @@ def residuals(model: BoomModel, q, collar_mm, toe_mm):
     return np.linalg.norm(tip - collar_mm, axis=-1), np.linalg.norm(preview - toe_mm, axis=-1)
 
 
-def _error_and_jacobian(model: BoomModel, q, collar_mm, toe_mm, length_mm):
-    """Task error (K, 6) and Jacobian (K, 6, 8) from one FK pass (kinematics.jacobian redoes it)."""
+def error_and_jacobian(model: BoomModel, q, collar_mm, toe_mm, length_mm):
+    """Task error (K, 6) = (collar − tip, toe − preview point) and the Jacobian (K, 6, 8) of
+    (tip, preview point) w.r.t. q, from one FK pass (kinematics.jacobian would redo it)."""
     f = frames(model, q)
     z = f[:, :-1, :3, 2]
     o = f[:, :-1, :3, 3]
@@ -123,7 +124,7 @@ def solve_batch(model: BoomModel, collar_mm, toe_mm, seeds, lower=None, upper=No
     for it in range(1, max_iter + 1):
         idx = np.flatnonzero(active)
         qa, lo_a, hi_a = q[idx], lo[idx], hi[idx]
-        err, jac = _error_and_jacobian(model, qa, collar, toe, length)
+        err, jac = error_and_jacobian(model, qa, collar, toe, length)
         ec = np.linalg.norm(err[:, :3], axis=1)
         ep = np.linalg.norm(err[:, 3:], axis=1)
         err_c[idx], err_p[idx] = ec, ep

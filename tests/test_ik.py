@@ -86,3 +86,15 @@ def test_plan_validation_uses_the_exact_reach_check(model):
         parse_plan(raw, "plan.yaml", model)
     message = str(info.value)
     assert f"hole {raw['holes'][4]['id']}" in message and "mm from the collar" in message
+
+
+def test_error_and_jacobian_match_the_foundation(model, rng):
+    from boomd.kinematics import jacobian
+
+    hole = load_plan().holes[7]
+    q = random_postures(model, rng, 5)
+    err, jac = ik.error_and_jacobian(model, q, hole.collar_mm, hole.toe_mm, hole.length_mm)
+    np.testing.assert_allclose(jac, jacobian(model, q, hole.length_mm), atol=1e-9)
+    pose = forward(model, q)
+    np.testing.assert_allclose(err[:, :3], hole.collar_mm - pose.tip_mm, atol=1e-9)
+    np.testing.assert_allclose(err[:, 3:], hole.toe_mm - pose.preview_point_mm(hole.length_mm), atol=1e-9)

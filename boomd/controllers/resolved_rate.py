@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from boomd.controllers.base import Controller, register
-from boomd.kinematics import forward, jacobian
+from boomd.ik import error_and_jacobian
 from boomd.task import CONTROL_HZ
 
 
@@ -50,10 +50,11 @@ class ResolvedRate(Controller):
 
     def command(self, q, hole):
         q = np.asarray(q, dtype=float)
-        pose = forward(self.model, q)
-        error = np.concatenate([hole.collar_mm - pose.tip_mm, hole.toe_mm - pose.preview_point_mm(hole.length_mm)])
+        # (collar − tip, toe − preview point) and their 6×8 Jacobian from one FK pass
+        error, jac = error_and_jacobian(self.model, q[None], hole.collar_mm, hole.toe_mm, hole.length_mm)
+        error = error[0]
         # Weight columns by a_max: solve for rates as fractions of each joint's top speed.
-        weighted = jacobian(self.model, q, hole.length_mm) * self.model.a_max
+        weighted = jac[0] * self.model.a_max
         # Never ask for more than one cycle's worth of motion toward the target.
         wanted = error * min(self.gain, 1.0 / self.dt)
         jjt = weighted @ weighted.T
