@@ -187,7 +187,7 @@ class Daemon:
         if self.log is not None:
             t = self.clock.now()
             ns = self.clock.wall_ns(t)
-            self.log.write("/can/tx", ns, {"cycle": self.stats.cycles, "frames": [m for m in sent if m]})
+            self.log.write("/can/tx", ns, _frames(sent, t, self.stats.cycles))
             self.log.event(ns, 2, f"{prev.name} -> SHUTDOWN: {reason}; zero rates with enable off sent")
             self.log.close()
         if self.bus is not None and self._own_bus:
@@ -227,10 +227,12 @@ class Daemon:
 
     # --- read ---------------------------------------------------------------------------
 
-    def _read(self, now: float) -> tuple[list[dict], list[OperatorFrame]]:
+    def _read(self, now: float) -> tuple[dict, list[OperatorFrame]]:
         """Drain the bus. Every feedback frame is E2E-checked (CRC, alive counter); the newest
         valid frame of each joint is then decoded and checked for plausibility."""
-        rx_log = []
+        rx_t: list[float] = []
+        rx_id: list[int] = []
+        rx_data: list[str] = []
         operator = []
         newest: dict[int, tuple[can.Message, float]] = {}
         log_raw = self.log is not None and self.cfg.logging["raw_frames"]
@@ -249,7 +251,9 @@ class Daemon:
             arrival = self.clock.from_wall(msg.timestamp)
             t = now if arrival is None else min(max(arrival, floor_t), now)
             if log_raw:
-                rx_log.append({"t": round(t, 6), "id": msg.arbitration_id, "dlc": msg.dlc, "data": msg.data.hex()})
+                rx_t.append(t)
+                rx_id.append(msg.arbitration_id)
+                rx_data.append(msg.data.hex())
             if msg.is_error_frame:
                 self.stats.drops["error_frames"] += 1
                 if msg.arbitration_id & CAN_ERR_BUSOFF:
@@ -293,6 +297,7 @@ class Daemon:
                     self._event(3, f"operator frame dropped: {exc}")
         for j, (msg, t) in newest.items():
             self._feedback(j, self.codec.decode(msg, check=False), t)
+        rx_log = {"t": rx_t, "id": rx_id, "dlc": [len(d) // 2 for d in rx_data], "data": rx_data}
         return rx_log, operator
 
     def _feedback(self, j: int, f: FeedbackFrame, t: float) -> None:
@@ -418,6 +423,7 @@ class Daemon:
     def step(self, jitter_s: float = 0.0) -> dict:
         """One control cycle at the clock's current time; returns the cycle record."""
         t0 = time.perf_counter()
+        c0 = time.thread_time()
         now = self.clock.now()
         self._cycle_faults: list[str] = []
         self.stats.cycles += 1
@@ -496,6 +502,7 @@ class Daemon:
             self._write_log(now, record, rx_log, tx_log, q, qd, pose)
         self.t_prev_cycle = now
         record["compute_ms"] = (time.perf_counter() - t0) * 1000.0
+        record["cpu_ms"] = (time.thread_time() - c0) * 1000.0  # without time lost to other processes
         self.last_record = record
         if self.on_cycle is not None:
             self.on_cycle(record)
@@ -505,13 +512,13 @@ class Daemon:
         return self.codec.encode_status(self.state, self.fault_code, self.fault_joint, self.hole_index,
                                         self.step_count, self.status_counter.next())
 
-    def _send(self, msg: can.Message) -> dict | None:
+    def _send(self, msg: can.Message) -> can.Message | None:
         try:
             self.bus.send(msg, timeout=0.005)
         except can.CanError:
             self.stats.drops["send_errors"] += 1
             return None
-        return {"t": round(self.clock.now(), 6), "id": msg.arbitration_id, "dlc": msg.dlc, "data": msg.data.hex()}
+        return msg
 
     def _write_log(self, now, record, rx_log, tx_log, q, qd, pose) -> None:
         from boomd.mcaplog import frame_transforms
@@ -519,11 +526,13 @@ class Daemon:
         ns = self.clock.wall_ns(now)
         log = self.log
         rec = dict(record)
-        rec["compute_ms"] = self.last_record.get("compute_ms", 0.0)  # this cycle's is known only after logging
+        # This cycle's compute time is known only after logging: the record carries the last one's.
+        rec["compute_ms"] = self.last_record.get("compute_ms", 0.0)
+        rec["cpu_ms"] = self.last_record.get("cpu_ms", 0.0)
         log.write("/boomd/cycle", ns, rec)
         if self.cfg.logging["raw_frames"]:
-            log.write("/can/rx", ns, {"cycle": self.stats.cycles, "frames": rx_log})
-            log.write("/can/tx", ns, {"cycle": self.stats.cycles, "frames": [m for m in tx_log if m]})
+            log.write("/can/rx", ns, dict(rx_log, cycle=self.stats.cycles))
+            log.write("/can/tx", ns, _frames(tx_log, now, self.stats.cycles))
         if pose is not None:
             log.write("/boomd/joint_states", ns, {"timestamp": {"sec": ns // 10**9, "nsec": ns % 10**9},
                                                   "name": list(self.model.joint_names), "position": q.tolist(),
@@ -609,3 +618,10 @@ class Daemon:
         except (PermissionError, OSError, AttributeError) as exc:
             self._event(3, f"SCHED_FIFO not permitted ({exc}); running with the normal scheduler")
             print(f"boomd: warning: SCHED_FIFO not permitted ({exc})", file=sys.stderr)
+
+
+def _frames(messages, t: float, cycle: int) -> dict:
+    """boomd.CanFrames, columnar (cheaper to encode than one object per frame)."""
+    sent = [m for m in messages if m is not None]
+    return {"cycle": cycle, "t": [t] * len(sent), "id": [m.arbitration_id for m in sent],
+            "dlc": [m.dlc for m in sent], "data": [m.data.hex() for m in sent]}

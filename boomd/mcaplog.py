@@ -58,17 +58,19 @@ SCHEMAS: dict[str, dict] = {
     },
     "boomd.CanFrames": {
         "title": "boomd.CanFrames", "type": "object",
-        "properties": {"cycle": {"type": "integer"}, "frames": {"type": "array", "items": {
-            "type": "object", "properties": {"t": {"type": "number", "description": "daemon time, s"},
-                                             "id": {"type": "integer"}, "dlc": {"type": "integer"},
-                                             "data": {"type": "string", "description": "hex"}}}}},
+        "description": "the frames of one cycle, column by column: frame i is t[i], id[i], dlc[i], data[i]",
+        "properties": {"cycle": {"type": "integer"},
+                       "t": {"type": "array", "items": {"type": "number"}, "description": "daemon time of arrival/sending, s"},
+                       "id": {"type": "array", "items": {"type": "integer"}},
+                       "dlc": {"type": "array", "items": {"type": "integer"}},
+                       "data": {"type": "array", "items": {"type": "string"}, "description": "payload, hex"}},
     },
     "boomd.Cycle": {
         "title": "boomd.Cycle", "type": "object",
         "properties": {
             "t": {"type": "number", "description": "daemon monotonic time, s"},
-            "cycle": {"type": "integer"}, "jitter_ms": {"type": "number"}, "compute_ms": {"type": "number"},
-            "overruns": {"type": "integer"}, "state": {"type": "string"}, "fault": {"type": "string"},
+            "cycle": {"type": "integer"}, "jitter_ms": {"type": "number"}, "compute_ms": {"type": "number", "description": "the previous cycle's, wall"},
+            "cpu_ms": {"type": "number", "description": "the previous cycle's, thread CPU time"}, "overruns": {"type": "integer"}, "state": {"type": "string"}, "fault": {"type": "string"},
             "fault_joint": {"type": "integer"}, "hole_index": {"type": ["integer", "null"]},
             "hole_id": {"type": ["string", "null"]}, "q": _NUMS, "qd": _NUMS, "target_collar_mm": _NUMS,
             "target_toe_mm": _NUMS, "delta_current_mm": _NUMS, "delta_preview_mm": _NUMS,

@@ -116,3 +116,17 @@ def test_codec_round_trips_over_a_virtual_bus(codec):
     finally:
         tx.shutdown()
         rx.shutdown()
+
+
+def test_both_e2e_implementations_agree(codec, rng):
+    """autosar-e2e (C) and cantools' autosar.end_to_end compute the same profile-2 CRC."""
+    e2e = pytest.importorskip("e2e")
+    from cantools.autosar.end_to_end import compute_profile2_crc
+
+    for _ in range(300):
+        data = bytearray(rng.integers(0, 256, 8, dtype=np.uint8).tobytes())
+        data_id = int(rng.integers(0, 256))
+        ref = compute_profile2_crc(bytes(data), data_id)
+        e2e.p02.e2e_p02_protect(data, bytes([data_id]) * 16, length=8, increment_counter=False)
+        assert data[0] == ref
+    assert codec.e2e_backend == "autosar-e2e"

@@ -73,8 +73,8 @@ def test_a_run_logs_every_cycle_with_metadata(tmp_path, model):
         assert key in seek
     rx = content.topic("/can/rx")
     tx = content.topic("/can/tx")
-    assert sum(len(m["frames"]) for m in rx) >= 8 * 10 * (n - 1)  # 100 Hz from 8 joints
-    assert all(len(m["frames"]) >= 8 for m in tx)
+    assert sum(len(m["id"]) for m in rx) >= 8 * 10 * (n - 1)  # 100 Hz from 8 joints
+    assert all(len(m["id"]) >= 8 and len(m["data"]) == len(m["id"]) for m in tx)
     assert content.topic("/tf")[0]["transforms"][0]["parent_frame_id"] == "tunnel"
     assert content.topic("/boomd/joint_states")[0]["name"] == list(model.joint_names)
     logs = [m["message"] for m in content.topic("/boomd/log")]

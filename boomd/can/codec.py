@@ -2,9 +2,10 @@
 
 The DBC is the only definition of the frames; this module adds what a DBC can't say: the
 conversion between the DBC's units (deg, deg/s for revolute joints) and the model's (rad,
-rad/s), and the AUTOSAR E2E protection (profile 2 layout: CRC-8 in byte 0, a 4-bit alive
-counter in the low nibble of byte 1, CRC over bytes 1..7 plus the message's data ID, computed
-by cantools' `autosar.end_to_end`). Both the daemon and the sim bridge use this codec.
+rad/s), and the AUTOSAR E2E protection (profile 2: CRC-8 0x2F in byte 0, a 4-bit alive
+counter in the low nibble of byte 1, CRC over bytes 1..7 plus the message's data ID), computed
+by the `autosar-e2e` package when it is installed, else by cantools' `autosar.end_to_end`
+(both maintained implementations; a test shows they agree byte for byte). Both the daemon and the sim bridge use this codec.
 
     codec = Codec()                                   # packaged DBC
     msg = codec.encode_feedback(joint=0, position=0.1, velocity=0.0, status=NodeStatus.OK, counter=3)
@@ -27,6 +28,12 @@ from pathlib import Path
 import can
 import cantools
 from cantools.autosar.end_to_end import compute_profile2_crc
+
+try:  # the autosar-e2e package: the same profile 2, in C (about 6x faster per frame)
+    from e2e.p02 import e2e_p02_check as _p02_check
+    from e2e.p02 import e2e_p02_protect as _p02_protect
+except ImportError:  # cantools' pure-Python implementation; tests show both agree
+    _p02_check = _p02_protect = None
 
 from boomd.errors import BoomdError
 
@@ -181,6 +188,9 @@ class Codec:
         except KeyError as exc:
             raise BoomdError(f"{self.dbc_path}: missing message {exc}") from None
         self._data_id = {m.frame_id: self._e2e_data_id(m) for m in self.db.messages}
+        # Profile 2 picks the data ID from a 16-entry list by counter; ours repeats one ID.
+        self._data_id_list = {fid: bytes([did]) * 16 for fid, did in self._data_id.items()}
+        self.e2e_backend = "autosar-e2e" if _p02_check is not None else "cantools"
         self._check_layout()
         self._pos = [_Signal(m, "Position") for m in self.feedback_msgs]
         self._vel = [_Signal(m, "Velocity") for m in self.feedback_msgs]
@@ -248,7 +258,10 @@ class Codec:
 
     def _protect(self, message, data: bytes) -> can.Message:
         buf = bytearray(data)
-        buf[0] = compute_profile2_crc(bytes(buf), self._data_id[message.frame_id])
+        if _p02_protect is not None:
+            _p02_protect(buf, self._data_id_list[message.frame_id], length=8, increment_counter=False)
+        else:
+            buf[0] = compute_profile2_crc(bytes(buf), self._data_id[message.frame_id])
         return can.Message(arbitration_id=message.frame_id, data=buf, is_extended_id=False)
 
     def check_e2e(self, frame_id: int, data: bytes) -> int:
@@ -257,7 +270,11 @@ class Codec:
         daemon checks all of them and decodes only the newest of each joint."""
         if len(data) != 8:
             raise E2EError(frame_id, f"length {len(data)}, expected 8")
-        if compute_profile2_crc(bytes(data), self._data_id[frame_id]) != data[0]:
+        if _p02_check is not None:
+            ok = _p02_check(data, self._data_id_list[frame_id], length=8)
+        else:
+            ok = compute_profile2_crc(bytes(data), self._data_id[frame_id]) == data[0]
+        if not ok:
             raise E2EError(frame_id, "bad CRC")
         return data[1] & 0x0F
 

@@ -1,0 +1,198 @@
+"""`boomd bench cycle`: the daemon's per-cycle compute time and schedule jitter.
+
+Compute = one whole cycle as the daemon runs it: receive and E2E-check the ~80 feedback
+frames of the last 100 ms, decode, controller, limit layer, encode and send 10 frames, log
+(MCAP with raw frames and transforms). Measured on a virtual bus, with a synchronous feeder
+playing the eight joint nodes between cycles (it is not timed), seeking the plan's holes one
+after another. Jitter = how late each cycle starts against its absolute deadline, in a real-time
+run at 10 Hz. Rows: each controller (the shipped policy when it is there), log on and off.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import os
+import tempfile
+import time
+import uuid
+
+import can
+import numpy as np
+
+from boomd.can import AliveCounter, Codec, E2EError, NodeStatus, OperatorCommand
+from boomd.clock import ManualClock, ScaledClock
+from boomd.config import load_config, resolve
+from boomd.errors import BoomdError
+
+TARGET_P99_MS = 2.0
+CYCLES = 600  # one minute of daemon time per repetition
+JITTER_CYCLES = 50
+
+
+class Feeder:
+    """Eight joint nodes, just enough to keep the daemon busy: integrate the commanded rates,
+    send 100 Hz feedback with alive counters and CRCs through the codec."""
+
+    def __init__(self, bus, codec, model):
+        self.bus, self.codec, self.model = bus, codec, model
+        self.q = np.zeros(model.n_joints)
+        self.rate = np.zeros(model.n_joints)
+        self.counters = [AliveCounter() for _ in range(model.n_joints)]
+
+    def advance(self, dt: float) -> None:
+        while (msg := self.bus.recv(timeout=0.0)) is not None:
+            kind = self.codec.kind(msg.arbitration_id)
+            if kind and kind[0] == "command":
+                try:
+                    f = self.codec.decode(msg)
+                except E2EError:
+                    continue
+                self.rate[f.joint] = f.rate if f.enable else 0.0
+        for _ in range(int(round(dt / 0.01))):
+            self.q = np.clip(self.q + self.rate * 0.01, self.model.q_min, self.model.q_max)
+            for j in range(self.model.n_joints):
+                self.bus.send(self.codec.encode_feedback(j, self.q[j], self.rate[j], NodeStatus.OK, self.counters[j].next()))
+
+
+def _rig(controller: str, log: bool, clock, log_dir: str):
+    from boomd.daemon import Daemon
+    from boomd.notify import Notifier
+
+    config = load_config(None)
+    config.controller = controller
+    channel = f"bench-{uuid.uuid4().hex[:8]}"
+    config.bus = {"interface": "virtual", "channel": channel}
+    resolved = resolve(config)
+    codec = Codec(model=resolved.model)
+    daemon_bus = can.Bus(interface="virtual", channel=channel)  # as open_bus: no software filters
+    node_bus = can.Bus(interface="virtual", channel=channel)
+    daemon = Daemon(config, resolved, bus=daemon_bus, clock=clock, notifier=Notifier(enabled=False),
+                    log_dir=log_dir, enable_log=log)
+    feeder = Feeder(node_bus, codec, resolved.model)
+    return daemon, feeder, codec, node_bus, daemon_bus, len(resolved.plan)
+
+
+class _Seeker:
+    """Plays the operator: seek hole 0, and the next one each time the boom is aligned (or
+    after 300 cycles), so the controller is busy all the time."""
+
+    def __init__(self, bus, codec, n_holes):
+        self.bus, self.codec, self.n = bus, codec, n_holes
+        self.hole = -1
+        self.since = 0
+        self.counter = 0
+
+    def __call__(self, record):
+        self.since += 1
+        if record["state"] in ("IDLE", "ALIGNED") or self.since > 300:
+            self.hole = (self.hole + 1) % self.n
+            self.counter = (self.counter + 1) & 0xF
+            self.bus.send(self.codec.encode_operator(OperatorCommand.SEEK, self.hole, self.counter))
+            self.since = 0
+
+
+def compute_times(controller: str, log: bool, cycles: int) -> tuple[np.ndarray, np.ndarray, dict]:
+    clock = ManualClock()
+    with tempfile.TemporaryDirectory() as tmp:
+        daemon, feeder, codec, node_bus, daemon_bus, n_holes = _rig(controller, log, clock, tmp)
+        seeker = _Seeker(node_bus, codec, n_holes)
+        daemon.open()
+        out = []
+        cpu = []
+        states: dict[str, int] = {}
+        gc.collect()
+        gc.disable()  # as in Daemon.run: collections between cycles, not inside them
+        try:
+            for _ in range(cycles):
+                feeder.advance(daemon.dt)
+                clock.advance(daemon.dt)
+                rec = daemon.step()
+                out.append(rec["compute_ms"])
+                cpu.append(rec["cpu_ms"])
+                states[rec["state"]] = states.get(rec["state"], 0) + 1
+                seeker(rec)
+                gc.collect(0)
+        finally:
+            gc.enable()
+            daemon.shutdown("bench")
+            node_bus.shutdown()
+            daemon_bus.shutdown()
+    return np.array(out), np.array(cpu), states
+
+
+def jitter_times(controller: str, cycles: int) -> tuple[np.ndarray, int]:
+    with tempfile.TemporaryDirectory() as tmp:
+        daemon, feeder, codec, node_bus, daemon_bus, n_holes = _rig(controller, True, ScaledClock(1.0), tmp)
+        seeker = _Seeker(node_bus, codec, n_holes)
+        jit = []
+
+        def on_cycle(rec):
+            jit.append(rec["jitter_ms"])
+            seeker(rec)
+            feeder.advance(daemon.dt)
+
+        daemon.on_cycle = on_cycle
+        try:
+            daemon.run(max_cycles=cycles, install_signals=False)
+        finally:
+            node_bus.shutdown()
+            daemon_bus.shutdown()
+    return np.array(jit), daemon.stats.overruns
+
+
+def _controllers() -> list[str]:
+    out = ["resolved-rate"]
+    try:
+        from boomd.controllers import make_controller
+        from boomd.model import default_model
+
+        make_controller("policy:default", default_model())
+        out.insert(0, "policy:default")
+    except (BoomdError, ImportError, OSError):
+        pass
+    return out
+
+
+def run(args) -> int:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    repeat = max(1, int(getattr(args, "repeat", 1) or 1))
+    load = os.getloadavg()
+    rows = []
+    for controller in _controllers():
+        for log in (True, False):
+            best = None
+            for _ in range(repeat):
+                times, cpu, states = compute_times(controller, log, CYCLES)
+                p = np.percentile(times, [50, 99])
+                if best is None or p[1] < best[0][1]:
+                    best = (p, times.max(), np.percentile(cpu, [50, 99]), states)
+            (p50, p99), mx, (c50, c99), states = best
+            rows.append({"controller": controller, "log": log, "cycles": CYCLES, "p50_ms": p50, "p99_ms": p99,
+                         "max_ms": mx, "cpu_p50_ms": c50, "cpu_p99_ms": c99,
+                         "seeking_share": states.get("SEEKING", 0) / CYCLES})
+    jit, overruns = jitter_times(_controllers()[0], JITTER_CYCLES)
+    jit_abs = np.abs(jit)
+    print(f"cycle compute time, {CYCLES} cycles per row, best of {repeat}; load average at start "
+          f"{load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} on {os.cpu_count()} CPUs\n")
+    print("| controller | log | cycles | seeking | compute p50 ms | p99 ms | max ms | CPU p50 ms | CPU p99 ms |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+    for r in rows:
+        print(f"| {r['controller']} | {'mcap' if r['log'] else 'off'} | {r['cycles']} | {r['seeking_share']:.0%} | "
+              f"{r['p50_ms']:.3f} | {r['p99_ms']:.3f} | {r['max_ms']:.3f} | {r['cpu_p50_ms']:.3f} | {r['cpu_p99_ms']:.3f} |")
+    print("\ncompute = wall time of the cycle (perf_counter); CPU = the thread's CPU time in it "
+          "(the difference is time other processes took the core)")
+    print(f"\nschedule jitter ({_controllers()[0]}, log on, {JITTER_CYCLES} real-time cycles at 10 Hz): "
+          f"p50 {np.percentile(jit_abs, 50):.3f} ms, p99 {np.percentile(jit_abs, 99):.3f} ms, "
+          f"max {jit_abs.max():.3f} ms, overruns {overruns}")
+    worst = max(r["p99_ms"] for r in rows if r["log"])
+    worst_cpu = max(r["cpu_p99_ms"] for r in rows if r["log"])
+    verdict = "meets" if worst <= TARGET_P99_MS else "MISSES"
+    print(f"\nworst compute p99 with logging: {worst:.3f} ms wall, {worst_cpu:.3f} ms CPU — {verdict} the target "
+          f"of {TARGET_P99_MS:g} ms")
+    if getattr(args, "json", None):
+        with open(args.json, "w") as fh:
+            json.dump({"rows": rows, "jitter_ms": {"p50": float(np.percentile(jit_abs, 50)),
+                                                    "p99": float(np.percentile(jit_abs, 99)), "max": float(jit_abs.max())},
+                       "overruns": overruns, "loadavg": load}, fh, indent=2, default=float)
+    return 0 if worst <= TARGET_P99_MS else 1
