@@ -84,7 +84,7 @@ class Bridge:
         self.max_late_s = 0.0
         self.slipped_s = 0.0  # simulated seconds the schedule slipped in all
         self.mismatch: str | None = None
-        self._cmd_wall: deque[float] = deque(maxlen=12)
+        self._cmd_wall: deque[float] = deque(maxlen=25)
         self._fault_marks = list(self.faults.transitions())
         self._stop = threading.Event()
         self._realtime = False
@@ -112,13 +112,15 @@ class Bridge:
         self._cmd_wall.append(sent_wall_s or time.time())
         if len(self._cmd_wall) == self._cmd_wall.maxlen:
             gaps = np.diff(np.array(self._cmd_wall)) * self.clock.time_scale
-            period = float(np.median(gaps))
+            # A daemon that overruns skips cycles (longer gaps, never shorter): the lower
+            # quartile is its period unless it skips most of them.
+            period = float(np.percentile(gaps, 25))
             if not 0.6 * DAEMON_PERIOD_S <= period <= 1.6 * DAEMON_PERIOD_S:
                 scale = self.clock.time_scale * DAEMON_PERIOD_S / period
                 self.mismatch = (f"time scale mismatch: the daemon cycles every {period * 1000:.0f} ms of the bridge's "
                                  f"simulated time instead of {DAEMON_PERIOD_S * 1000:.0f} ms, so it runs at about "
                                  f"{scale:.2g}× while the bridge runs at {self.clock.time_scale:g}×; "
-                                 "start both with the same --time-scale")
+                                 "start both with the same --time-scale (or the daemon overruns most of its cycles)")
                 self._event(t, self.mismatch)
                 for j, node in enumerate(self.nodes.logic):
                     node.fault = True  # refuse to move: the daemon's timing would be wrong

@@ -100,6 +100,12 @@ class JointNodes:
     # --- receive -------------------------------------------------------------------------
 
     def receive(self, msg: can.Message, t: float) -> None:
+        kind = self.codec.kind(msg.arbitration_id)
+        if kind is None or msg.is_error_frame:
+            self.stats["foreign_frames"] += 1
+            return
+        if kind[0] == "feedback":
+            return  # the nodes' own traffic (a bus that echoes, or another bridge)
         try:
             frame = self.codec.decode(msg)
         except E2EError:

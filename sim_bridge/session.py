@@ -57,26 +57,37 @@ class SessionResult:
 
 
 class Session:
-    def __init__(self, daemon_config, bridge_config: BridgeConfig, plan_hole_ids: list[str] | None = None,
-                 faults=None, time_scale: float | None = None, bus: dict | None = None, log_dir=None,
-                 hole_indices: list[int] | None = None, panel_options: dict | None = None, progress=None,
-                 max_simulated_s: float | None = None, max_holes: int | None = None):
+    def __init__(self, daemon_config, bridge_config: BridgeConfig, faults=None, time_scale: float | None = None,
+                 bus: dict | None = None, log_dir=None, hole_indices: list[int] | None = None,
+                 panel_options: dict | None = None, progress=None, max_simulated_s: float | None = None,
+                 max_holes: int | None = None, daemon_process: bool = False):
         from boomd.clock import ManualClock, ScaledClock
         from boomd.config import resolve
         from boomd.daemon import Daemon
 
         self.lockstep = time_scale is None
+        if self.lockstep and daemon_process:
+            raise ValueError("lock step needs the daemon in this process")
         scale = 1.0 if self.lockstep else float(time_scale)
         bus = dict(bus or {"interface": "virtual", "channel": f"boomd-demo-{uuid.uuid4().hex[:8]}"})
         daemon_config.bus = {k: v for k, v in daemon_config.bus.items() if k not in ("interface", "channel")} | bus
         daemon_config.timing["time_scale"] = scale
         resolved = resolve(daemon_config)
         self.model, self.plan = resolved.model, resolved.plan
+        self.tol_mm = daemon_config.alignment["tol_mm"]
+        self.controller_info = resolved.controller.describe()
+        self.time_scale = scale
+        self.log_dir = Path(log_dir) if log_dir is not None else Path(daemon_config.logging["dir"])
         self.bridge = Bridge(bridge_config.with_overrides(time_scale=scale, bus=bus), faults=faults, model=self.model,
                              record=True)
-        clock = ManualClock() if self.lockstep else ScaledClock(scale)
-        self.daemon = Daemon(daemon_config, resolved, clock=clock, log_dir=log_dir)
-        self.clock = clock
+        self.process = None
+        self.daemon = None
+        self.clock = ManualClock() if self.lockstep else ScaledClock(scale)
+        if daemon_process:
+            self.daemon_config_path = self._write_daemon_config(daemon_config)
+        else:
+            self.daemon = Daemon(daemon_config, resolved, clock=self.clock, log_dir=log_dir)
+            self.daemon.on_cycle = self._on_cycle
         indices = hole_indices if hole_indices is not None else list(range(len(self.plan)))
         if max_holes is not None:
             indices = indices[:max_holes]
@@ -88,10 +99,30 @@ class Session:
         self._state = None
         self.progress = progress
         self.max_simulated_s = max_simulated_s
-        self.daemon.on_cycle = self._on_cycle
         self.bridge.on_event = self._bridge_event
         self.records = 0
         self.last_record: dict = {}
+        self._time_offset = 0.0  # bridge time − daemon time (a daemon in its own process)
+
+    def _write_daemon_config(self, config) -> Path:
+        """The daemon's config as a file for `boomd run` in its own process (paths made absolute)."""
+        import copy
+
+        import yaml
+
+        raw = copy.deepcopy(config.raw)
+        raw["bus"] = dict(config.bus)
+        raw["controller"] = config.controller_spec()
+        for key in ("model", "plan"):
+            value = getattr(config, key)
+            raw[key] = None if value is None else str(config.path(value).resolve())
+        raw["timing"]["time_scale"] = self.time_scale
+        raw["logging"]["dir"] = str(self.log_dir.resolve())
+        raw["systemd"]["notify"] = False
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        path = self.log_dir / "daemon-config.yaml"
+        path.write_text(yaml.safe_dump(raw, sort_keys=False))
+        return path
 
     @staticmethod
     def _open(bus: dict) -> can.BusABC:
@@ -110,7 +141,7 @@ class Session:
         """Every daemon state change, and every fault the daemon detected (its reason text)."""
         self.records += 1
         self.last_record = record
-        t = self._now()
+        t = self._now() if self.daemon is not None else record["t"] + self._time_offset
         state, fault = record["state"], record["fault"]
         if state != self._state:
             self._state = state
@@ -134,17 +165,32 @@ class Session:
         try:
             if self.lockstep:
                 self._run_lockstep()
+            elif self.daemon is None:
+                self._run_process()
             else:
                 self._run_realtime()
         finally:
             self._close()
+        daemon = self.daemon_stats()
         return SessionResult(
-            wall_s=time.monotonic() - t0, simulated_s=self.bridge.t, finished=self.panel.finished,
-            daemon={"cycles": self.daemon.stats.cycles, "overruns": self.daemon.stats.overruns,
-                    "good_cycles": self.daemon.stats.good_cycles, "drops": dict(self.daemon.stats.drops),
-                    "time_scale": self.clock.scale if not self.lockstep else None},
-            bridge=self.bridge.summary() | {"mode": "lockstep" if self.lockstep else "scaled real time"},
-            events=self.events, log_paths=self.log_paths())
+            wall_s=time.monotonic() - t0, simulated_s=self.bridge.t, finished=self.panel.finished, daemon=daemon,
+            bridge=self.bridge.summary() | {"mode": self.mode},
+            events=sorted(self.events, key=lambda e: e.t), log_paths=self.log_paths())
+
+    @property
+    def mode(self) -> str:
+        if self.lockstep:
+            return "lock step"
+        return "scaled real time, daemon in its own process" if self.daemon is None else "scaled real time, one process"
+
+    def daemon_stats(self) -> dict:
+        if self.daemon is not None:
+            s = self.daemon.stats
+            return {"cycles": s.cycles, "overruns": s.overruns, "good_cycles": s.good_cycles, "drops": dict(s.drops),
+                    "time_scale": None if self.lockstep else self.time_scale}
+        last = self.last_record
+        return {"cycles": last.get("cycle", 0), "overruns": last.get("overruns", 0), "drops": last.get("drops", {}),
+                "time_scale": self.time_scale, "exit_status": self.process.returncode if self.process else None}
 
     def _panel_poll(self, t: float) -> None:
         self.panel.poll(t)
@@ -191,10 +237,59 @@ class Session:
             bridge.stop()
             sys.setswitchinterval(previous)
 
+    def _run_process(self) -> None:
+        """`boomd run` in its own process (another core), the bridge and panel here."""
+        import signal
+        import subprocess
+
+        stderr = open(self.log_dir / "daemon.stderr", "w")
+        self._started_wall = time.time()
+        self.process = subprocess.Popen([sys.executable, "-m", "boomd", "run", "--config", str(self.daemon_config_path)],
+                                        stdout=stderr, stderr=subprocess.STDOUT)
+        try:
+            self.bridge.start()
+            while not self.panel.finished and not self._limit_reached() and self.process.poll() is None:
+                time.sleep(0.05)
+                if self.progress is not None:
+                    self.progress(self)
+                if self.bridge.error is not None:
+                    raise self.bridge.error
+        finally:
+            if self.process.poll() is None:
+                self.process.send_signal(signal.SIGTERM)  # safe frames, log closed, exit 0
+                try:
+                    self.process.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    self.process.kill()
+                    self.process.wait()
+            time.sleep(0.05)
+            self.bridge.stop()
+            stderr.close()
+        self._read_daemon_log()
+
+    def _read_daemon_log(self) -> None:
+        """Events and counters of a daemon that ran in its own process, from its MCAP log."""
+        from boomd.mcaplog import read_log
+
+        records = []
+        for path in self.log_paths():
+            records += read_log(path).topic("/boomd/cycle")
+        if not records:
+            return
+        seeking = next((r["t"] for r in records if r["state"] == "SEEKING"), None)
+        first = self.panel.visits[0].start_s if self.panel.visits else None
+        if seeking is not None and first is not None:
+            self._time_offset = first - seeking  # both see the first SEEKING within a cycle
+        for r in records:
+            self._on_cycle(r)
+
     def _close(self) -> None:
         self.bridge.close()
 
     def log_paths(self) -> list[str]:
+        if self.daemon is None:
+            started = getattr(self, "_started_wall", time.time())
+            return [str(p) for p in sorted(self.log_dir.glob("*.mcap")) if p.stat().st_mtime >= started - 1.0]
         log = self.daemon.log
         if log is None:
             return []
@@ -215,7 +310,8 @@ class Session:
         err = f"collar {p.errors.collar_error_mm:7.1f} mm toe {p.errors.toe_error_mm:7.1f} mm" if p.errors else ""
         step = f"step {s.step_count:4d}" if s else ""
         fault = f" {FaultCode(s.fault_code).name}" if s and s.fault_code else ""
-        late = "" if self.lockstep else f" overruns {self.daemon.stats.overruns} slips {self.bridge.late_ticks}"
+        overruns = self.daemon.stats.overruns if self.daemon is not None else "?"
+        late = "" if self.lockstep else f" overruns {overruns} slips {self.bridge.late_ticks}"
         return (f"hole {done + (0 if p.finished else 1)}/{n} {hole} {state}{fault} {step} {err} | "
                 f"sim {self.bridge.t:7.1f} s{late}")
 

@@ -9,7 +9,9 @@ joint trajectories and errors over time and, with --json, a summary with the key
 
 Time: `--time-scale max` (the default) steps bridge and daemon in lock step, deterministic and
 as fast as the CPU allows; `--time-scale K` runs both on their own clocks K times faster than
-real time (the daemon's own 10 Hz schedule; overruns are counted and reported).
+real time (the daemon's own 10 Hz schedule; overruns are counted and reported). With
+`--bus` on an interface that crosses processes (socketcan:vcan0, udp_multicast:GROUP) the daemon
+runs as its own process, `boomd run`, and the bridge and panel here.
 """
 
 from __future__ import annotations
@@ -88,8 +90,11 @@ def run(args) -> int:
     elif args.config is None:
         config.controller = default_controller()
     bus = parse_bus_spec(args.bus) if args.bus else None
-    if bus is not None and bus["interface"] != "virtual" and time_scale is None:
-        time_scale = 10.0  # another process may be on a real bus: lock step needs everyone in this one
+    # On a bus that crosses processes the daemon runs as its own process (`boomd run`), exactly as
+    # on the machine; python-can's virtual bus keeps everything in this one.
+    daemon_process = bus is not None and bus["interface"] != "virtual"
+    if daemon_process and time_scale is None:
+        time_scale = 10.0  # lock step needs the daemon in this process
     bridge_config = load_bridge_config(args.bridge_config)
     faults = load_faults(args.faults) if args.faults else []
     log_dir = Path(args.log_dir)
@@ -115,14 +120,14 @@ def run(args) -> int:
     if args.holes is not None and args.holes < 1:
         raise BoomdError(f"--holes {args.holes}: expected at least 1")
     session = Session(config, bridge_config, faults=faults, time_scale=time_scale, bus=bus, log_dir=log_dir,
-                      max_holes=args.holes, progress=progress)
+                      max_holes=args.holes, progress=progress, daemon_process=daemon_process)
     plan = session.plan
     n = len(session.hole_indices)
     if args.start == "home":
         session.panel.prepare = session.bridge.drive_home
     mode = "lock step" if time_scale is None else f"time scale {time_scale:g}"
-    print(f"boomd demo: {n} holes of {plan.name}, controller {session.daemon.controller.describe()['name']}, "
-          f"{mode}, bus {session.bridge.config.bus['interface']}:{session.bridge.config.bus.get('channel')}"
+    print(f"boomd demo: {n} holes of {plan.name}, controller {session.controller_info['name']}, "
+          f"{mode} ({session.mode}), bus {session.bridge.config.bus['interface']}:{session.bridge.config.bus.get('channel')}"
           + (f", {len(faults)} scripted faults" if faults else ""), file=sys.stderr, flush=True)
     result = session.run()
     if show:
@@ -133,10 +138,10 @@ def run(args) -> int:
 def finish(args, session, result, log_dir: Path, time_scale) -> int:
     from sim_bridge import hil
 
-    tol = session.daemon.cfg.alignment["tol_mm"]
+    tol = session.tol_mm
     plan = session.plan
     results, extras = hil.hole_results(session.model, plan, session.panel.visits, session.bridge.cycles, tol)
-    controller = session.daemon.controller.describe()
+    controller = session.controller_info
     decision_ms = _decision_ms(result.log_paths)
     report = hil.report(results, extras, decision_ms, plan, controller, args.start, tol)
     report.update({
