@@ -346,3 +346,58 @@ def test_sigterm_sends_the_safe_frames_before_exit(tmp_path, model):
     content = read_log(logs[-1])
     assert not content.truncated  # closed properly after the safe frames
     assert any("SHUTDOWN" in m["message"] for m in content.topic("/boomd/log"))
+
+
+def test_operator_client_commands(tmp_path, model, capsys):
+    """`boomd seek/estop/reset/stop/status` against a running daemon (threads, one virtual bus)."""
+    import threading
+
+    from boomd.cli import main
+    from boomd.config import load_config
+    from boomd.daemon import Daemon
+    from boomd.notify import Notifier
+
+    channel = f"op-{uuid.uuid4().hex[:6]}"
+    cfg = tmp_path / "boomd.yaml"
+    cfg.write_text(yaml.safe_dump(config_dict(bus={"interface": "virtual", "channel": channel},
+                                              plan=str(near_plan(tmp_path, model)),
+                                              feedback={"max_age_ms": 1000, "stale_position_ms": 10000},
+                                              logging={"enabled": False, "dir": str(tmp_path)})))
+    clock = ScaledClock(4.0)
+    daemon = Daemon(load_config(cfg), clock=clock, notifier=Notifier(enabled=False))
+    codec = Codec(model=model)
+    node_bus = can.Bus(interface="virtual", channel=channel)
+    nodes = JointNodes(node_bus, codec, model)
+    daemon.open()
+    thread = threading.Thread(target=daemon.run, kwargs={"install_signals": False}, daemon=True)
+    nodes.start(clock)
+    thread.start()
+    try:
+        end = time.monotonic() + 10
+        while daemon.state.name != "IDLE" and time.monotonic() < end:
+            time.sleep(0.02)
+
+        def client(*argv):
+            rc = main([*argv, "--config", str(cfg)])
+            return rc, capsys.readouterr()
+
+        rc, out = client("seek", "F2")
+        assert rc == 0 and out.out.startswith("SEEKING hole 1"), out
+        rc, out = client("status")
+        assert rc == 0 and "SEEKING hole 1" in out.out
+        rc, out = client("estop")
+        assert rc == 0 and out.out.startswith("ESTOP"), out
+        rc, out = client("reset")
+        assert rc == 0 and out.out.startswith("IDLE"), out
+        rc, out = client("seek", "0")
+        assert rc == 0 and out.out.startswith("SEEKING hole 0")
+        rc, out = client("stop")
+        assert rc == 0 and out.out.startswith("IDLE")
+        rc, out = client("seek", "NOPE")
+        assert rc == 2 and "no hole 'NOPE'" in out.err
+    finally:
+        daemon.request_stop()
+        thread.join(timeout=5)
+        nodes.stop()
+        node_bus.shutdown()
+    assert daemon.state.name == "SHUTDOWN"

@@ -141,3 +141,17 @@ def test_no_watchdog_while_the_loop_stalls(tmp_path, model, monkeypatch):
     good_after = r.daemon.stats.good_cycles - seen["good_before"]
     assert sum("WATCHDOG=1" in m for m in after) == good_after <= 5  # the stalled cycle 5 sent none
     assert r.daemon.stats.overruns >= 1
+
+
+def test_systemd_unit_is_a_notify_service_with_a_watchdog():
+    import configparser
+    from pathlib import Path
+
+    unit = configparser.ConfigParser(strict=False, interpolation=None)
+    unit.optionxform = str
+    unit.read(Path(__file__).resolve().parents[1] / "systemd" / "boomd.service")
+    service = unit["Service"]
+    assert service["Type"] == "notify" and service["Restart"] == "on-failure"
+    assert service["WatchdogSec"].rstrip("s").replace(".", "").isdigit()
+    assert " run --config " in service["ExecStart"] and service["KillSignal"] == "SIGTERM"
+    assert "AF_CAN" in service["RestrictAddressFamilies"] and "AF_UNIX" in service["RestrictAddressFamilies"]
