@@ -80,10 +80,23 @@ class ResolvedRate(Controller):
         push[blocked] = 0.0
         if not push.any():
             return push
-        # An exact projector (not the damped one above, which would leak the push into the task).
-        _, sv, vt = np.linalg.svd(weighted)
-        rows = vt[: int(np.sum(sv > 1e-4 * sv[0]))]
-        null = push - rows.T @ (rows @ push)
+        fixed = blocked.copy()
+        for _ in range(3):
+            # An exact projector (not the damped one above, which would leak the push into the task);
+            # a fixed joint has its column dropped, so the null motion leaves it alone.
+            cols = np.where(fixed, 0.0, weighted)
+            _, sv, vt = np.linalg.svd(cols)
+            rows = vt[: int(np.sum(sv > 1e-4 * sv[0]))]
+            null = np.where(fixed, 0.0, push)
+            null = null - rows.T @ (rows @ null)
+            # A joint at a limit must not be driven out of range by it (the clip would bend the motion
+            # out of the null space): fix it and project again.
+            out = ~fixed & (((q <= self.model.q_min) & (fraction + null < 0)) | ((q >= self.model.q_max) & (fraction + null > 0)))
+            if not out.any():
+                break
+            fixed |= out
+        else:
+            return np.zeros_like(push)
         # Largest share s ≤ 1 of it that keeps every joint within ±a_max on top of the task's rates.
         room = np.where(null > 0, 1.0 - fraction, -1.0 - fraction)
         with np.errstate(divide="ignore", invalid="ignore"):
