@@ -401,3 +401,20 @@ def test_operator_client_commands(tmp_path, model, capsys):
         nodes.stop()
         node_bus.shutdown()
     assert daemon.state.name == "SHUTDOWN"
+
+
+def test_sched_fifo_when_configured(tmp_path):
+    """timing.sched_fifo: applied when permitted, else a warning; the run goes on either way."""
+    cfg = tmp_path / "boomd.yaml"
+    cfg.write_text(yaml.safe_dump(config_dict(bus={"interface": "virtual", "channel": f"rt-{uuid.uuid4().hex[:6]}"},
+                                              timing={"sched_fifo": True, "sched_priority": 10},
+                                              logging={"dir": str(tmp_path / "logs")})))
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    env.pop("NOTIFY_SOCKET", None)
+    proc = subprocess.run([sys.executable, "-m", "boomd", "run", "--config", str(cfg), "--max-cycles", "3"],
+                          env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    from boomd.mcaplog import read_log
+
+    events = [m["message"] for m in read_log(next((tmp_path / "logs").glob("*.mcap"))).topic("/boomd/log")]
+    assert any(e.startswith("SCHED_FIFO priority 10") or "SCHED_FIFO not permitted" in e for e in events), events
