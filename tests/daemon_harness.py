@@ -107,3 +107,67 @@ class Rig:
     def close(self):
         for b in (self.daemon_bus, self.node_bus, self.panel_bus):
             b.shutdown()
+
+
+def sigterm_run(tmp_path: Path, model, bus_cfg: dict, scale: float = 2.0) -> None:
+    """Start `boomd run` as a subprocess on `bus_cfg`, play the joint nodes in this process,
+    make it seek, SIGTERM it; assert exit 0, zero rates with enable off as each joint's last
+    command, and a closed log."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import pytest
+
+    from boomd.clock import ScaledClock
+    from boomd.mcaplog import read_log
+
+    repo = Path(__file__).resolve().parents[1]
+    cfg = tmp_path / "boomd.yaml"
+    # Generous feedback ages: this machine is shared and the test is about the shutdown path.
+    cfg.write_text(yaml.safe_dump(config_dict(bus=bus_cfg, plan=str(near_plan(tmp_path, model)),
+                                              feedback={"max_age_ms": 1000, "stale_position_ms": 5000},
+                                              logging={"dir": str(tmp_path / "logs")})))
+    codec = Codec(model=model)
+    node_bus = can.Bus(**bus_cfg)
+    clock = ScaledClock(scale)
+    nodes = JointNodes(node_bus, codec, model)
+    env = dict(os.environ, PYTHONPATH=str(repo))
+    env.pop("NOTIFY_SOCKET", None)
+    proc = subprocess.Popen([sys.executable, "-m", "boomd", "run", "--config", str(cfg), "--time-scale", str(scale)],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        nodes.start(clock)
+        deadline = time.monotonic() + 30
+        counter = 0
+        while time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+            if any(en for *_, en in nodes.commands[-8:]):
+                break
+            if nodes.commands:  # the daemon is up: ask it to seek (again, until it does)
+                counter += 1
+                node_bus.send(codec.encode_operator(OperatorCommand.RESET, None, counter & 0xF))
+                counter += 1
+                node_bus.send(codec.encode_operator(OperatorCommand.SEEK, 1, counter & 0xF))
+        if not any(en for *_, en in nodes.commands):
+            proc.kill()
+            pytest.fail(f"daemon never enabled: {proc.communicate()}")
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=15)
+        assert proc.returncode == 0, err
+        time.sleep(0.3)
+    finally:
+        nodes.stop()
+        if proc.poll() is None:
+            proc.kill()
+        node_bus.shutdown()
+    last = {}
+    for _, j, rate, en in nodes.commands:
+        last[j] = (rate, en)
+    assert sorted(last) == list(range(8))
+    assert all(rate == 0.0 and not en for rate, en in last.values()), last
+    content = read_log(sorted((tmp_path / "logs").glob("*.mcap"))[-1])
+    assert not content.truncated  # closed properly after the safe frames
+    assert any("SHUTDOWN" in m["message"] for m in content.topic("/boomd/log"))

@@ -16,7 +16,7 @@ import yaml
 
 from boomd.can import Codec, FaultCode, OperatorCommand
 from boomd.clock import ScaledClock
-from daemon_harness import Q_NEAR, Rig, config_dict, near_plan
+from daemon_harness import Q_NEAR, Rig, config_dict, near_plan, sigterm_run
 from joint_nodes import JointNodes
 
 REPO = Path(__file__).resolve().parents[1]
@@ -294,58 +294,8 @@ def test_sigterm_sends_the_safe_frames_before_exit(tmp_path, model):
     """The daemon as a subprocess (python-can udp_multicast bus across processes): seeking,
     SIGTERM → zero rates with enable off on every joint, the log closed, exit 0."""
     pytest.importorskip("msgpack")
-    channel = _udp_channel()
-    scale = 2.0
-    bus_cfg = {"interface": "udp_multicast", "channel": channel, "receive_own_messages": False}
-    cfg = tmp_path / "boomd.yaml"
-    # Generous feedback ages: this machine is shared and the test is about the shutdown path.
-    cfg.write_text(yaml.safe_dump(config_dict(bus=bus_cfg, plan=str(near_plan(tmp_path, model)),
-                                              feedback={"max_age_ms": 1000, "stale_position_ms": 5000},
-                                              logging={"dir": str(tmp_path / "logs")})))
-    codec = Codec(model=model)
-    node_bus = can.Bus(**bus_cfg)
-    clock = ScaledClock(scale)
-    nodes = JointNodes(node_bus, codec, model)
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    env.pop("NOTIFY_SOCKET", None)
-    proc = subprocess.Popen([sys.executable, "-m", "boomd", "run", "--config", str(cfg), "--time-scale", str(scale)],
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        nodes.start(clock)
-        deadline = time.monotonic() + 20
-        counter = 0
-        while time.monotonic() < deadline and proc.poll() is None:
-            time.sleep(0.2)
-            if any(en for *_, en in nodes.commands[-8:]):
-                break
-            if nodes.commands:  # the daemon is up: ask it to seek (again, until it does)
-                counter += 1
-                node_bus.send(codec.encode_operator(OperatorCommand.RESET, None, counter & 0xF))
-                counter += 1
-                node_bus.send(codec.encode_operator(OperatorCommand.SEEK, 1, counter & 0xF))
-        if not any(en for *_, en in nodes.commands):
-            proc.kill()
-            pytest.fail(f"daemon never enabled: {proc.communicate()}")
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=10)
-        assert proc.returncode == 0, err
-        time.sleep(0.2)
-    finally:
-        nodes.stop()
-        if proc.poll() is None:
-            proc.kill()
-    last = {}
-    for _, j, rate, en in nodes.commands:
-        last[j] = (rate, en)
-    assert sorted(last) == list(range(8))
-    assert all(rate == 0.0 and not en for rate, en in last.values()), last
-    node_bus.shutdown()
-    from boomd.mcaplog import read_log
-
-    logs = sorted((tmp_path / "logs").glob("*.mcap"))
-    content = read_log(logs[-1])
-    assert not content.truncated  # closed properly after the safe frames
-    assert any("SHUTDOWN" in m["message"] for m in content.topic("/boomd/log"))
+    sigterm_run(tmp_path, model, {"interface": "udp_multicast", "channel": _udp_channel(),
+                                  "receive_own_messages": False})
 
 
 def test_operator_client_commands(tmp_path, model, capsys):
