@@ -41,7 +41,8 @@ def random_policy(model, layout: ObservationLayout, hidden=(256, 256), seed: int
 def run(args) -> int:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     model = default_model()
-    repeat = max(1, getattr(args, "repeat", 5))
+    # Many short repetitions, best kept: on a shared machine the best one is the machine's own speed.
+    repeat = 10 * max(1, getattr(args, "repeat", 5))
     try:
         controller = PolicyController(model, "default")
         policy, which = controller.policy, f"shipped {resolve_policy_path('default').name}"
@@ -52,11 +53,11 @@ def run(args) -> int:
     hole = sample_holes(np.random.default_rng(0), 1)[0]
     q = np.zeros(model.n_joints)
     obs = policy.layout.build(model, q, hole.collar_mm, hole.toe_mm)
-    rows = [("network only: Policy.act(obs), one observation", _best_ms_per_call(lambda: policy.act(obs), 2000, repeat))]
+    rows = [("network only: Policy.act(obs), one observation", _best_ms_per_call(lambda: policy.act(obs), 200, repeat))]
     batch = np.repeat(obs[None], 256, 0)
-    rows.append(("network only, batch of 256 (per observation)", _best_ms_per_call(lambda: policy.act(batch), 50, repeat) / 256))
+    rows.append(("network only, batch of 256 (per observation)", _best_ms_per_call(lambda: policy.act(batch), 5, repeat) / 256))
     if controller is not None:
-        rows.append(("control cycle: FK + observation + network", _best_ms_per_call(lambda: controller.command(q, hole), 1000, repeat)))
+        rows.append(("control cycle: FK + observation + network", _best_ms_per_call(lambda: controller.command(q, hole), 100, repeat)))
     print(f"policy: {which}; layers {[list(w.shape) for w, _ in policy.layers]}, activation {policy.activation}, float32")
     print("| case | ms per decision |")
     print("|---|---:|")
