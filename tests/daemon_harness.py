@@ -12,7 +12,7 @@ import yaml
 
 from boomd.can import Codec, OperatorCommand
 from boomd.clock import ManualClock
-from boomd.config import default_config_path, parse_config
+from boomd.config import default_config_path
 from boomd.daemon import Daemon
 from boomd.kinematics import forward
 from boomd.notify import Notifier
@@ -63,7 +63,7 @@ class Rig:
         self.config = load_config(path)
         self.codec = Codec(model=model)
         self.clock = ManualClock()
-        self.daemon_bus = can.Bus(interface="virtual", channel=self.channel, can_filters=self.codec.can_filters())
+        self.daemon_bus = can.Bus(interface="virtual", channel=self.channel)  # as open_bus does off socketcan
         self.node_bus = can.Bus(interface="virtual", channel=self.channel)
         self.panel_bus = can.Bus(interface="virtual", channel=self.channel)
         self.nodes = JointNodes(self.node_bus, self.codec, model, q0=q0)

@@ -2,7 +2,6 @@
 
 import math
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -16,7 +15,7 @@ import yaml
 
 from boomd.can import Codec, FaultCode, OperatorCommand
 from boomd.clock import ScaledClock
-from daemon_harness import Q_NEAR, Rig, config_dict, near_plan, sigterm_run
+from daemon_harness import Rig, config_dict, near_plan, sigterm_run
 from joint_nodes import JointNodes
 
 REPO = Path(__file__).resolve().parents[1]
@@ -270,18 +269,19 @@ def test_overruns_are_counted_and_skipped(tmp_path, model):
     r = Rig(tmp_path, model)
     try:
         r.open()
-        slow = {"at": 5}
+        starts = []
 
         def on_cycle(rec):
+            starts.append(rec["t"])
             r.nodes.advance(r.dt)
-            if rec["cycle"] == slow["at"]:
+            if rec["cycle"] == 5:
                 r.clock.advance(3.5 * r.dt)
 
         r.daemon.on_cycle = on_cycle
         r.daemon.run(max_cycles=10, install_signals=False)
-        starts = [rec["t"] for rec in r.records] if r.records else None
-        assert r.daemon.stats.overruns == 3
-        assert r.daemon.stats.cycles == 10
+        assert r.daemon.stats.overruns == 3 and r.daemon.stats.cycles == 10
+        gaps = np.round(np.diff(starts) / r.dt, 6)
+        assert gaps.tolist() == [1, 1, 1, 1, 4, 1, 1, 1, 1]  # on the grid, no burst after the stall
     finally:
         r.close()
 
@@ -368,3 +368,12 @@ def test_sched_fifo_when_configured(tmp_path):
 
     events = [m["message"] for m in read_log(next((tmp_path / "logs").glob("*.mcap"))).topic("/boomd/log")]
     assert any(e.startswith("SCHED_FIFO priority 10") or "SCHED_FIFO not permitted" in e for e in events), events
+
+
+def test_bus_off_error_frame_faults(rig):
+    rig.open()
+    rig.until("IDLE", 5)
+    rig.panel_bus.send(can.Message(arbitration_id=0x40, is_error_frame=True, data=bytes(8)))
+    rec = rig.cycle()
+    assert rec["state"] == "FAULT" and rig.daemon.fault_code == FaultCode.BUS_ERROR, rig.daemon.fault_reason
+    assert rig.daemon.stats.drops["error_frames"] == 1

@@ -11,12 +11,11 @@ import uuid
 from pathlib import Path
 
 import numpy as np
-import pytest
 import yaml
 
 from boomd.can import OperatorCommand
 from boomd.kinematics import forward
-from boomd.mcaplog import McapLog, TOPICS, frame_transforms, quaternions, read_log
+from boomd.mcaplog import McapLog, frame_transforms, quaternions, read_log
 from daemon_harness import Rig, config_dict
 
 REPO = Path(__file__).resolve().parents[1]

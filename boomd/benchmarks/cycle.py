@@ -14,7 +14,6 @@ import gc
 import json
 import os
 import tempfile
-import time
 import uuid
 
 import can
