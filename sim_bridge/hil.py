@@ -66,6 +66,19 @@ def report(results, extras, decision_ms_per_step, plan, controller: dict, start:
     }
 
 
+RATIO_KEYS = ("eps_current_mm", "eps_preview_mm", "aligned_fraction", "steps_to_align_mean",
+              "moving_steps_integrated_mean", "moving_steps_hierarchical_mean")
+
+
+def ratios(hil_summary: dict, kinematic_summary: dict) -> dict:
+    """HIL / kinematic for the headline metrics (None where a side has no value or zero)."""
+    out = {}
+    for key in RATIO_KEYS:
+        a, b = hil_summary.get(key), kinematic_summary.get(key)
+        out[key] = None if a is None or not b else a / b
+    return out
+
+
 def format_table(result: dict) -> str:
     lines = [f"{'hole':<8}{'kind':<9}{'collar mm':>11}{'toe mm':>10}{'steps':>7}{'seconds':>9}  daemon"]
     for h in result["holes"]:
@@ -87,6 +100,16 @@ def format_table(result: dict) -> str:
         f"aligned {100 * s['aligned_fraction']:.1f} % (≤ {result['tol_mm']:g} mm)   steps to align {align}   "
         f"moving steps integrated {s['moving_steps_integrated_mean']:.1f} / hierarchical {s['moving_steps_hierarchical_mean']:.1f}",
     ]
+    if "kinematic" in result:
+        k = result["kinematic"]["summary"]
+        r = result["ratio_to_kinematic"]
+
+        def fmt(x):
+            return "-" if x is None else f"{x:.4g}"
+        lines += ["", f"{'':<32}{'HIL':>12}{'kinematic':>12}{'HIL/kin':>12}"]
+        for key in RATIO_KEYS:
+            lines.append(f"{key:<32}{fmt(s.get(key)):>12}{fmt(k.get(key)):>12}{fmt(r.get(key)):>12}")
+        lines.append("(kinematic: `boomd eval`, every hole runs all its steps; HIL: the daemon stops at ALIGNED)")
     return "\n".join(lines)
 
 

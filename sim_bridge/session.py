@@ -76,6 +76,7 @@ class Session:
         self.model, self.plan = resolved.model, resolved.plan
         self.tol_mm = daemon_config.alignment["tol_mm"]
         self.controller_info = resolved.controller.describe()
+        self.controller_spec = daemon_config.controller_spec()
         self.time_scale = scale
         self.log_dir = Path(log_dir) if log_dir is not None else Path(daemon_config.logging["dir"])
         self.bridge = Bridge(bridge_config.with_overrides(time_scale=scale, bus=bus), faults=faults, model=self.model,

@@ -14,6 +14,8 @@ average at the start of each row.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import os
 import tempfile
@@ -34,7 +36,8 @@ def _demo(extra: list[str], log_dir: Path) -> dict:
     out = log_dir / "demo.json"
     args = parser.parse_args(["demo", "--log-dir", str(log_dir), "--json", str(out), "--quiet", *extra])
     t0 = time.monotonic()
-    code = demo.run(args)
+    with contextlib.redirect_stdout(io.StringIO()):  # the demo's own table: only ours is printed
+        code = demo.run(args)
     wall = time.monotonic() - t0
     result = json.loads(out.read_text())
     result["exit_status"], result["bench_wall_s"] = code, wall

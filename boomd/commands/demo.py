@@ -44,6 +44,9 @@ def add_parser(sub):
     p.add_argument("--bridge-config", help="bridge YAML (default: the packaged one)")
     p.add_argument("--holes", type=int, metavar="N", help="only the first N holes of the plan")
     p.add_argument("--png", metavar="FILE", help="figure path (default: LOG_DIR/demo.png)")
+    p.add_argument("--compare-kinematic", action="store_true",
+                   help="also run `boomd eval` (kinematic backend) with the same plan, controller and start, and "
+                        "report the HIL / kinematic ratios")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(handler=run)
 
@@ -164,6 +167,9 @@ def finish(args, session, result, log_dir: Path, time_scale) -> int:
     except ImportError:
         report["png"] = None
         print("boomd demo: matplotlib is not installed: no figure", file=sys.stderr)
+    if getattr(args, "compare_kinematic", False) and report["summary"] is not None:
+        report["kinematic"] = _kinematic(session, args.start)
+        report["ratio_to_kinematic"] = hil.ratios(report["summary"], report["kinematic"]["summary"])
     print(hil.format_table(report))
     faults = [e for e in result.events if e.fault_code != "NONE"]
     d = result.daemon
@@ -182,6 +188,17 @@ def finish(args, session, result, log_dir: Path, time_scale) -> int:
         print(f"boomd demo: error: {result.bridge['time_scale_mismatch']}", file=sys.stderr)
         return 2
     return 0 if result.finished else 1
+
+
+def _kinematic(session, start: str) -> dict:
+    """`boomd eval` on the same holes, controller and start, kinematic backend (the paper's MDP)."""
+    from boomd.controllers import make_controller
+    from boomd.evaluate import evaluate
+    from boomd.plans import Plan
+
+    plan = Plan(session.plan.name, tuple(session.plan.holes[i] for i in session.hole_indices), session.plan.source)
+    controller = make_controller(session.controller_spec, session.model)
+    return evaluate(session.model, plan, controller, start, "kinematic", progress=False)
 
 
 def _decision_ms(paths) -> float:
