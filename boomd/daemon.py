@@ -521,7 +521,7 @@ class Daemon:
         return msg
 
     def _write_log(self, now, record, rx_log, tx_log, q, qd, pose) -> None:
-        from boomd.mcaplog import frame_transforms
+        from boomd.mcaplog import frame_transforms, scene_update
 
         ns = self.clock.wall_ns(now)
         log = self.log
@@ -539,6 +539,8 @@ class Daemon:
                                                   "velocity": qd.tolist(), "unit": self.model.units()})
             if self.cfg.logging["transforms"]:
                 log.write("/tf", ns, frame_transforms(pose.frames, ns, self.model.pivot_height_mm))
+                hole = self.plan.holes[self.hole_index] if self.hole_index is not None else None
+                log.write("/boomd/scene", ns, scene_update(pose.frames, ns, *((hole.collar_mm, hole.toe_mm) if hole else ())))
         for level, text in self._events:
             log.event(ns, level, text)
         self._events.clear()

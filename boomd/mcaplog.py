@@ -12,6 +12,7 @@ Channels
     /boomd/joint_states boomd.JointStates: name, position, velocity (rad, mm)
     /tf                 foxglove.FrameTransforms: the DH frames, for Foxglove's 3-D panel (m)
     /boomd/log          foxglove.Log: events (state changes, faults, operator commands)
+    /boomd/scene        foxglove.SceneUpdate: the boom as a line through its joints, the target hole
 """
 
 from __future__ import annotations
@@ -82,6 +83,28 @@ SCHEMAS: dict[str, dict] = {
     },
 }
 
+_POINT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
+_COLOR = {"type": "object", "properties": {k: {"type": "number"} for k in "rgba"}}
+_POSE = {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT}}
+_LINE = {"type": "object", "title": "foxglove.LinePrimitive", "properties": {
+    "type": {"type": "integer", "description": "0 line strip, 1 line loop, 2 line list"}, "pose": _POSE,
+    "thickness": {"type": "number"}, "scale_invariant": {"type": "boolean"},
+    "points": {"type": "array", "items": _POINT}, "color": _COLOR, "colors": {"type": "array", "items": _COLOR},
+    "indices": {"type": "array", "items": {"type": "integer"}}}}
+_ANY_ARRAY = {"type": "array", "items": {"type": "object"}}
+SCHEMAS["foxglove.SceneUpdate"] = {
+    "title": "foxglove.SceneUpdate", "type": "object",
+    "properties": {
+        "deletions": _ANY_ARRAY,
+        "entities": {"type": "array", "items": {"title": "foxglove.SceneEntity", "type": "object", "properties": {
+            "timestamp": _TIME, "frame_id": {"type": "string"}, "id": {"type": "string"},
+            "lifetime": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
+            "frame_locked": {"type": "boolean"}, "metadata": _ANY_ARRAY, "arrows": _ANY_ARRAY, "cubes": _ANY_ARRAY,
+            "spheres": _ANY_ARRAY, "cylinders": _ANY_ARRAY, "lines": {"type": "array", "items": _LINE},
+            "triangles": _ANY_ARRAY, "texts": _ANY_ARRAY, "models": _ANY_ARRAY}}},
+    },
+}
+
 TOPICS = {
     "/boomd/cycle": "boomd.Cycle",
     "/can/rx": "boomd.CanFrames",
@@ -89,6 +112,7 @@ TOPICS = {
     "/boomd/joint_states": "boomd.JointStates",
     "/tf": "foxglove.FrameTransforms",
     "/boomd/log": "foxglove.Log",
+    "/boomd/scene": "foxglove.SceneUpdate",
 }
 
 
@@ -128,6 +152,25 @@ def frame_transforms(frames_mm: np.ndarray, ns: int, pivot_height_mm: float) -> 
                     "rotation": {"x": float(r[0]), "y": float(r[1]), "z": float(r[2]), "w": float(r[3])}})
         parent = child
     return {"transforms": out}
+
+
+def _entity(ns: int, eid: str, points_m, color, thickness: float) -> dict:
+    return {"timestamp": stamp(ns), "frame_id": "boom_base", "id": eid, "lifetime": {"sec": 0, "nsec": 0},
+            "frame_locked": True, "metadata": [], "arrows": [], "cubes": [], "spheres": [], "cylinders": [],
+            "lines": [{"type": 0, "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
+                                           "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
+                       "thickness": thickness, "scale_invariant": False,
+                       "points": [{"x": float(p[0]), "y": float(p[1]), "z": float(p[2])} for p in points_m],
+                       "color": dict(zip("rgba", color)), "colors": [], "indices": []}],
+            "triangles": [], "texts": [], "models": []}
+
+
+def scene_update(frames_mm: np.ndarray, ns: int, collar_mm=None, toe_mm=None) -> dict:
+    """foxglove.SceneUpdate: the boom (base, joint origins, bit) and the target hole (m)."""
+    entities = [_entity(ns, "boom", frames_mm[:, :3, 3] / 1000.0, (1.0, 0.75, 0.1, 1.0), 0.08)]
+    if collar_mm is not None:
+        entities.append(_entity(ns, "target_hole", np.stack([collar_mm, toe_mm]) / 1000.0, (0.2, 0.8, 1.0, 1.0), 0.04))
+    return {"deletions": [], "entities": entities}
 
 
 class McapLog:

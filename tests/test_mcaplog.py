@@ -76,11 +76,14 @@ def test_a_run_logs_every_cycle_with_metadata(tmp_path, model):
     assert all(len(m["id"]) >= 8 and len(m["data"]) == len(m["id"]) for m in tx)
     assert content.topic("/tf")[0]["transforms"][0]["parent_frame_id"] == "tunnel"
     assert content.topic("/boomd/joint_states")[0]["name"] == list(model.joint_names)
+    scene = content.topic("/boomd/scene")[-1]["entities"]
+    assert [e["id"] for e in scene] == ["boom", "target_hole"] and len(scene[0]["lines"][0]["points"]) == 9
     logs = [m["message"] for m in content.topic("/boomd/log")]
     assert any("WAITING -> IDLE" in m for m in logs) and any("IDLE -> SEEKING" in m for m in logs)
     assert any("SHUTDOWN" in m for m in logs)
     schemas = {m.topic: m.schema for m in content.messages}
     assert schemas["/tf"] == "foxglove.FrameTransforms" and schemas["/boomd/log"] == "foxglove.Log"
+    assert schemas["/boomd/scene"] == "foxglove.SceneUpdate"
     meta = content.metadata
     dbc = (REPO / "dbc" / "boom.dbc").read_bytes()
     assert meta["dbc"]["sha256"] == hashlib.sha256(dbc).hexdigest()
