@@ -64,13 +64,18 @@ def test_every_state_transition(rig):
     rec = d.last_record
     tol = rig.config.alignment["tol_mm"]
     assert math.dist(rec["delta_current_mm"], [0, 0, 0]) <= tol and math.dist(rec["delta_preview_mm"], [0, 0, 0]) <= tol
-    rig.operator(OperatorCommand.STOP)
-    rig.cycle()
-    assert d.state.name == "IDLE"
-    # SEEKING → IDLE (stop while moving); ALIGNED → SEEKING (a new seek) via seek of hole 1
+    # ALIGNED → SEEKING (a new seek), SEEKING → IDLE (stop while moving)
     rig.operator(OperatorCommand.SEEK, 1)
     rig.cycle(3)
     assert d.state.name == "SEEKING" and d.hole_index == 1
+    rig.operator(OperatorCommand.STOP)
+    rig.cycle()
+    assert d.state.name == "IDLE"
+    after_stop = rig.commands_since(rig.nodes.t)  # the frames of the cycle that took the stop
+    assert len(after_stop) == 8 and all(rate == 0.0 and not en for _, _, rate, en in after_stop)
+    # ALIGNED → IDLE (stop when aligned)
+    rig.operator(OperatorCommand.SEEK, 0)
+    rig.until("ALIGNED", 300)
     rig.operator(OperatorCommand.STOP)
     rig.cycle()
     assert d.state.name == "IDLE"
