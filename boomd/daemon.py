@@ -38,6 +38,7 @@ from boomd.can import (AliveCounter, Codec, CounterCheck, CounterMonitor, Daemon
                        FeedbackFrame, NodeStatus, OperatorCommand, OperatorFrame, open_bus)
 from boomd.clock import ScaledClock
 from boomd.config import Config, Resolved, resolve
+from boomd.errors import BoomdError
 from boomd.kinematics import forward
 from boomd.limits import LimitParams, enforce
 from boomd.notify import Notifier
@@ -145,9 +146,14 @@ class Daemon:
             from boomd.mcaplog import McapLog
 
             lg = self.cfg.logging
-            self.log = McapLog(self.log_dir, self.log_metadata(), rotate_bytes=lg["rotate_mb"] * 1e6,
-                               rotate_s=lg["rotate_s"] / self.clock.scale, chunk_size=lg["chunk_kb"] * 1024,
-                               flush_interval_s=lg["flush_interval_s"] / self.clock.scale)
+            try:
+                self.log = McapLog(self.log_dir, self.log_metadata(), rotate_bytes=lg["rotate_mb"] * 1e6,
+                                   rotate_s=lg["rotate_s"] / self.clock.scale, chunk_size=lg["chunk_kb"] * 1024,
+                                   flush_interval_s=lg["flush_interval_s"] / self.clock.scale)
+            except OSError as exc:
+                if self._own_bus:
+                    self.bus.shutdown()
+                raise BoomdError(f"logging.dir {self.log_dir}: cannot write the log: {exc.strerror or exc}") from None
         self._set_state(S.WAITING, "bus open")
         self.notifier.ready(self.status_text())
 
@@ -499,7 +505,16 @@ class Daemon:
             "faults": list(self._cycle_faults), "drops": dict(self.stats.drops), "step_count": self.step_count,
         }
         if self.log is not None:
-            self._write_log(now, record, rx_log, tx_log, q, qd, pose)
+            try:
+                self._write_log(now, record, rx_log, tx_log, q, qd, pose)
+            except OSError as exc:  # disk full, device gone: keep the machine safe, say so
+                print(f"boomd: error: the log failed ({exc}); logging stopped", file=sys.stderr)
+                self._fault(FaultCode.LOG_ERROR, None, f"log write failed: {exc}")
+                try:
+                    self.log.close()
+                except OSError:
+                    pass
+                self.log = None
         self.t_prev_cycle = now
         record["compute_ms"] = (time.perf_counter() - t0) * 1000.0
         record["cpu_ms"] = (time.thread_time() - c0) * 1000.0  # without time lost to other processes

@@ -185,3 +185,39 @@ def test_policy_metadata_and_sha256_are_logged(tmp_path, model):
     meta = read_log(r.daemon.log.path).metadata
     assert meta["policy"]["sha256"] == hashlib.sha256(policy.read_bytes()).hexdigest()
     assert json.loads(meta["policy"]["metadata"])["algo"] == "test"
+
+
+def test_unwritable_log_dir_is_a_clear_error(tmp_path, capsys):
+    from boomd.cli import main
+
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    cfg = tmp_path / "boomd.yaml"
+    cfg.write_text(yaml.safe_dump(config_dict(bus={"interface": "virtual", "channel": "logdir"},
+                                              logging={"dir": str(blocker / "logs")})))
+    assert main(["run", "--config", str(cfg), "--max-cycles", "1"]) == 2
+    assert "logging.dir" in capsys.readouterr().err
+
+
+def test_a_failing_log_faults_and_keeps_the_frames_safe(tmp_path, model):
+    r = Rig(tmp_path, model, log=True).open()
+    try:
+        r.until("IDLE", 5)
+        r.operator(OperatorCommand.SEEK, 1)
+        r.cycle(3)
+
+        def broken(*args, **kwargs):
+            raise OSError(28, "No space left on device")
+
+        r.daemon.log.write = broken
+        r.cycle()  # its frames went out before the log failed; the fault shows from now on
+        assert r.daemon.state.name == "FAULT" and r.daemon.log is None
+        from boomd.can import FaultCode
+
+        assert r.daemon.fault_code == FaultCode.LOG_ERROR
+        t = r.nodes.t
+        r.cycle(2)
+        after = r.commands_since(t + r.dt)
+        assert after and all(rate == 0.0 and not en for _, _, rate, en in after)
+    finally:
+        r.close()

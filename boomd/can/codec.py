@@ -80,6 +80,7 @@ class FaultCode(IntEnum):
     CONTROLLER_ERROR = 10
     BUS_ERROR = 11
     STALE_POSITION = 12
+    LOG_ERROR = 13
 
 
 class E2EError(BoomdError):
