@@ -136,16 +136,18 @@ def quaternions(rot: np.ndarray) -> np.ndarray:
 
 def frame_transforms(frames_mm: np.ndarray, ns: int, pivot_height_mm: float) -> dict:
     """foxglove.FrameTransforms for the DH chain: tunnel → boom_base → joint_1 … joint_8 (m)."""
-    links = np.linalg.inv(frames_mm[:-1]) @ frames_mm[1:]  # frame i-1 → frame i
-    quat = quaternions(links[:, :3, :3])
-    trans = links[:, :3, 3] / 1000.0
+    # frame i-1 → frame i, with the rigid inverse (Rᵀ, −Rᵀp) of each parent
+    r_prev = frames_mm[:-1, :3, :3]
+    rot = np.swapaxes(r_prev, -1, -2) @ frames_mm[1:, :3, :3]
+    trans = np.einsum("nji,nj->ni", r_prev, frames_mm[1:, :3, 3] - frames_mm[:-1, :3, 3]) / 1000.0
+    quat = quaternions(rot)
     ts = stamp(ns)
     out = [{"timestamp": ts, "parent_frame_id": "tunnel", "child_frame_id": "boom_base",
             "translation": {"x": 0.0, "y": 0.0, "z": pivot_height_mm / 1000.0},
             "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}]
     parent = "boom_base"
-    for i in range(links.shape[0]):
-        child = f"joint_{i + 1}" if i + 1 < links.shape[0] else "drill_end"
+    for i in range(rot.shape[0]):
+        child = f"joint_{i + 1}" if i + 1 < rot.shape[0] else "drill_end"
         t, r = trans[i], quat[i]
         out.append({"timestamp": ts, "parent_frame_id": parent, "child_frame_id": child,
                     "translation": {"x": float(t[0]), "y": float(t[1]), "z": float(t[2])},

@@ -22,7 +22,8 @@ from boomd.can import AliveCounter, Codec, E2EError, NodeStatus
 
 FEEDBACK_PERIOD_S = 0.010
 COMM_TIMEOUT_S = 0.300
-FAULTS = ("silent", "bad_crc", "frozen_counter", "jump", "out_of_range", "freeze_position", "node_fault", "stale")
+FAULTS = ("silent", "bad_crc", "frozen_counter", "jump", "out_of_range", "freeze_position", "node_fault", "stale",
+          "overspeed")
 
 
 class JointNodes:
@@ -111,7 +112,8 @@ class JointNodes:
             q = self.frozen_q[j]
         if kind == "out_of_range":
             q = self.model.q_max[j] + args.get("by", 0.2 if not self.model.prismatic[j] else 100.0)
-        msg = self.codec.encode_feedback(j, q, self.v[j], status, counter)
+        v = 5.0 * self.model.a_max[j] if kind == "overspeed" else self.v[j]
+        msg = self.codec.encode_feedback(j, q, v, status, counter)
         if kind == "bad_crc":
             data = bytearray(msg.data)
             data[0] ^= 0xFF

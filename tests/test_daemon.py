@@ -112,6 +112,7 @@ FAULT_CASES = [
     ("bad_crc", {}, FaultCode.FEEDBACK_BAD_CRC),
     ("frozen_counter", {}, FaultCode.FEEDBACK_FROZEN_COUNTER),
     ("jump", {}, FaultCode.FEEDBACK_JUMP),
+    ("overspeed", {}, FaultCode.FEEDBACK_JUMP),  # a speed no joint can reach: implausible too
     ("out_of_range", {}, FaultCode.FEEDBACK_OUT_OF_RANGE),
     ("node_fault", {}, FaultCode.NODE_FAULT),
 ]
