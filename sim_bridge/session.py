@@ -270,11 +270,9 @@ class Session:
 
     def _read_daemon_log(self) -> None:
         """Events and counters of a daemon that ran in its own process, from its MCAP log."""
-        from boomd.mcaplog import read_log
-
         records = []
         for path in self.log_paths():
-            records += read_log(path).topic("/boomd/cycle")
+            records += cycle_records(path)
         if not records:
             return
         seeking = next((r["t"] for r in records if r["state"] == "SEEKING"), None)
@@ -315,6 +313,27 @@ class Session:
         late = "" if self.lockstep else f" overruns {overruns} slips {self.bridge.late_ticks}"
         return (f"hole {done + (0 if p.finished else 1)}/{n} {hole} {state}{fault} {step} {err} | "
                 f"sim {self.bridge.t:7.1f} s{late}")
+
+
+def cycle_records(path, topic: str = "/boomd/cycle") -> list[dict]:
+    """The daemon's cycle records of one MCAP file, up to its last whole record. Like
+    boomd.mcaplog.read_log, but decodes only this topic (a long run logs ~100 raw frames a cycle)."""
+    import json
+
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    out, wanted = [], set()
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, record_size_limit=1 << 30).records:
+                if isinstance(record, Channel) and record.topic == topic:
+                    wanted.add(record.id)
+                elif isinstance(record, Message) and record.channel_id in wanted:
+                    out.append(json.loads(record.data))
+        except Exception:  # noqa: BLE001 - a file cut short: keep what was whole
+            pass
+    return out
 
 
 def _code(text: str) -> str:

@@ -203,14 +203,9 @@ def _kinematic(session, start: str) -> dict:
 
 def _decision_ms(paths) -> float:
     """Mean controller+limits compute time per cycle from the daemon's log (compute_ms)."""
-    try:
-        from boomd.mcaplog import read_log
-    except ImportError:
-        return float("nan")
+    from sim_bridge.session import cycle_records
+
     values = []
     for path in paths:
-        try:
-            values += [r["compute_ms"] for r in read_log(path).topic("/boomd/cycle") if r.get("state") == "SEEKING"]
-        except Exception:  # noqa: BLE001 - a figure, not a reason to fail the demo
-            continue
+        values += [r["compute_ms"] for r in cycle_records(path) if r.get("state") == "SEEKING" and "compute_ms" in r]
     return float(sum(values) / len(values)) if values else float("nan")
