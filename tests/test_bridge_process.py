@@ -67,22 +67,56 @@ def test_boomd_sim_refuses_a_bad_fault_script(tmp_path):
     assert proc.returncode == 2 and "faults[0].colour" in proc.stderr and "line 2" in proc.stderr
 
 
+NEAR_HOME = """\
+name: near-home
+holes:
+  - {id: N1, collar_mm: [6800.0, 0.0, 300.0], toe_mm: [9800.0, 0.0, 300.0]}
+  - {id: N2, collar_mm: [6800.0, 60.0, 340.0], toe_mm: [9800.0, 60.0, 340.0]}
+"""
+
+
+def _daemon_config(tmp_path, bus_config, scale, plan=None):
+    raw = load_config().raw
+    raw["bus"] = bus_config
+    raw["plan"] = None if plan is None else str(plan)
+    raw["controller"] = "resolved-rate"
+    raw["timing"]["time_scale"] = scale
+    raw["logging"]["enabled"] = False
+    raw["systemd"]["notify"] = False
+    raw["feedback"]["max_age_ms"] = 200  # these tests are about the bridge: spare them a busy machine's hiccups
+    path = tmp_path / "boomd.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    return path
+
+
+def test_operator_panel_mode_seeks_holes_with_a_daemon_process(multicast, tmp_path):
+    """`boomd sim --panel` and `boomd run`, two processes: the panel seeks two holes in turn."""
+    bus_config, _ = multicast
+    plan = tmp_path / "near-home.yaml"
+    plan.write_text(NEAR_HOME)
+    bridge_yaml = tmp_path / "bridge.yaml"
+    bridge_yaml.write_text(yaml.safe_dump({"time_scale": 2.0, "bus": bus_config}))
+    config = _daemon_config(tmp_path, bus_config, 2.0, plan)
+    daemon = subprocess.Popen([sys.executable, "-m", "boomd", "run", "--config", str(config)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        sim = subprocess.run([sys.executable, "-m", "boomd", "sim", "--config", str(bridge_yaml), "--panel",
+                              "--plan", str(plan), "--duration", "200"], capture_output=True, text=True, timeout=180)
+    finally:
+        daemon.send_signal(signal.SIGTERM)
+        daemon.wait(timeout=20)
+    assert sim.returncode == 0, sim.stdout + sim.stderr
+    assert "operator: plan finished" in sim.stdout
+    assert "hole N1: aligned" in sim.stdout and "hole N2: aligned" in sim.stdout, sim.stdout
+
+
 def test_nodes_stop_when_the_daemon_process_is_killed(multicast, tmp_path):
     """`boomd run` seeks a hole through the bridge; SIGKILL it (no safe frames): 300 ms later
     every node reports comm-lost and the boom comes to rest."""
     bus_config, _ = multicast
     scale = 2.0
-    cfg = load_config()
-    raw = cfg.raw
-    raw["bus"] = bus_config
-    raw["controller"] = "resolved-rate"
-    raw["timing"]["time_scale"] = scale
-    raw["logging"]["enabled"] = False
-    raw["feedback"]["max_age_ms"] = 200  # this test is about the nodes: spare it a busy machine's hiccups
-    raw["systemd"]["notify"] = False
-    path = tmp_path / "boomd.yaml"
-    path.write_text(yaml.safe_dump(raw))
-    bridge = Bridge(load_bridge_config().with_overrides(time_scale=scale, bus=raw["bus"]))
+    path = _daemon_config(tmp_path, bus_config, scale)
+    bridge = Bridge(load_bridge_config().with_overrides(time_scale=scale, bus=bus_config))
     panel = OperatorPanel(bridge.codec, None, ["C01"]).host(bridge)
     bridge.after_tick.append(panel.poll)
     bridge.start()

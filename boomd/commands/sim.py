@@ -24,6 +24,7 @@ def add_parser(sub):
     p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--panel", action="store_true", help="also be the operator panel: seek each hole of --plan in turn")
     p.add_argument("--plan", help="drill plan for --panel (default: the packaged plan); must be the daemon's plan")
+    p.add_argument("--holes", type=int, metavar="N", help="--panel seeks only the first N holes")
     p.add_argument("--check", action="store_true", help="validate the config and fault script, print them, exit")
     p.set_defaults(handler=run)
 
@@ -52,14 +53,14 @@ def run(args) -> int:
     bridge = Bridge(config, faults=faults)
     panel = None
     if args.panel:
-        from boomd.can import open_bus
         from boomd.model import load_model
         from boomd.plans import load_plan
         from sim_bridge.operator_panel import OperatorPanel
 
         plan = load_plan(args.plan, load_model(config.boom))
-        panel = OperatorPanel(bridge.codec, open_bus(config.bus), [h.id for h in plan.holes],
-                              on_event=lambda t, text: print(f"[{t:8.2f} s] {text}", flush=True))
+        holes = plan.holes[: args.holes] if args.holes else plan.holes
+        panel = OperatorPanel(bridge.codec, None, [h.id for h in holes],
+                              on_event=lambda t, text: print(f"[{t:8.2f} s] {text}", flush=True)).host(bridge)
         bridge.after_tick.append(panel.poll)
     stop = threading.Event()
 
@@ -77,14 +78,13 @@ def run(args) -> int:
         for s, handler in old.items():
             signal.signal(s, handler)
         bridge.close()
-        if panel is not None:
-            panel.bus.shutdown()
     summary = bridge.summary()
     print("boomd sim: " + ", ".join(f"{k} {v}" for k, v in summary.items() if k != "gain"))
     if panel is not None:
         for v in panel.visits:
             state = "aligned" if v.aligned else "not aligned"
-            print(f"  hole {v.id}: {state}, steps {v.steps}, {v.seconds or 0:.1f} s")
+            faults = f", faults {', '.join(v.faults)}" if v.faults else ""
+            print(f"  hole {v.id}: {state}, steps {v.steps}, {v.seconds or 0:.1f} s{faults}")
     if bridge.mismatch:
         print(f"boomd sim: error: {bridge.mismatch}", file=sys.stderr)
         return 2
