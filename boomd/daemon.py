@@ -48,6 +48,7 @@ S = DaemonState
 ENABLED_STATES = (S.SEEKING, S.ALIGNED)
 LATCHED = (S.FAULT, S.ESTOP, S.SHUTDOWN)
 CAN_ERR_BUSOFF = 0x40
+SCENE_EVERY = 5  # cycles between foxglove.SceneUpdate messages (and whenever the target changes)
 
 
 @dataclass
@@ -135,6 +136,7 @@ class Daemon:
         self.last_record: dict = {}
         self.t_prev_cycle = -math.inf
         self.on_cycle = None  # test hook: called with each cycle record
+        self._scene_hole: int | None = -1
 
     # --- setup and teardown -----------------------------------------------------------
 
@@ -518,6 +520,15 @@ class Daemon:
         self.t_prev_cycle = now
         record["compute_ms"] = (time.perf_counter() - t0) * 1000.0
         record["cpu_ms"] = (time.thread_time() - c0) * 1000.0  # without time lost to other processes
+        if self.log is not None:
+            # Housekeeping after the cycle's critical path: finish the chunk on its timer
+            # (crash safety), rotate the file when due.
+            try:
+                self.log.maybe_flush()
+            except OSError as exc:
+                print(f"boomd: error: the log failed ({exc}); logging stopped", file=sys.stderr)
+                self._fault(FaultCode.LOG_ERROR, None, f"log flush failed: {exc}")
+                self.log = None
         self.last_record = record
         if self.on_cycle is not None:
             self.on_cycle(record)
@@ -554,12 +565,13 @@ class Daemon:
                                                   "velocity": qd.tolist(), "unit": self.model.units()})
             if self.cfg.logging["transforms"]:
                 log.write("/tf", ns, frame_transforms(pose.frames, ns, self.model.pivot_height_mm))
-                hole = self.plan.holes[self.hole_index] if self.hole_index is not None else None
-                log.write("/boomd/scene", ns, scene_update(pose.frames, ns, *((hole.collar_mm, hole.toe_mm) if hole else ())))
+                if self.stats.cycles % SCENE_EVERY == 1 or self.hole_index != self._scene_hole:
+                    hole = self.plan.holes[self.hole_index] if self.hole_index is not None else None
+                    self._scene_hole = self.hole_index
+                    log.write("/boomd/scene", ns, scene_update(pose.frames, ns, *((hole.collar_mm, hole.toe_mm) if hole else ())))
         for level, text in self._events:
             log.event(ns, level, text)
         self._events.clear()
-        log.maybe_flush()
 
     # --- the schedule -------------------------------------------------------------------
 

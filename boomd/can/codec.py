@@ -287,8 +287,10 @@ class Codec:
         p = self._pos[joint]
         praw = p.raw(position) if position_raw is None else position_raw
         v = self._vel[joint]
-        data = m.encode({"CRC": 0, "Counter": counter & 0xF, "Status": int(status),
-                         "Position": praw, "Velocity": v.raw(velocity)}, scaling=False)
+        # Raw values are clamped to the signal ranges already, so cantools' strict check is skipped.
+        data = m.encode({"CRC": 0, "Counter": counter & 0xF, "Status": int(status) & 0xF,
+                         "Position": min(max(int(praw), p.raw_min), p.raw_max), "Velocity": v.raw(velocity)},
+                        scaling=False, strict=False)
         return self._protect(m, data)
 
     def encode_command(self, joint: int, rate: float, enable: bool, counter: int) -> can.Message:
@@ -296,7 +298,7 @@ class Codec:
         m = self.command_msgs[joint]
         raw = self._rate[joint].raw(rate, toward_zero=True) if enable else 0
         data = m.encode({"CRC": 0, "Counter": counter & 0xF, "Enable": int(bool(enable)),
-                         "RateSetpoint": raw}, scaling=False)
+                         "RateSetpoint": raw}, scaling=False, strict=False)
         return self._protect(m, data)
 
     def encode_status(self, state: int, fault_code: int, fault_joint: int, hole_index: int | None,
