@@ -124,3 +124,37 @@ def test_nodes_stop_when_the_daemon_dies():
     assert np.all(np.abs(bridge.plant.q_dot) < 0.005 * bridge.model.a_max)
     daemon.bus.shutdown()
     bridge.close()
+
+
+def test_bridge_refuses_a_daemon_on_another_time_scale():
+    """Bridge at 4×, daemon at 1× on its own schedule: the bridge sees the daemon cycle every
+    400 ms of its time, refuses (every node reports a fault, nothing moves) and says why."""
+    import threading
+    import time
+    import uuid
+
+    from boomd.daemon import Daemon
+    from sim_bridge.bridge import Bridge
+
+    bus = {"interface": "virtual", "channel": f"scale-{uuid.uuid4().hex[:8]}"}
+    cfg = load_config()
+    cfg.bus = dict(cfg.bus) | bus
+    cfg.controller = "resolved-rate"
+    cfg.logging["enabled"] = False
+    cfg.systemd["notify"] = False
+    cfg.timing["time_scale"] = 1.0
+    daemon = Daemon(cfg)
+    bridge = Bridge(load_bridge_config().with_overrides(time_scale=4.0, bus=bus)).start()
+    runner = threading.Thread(target=daemon.run, kwargs={"install_signals": False}, daemon=True)
+    runner.start()
+    try:
+        t_end = time.monotonic() + 15
+        while bridge.mismatch is None and time.monotonic() < t_end:
+            time.sleep(0.05)
+    finally:
+        daemon.request_stop()
+        runner.join(timeout=10)
+        bridge.close()
+    assert bridge.mismatch is not None and "about 1×" in bridge.mismatch and "bridge runs at 4×" in bridge.mismatch
+    assert bridge.node_status() == [NodeStatus.FAULT] * 8
+    assert any("time scale mismatch" in text for _, text in bridge.events)
