@@ -158,15 +158,28 @@ def load_bridge_config(path: str | Path | None = None) -> BridgeConfig:
 
 
 def parse_bus_spec(spec: str) -> dict:
-    """`interface:channel` (e.g. `socketcan:vcan0`, `virtual:demo`) → python-can arguments."""
-    interface, sep, channel = spec.partition(":")
+    """`interface:channel[,key=value…]` (e.g. `socketcan:vcan0`, `udp_multicast:239.74.163.2,port=43200`)
+    → python-can arguments; the extra keys go to `options` (interface-specific arguments)."""
+    head, *extra = spec.split(",")
+    interface, sep, channel = head.partition(":")
     if not interface:
-        raise ValidationError("--bus", f"expected INTERFACE[:CHANNEL], got {spec!r}")
+        raise ValidationError("--bus", f"expected INTERFACE[:CHANNEL][,key=value…], got {spec!r}")
     import can
 
     if interface not in can.VALID_INTERFACES:
         raise ValidationError("--bus", f"unknown python-can interface {interface!r}; known: {', '.join(sorted(can.VALID_INTERFACES))}")
-    out = {"interface": interface}
+    out: dict = {"interface": interface}
     if sep and channel:
         out["channel"] = channel
+    options = {}
+    for item in extra:
+        key, eq, value = item.partition("=")
+        if not eq or not key:
+            raise ValidationError("--bus", f"expected key=value after the channel, got {item!r}")
+        try:
+            options[key] = int(value)
+        except ValueError:
+            options[key] = {"true": True, "false": False}.get(value.lower(), value)
+    if options:
+        out["options"] = options
     return out

@@ -70,7 +70,9 @@ class Session:
             raise ValueError("lock step needs the daemon in this process")
         scale = 1.0 if self.lockstep else float(time_scale)
         bus = dict(bus or {"interface": "virtual", "channel": f"boomd-demo-{uuid.uuid4().hex[:8]}"})
-        daemon_config.bus = {k: v for k, v in daemon_config.bus.items() if k not in ("interface", "channel")} | bus
+        if "channel" not in bus:
+            bus["channel"] = daemon_config.bus["channel"] if bus["interface"] == daemon_config.bus["interface"] else "boomd"
+        daemon_config.bus = {k: v for k, v in daemon_config.bus.items() if k not in ("interface", "channel", "options")} | bus
         daemon_config.timing["time_scale"] = scale
         resolved = resolve(daemon_config)
         self.model, self.plan = resolved.model, resolved.plan

@@ -166,6 +166,10 @@ def test_bad_config_is_refused_with_the_key_path(data, where):
 def test_bus_spec():
     assert parse_bus_spec("socketcan:vcan0") == {"interface": "socketcan", "channel": "vcan0"}
     assert parse_bus_spec("virtual") == {"interface": "virtual"}
+    assert parse_bus_spec("udp_multicast:239.1.2.3,port=43200") == {
+        "interface": "udp_multicast", "channel": "239.1.2.3", "options": {"port": 43200}}
+    with pytest.raises(ValidationError, match="key=value"):
+        parse_bus_spec("virtual:x,port")
     with pytest.raises(ValidationError, match="nosuchbus"):
         parse_bus_spec("nosuchbus:x")
 

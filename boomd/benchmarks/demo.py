@@ -25,6 +25,7 @@ from pathlib import Path
 TARGET_WALL_S = 180.0
 TIME_SCALE = 20.0
 MULTICAST_GROUP = "239.74.163.20"
+MULTICAST_PORT = 43190  # not python-can's default: Linux hands every group on a port to every socket on it
 
 
 def _demo(extra: list[str], log_dir: Path) -> dict:
@@ -49,7 +50,7 @@ def run(args) -> int:
     rows = []
     cases = [("lock step, one process", ["--time-scale", "max"]),
              (f"time scale {TIME_SCALE:g}, daemon process, udp_multicast",
-              ["--time-scale", str(TIME_SCALE), "--bus", f"udp_multicast:{MULTICAST_GROUP}"])]
+              ["--time-scale", str(TIME_SCALE), "--bus", f"udp_multicast:{MULTICAST_GROUP},port={MULTICAST_PORT}"])]
     only = getattr(args, "case", None)
     with tempfile.TemporaryDirectory(prefix="boomd-bench-demo-") as tmp:
         for i, (name, extra) in enumerate(cases):
