@@ -493,6 +493,7 @@ class Daemon:
             tx_log.append(self._send(self.codec.encode_errors(ce, te, self.errors_counter.next())))
         if self.stats.drops["send_errors"] >= 3 * (self.n + 2):
             self._fault(FaultCode.BUS_ERROR, None, "sending fails")
+        sent_ms = (time.perf_counter() - t0) * 1000.0  # frames in → frames out: the control latency
 
         record = {
             "t": now, "cycle": self.stats.cycles, "jitter_ms": jitter_s * 1000.0, "overruns": self.stats.overruns,
@@ -519,6 +520,7 @@ class Daemon:
                 self.log = None
         self.t_prev_cycle = now
         record["compute_ms"] = (time.perf_counter() - t0) * 1000.0
+        record["send_ms"] = sent_ms
         record["cpu_ms"] = (time.thread_time() - c0) * 1000.0  # without time lost to other processes
         if self.log is not None:
             # Housekeeping after the cycle's critical path: finish the chunk on its timer
@@ -555,6 +557,7 @@ class Daemon:
         # This cycle's compute time is known only after logging: the record carries the last one's.
         rec["compute_ms"] = self.last_record.get("compute_ms", 0.0)
         rec["cpu_ms"] = self.last_record.get("cpu_ms", 0.0)
+        rec["send_ms"] = self.last_record.get("send_ms", 0.0)
         log.write("/boomd/cycle", ns, rec)
         if self.cfg.logging["raw_frames"]:
             log.write("/can/rx", ns, dict(rx_log, cycle=self.stats.cycles))

@@ -71,7 +71,8 @@ SCHEMAS: dict[str, dict] = {
         "properties": {
             "t": {"type": "number", "description": "daemon monotonic time, s"},
             "cycle": {"type": "integer"}, "jitter_ms": {"type": "number"}, "compute_ms": {"type": "number", "description": "the previous cycle's, wall"},
-            "cpu_ms": {"type": "number", "description": "the previous cycle's, thread CPU time"}, "overruns": {"type": "integer"}, "state": {"type": "string"}, "fault": {"type": "string"},
+            "cpu_ms": {"type": "number", "description": "the previous cycle's, thread CPU time"},
+            "send_ms": {"type": "number", "description": "the previous cycle's start → last frame sent"}, "overruns": {"type": "integer"}, "state": {"type": "string"}, "fault": {"type": "string"},
             "fault_joint": {"type": "integer"}, "hole_index": {"type": ["integer", "null"]},
             "hole_id": {"type": ["string", "null"]}, "q": _NUMS, "qd": _NUMS, "target_collar_mm": _NUMS,
             "target_toe_mm": _NUMS, "delta_current_mm": _NUMS, "delta_preview_mm": _NUMS,

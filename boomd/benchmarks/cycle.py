@@ -91,7 +91,7 @@ class _Seeker:
             self.since = 0
 
 
-def compute_times(controller: str, log: bool, cycles: int) -> tuple[np.ndarray, np.ndarray, dict]:
+def compute_times(controller: str, log: bool, cycles: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
     clock = ManualClock()
     with tempfile.TemporaryDirectory() as tmp:
         daemon, feeder, codec, node_bus, daemon_bus, n_holes = _rig(controller, log, clock, tmp)
@@ -99,6 +99,7 @@ def compute_times(controller: str, log: bool, cycles: int) -> tuple[np.ndarray, 
         daemon.open()
         out = []
         cpu = []
+        sent = []
         states: dict[str, int] = {}
         gc.collect()
         gc.disable()  # as in Daemon.run: collections between cycles, not inside them
@@ -109,6 +110,7 @@ def compute_times(controller: str, log: bool, cycles: int) -> tuple[np.ndarray, 
                 rec = daemon.step()
                 out.append(rec["compute_ms"])
                 cpu.append(rec["cpu_ms"])
+                sent.append(rec["send_ms"])
                 states[rec["state"]] = states.get(rec["state"], 0) + 1
                 seeker(rec)
                 gc.collect(0)
@@ -117,7 +119,7 @@ def compute_times(controller: str, log: bool, cycles: int) -> tuple[np.ndarray, 
             daemon.shutdown("bench")
             node_bus.shutdown()
             daemon_bus.shutdown()
-    return np.array(out), np.array(cpu), states
+    return np.array(out), np.array(cpu), np.array(sent), states
 
 
 def jitter_times(controller: str, cycles: int) -> tuple[np.ndarray, int]:
@@ -162,25 +164,27 @@ def run(args) -> int:
         for log in (True, False):
             best = None
             for _ in range(repeat):
-                times, cpu, states = compute_times(controller, log, CYCLES)
+                times, cpu, sent, states = compute_times(controller, log, CYCLES)
                 p = np.percentile(times, [50, 99])
                 if best is None or p[1] < best[0][1]:
-                    best = (p, times.max(), np.percentile(cpu, [50, 99]), states)
-            (p50, p99), mx, (c50, c99), states = best
+                    best = (p, times.max(), np.percentile(cpu, [50, 99]), np.percentile(sent, 99), states)
+            (p50, p99), mx, (c50, c99), s99, states = best
             rows.append({"controller": controller, "log": log, "cycles": CYCLES, "p50_ms": p50, "p99_ms": p99,
-                         "max_ms": mx, "cpu_p50_ms": c50, "cpu_p99_ms": c99,
+                         "max_ms": mx, "cpu_p50_ms": c50, "cpu_p99_ms": c99, "send_p99_ms": s99,
                          "seeking_share": states.get("SEEKING", 0) / CYCLES})
     jit, overruns = jitter_times(_controllers()[0], JITTER_CYCLES)
     jit_abs = np.abs(jit)
     print(f"cycle compute time, {CYCLES} cycles per row, best of {repeat}; load average at start "
           f"{load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} on {os.cpu_count()} CPUs\n")
-    print("| controller | log | cycles | seeking | compute p50 ms | p99 ms | max ms | CPU p50 ms | CPU p99 ms |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("| controller | log | cycles | seeking | compute p50 ms | p99 ms | max ms | CPU p50 ms | CPU p99 ms "
+          "| to send p99 ms |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         print(f"| {r['controller']} | {'mcap' if r['log'] else 'off'} | {r['cycles']} | {r['seeking_share']:.0%} | "
-              f"{r['p50_ms']:.3f} | {r['p99_ms']:.3f} | {r['max_ms']:.3f} | {r['cpu_p50_ms']:.3f} | {r['cpu_p99_ms']:.3f} |")
-    print("\ncompute = wall time of the cycle (perf_counter); CPU = the thread's CPU time in it "
-          "(the difference is time other processes took the core)")
+              f"{r['p50_ms']:.3f} | {r['p99_ms']:.3f} | {r['max_ms']:.3f} | {r['cpu_p50_ms']:.3f} | {r['cpu_p99_ms']:.3f} "
+              f"| {r['send_p99_ms']:.3f} |")
+    print("\ncompute = wall time of the whole cycle incl. logging (perf_counter); CPU = the thread's CPU time in it "
+          "(the difference is time other processes took the core); to send = cycle start → last frame sent")
     print(f"\nschedule jitter ({_controllers()[0]}, log on, {JITTER_CYCLES} real-time cycles at 10 Hz): "
           f"p50 {np.percentile(jit_abs, 50):.3f} ms, p99 {np.percentile(jit_abs, 99):.3f} ms, "
           f"max {jit_abs.max():.3f} ms, overruns {overruns}")

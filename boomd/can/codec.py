@@ -304,16 +304,17 @@ class Codec:
     def encode_status(self, state: int, fault_code: int, fault_joint: int, hole_index: int | None,
                       step_count: int, counter: int) -> can.Message:
         hole = HOLE_NONE if hole_index is None or hole_index < 0 else min(int(hole_index), HOLE_NONE)
-        data = self.status_msg.encode({"CRC": 0, "Counter": counter & 0xF, "State": int(state),
-                                       "FaultCode": int(fault_code), "FaultJoint": int(fault_joint),
-                                       "HoleIndex": hole, "StepCount": int(step_count) & 0xFFFF}, scaling=False)
+        data = self.status_msg.encode({"CRC": 0, "Counter": counter & 0xF, "State": int(state) & 0xF,
+                                       "FaultCode": int(fault_code) & 0xFF, "FaultJoint": int(fault_joint) & 0xF,
+                                       "HoleIndex": hole, "StepCount": int(step_count) & 0xFFFF},
+                                      scaling=False, strict=False)
         return self._protect(self.status_msg, data)
 
     def encode_errors(self, collar_error_mm: float, toe_error_mm: float, counter: int) -> can.Message:
         def raw(x):
             return self._errors.raw(x) if math.isfinite(x) else self._errors.raw_max
         data = self.errors_msg.encode({"CRC": 0, "Counter": counter & 0xF, "CollarError": raw(collar_error_mm),
-                                       "ToeError": raw(toe_error_mm)}, scaling=False)
+                                       "ToeError": raw(toe_error_mm)}, scaling=False, strict=False)
         return self._protect(self.errors_msg, data)
 
     def encode_operator(self, command: int, hole_index: int | None, counter: int) -> can.Message:
