@@ -221,3 +221,18 @@ def test_a_failing_log_faults_and_keeps_the_frames_safe(tmp_path, model):
         assert after and all(rate == 0.0 and not en for _, _, rate, en in after)
     finally:
         r.close()
+
+
+def test_rotation_by_duration(tmp_path):
+    log = McapLog(tmp_path, {"m": {"k": "v"}}, rotate_s=0.15, chunk_size=1 << 20, flush_interval_s=0.02)
+    end = time.monotonic() + 0.5
+    i = 0
+    while time.monotonic() < end:
+        log.write("/boomd/cycle", i, {"cycle": i})
+        log.maybe_flush()
+        i += 1
+        time.sleep(0.005)
+    log.close()
+    assert 3 <= len(log.files) <= 5
+    seen = [d["cycle"] for f in log.files for d in read_log(f).topic("/boomd/cycle")]
+    assert seen == list(range(i))
