@@ -13,6 +13,19 @@ States: STARTUP → WAITING (until valid feedback from all joints) → IDLE ⇄ 
 → IDLE (stop) or SEEKING (next seek); FAULT (latched until RESET with healthy feedback);
 ESTOP (latched until RESET with healthy feedback); SHUTDOWN on SIGTERM/SIGINT.
 
+Faults (FaultCode, reported in BoomdStatus with the joint), each latching FAULT at once:
+  FEEDBACK_SILENT       no frame at all from a joint for feedback.max_age_ms
+  FEEDBACK_STALE        frames arrive, but none valid for max_age_ms
+  FEEDBACK_BAD_CRC      max_bad_in_row frames in a row fail E2E (CRC, length)
+  FEEDBACK_FROZEN_COUNTER  max_bad_in_row frames in a row repeat the alive counter
+  FEEDBACK_JUMP         a position jump or a speed no joint can make (jump_factor · a_max)
+  FEEDBACK_OUT_OF_RANGE position outside the joint range ± range_margin
+  STALE_POSITION        encoder unchanged for stale_position_ms while commanded to move
+  NODE_FAULT / NODE_COMM_LOST   the node says so (comm-lost: while enabled, after a grace)
+  CONTROLLER_NONFINITE / CONTROLLER_ERROR   the limit layer got NaN/inf, or the controller raised
+  BUS_ERROR / LOG_ERROR bus-off error frame or sends failing / the log cannot be written
+Bad frames are dropped and counted (Stats.drops, logged every cycle).
+
 Time is daemon time from `boomd.clock` (a scaled monotonic clock; tests use a manual one).
 """
 
@@ -157,6 +170,10 @@ class Daemon:
                     self.bus.shutdown()
                 raise BoomdError(f"logging.dir {self.log_dir}: cannot write the log: {exc.strerror or exc}") from None
         self._set_state(S.WAITING, "bus open")
+        watchdog = self.notifier.watchdog_interval_s()
+        if watchdog is not None and watchdog < 3 * self.dt / self.clock.scale:
+            self._event(3, f"systemd WatchdogSec {watchdog:g} s is under three cycles: expect restarts")
+            print(f"boomd: warning: WatchdogSec {watchdog:g} s is under three cycles", file=sys.stderr)
         self.notifier.ready(self.status_text())
 
     def log_metadata(self) -> dict[str, dict[str, str]]:
