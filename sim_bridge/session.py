@@ -60,7 +60,7 @@ class Session:
     def __init__(self, daemon_config, bridge_config: BridgeConfig, faults=None, time_scale: float | None = None,
                  bus: dict | None = None, log_dir=None, hole_indices: list[int] | None = None,
                  panel_options: dict | None = None, progress=None, max_simulated_s: float | None = None,
-                 max_holes: int | None = None, daemon_process: bool = False):
+                 max_holes: int | None = None, daemon_process: bool = False, max_wall_s: float | None = None):
         from boomd.clock import ManualClock, ScaledClock
         from boomd.config import resolve
         from boomd.daemon import Daemon
@@ -102,6 +102,8 @@ class Session:
         self._state = None
         self.progress = progress
         self.max_simulated_s = max_simulated_s
+        self.max_wall_s = max_wall_s
+        self._t0_wall = time.monotonic()
         self.bridge.on_event = self._bridge_event
         self.records = 0
         self.last_record: dict = {}
@@ -164,7 +166,7 @@ class Session:
 
     def run(self) -> SessionResult:
         self.bridge.after_tick.append(self._panel_poll)
-        t0 = time.monotonic()
+        t0 = self._t0_wall = time.monotonic()
         try:
             if self.lockstep:
                 self._run_lockstep()
@@ -199,6 +201,8 @@ class Session:
         self.panel.poll(t)
 
     def _limit_reached(self) -> bool:
+        if self.max_wall_s is not None and time.monotonic() - self._t0_wall >= self.max_wall_s:
+            return True
         return self.max_simulated_s is not None and self.bridge.t >= self.max_simulated_s
 
     def _run_lockstep(self) -> None:

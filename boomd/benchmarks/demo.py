@@ -7,7 +7,7 @@ Rows:
   bus, the bridge and panel in this one: both on their own clocks, as on the machine. The
   target: the plan completes in under 3 minutes without daemon overruns.
 
-The load of the machine matters (everything here shares its CPUs): the table prints the load
+`BOOMD_BENCH_DEMO_CASE=1` runs only the second row. The load of the machine matters (everything here shares its CPUs): the table prints the load
 average at the start of each row.
 """
 
@@ -50,8 +50,10 @@ def run(args) -> int:
     rows = []
     cases = [("lock step, one process", ["--time-scale", "max"]),
              (f"time scale {TIME_SCALE:g}, daemon process, udp_multicast",
-              ["--time-scale", str(TIME_SCALE), "--bus", f"udp_multicast:{MULTICAST_GROUP},port={MULTICAST_PORT}"])]
-    only = getattr(args, "case", None)
+              ["--time-scale", str(TIME_SCALE), "--bus", f"udp_multicast:{MULTICAST_GROUP},port={MULTICAST_PORT}",
+               "--max-wall-s", str(1.5 * TARGET_WALL_S)])]
+    only = os.environ.get("BOOMD_BENCH_DEMO_CASE")  # "0" or "1": only that row
+    only = int(only) if only not in (None, "") else None
     with tempfile.TemporaryDirectory(prefix="boomd-bench-demo-") as tmp:
         for i, (name, extra) in enumerate(cases):
             if only is not None and i != only:

@@ -47,6 +47,7 @@ def add_parser(sub):
     p.add_argument("--compare-kinematic", action="store_true",
                    help="also run `boomd eval` (kinematic backend) with the same plan, controller and start, and "
                         "report the HIL / kinematic ratios")
+    p.add_argument("--max-wall-s", type=float, metavar="S", help="give up after S seconds of wall time (benchmarks)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(handler=run)
 
@@ -123,7 +124,8 @@ def run(args) -> int:
     if args.holes is not None and args.holes < 1:
         raise BoomdError(f"--holes {args.holes}: expected at least 1")
     session = Session(config, bridge_config, faults=faults, time_scale=time_scale, bus=bus, log_dir=log_dir,
-                      max_holes=args.holes, progress=progress, daemon_process=daemon_process)
+                      max_holes=args.holes, progress=progress, daemon_process=daemon_process,
+                      max_wall_s=args.max_wall_s)
     plan = session.plan
     n = len(session.hole_indices)
     if args.start == "home":
