@@ -158,6 +158,7 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path):
     numbers = [m.data["cycle"] for m in cycles]
     assert numbers == list(range(1, len(numbers) + 1))  # every cycle up to the last one kept
     lost_s = killed_at - cycles[-1].log_time_ns / 1e9
+    print(f"SIGKILL: {len(numbers)} cycles read back, the last {lost_s:.2f} s before the kill lost")
     assert lost_s <= 1.0, f"{lost_s:.2f} s of log lost"
     assert "dbc" in content.metadata
 
