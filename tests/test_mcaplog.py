@@ -237,3 +237,28 @@ def test_rotation_by_duration(tmp_path):
     assert 3 <= len(log.files) <= 5
     seen = [d["cycle"] for f in log.files for d in read_log(f).topic("/boomd/cycle")]
     assert seen == list(range(i))
+
+
+def test_log_command_summarises_a_run_and_a_cut_file(tmp_path, model, capsys):
+    from boomd.cli import main
+
+    r = Rig(tmp_path, model, log=True).open()
+    try:
+        r.until("IDLE", 5)
+        r.nodes.inject(3, "silent")
+        r.cycle(3)
+        r.daemon.shutdown("test")
+    finally:
+        r.close()
+    path = r.daemon.log.path
+    assert main(["log", str(path), "--json", str(tmp_path / "s.json")]) == 0
+    out = capsys.readouterr().out
+    assert "4 cycles (1…4, 0 missing)" in out and "FEEDBACK_SILENT joint 4" in out
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["states"] == {"IDLE": 1, "FAULT": 3} and summary["boom_fingerprint"] == model.fingerprint
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:-200])
+    assert main(["log", str(cut)]) == 0
+    assert "cut short" in capsys.readouterr().out
+    (tmp_path / "junk.mcap").write_bytes(b"nope")
+    assert main(["log", str(tmp_path / "junk.mcap")]) == 2
