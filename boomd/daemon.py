@@ -632,10 +632,12 @@ class Daemon:
                 if good:
                     self.stats.good_cycles += 1
                     self._watchdog(after)
-                if (deadline - self.clock.now()) / self.clock.scale > 0.3 * period / self.clock.scale:
+                if deadline - self.clock.now() > 0.3 * period:  # slack left: collect there
                     gc.collect(0)
                     if self.stats.cycles % 600 == 0:
                         gc.collect(1)
+                    if self.stats.cycles % 6000 == 0:  # the heap of the setup is frozen: this stays short
+                        gc.collect(2)
         finally:
             if gc_was:
                 gc.enable()
