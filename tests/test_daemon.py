@@ -383,3 +383,49 @@ def test_bus_off_error_frame_faults(rig):
     rec = rig.cycle()
     assert rec["state"] == "FAULT" and rig.daemon.fault_code == FaultCode.BUS_ERROR, rig.daemon.fault_reason
     assert rig.daemon.stats.drops["error_frames"] == 1
+
+
+class PushController:
+    """Adversarial: every joint at full speed toward one end, flipping now and then, huge values."""
+    name = "push"
+
+    def __init__(self):
+        self.k = 0
+
+    def reset(self, q, hole):
+        pass
+
+    def command(self, q, hole):
+        self.k += 1
+        sign = 1.0 if (self.k // 40) % 2 == 0 else -1.0
+        return np.full(8, sign * 1e9)
+
+    def describe(self):
+        return {"name": self.name}
+
+
+def test_end_to_end_an_adversarial_controller_never_reaches_an_end_stop(tmp_path, model):
+    """Nodes with a valve lag start 5 % of the range from a limit; a controller pushes all joints
+    into the limits for 40 cycles, then into the others: the daemon's braking stops every joint
+    inside its range every time (the nodes' end stops are never touched)."""
+    span = model.q_max - model.q_min
+    q0 = model.q_max - 0.05 * span
+    r = Rig(tmp_path, model, q0=q0)
+    r.nodes.lag_s = 0.12
+    try:
+        r.open()
+        r.until("IDLE", 5)
+        r.daemon.controller = PushController()
+        r.operator(OperatorCommand.SEEK, 1)
+        lo, hi = np.inf * np.ones(8), -np.inf * np.ones(8)
+        for _ in range(120):
+            r.cycle()
+            assert r.daemon.state.name == "SEEKING", r.daemon.fault_reason
+            lo, hi = np.minimum(lo, r.nodes.q), np.maximum(hi, r.nodes.q)
+        inside = 1e-6 * np.maximum(1.0, np.abs(model.q_max))
+        assert np.all(hi < model.q_max - inside), (model.q_max - hi)
+        assert np.all(hi > model.q_max - 0.02 * span)  # it did go all the way up to the braking margin
+        out = np.array([rec["limited_output"] for rec in r.records if rec["enable"]])
+        assert np.all(np.abs(out) <= model.a_max * (1 + 1e-12))
+    finally:
+        r.close()
