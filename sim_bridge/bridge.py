@@ -12,6 +12,7 @@ the spacing of its command frames and refused: the nodes stop and report a fault
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
 from collections import deque
@@ -153,11 +154,19 @@ class Bridge:
         self.clock = ScaledClock(self.config.time_scale)
         start = self.plant.t
         self._realtime = True
+        # Like the daemon: no collector pauses inside a tick; young objects are collected in
+        # the slack before a tick, the old ones frozen at the start.
+        gc_was = gc.isenabled()
+        gc.collect()
+        gc.freeze()
+        gc.disable()
         try:
             while not stop.is_set() and not self._stop.is_set():
                 due = self.plant.t - start
                 if duration_s is not None and due >= duration_s - 1e-9:
                     break
+                if self.plant.n % 100 == 0 and (self.clock.now() < due - 2 * self.period_s or self.plant.n % 5000 == 0):
+                    gc.collect(0)
                 late = self.clock.sleep_until(due)
                 if late > self.period_s:
                     # Starved of CPU: a real boom cannot fall behind, and a burst of catch-up
@@ -173,6 +182,9 @@ class Bridge:
             raise
         finally:
             self._realtime = False
+            gc.unfreeze()
+            if gc_was:
+                gc.enable()
 
     def start(self) -> "Bridge":
         self._thread = threading.Thread(target=self._run_thread, name="sim-bridge", daemon=True)
