@@ -61,6 +61,7 @@ S = DaemonState
 ENABLED_STATES = (S.SEEKING, S.ALIGNED)
 LATCHED = (S.FAULT, S.ESTOP, S.SHUTDOWN)
 CAN_ERR_BUSOFF = 0x40
+MAX_FRAMES_PER_CYCLE = 2000  # a flood cannot hold the cycle in its read phase; the rest waits
 SCENE_EVERY = 5  # cycles between foxglove.SceneUpdate messages (and whenever the target changes)
 
 
@@ -90,7 +91,7 @@ class Stats:
     good_cycles: int = 0
     drops: dict = field(default_factory=lambda: {"bad_crc": 0, "bad_length": 0, "counter_repeated": 0,
                                                    "counter_jump": 0, "operator_bad": 0, "error_frames": 0,
-                                                   "send_errors": 0})
+                                                   "send_errors": 0, "rx_backlog": 0})
 
 
 class Daemon:
@@ -265,7 +266,7 @@ class Daemon:
         fb = self.cfg.feedback
         max_bad = fb["max_bad_in_row"]
         kinds = self.codec._kind
-        while True:
+        for _ in range(MAX_FRAMES_PER_CYCLE):
             try:
                 msg = self.bus.recv(timeout=0.0)
             except can.CanError as exc:
@@ -320,6 +321,8 @@ class Daemon:
                 except E2EError as exc:
                     self.stats.drops["operator_bad"] += 1
                     self._event(3, f"operator frame dropped: {exc}")
+        else:
+            self.stats.drops["rx_backlog"] += 1  # the cap was hit: frames left for the next cycle
         for j, (msg, t) in newest.items():
             self._feedback(j, self.codec.decode(msg, check=False), t)
         rx_log = {"t": rx_t, "id": rx_id, "dlc": [len(d) // 2 for d in rx_data], "data": rx_data}

@@ -429,3 +429,24 @@ def test_end_to_end_an_adversarial_controller_never_reaches_an_end_stop(tmp_path
         assert np.all(np.abs(out) <= model.a_max * (1 + 1e-12))
     finally:
         r.close()
+
+
+def test_a_flood_of_foreign_frames_cannot_hold_the_cycle(rig, monkeypatch):
+    """A flood larger than the per-cycle read cap is read over several cycles instead of holding
+    one; the feedback stuck behind it is missed, which is a FAULT (safe), and once the flood is
+    gone a reset brings the daemon back."""
+    import boomd.daemon as daemon_module
+
+    monkeypatch.setattr(daemon_module, "MAX_FRAMES_PER_CYCLE", 500)
+    rig.open()
+    rig.until("IDLE", 5)
+    junk = can.Message(arbitration_id=0x7F0, data=bytes(8), is_extended_id=False)
+    for _ in range(1500):
+        rig.panel_bus.send(junk)
+    states = [rig.cycle()["state"] for _ in range(3)]
+    assert rig.daemon.stats.drops["rx_backlog"] >= 2
+    assert "FAULT" in states and rig.daemon.fault_code == FaultCode.FEEDBACK_SILENT
+    rig.cycle(3)  # the backlog drains
+    rig.operator(OperatorCommand.RESET)
+    rig.cycle()
+    assert rig.daemon.state.name == "IDLE"
