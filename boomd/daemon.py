@@ -587,7 +587,7 @@ class Daemon:
                                                   "name": list(self.model.joint_names), "position": q.tolist(),
                                                   "velocity": qd.tolist(), "unit": self.model.units()})
             if self.cfg.logging["transforms"]:
-                log.write("/tf", ns, frame_transforms(pose.frames, ns, self.model.pivot_height_mm))
+                log.write("/tf", ns, frame_transforms(self.model, q, ns))
                 if self.stats.cycles % SCENE_EVERY == 1 or self.hole_index != self._scene_hole:
                     hole = self.plan.holes[self.hole_index] if self.hole_index is not None else None
                     self._scene_hole = self.hole_index

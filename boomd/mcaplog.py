@@ -121,38 +121,28 @@ def stamp(ns: int) -> dict:
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
 
-def quaternions(rot: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) → unit quaternions (..., 4) as x, y, z, w."""
-    m = rot
-    w = np.sqrt(np.maximum(0.0, 1.0 + m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2])) / 2
-    x = np.sqrt(np.maximum(0.0, 1.0 + m[..., 0, 0] - m[..., 1, 1] - m[..., 2, 2])) / 2
-    y = np.sqrt(np.maximum(0.0, 1.0 - m[..., 0, 0] + m[..., 1, 1] - m[..., 2, 2])) / 2
-    z = np.sqrt(np.maximum(0.0, 1.0 - m[..., 0, 0] - m[..., 1, 1] + m[..., 2, 2])) / 2
-    x = np.copysign(x, m[..., 2, 1] - m[..., 1, 2])
-    y = np.copysign(y, m[..., 0, 2] - m[..., 2, 0])
-    z = np.copysign(z, m[..., 1, 0] - m[..., 0, 1])
-    q = np.stack([x, y, z, w], -1)
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+def frame_transforms(model, q, ns: int) -> dict:
+    """foxglove.FrameTransforms for the DH chain: tunnel → boom_base → joint_1 … joint_7 →
+    drill_end (m). Each link is Rz(θ)·Tz(d)·Tx(a)·Rx(α): translation (a cos θ, a sin θ, d), rotation
+    the quaternion product q_z(θ) ⊗ q_x(α), in closed form (cheaper than from the matrices)."""
+    from boomd.kinematics import dh_parameters
 
-
-def frame_transforms(frames_mm: np.ndarray, ns: int, pivot_height_mm: float) -> dict:
-    """foxglove.FrameTransforms for the DH chain: tunnel → boom_base → joint_1 … joint_8 (m)."""
-    # frame i-1 → frame i, with the rigid inverse (Rᵀ, −Rᵀp) of each parent
-    r_prev = frames_mm[:-1, :3, :3]
-    rot = np.swapaxes(r_prev, -1, -2) @ frames_mm[1:, :3, :3]
-    trans = np.einsum("nji,nj->ni", r_prev, frames_mm[1:, :3, 3] - frames_mm[:-1, :3, 3]) / 1000.0
-    quat = quaternions(rot)
+    theta, d = dh_parameters(model, np.asarray(q, dtype=float))
+    a = model.a_mm
+    ch, sh = np.cos(theta / 2), np.sin(theta / 2)
+    ca, sa = np.cos(model.alpha / 2), np.sin(model.alpha / 2)
+    rows = np.stack([a * np.cos(theta) / 1000.0, a * np.sin(theta) / 1000.0, d / 1000.0,
+                     ch * sa, sh * sa, sh * ca, ch * ca], 1).tolist()
     ts = stamp(ns)
     out = [{"timestamp": ts, "parent_frame_id": "tunnel", "child_frame_id": "boom_base",
-            "translation": {"x": 0.0, "y": 0.0, "z": pivot_height_mm / 1000.0},
+            "translation": {"x": 0.0, "y": 0.0, "z": model.pivot_height_mm / 1000.0},
             "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}]
     parent = "boom_base"
-    for i in range(rot.shape[0]):
-        child = f"joint_{i + 1}" if i + 1 < rot.shape[0] else "drill_end"
-        t, r = trans[i], quat[i]
+    n = len(rows)
+    for i, (tx, ty, tz, qx, qy, qz, qw) in enumerate(rows):
+        child = f"joint_{i + 1}" if i + 1 < n else "drill_end"
         out.append({"timestamp": ts, "parent_frame_id": parent, "child_frame_id": child,
-                    "translation": {"x": float(t[0]), "y": float(t[1]), "z": float(t[2])},
-                    "rotation": {"x": float(r[0]), "y": float(r[1]), "z": float(r[2]), "w": float(r[3])}})
+                    "translation": {"x": tx, "y": ty, "z": tz}, "rotation": {"x": qx, "y": qy, "z": qz, "w": qw}})
         parent = child
     return {"transforms": out}
 

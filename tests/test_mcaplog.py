@@ -15,7 +15,7 @@ import yaml
 
 from boomd.can import OperatorCommand
 from boomd.kinematics import forward
-from boomd.mcaplog import McapLog, frame_transforms, quaternions, read_log
+from boomd.mcaplog import McapLog, frame_transforms, read_log
 from daemon_harness import Rig, config_dict
 
 REPO = Path(__file__).resolve().parents[1]
@@ -30,13 +30,11 @@ def rotation_from_quaternion(q):
     ])
 
 
-def test_quaternions_and_frame_transforms(model, rng):
+def test_frame_transforms_compose_to_the_forward_kinematics(model, rng):
     for _ in range(20):
         q = rng.uniform(model.q_min, model.q_max)
         frames = forward(model, q).frames
-        for rot in frames[1:, :3, :3]:
-            assert np.allclose(rotation_from_quaternion(quaternions(rot)), rot, atol=1e-9)
-        tf = frame_transforms(frames, 123, model.pivot_height_mm)["transforms"]
+        tf = frame_transforms(model, q, 123)["transforms"]
         assert [t["child_frame_id"] for t in tf][-1] == "drill_end" and len(tf) == 9
         # Composing the chain gives the drill end in the base frame (metres).
         T = np.eye(4)
@@ -47,6 +45,7 @@ def test_quaternions_and_frame_transforms(model, rng):
             step[:3, 3] = [t["translation"][k] for k in "xyz"]
             T = T @ step
         assert np.allclose(T[:3, 3] * 1000.0, frames[8, :3, 3], atol=1e-6)
+        assert np.allclose(T[:3, :3], frames[8, :3, :3], atol=1e-9)
 
 
 def test_a_run_logs_every_cycle_with_metadata(tmp_path, model):
