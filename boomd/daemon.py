@@ -256,7 +256,7 @@ class Daemon:
     def _read(self, now: float) -> tuple[dict, list[OperatorFrame]]:
         """Drain the bus. Every feedback frame is E2E-checked (CRC, alive counter); the newest
         valid frame of each joint is then decoded and checked for plausibility."""
-        rx_t: list[float] = []
+        rx_t: list[int] = []
         rx_id: list[int] = []
         rx_data: list[str] = []
         operator = []
@@ -277,7 +277,7 @@ class Daemon:
             arrival = self.clock.from_wall(msg.timestamp)
             t = now if arrival is None else min(max(arrival, floor_t), now)
             if log_raw:
-                rx_t.append(t)
+                rx_t.append(int(t * 1e6))
                 rx_id.append(msg.arbitration_id)
                 rx_data.append(msg.data.hex())
             if msg.is_error_frame:
@@ -325,7 +325,7 @@ class Daemon:
             self.stats.drops["rx_backlog"] += 1  # the cap was hit: frames left for the next cycle
         for j, (msg, t) in newest.items():
             self._feedback(j, self.codec.decode(msg, check=False), t)
-        rx_log = {"t": rx_t, "id": rx_id, "dlc": [len(d) // 2 for d in rx_data], "data": rx_data}
+        rx_log = {"t_us": rx_t, "id": rx_id, "dlc": [len(d) // 2 for d in rx_data], "data": rx_data}
         return rx_log, operator
 
     def _feedback(self, j: int, f: FeedbackFrame, t: float) -> None:
@@ -677,5 +677,5 @@ class Daemon:
 def _frames(messages, t: float, cycle: int) -> dict:
     """boomd.CanFrames, columnar (cheaper to encode than one object per frame)."""
     sent = [m for m in messages if m is not None]
-    return {"cycle": cycle, "t": [t] * len(sent), "id": [m.arbitration_id for m in sent],
+    return {"cycle": cycle, "t_us": [int(t * 1e6)] * len(sent), "id": [m.arbitration_id for m in sent],
             "dlc": [m.dlc for m in sent], "data": [m.data.hex() for m in sent]}

@@ -59,9 +59,10 @@ SCHEMAS: dict[str, dict] = {
     },
     "boomd.CanFrames": {
         "title": "boomd.CanFrames", "type": "object",
-        "description": "the frames of one cycle, column by column: frame i is t[i], id[i], dlc[i], data[i]",
+        "description": "the frames of one cycle, column by column: frame i is t_us[i], id[i], dlc[i], data[i]",
         "properties": {"cycle": {"type": "integer"},
-                       "t": {"type": "array", "items": {"type": "number"}, "description": "daemon time of arrival/sending, s"},
+                       "t_us": {"type": "array", "items": {"type": "integer"},
+                                "description": "daemon time of arrival (rx) or of the cycle (tx), microseconds"},
                        "id": {"type": "array", "items": {"type": "integer"}},
                        "dlc": {"type": "array", "items": {"type": "integer"}},
                        "data": {"type": "array", "items": {"type": "string"}, "description": "payload, hex"}},
@@ -256,8 +257,9 @@ class LogContents:
         return [m.data for m in self.messages if m.topic == topic]
 
 
-def read_log(path: str | Path) -> LogContents:
-    """Every whole record of an MCAP file, also of one cut short by a crash."""
+def read_log(path: str | Path, topics=None) -> LogContents:
+    """Every whole record of an MCAP file, also of one cut short by a crash. `topics` (a set of
+    names) decodes only those messages: a long run logs ~100 raw frames a cycle."""
     messages: list[LogMessage] = []
     metadata: dict[str, dict[str, str]] = {}
     schemas: dict[int, str] = {}
@@ -273,6 +275,8 @@ def read_log(path: str | Path) -> LogContents:
                     channels[record.id] = (record.topic, schemas.get(record.schema_id, ""))
                 elif isinstance(record, Message):
                     topic, schema = channels.get(record.channel_id, ("?", ""))
+                    if topics is not None and topic not in topics:
+                        continue
                     try:
                         data = json.loads(record.data)
                     except ValueError:

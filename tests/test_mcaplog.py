@@ -80,6 +80,8 @@ def test_a_run_logs_every_cycle_with_metadata(tmp_path, model):
     logs = [m["message"] for m in content.topic("/boomd/log")]
     assert any("WAITING -> IDLE" in m for m in logs) and any("IDLE -> SEEKING" in m for m in logs)
     assert any("SHUTDOWN" in m for m in logs)
+    only = read_log(files[0], topics={"/boomd/cycle"})
+    assert [m.topic for m in only.messages] == ["/boomd/cycle"] * n and only.metadata == content.metadata
     schemas = {m.topic: m.schema for m in content.messages}
     assert schemas["/tf"] == "foxglove.FrameTransforms" and schemas["/boomd/log"] == "foxglove.Log"
     assert schemas["/boomd/scene"] == "foxglove.SceneUpdate"
