@@ -100,6 +100,7 @@ class Session:
                                    **(panel_options or {})).host(self.bridge)
         self.events: list[Event] = []
         self._state = None
+        self._last_fault_keys: set[str] = set()
         self.progress = progress
         self.max_simulated_s = max_simulated_s
         self.max_wall_s = max_wall_s
@@ -152,9 +153,16 @@ class Session:
             self._state = state
             reason = fault if state == "FAULT" and fault else f"daemon enters {state}"
             self.events.append(Event(t, state, _code(fault) if state == "FAULT" else "NONE", reason, "daemon"))
+        # A latched fault is reported again each cycle: list a fault when its cause (code and
+        # joint) was not there the cycle before.
+        keys = {text.split(":", 1)[0] for text in record["faults"]}
         for text in record["faults"]:
+            key = text.split(":", 1)[0]
+            if key in self._last_fault_keys:
+                continue
             if not (self.events and self.events[-1].reason == text and self.events[-1].t == t):
                 self.events.append(Event(t, state, _code(text), text, "daemon"))
+        self._last_fault_keys = keys
 
     def _bridge_event(self, t: float, text: str) -> None:
         self._add(t, text, "bridge")
