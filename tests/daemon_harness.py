@@ -10,7 +10,7 @@ import can
 import numpy as np
 import yaml
 
-from boomd.can import Codec, OperatorCommand
+from boomd.can import Codec, OperatorCommand, open_bus
 from boomd.clock import ManualClock
 from boomd.config import default_config_path
 from boomd.daemon import Daemon
@@ -131,7 +131,7 @@ def sigterm_run(tmp_path: Path, model, bus_cfg: dict, scale: float = 2.0) -> Non
                                               feedback={"max_age_ms": 1000, "stale_position_ms": 5000},
                                               logging={"dir": str(tmp_path / "logs")})))
     codec = Codec(model=model)
-    node_bus = can.Bus(**bus_cfg)
+    node_bus = open_bus(bus_cfg)
     clock = ScaledClock(scale)
     nodes = JointNodes(node_bus, codec, model)
     env = dict(os.environ, PYTHONPATH=str(repo))
