@@ -454,3 +454,15 @@ def test_a_flood_of_foreign_frames_cannot_hold_the_cycle(rig, monkeypatch):
     rig.operator(OperatorCommand.RESET)
     rig.cycle()
     assert rig.daemon.state.name == "IDLE"
+
+
+def test_waits_for_every_joint(rig):
+    rig.nodes.inject(7, "silent")
+    rig.open()
+    rig.cycle(5)
+    assert rig.daemon.state.name == "WAITING"  # seven of eight is not enough
+    rig.operator(OperatorCommand.SEEK, 0)
+    rig.cycle()
+    assert rig.daemon.state.name == "WAITING"  # and a seek is refused meanwhile
+    rig.nodes.clear()
+    assert rig.until("IDLE", 3) <= 2
