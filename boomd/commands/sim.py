@@ -25,6 +25,8 @@ def add_parser(sub):
     p.add_argument("--panel", action="store_true", help="also be the operator panel: seek each hole of --plan in turn")
     p.add_argument("--plan", help="drill plan for --panel (default: the packaged plan); must be the daemon's plan")
     p.add_argument("--holes", type=int, metavar="N", help="--panel seeks only the first N holes")
+    p.add_argument("--max-resets", type=int, default=3, metavar="N",
+                   help="--panel resets a FAULT at most N times per hole, then moves on (default: %(default)s)")
     p.add_argument("--check", action="store_true", help="validate the config and fault script, print them, exit")
     p.set_defaults(handler=run)
 
@@ -60,7 +62,8 @@ def run(args) -> int:
         plan = load_plan(args.plan, load_model(config.boom))
         holes = plan.holes[: args.holes] if args.holes else plan.holes
         panel = OperatorPanel(bridge.codec, None, [h.id for h in holes],
-                              on_event=lambda t, text: print(f"[{t:8.2f} s] {text}", flush=True)).host(bridge)
+                              on_event=lambda t, text: print(f"[{t:8.2f} s] {text}", flush=True),
+                              max_resets=args.max_resets).host(bridge)
         bridge.after_tick.append(panel.poll)
     stop = threading.Event()
 
