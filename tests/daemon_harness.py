@@ -54,6 +54,7 @@ class Rig:
     def __init__(self, tmp_path: Path, model, q0=None, log: bool = False, notifier=None, **sections):
         self.channel = f"rig-{uuid.uuid4().hex[:8]}"
         sections.setdefault("plan", str(near_plan(tmp_path, model)))
+        sections.setdefault("controller", "resolved-rate")  # whatever the packaged default is
         sections.setdefault("bus", {"interface": "virtual", "channel": self.channel})
         sections.setdefault("logging", {"dir": str(tmp_path / "logs")})
         path = tmp_path / "boomd.yaml"
@@ -127,7 +128,7 @@ def sigterm_run(tmp_path: Path, model, bus_cfg: dict, scale: float = 2.0) -> Non
     repo = Path(__file__).resolve().parents[1]
     cfg = tmp_path / "boomd.yaml"
     # Generous feedback ages: this machine is shared and the test is about the shutdown path.
-    cfg.write_text(yaml.safe_dump(config_dict(bus=bus_cfg, plan=str(near_plan(tmp_path, model)),
+    cfg.write_text(yaml.safe_dump(config_dict(bus=bus_cfg, plan=str(near_plan(tmp_path, model)), controller="resolved-rate",
                                               feedback={"max_age_ms": 1000, "stale_position_ms": 5000},
                                               logging={"dir": str(tmp_path / "logs")})))
     codec = Codec(model=model)

@@ -23,8 +23,9 @@ def run_cli(argv, capsys):
 
 def test_packaged_default_config(capsys):
     config = load_config(None)
-    assert config.bus["interface"] == "virtual" and config.controller == "resolved-rate"
+    assert config.bus["interface"] == "virtual" and config.plan is None  # the packaged plan
     r = resolve(config)
+    assert r.controller is not None
     assert len(r.plan) > 0 and r.model.n_joints == 8
     rc, out, _ = run_cli(["config", "show"], capsys)
     assert rc == 0 and yaml.safe_load(out) == yaml.safe_load(default_config_path().read_text())

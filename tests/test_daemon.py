@@ -323,7 +323,7 @@ def test_operator_client_commands(tmp_path, model, capsys):
                                               plan=str(near_plan(tmp_path, model)),
                                               feedback={"max_age_ms": 1000, "stale_position_ms": 10000},
                                               logging={"enabled": False, "dir": str(tmp_path)})))
-    clock = ScaledClock(4.0)
+    clock = ScaledClock(1.0)  # real time: the nodes' 300 ms comm-lost timeout must survive a loaded machine
     daemon = Daemon(load_config(cfg), clock=clock, notifier=Notifier(enabled=False))
     codec = Codec(model=model)
     node_bus = can.Bus(interface="virtual", channel=channel)
