@@ -107,3 +107,26 @@ def test_demo_from_home_drives_home_between_holes(tmp_path):
     for hole in result["holes"]:
         assert np.all(np.abs(np.array(hole["start_q"])) <= 0.003 * (model.q_max - model.q_min))
     assert not [e for e in result["events"] if e["fault_code"] != "NONE"]
+
+
+def test_scaled_real_time_in_one_process(tmp_path):
+    """Bridge and daemon on their own clocks (threads, 2× real time): the daemon's schedule,
+    not lock step. The hole is reached; cycles match the simulated time the bridge saw."""
+    from boomd.config import load_config
+    from sim_bridge.config import load_bridge_config
+    from sim_bridge.session import Session
+
+    plan = tmp_path / "near.yaml"
+    plan.write_text("name: near-home\nholes:\n  - {id: N1, collar_mm: [6800.0, 0.0, 300.0], toe_mm: [9800.0, 0.0, 300.0]}\n")
+    cfg = load_config()
+    cfg.plan = str(plan)
+    cfg.controller = "resolved-rate"
+    cfg.logging["enabled"] = False
+    cfg.systemd["notify"] = False
+    cfg.feedback["max_age_ms"] = 200  # a busy test machine: spare the daemon its hiccups
+    session = Session(cfg, load_bridge_config(), time_scale=2.0, max_wall_s=60)
+    result = session.run()
+    assert result.finished and session.panel.visits[0].aligned, [e.to_dict() for e in result.events]
+    assert result.bridge["time_scale_mismatch"] is None and result.bridge["mode"] == "scaled real time, one process"
+    expected = (result.simulated_s + result.bridge["slipped_s"]) / 0.1
+    assert result.daemon["cycles"] + result.daemon["overruns"] == pytest.approx(expected, rel=0.2)
