@@ -394,14 +394,21 @@ def plot_curve(history: list[dict], path: Path, title: str) -> None:
 
 
 def train_bptt(cfg: BpttConfig, out: Path, model: BoomModel | None = None, resume: Path | None = None,
-               progress: bool = True, command: str | None = None) -> dict:
-    """Train, log (CSV, PNG), checkpoint, and write RUN/run.json + RUN/policy_layers.npz."""
+               progress: bool = True, command: str | None = None, init_from: Path | None = None) -> dict:
+    """Train, log (CSV, PNG), checkpoint, and write RUN/run.json + RUN/policy_layers.npz.
+
+    `resume` continues a run exactly (its config); `init_from` starts a new run (this config)
+    from another run's actor weights, e.g. to fine-tune with another cost.
+    """
     model = model or load_model()
+    revision = source_revision()  # the code that trains, not whatever is checked out at the end
     torch.set_num_threads(max(1, cfg.threads))
     out.mkdir(parents=True, exist_ok=True)
     trainer = Trainer(cfg, model, out)
     if resume is not None:
         trainer.load_checkpoint(resume)
+    elif init_from is not None:
+        trainer.actor.load_state_dict(torch.load(init_from, weights_only=False)["actor"])
     csv_path = out / "log.csv"
     new_csv = resume is None or not csv_path.exists()
     fh = csv_path.open("w" if new_csv else "a", newline="")
@@ -438,8 +445,8 @@ def train_bptt(cfg: BpttConfig, out: Path, model: BoomModel | None = None, resum
     final = trainer.evaluate()
     plot_curve(trainer.history, out / "learning_curve.png", f"bptt seed {cfg.seed}, {cfg.iterations} steps")
     meta = {"algo": "bptt", "seed": cfg.seed, "iterations": cfg.iterations, "wall_time_s": round(trainer.wall_s, 1),
-            "cpu": cpu_name(), "command": command or command_line(), "source_revision": source_revision(),
-            "config": cfg.to_dict(), "eval": {"what": f"{cfg.eval_targets} sampled targets (seed {cfg.seed + EVAL_SEED_OFFSET}) "
+            "cpu": cpu_name(), "command": command or command_line(), "source_revision": revision,
+            "config": cfg.to_dict(), "init_from": str(init_from) if init_from else None, "eval": {"what": f"{cfg.eval_targets} sampled targets (seed {cfg.seed + EVAL_SEED_OFFSET}) "
                                                      f"from home, ideal kinematics, {cfg.horizon} steps", **final},
             "threads": torch.get_num_threads(), "torch": torch.__version__}
     write_run_policy(out, trainer.actor.export_layers(), cfg.activation, trainer.layout, model, meta)
@@ -499,6 +506,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--compile", action="store_true", help="torch.compile the window (a long warm-up; not faster on this CPU)")
     p.add_argument("--threads", type=int, default=d.threads, help="torch threads (default 1: the machine is shared)")
     p.add_argument("--resume", metavar="CHECKPOINT", help="continue from RUN/checkpoint.pt (its config wins)")
+    p.add_argument("--init-from", metavar="CHECKPOINT", help="start from another run's actor weights (new config)")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -519,7 +527,7 @@ def run_args(args) -> int:
         out = Path(args.out or f"runs/bptt-seed{cfg.seed}")
     os.environ.setdefault("OMP_NUM_THREADS", str(cfg.threads))
     meta = train_bptt(cfg, out, load_model(getattr(args, "model", None)), Path(args.resume) if args.resume else None,
-                 progress=not args.quiet)
+                      progress=not args.quiet, init_from=Path(args.init_from) if args.init_from else None)
     ev = meta["eval"]
     print(f"wrote {out}/run.json and {out}/policy_layers.npz in {meta['wall_time_s']:.0f} s; "
           f"eval ε_current {ev['eval_current_mm']:.3f} mm, ε_preview {ev['eval_preview_mm']:.3f} mm, "

@@ -12,7 +12,7 @@ from boomd.model import load_model
 from boomd.plans import load_plan
 from boomd.task import ALIGN_TOL_MM, HORIZON
 
-DEFAULT_CONTROLLER = "resolved-rate"
+DEFAULT_CONTROLLER = "policy:default"  # the shipped policy (policies/README.md)
 
 
 def add_parser(sub):

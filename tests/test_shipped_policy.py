@@ -1,0 +1,66 @@
+"""The shipped policy (policies/, numpy only): loads as `policy:default` and meets the issue's
+accuracy targets from home on the committed held-out plan (seed never used in training)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from boomd.controllers import make_controller
+from boomd.evaluate import evaluate
+from boomd.kinematics import forward
+from boomd.plans import Plan, load_plan
+from boomd.policy import DEFAULT_POLICY_NAME
+from boomd.task import CONTROL_HZ, HORIZON, hole_errors, steps_to_align
+
+ROOT = Path(__file__).resolve().parent.parent
+HELD_OUT = ROOT / "policies" / "heldout-seed31415-n100.yaml"
+
+
+@pytest.fixture(scope="module")
+def shipped(model):
+    return make_controller("policy:default", model)
+
+
+def test_default_alias_is_the_shipped_file(shipped, model):
+    assert Path(shipped.policy.path).resolve() == (ROOT / "policies" / DEFAULT_POLICY_NAME).resolve()
+    meta = shipped.policy.metadata
+    assert meta["boom_fingerprint"] == model.fingerprint
+    assert meta["algo"] == "bptt" and meta["seed"] == 0
+    assert shipped.layout.representation == "dh-preview" and shipped.layout.scaling == "precision"
+
+
+def rollout_from_home(model, policy, plan, steps=HORIZON):
+    """All holes at once: the evaluator's transition (clip rates to ±a_max, q ← clip(q + a/f)), batched."""
+    collar = np.array([h.collar_mm for h in plan.holes])
+    toe = np.array([h.toe_mm for h in plan.holes])
+    q = np.zeros((len(plan), model.n_joints))
+    current, preview = np.empty((steps, len(plan))), np.empty((steps, len(plan)))
+    for t in range(steps):
+        rates = np.clip(policy.rates(policy.layout.build(model, q, collar, toe)), -model.a_max, model.a_max)
+        q = model.clip(q + rates / CONTROL_HZ)
+        err = hole_errors(forward(model, q), collar, toe)
+        current[t], preview[t] = err.current_norm_mm, err.preview_norm_mm
+    aligned = [steps_to_align(current[:, i], preview[:, i]) for i in range(len(plan))]
+    return current[-1], preview[-1], aligned
+
+
+def test_held_out_plan_from_home_meets_the_targets(shipped, model):
+    plan = load_plan(HELD_OUT, model)
+    assert len(plan) >= 100
+    current, preview, aligned = rollout_from_home(model, shipped.policy, plan)
+    summary = {"eps_current_mm": current.mean(), "eps_preview_mm": preview.mean(),
+               "aligned_fraction": np.mean([a is not None for a in aligned])}
+    assert summary["eps_current_mm"] <= 2.0, summary
+    assert summary["eps_preview_mm"] <= 3.0, summary
+    assert summary["aligned_fraction"] >= 0.98, summary
+    # The batched rollout is the evaluator's episode (float32 batch vs one-by-one rounding aside:
+    # the residual chatter is hundredths of a mm): check it hole by hole on a few holes.
+    few = Plan("few", plan.holes[:: len(plan) // 8])
+    result = evaluate(model, few, shipped, start="home", progress=False, bound=False)
+    index = {h.id: i for i, h in enumerate(plan.holes)}
+    for hole in result["holes"]:
+        i = index[hole["id"]]
+        assert hole["current_mm"] == pytest.approx(current[i], abs=0.1)
+        assert hole["preview_mm"] == pytest.approx(preview[i], abs=0.1)
+        assert hole["steps_to_align"] == pytest.approx(aligned[i], abs=2)
