@@ -222,7 +222,9 @@ def plot_curves(results, path, budget_note: str) -> None:
         axes[row, 0].set(title=title, xlabel="iteration", ylabel="eval return (paper reward)")
         axes[row, 1].set(title=title, xlabel="iteration", ylabel="final ε_current [mm]", yscale="log")
         axes[row, 0].legend(fontsize=8)
-    fig.suptitle(f"mean over seeds, 95 % confidence band — {budget_note}", fontsize=9)
-    fig.tight_layout()
+    import textwrap
+
+    fig.suptitle(textwrap.fill(f"mean over seeds, 95 % confidence band (Student t). {budget_note}", 140), fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
     fig.savefig(path, dpi=110)
     plt.close(fig)
