@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from boomd.evaluate import HoleResult, summarize
+from boomd.evaluate import HoleResult, hole_bound, summarize
 from boomd.kinematics import forward
 from boomd.model import BoomModel
 from boomd.plans import Plan
@@ -23,7 +23,8 @@ def _trace(model: BoomModel, cycles, hole):
     return q, rates, err.current_norm_mm, err.preview_norm_mm
 
 
-def hole_results(model: BoomModel, plan: Plan, visits, cycles, tol_mm: float) -> tuple[list[HoleResult], list[dict]]:
+def hole_results(model: BoomModel, plan: Plan, visits, cycles, tol_mm: float,
+                 bound: bool = True) -> tuple[list[HoleResult], list[dict]]:
     """One HoleResult per visited hole (the cycles between its seek and the panel moving on),
     and the per-hole extras the demo prints (daemon steps, seconds, faults)."""
     results, extras = [], []
@@ -37,8 +38,13 @@ def hole_results(model: BoomModel, plan: Plan, visits, cycles, tol_mm: float) ->
         sel = [cycles[i] for i in pick]
         q, rates, current, preview = _trace(model, sel, hole)
         m = episode_metrics(current, preview, rates, model.a_max, tol_mm)
-        results.append(HoleResult(hole.id, hole.kind, m.current_mm, m.preview_mm, m.steps_to_align,
-                                  m.moving_steps_integrated, m.moving_steps_hierarchical, q[-1].copy(), q[0].copy()))
+        result = HoleResult(hole.id, hole.kind, m.current_mm, m.preview_mm, m.steps_to_align,
+                            m.moving_steps_integrated, m.moving_steps_hierarchical, q[-1].copy(), q[0].copy())
+        if bound:
+            # The time-optimal steps from the hole's start posture, as `boomd eval` reports them
+            # (trace["q"][t] must be the posture after t steps: q[t - 1] here).
+            result.time_optimal_steps = hole_bound(model, hole, result, {"q": np.vstack([q[:1], q])}, tol_mm)
+        results.append(result)
         extras.append({"id": hole.id, "daemon_aligned": visit.aligned, "daemon_steps": visit.steps,
                        "seconds": None if visit.seconds is None else round(visit.seconds, 2),
                        "cycles": len(sel), "faults": list(visit.faults), "resets": visit.resets,
@@ -67,7 +73,7 @@ def report(results, extras, decision_ms_per_step, plan, controller: dict, start:
 
 
 RATIO_KEYS = ("eps_current_mm", "eps_preview_mm", "aligned_fraction", "steps_to_align_mean",
-              "moving_steps_integrated_mean", "moving_steps_hierarchical_mean")
+              "steps_ratio_to_bound_mean", "moving_steps_integrated_mean", "moving_steps_hierarchical_mean")
 
 
 def ratios(hil_summary: dict, kinematic_summary: dict) -> dict:
@@ -92,6 +98,8 @@ def format_table(result: dict) -> str:
     if s is None:
         return "\n".join(lines + ["", "no hole was visited"])
     align = "never" if s["steps_to_align_mean"] is None else f"{s['steps_to_align_mean']:.1f}"
+    if s.get("steps_ratio_to_bound_mean") is not None:
+        align += f" ({s['steps_ratio_to_bound_mean']:.2f}× the time-optimal bound)"
     lines += [
         "",
         f"HIL: controller {result['controller']['name']}, plan {result['plan']}, start {result['start']}",
