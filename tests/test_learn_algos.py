@@ -177,3 +177,40 @@ def test_defaults_are_the_papers_and_gops():
     assert (cfg.hidden, cfg.lr, cfg.iterations) == ([256, 256], 1e-3, 50_000)
     assert (cfg.gamma, cfg.tau, cfg.replay_size, cfg.warmup, cfg.batch_size, cfg.env_steps_per_iter,
             cfg.policy_delay) == (0.99, 0.005, 1_000_000, 10_000, 256, 20, 2)
+
+
+def test_domain_randomization_lags_the_valves_and_adds_encoder_noise():
+    from learn.envs import Batched
+
+    nominal = Batched(6, horizon=50, seed=5)
+    dr = Batched(6, horizon=50, seed=5, domain_randomization=True)
+    nominal.reset()
+    dr.reset()
+    q0 = nominal.base.q.copy()
+    np.testing.assert_array_equal(dr.base.q, q0)  # same starts and targets: only the actuators differ
+    ones = np.ones((6, 8))
+    nominal.step(ones)
+    obs, *_ = dr.step(ones)
+    full = np.abs(nominal.base.q - q0)
+    moved = np.abs(dr.base.q - q0)
+    unclipped = full > 0
+    # first-order lag (τ 0.1–0.2 s at 10 Hz) and dead time: well under a full step at a_max
+    assert np.all(moved[unclipped] < 0.8 * full[unclipped]) and np.all(moved[unclipped] > 0.2 * full[unclipped])
+    exact = dr.layout.build(dr.model, dr.base.q, dr.base.collar, dr.base.toe)
+    assert 0 < np.abs(obs - exact)[:, :8].max() < 1e-3  # one encoder count, on the joints only
+
+
+def test_shaped_reward_adds_a_log_precision_term():
+    from learn.envs import Batched, shaped_reward
+
+    paper = Batched(4, seed=1)
+    shaped = Batched(4, seed=1, reward="shaped", shaping_weight=0.02)
+    paper.reset()
+    shaped.reset()
+    a = np.full((4, 8), 0.3)
+    _, r_paper, _, _, info = paper.step(a)
+    _, r_shaped, _, _, info_s = shaped.step(a)
+    np.testing.assert_allclose(info_s["paper_reward"], r_paper)
+    np.testing.assert_allclose(r_shaped - r_paper,
+                               -0.02 * (np.log1p(info["current_mm"]) + np.log1p(info["preview_mm"])))
+    assert shaped_reward(np.zeros(1), np.zeros(1), 0.02)[0] == 0.0
