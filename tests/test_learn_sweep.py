@@ -41,3 +41,37 @@ def test_sweep_runs_in_worker_processes_and_writes_tables_and_figure(tmp_path):
     again = sweep.run_sweep(jobs, tmp_path, workers=1, log=seen.append)
     assert len(again) == 14 and seen[0].startswith("14 runs already finished")
     assert json.loads((tmp_path / "results.json").read_text())[0]["name"]
+
+
+def test_ray_address_submits_each_run_as_a_ray_task(tmp_path, monkeypatch):
+    """The Ray path uses ray's own API (init, remote with one CPU, wait, get); a stand-in
+    module records the calls, since a Ray cluster is not available here."""
+    import sys
+    import types
+
+    calls = {"init": [], "num_cpus": [], "tasks": 0}
+
+    class Ref:
+        def __init__(self, value):
+            self.value = value
+
+    def remote(num_cpus):
+        calls["num_cpus"].append(num_cpus)
+
+        def wrap(fn):
+            class Task:
+                @staticmethod
+                def remote(*args):
+                    calls["tasks"] += 1
+                    return Ref(fn(*args))
+            return Task
+        return wrap
+
+    fake = types.SimpleNamespace(init=lambda address: calls["init"].append(address), remote=remote,
+                                 wait=lambda refs, num_returns: (refs[:num_returns], refs[num_returns:]),
+                                 get=lambda ref: ref.value)
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    jobs = sweep.jobs(["table1"], [0, 1], TINY, algos=("td3",))
+    results = sweep.run_sweep(jobs, tmp_path, ray_address="ray://head:10001", log=lambda m: None)
+    assert calls == {"init": ["ray://head:10001"], "num_cpus": [1], "tasks": 2}
+    assert sorted(r["name"] for r in results) == ["td3-dh-preview-s0", "td3-dh-preview-s1"]
