@@ -24,7 +24,6 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import can
 
 from boomd.can import DaemonState, FaultCode
 from sim_bridge.bridge import DAEMON_PERIOD_S, Bridge
@@ -129,10 +128,6 @@ class Session:
         path = self.log_dir / "daemon-config.yaml"
         path.write_text(yaml.safe_dump(raw, sort_keys=False))
         return path
-
-    @staticmethod
-    def _open(bus: dict) -> can.BusABC:
-        return can.Bus(**bus)
 
     # --- events ------------------------------------------------------------------------
 

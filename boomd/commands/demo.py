@@ -83,7 +83,6 @@ def run(args) -> int:
     except ImportError as exc:
         raise BoomdError(f"the demo needs the `sim` extra (pip install -e '.[sim]'): {exc}") from None
     from boomd.config import load_config
-    from boomd.progress import Progress
 
     time_scale = parse_time_scale(args.time_scale)
     config = load_config(args.config)
