@@ -24,7 +24,6 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
-
 from boomd.can import DaemonState, FaultCode
 from sim_bridge.bridge import DAEMON_PERIOD_S, Bridge
 from sim_bridge.config import BridgeConfig
