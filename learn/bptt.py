@@ -91,6 +91,10 @@ class BpttConfig:
     dr_gain_error: float = 0.05
     dr_deadband_fraction: list = field(default_factory=lambda: [0.0, 0.03])
     dr_encoder_noise_counts: int = 1
+    # Below the deadband the valve passes nothing, so the exact gradient is zero there and a policy
+    # stuck just short of the target learns nothing; "straight-through" keeps the forward model
+    # exact but back-propagates as if the deadband were not there (it says: push harder).
+    dr_deadband_gradient: str = "exact"
     # --- evaluation, logging, checkpoints ---
     eval_every: int = 250
     eval_targets: int = 64
@@ -193,7 +197,7 @@ class Rollouts:
             self.deadband[ti] = torch.as_tensor(rng.uniform(*cfg.dr_deadband_fraction, (k, 1)) * self.model.a_max, dtype=self.q.dtype)
 
 
-def actuator_step(u, prev_u, flow, gain, deadband, lag_s, dead_s, a_max, dt):
+def actuator_step(u, prev_u, flow, gain, deadband, lag_s, dead_s, a_max, dt, straight_through: bool = False):
     """Joint displacement over one control step through the valve model, and the flow at its end.
 
     Target flow w(u) = clip(gain · u · [|u| ≥ deadband], ±a_max); the previous command's target
@@ -201,7 +205,10 @@ def actuator_step(u, prev_u, flow, gain, deadband, lag_s, dead_s, a_max, dt):
     first-order lag, integrated exactly over both pieces.
     """
     def target(x):
-        return torch.clamp(torch.where(torch.abs(x) < deadband, x * 0.0, x) * gain, -a_max, a_max)
+        passed = torch.where(torch.abs(x) < deadband, x * 0.0, x)
+        if straight_through:
+            passed = x + (passed - x).detach()
+        return torch.clamp(passed * gain, -a_max, a_max)
 
     def piece(v0, w, s):
         decay = torch.exp(-s / lag_s)
@@ -272,7 +279,8 @@ class Trainer:
             u = self.actor(obs.float()).double() * a_max
             step = u * self.dt
             if cfg.domain_randomization:
-                moved, new_flow = actuator_step(u, prev_u, flow, gain, deadband, lag, dead, a_max, self.dt)
+                moved, new_flow = actuator_step(u, prev_u, flow, gain, deadband, lag, dead, a_max, self.dt,
+                                                straight_through=cfg.dr_deadband_gradient == "straight-through")
                 step = torch.where(dr[:, None], moved, step)
                 flow = torch.where(dr[:, None], new_flow, u)
                 prev_u = u
@@ -306,19 +314,36 @@ class Trainer:
 
     # --- evaluation: deterministic, ideal kinematics, from home, on held-out sampled targets ----
     @torch.no_grad()
-    def evaluate(self, collar=None, toe=None, horizon: int | None = None) -> dict:
+    def evaluate(self, collar=None, toe=None, horizon: int | None = None, actuator: bool = False) -> dict:
+        """From home on the evaluation targets; `actuator`: through the bridge's nominal valve model
+        (lag 0.15 s, dead time 20 ms, deadband 2 % of a_max, gain ±5 % drawn once, encoder counts
+        with ±1 count of noise) instead of the ideal transition, with no daemon stopping the seek."""
         collar = self.eval_collar if collar is None else collar
         toe = self.eval_toe if toe is None else toe
         horizon = horizon or self.cfg.horizon
         n = collar.shape[0]
         q = torch.zeros(n, self.model.n_joints, dtype=torch.float64)
+        r = self.roll
+        if actuator:
+            g = torch.Generator().manual_seed(12345)
+            gain = 1.0 + (torch.rand(n, self.model.n_joints, generator=g, dtype=torch.float64) * 2 - 1) * 0.05
+            flow, prev_u = torch.zeros_like(q), torch.zeros_like(q)
+            one = torch.ones(n, 1, dtype=torch.float64)
         last_outside = np.full(n, -1)
         ret = torch.zeros(n, dtype=torch.float64)
         dc = dp = None
         for t in range(horizon):
-            obs = self.layout.build(self.model, q, collar, toe, xp=torch)
-            u = self.actor(obs.float()).double() * self.roll.a_max
-            q = torch.maximum(torch.minimum(q + u * self.dt, self.roll.q_max), self.roll.q_min)
+            seen = q
+            if actuator:
+                counts = torch.round(q / r.resolution) + torch.randint(-1, 2, q.shape, generator=g, dtype=q.dtype)
+                seen = counts * r.resolution
+            obs = self.layout.build(self.model, seen, collar, toe, xp=torch)
+            u = self.actor(obs.float()).double() * r.a_max
+            step = u * self.dt
+            if actuator:
+                step, flow = actuator_step(u, prev_u, flow, gain, 0.02 * r.a_max, 0.15 * one, 0.02 * one, r.a_max, self.dt)
+                prev_u = u
+            q = torch.maximum(torch.minimum(q + step, r.q_max), r.q_min)
             pose = forward(self.model, q, xp=torch)
             _, dc, dp = self.step_cost(pose, collar, toe, u)
             ret -= 3.0 * dc / 1000.0 + 3.0 * dp / 1000.0 + 0.005 * _norm(u)
@@ -360,7 +385,8 @@ class Trainer:
 
 CSV_FIELDS = ["iteration", "wall_s", "loss", "grad_norm", "lr", "window_current_mm", "window_preview_mm",
               "episode_end_current_mm", "episode_end_preview_mm", "eval_current_mm", "eval_preview_mm",
-              "eval_current_mm_max", "eval_preview_mm_max", "eval_aligned_fraction", "eval_steps_to_align_mean"]
+              "eval_current_mm_max", "eval_preview_mm_max", "eval_aligned_fraction", "eval_steps_to_align_mean",
+              "actuator_eval_current_mm", "actuator_eval_preview_mm", "actuator_eval_within_10mm"]
 
 
 def plot_curve(history: list[dict], path: Path, title: str) -> None:
@@ -427,6 +453,8 @@ def train_bptt(cfg: BpttConfig, out: Path, model: BoomModel | None = None, resum
             row.update(iteration=it, wall_s=round(trainer.wall_s, 2))
             if it % cfg.eval_every == 0 or it == cfg.iterations:
                 row.update(trainer.evaluate())
+                if cfg.domain_randomization:
+                    row.update({"actuator_" + k: v for k, v in trainer.evaluate(actuator=True).items()})
                 last = row
             if it % cfg.log_every == 0 or "eval_current_mm" in row:
                 writer.writerow(row)
@@ -443,6 +471,8 @@ def train_bptt(cfg: BpttConfig, out: Path, model: BoomModel | None = None, resum
         bar.close()
     trainer.save_checkpoint()
     final = trainer.evaluate()
+    if cfg.domain_randomization:
+        final.update({"actuator_" + k: v for k, v in trainer.evaluate(actuator=True).items()})
     plot_curve(trainer.history, out / "learning_curve.png", f"bptt seed {cfg.seed}, {cfg.iterations} steps")
     meta = {"algo": "bptt", "seed": cfg.seed, "iterations": cfg.iterations, "wall_time_s": round(trainer.wall_s, 1),
             "cpu": cpu_name(), "command": command or command_line(), "source_revision": revision,
@@ -500,6 +530,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--precision-form", choices=("joint", "separate"), default=d.precision_form)
     p.add_argument("--domain-randomization", action="store_true", help="train part of the rollouts through the bridge's actuator model")
     p.add_argument("--dr-fraction", type=float, default=d.dr_fraction)
+    p.add_argument("--dr-deadband-gradient", choices=("exact", "straight-through"), default=d.dr_deadband_gradient)
     p.add_argument("--eval-every", type=int, default=d.eval_every)
     p.add_argument("--eval-targets", type=int, default=d.eval_targets)
     p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)

@@ -76,8 +76,14 @@ def command_line() -> str:
     import shlex
 
     argv = list(sys.argv)
-    if argv and argv[0].endswith("__main__.py"):
-        argv[0] = "python -m " + Path(argv[0]).parent.name
+    root = Path(__file__).resolve().parent.parent
+    if argv and argv[0].endswith(".py"):  # `python -m pkg` or `python -m pkg.mod`: name the module
+        path = Path(argv[0]).resolve()
+        try:
+            parts = path.relative_to(root).with_suffix("").parts
+            argv[0] = "python -m " + ".".join(parts[:-1] if parts[-1] == "__main__" else parts)
+        except ValueError:
+            argv[0] = "python " + path.name
     elif argv:
         argv[0] = Path(argv[0]).name
     return " ".join(shlex.quote(a) if i else a for i, a in enumerate(argv))

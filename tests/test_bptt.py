@@ -102,3 +102,15 @@ def test_boomd_train_algo_bptt_writes_a_run(tmp_path):
         assert (out / name).exists(), name
     rows = (out / "log.csv").read_text().splitlines()
     assert rows[0].startswith("iteration,") and len(rows) >= 2
+
+
+def test_deadband_gradient_exact_is_zero_straight_through_is_not():
+    z = lambda x: torch.as_tensor(x, dtype=torch.float64)  # noqa: E731
+    grads = {}
+    for st in (False, True):
+        u = torch.tensor([0.01], dtype=torch.float64, requires_grad=True)  # below a 0.02 deadband
+        moved, _ = actuator_step(u, z([0.0]), z([0.0]), z(1.0), z(0.02), z(0.15), z(0.02), z(1.0), 0.1, straight_through=st)
+        assert float(moved.detach()) == 0.0  # the forward model is exact either way
+        moved.sum().backward()
+        grads[st] = float(u.grad)
+    assert grads[False] == 0.0 and grads[True] > 0.0
