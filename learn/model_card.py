@@ -105,7 +105,7 @@ def render(policy_path: Path, evals: list[tuple[str, Path]], commands: list[str]
         "",
         "![learning curve](training/learning_curve.png)",
         "",
-        "## Evaluation (`boomd eval --controller policy:default --json …`)",
+        "## Evaluation (`boomd eval --controller policy:default --json …`; HIL rows: `boomd demo … --json`)",
         "",
         f"Paper's DSAC for comparison: ε_current / ε_preview = {PAPER_DSAC} mm (SPEC §11).",
         "",
