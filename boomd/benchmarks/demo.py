@@ -7,6 +7,12 @@ Rows:
   bus, the bridge and panel in this one: both on their own clocks, as on the machine. The
   target: the plan completes in under 3 minutes without daemon overruns.
 
+What it costs (measured on this machine): the bridge ~0.1 ms of CPU per 10 ms tick on the
+virtual bus, ~0.55 ms on udp_multicast (a multicast `sendto` takes ~40 µs per frame), so at 20×
+the bridge alone needs about a core on udp_multicast; the daemon's cycle (about 80 frames
+received and E2E-checked, controller, limits, log) needs a second one. In one process the two
+share one interpreter lock, which 20× does not fit into. vcan (socketcan) sends are far cheaper.
+
 `BOOMD_BENCH_DEMO_CASE=1` runs only the second row. The load of the machine matters (everything here shares its CPUs): the table prints the load
 average at the start of each row.
 """
