@@ -135,7 +135,11 @@ def policy_dirs() -> list[Path]:
         dirs.append(Path(os.environ[POLICY_DIR_ENV]))
     dirs.append(Path(__file__).resolve().parent.parent / "policies")
     dirs.append(Path.cwd() / "policies")
-    return dirs
+    unique = []
+    for d in dirs:
+        if d.resolve() not in [u.resolve() for u in unique]:
+            unique.append(d)
+    return unique
 
 
 def resolve_policy_path(spec: str) -> Path:

@@ -1,6 +1,7 @@
 """The model-based trainer (learn/bptt.py): it learns, its actuator model behaves, it resumes exactly."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -92,7 +93,7 @@ def test_boomd_train_algo_bptt_writes_a_run(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.run([sys.executable, "-m", "boomd", "train", "--algo", "bptt", "--seed", "5", "--iterations", "3",
                            "--eval-every", "2", "--horizon", "40", "--domain-randomization", "--quiet", "--out", str(out)],
-                          capture_output=True, text=True, env={"OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"})
+                          capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert proc.returncode == 0, proc.stderr
     run = json.loads((out / RUN_JSON).read_text())
     assert run["algo"] == "bptt" and run["seed"] == 5 and run["iterations"] == 3
