@@ -159,8 +159,9 @@ class Rollouts:
         self.home_start = torch.arange(n) < int(round(cfg.home_fraction * n))
         self.dr = torch.zeros(n, dtype=torch.bool)
         if cfg.domain_randomization:
-            # Interleave so both home and random starts get the actuator model.
-            self.dr = (torch.arange(n) % max(1, round(1 / cfg.dr_fraction)) == 0) if cfg.dr_fraction > 0 else self.dr
+            # Spread evenly (every other one at 0.5) so home and random starts both get the actuator model.
+            i = torch.arange(n, dtype=torch.float64)
+            self.dr = torch.ceil((i + 1) * cfg.dr_fraction) > torch.ceil(i * cfg.dr_fraction)
         self.q = torch.zeros(n, model.n_joints, dtype=dtype)
         self.collar = torch.zeros(n, 3, dtype=dtype)
         self.toe = torch.zeros(n, 3, dtype=dtype)

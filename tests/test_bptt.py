@@ -115,3 +115,11 @@ def test_deadband_gradient_exact_is_zero_straight_through_is_not():
         moved.sum().backward()
         grads[st] = float(u.grad)
     assert grads[False] == 0.0 and grads[True] > 0.0
+
+
+def test_domain_randomisation_covers_the_asked_fraction_of_rollouts(model, tmp_path):
+    for fraction in (0.5, 0.75, 1.0):
+        roll = Trainer(tiny(domain_randomization=True, dr_fraction=fraction), model, tmp_path).roll
+        assert float(roll.dr.double().mean()) == fraction
+        # both kinds of start get the actuator model
+        assert roll.dr[roll.home_start].any() and roll.dr[~roll.home_start].any()
