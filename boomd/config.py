@@ -44,12 +44,14 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
         "jump_factor": ("number", 1.0, 100.0),
         "jump_counts": ("int", 0, 10000),
         "stale_position_ms": ("number", 50.0, 10000.0),
+        "stale_position_counts": ("int", 0, 1000),
         "stale_rate_fraction": ("number", 0.01, 1.0),
         "comm_lost_grace_cycles": ("int", 0, 100),
     },
     "alignment": {
         "tol_mm": ("number", 0.1, 1000.0),
         "hold_cycles": ("int", 1, 1000),
+        "still_fraction": ("number", 0.0, 1.0),
     },
     "timing": {
         "rate_hz": ("number", 1.0, 100.0),

@@ -10,7 +10,8 @@ Each cycle is read → update → write, as in ros2_control:
           heartbeat, the error frame; then the cycle is logged and systemd notified.
 
 States: STARTUP → WAITING (until valid feedback from all joints) → IDLE ⇄ SEEKING → ALIGNED
-→ IDLE (stop) or SEEKING (next seek); FAULT (latched until RESET with healthy feedback);
+(within tolerance and settled for hold_cycles) → IDLE (stop) or SEEKING (next seek, or the boom
+drifted out of tolerance); FAULT (latched until RESET with healthy feedback);
 ESTOP (latched until RESET with healthy feedback); SHUTDOWN on SIGTERM/SIGINT.
 
 Faults (FaultCode, reported in BoomdStatus with the joint), each latching FAULT at once:
@@ -81,6 +82,7 @@ class JointTrack:
     last_change_t: float = -math.inf
     bad_in_row: int = 0
     moving_since: float | None = None  # daemon time since which it is commanded to move
+    change_ref_raw: int | None = None  # the encoder reading the stale-position check compares against
     comm_lost_cycles: int = 0
 
 
@@ -120,6 +122,7 @@ class Daemon:
         self._cycle_faults: list[str] = []
         self.max_age = fb["max_age_ms"] / 1000.0
         self.stale_s = fb["stale_position_ms"] / 1000.0
+        self.stale_counts = fb["stale_position_counts"]
         self.n = self.model.n_joints
         self.tracks = [JointTrack(CounterMonitor(fb["counter_max_delta"])) for _ in range(self.n)]
         self.cmd_counters = [AliveCounter() for _ in range(self.n)]
@@ -346,8 +349,10 @@ class Daemon:
                             f"in {elapsed * 1000:.0f} ms (at most {self._show(j, allowed)})")
         if f.status == NodeStatus.FAULT and tr.status != NodeStatus.FAULT:
             self._fault(FaultCode.NODE_FAULT, j, "the node reports a fault")
-        if tr.position_raw is None or f.position_raw != tr.position_raw:
+        # "Unchanged" allows for encoder noise: the reading must leave a band of a few counts.
+        if tr.change_ref_raw is None or f.position_raw is None or abs(f.position_raw - tr.change_ref_raw) > self.stale_counts:
             tr.last_change_t = t
+            tr.change_ref_raw = f.position_raw
         tr.position, tr.velocity, tr.status = f.position, f.velocity, f.status
         tr.position_raw, tr.decoded_t = f.position_raw, t
         tr.seen = True
@@ -488,9 +493,17 @@ class Daemon:
             elif self.state in ENABLED_STATES:
                 rates = res.rates
             if self.state == S.SEEKING and errors is not None:
-                self.aligned_count = self.aligned_count + 1 if max(errors[2], errors[3]) <= tol else 0
+                # Aligned = within tolerance AND settled: a boom still moving when the rates drop to
+                # zero coasts on through the valves' lag and dead time, out of tolerance.
+                settled = bool(np.all(np.abs(rates) <= self.cfg.alignment["still_fraction"] * self.model.a_max))
+                within = max(errors[2], errors[3]) <= tol
+                self.aligned_count = self.aligned_count + 1 if within and settled else 0
                 if self.aligned_count >= self.cfg.alignment["hold_cycles"]:
-                    self._set_state(S.ALIGNED, f"within {tol:g} mm for {self.aligned_count} cycles")
+                    self._set_state(S.ALIGNED, f"within {tol:g} mm and settled for {self.aligned_count} cycles")
+            elif self.state == S.ALIGNED and errors is not None and max(errors[2], errors[3]) > tol:
+                self.aligned_count = 0
+                self._set_state(S.SEEKING, f"drifted out of tolerance (collar {errors[2]:.1f} mm, toe "
+                                f"{errors[3]:.1f} mm): seeking again")
         enable = self.state in ENABLED_STATES
         if not enable:
             rates = np.zeros(self.n)

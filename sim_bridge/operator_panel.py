@@ -169,7 +169,9 @@ class OperatorPanel:
             if s.state == DaemonState.IDLE and self.prepare(t):
                 self._seek(t)
         elif self.phase == "dwell":
-            if t - self._since >= self.dwell_s:
+            if s.hole_index == self._target and s.state == DaemonState.SEEKING:
+                self.phase = "seeking"  # the daemon saw the boom drift out of tolerance and seeks again
+            elif t - self._since >= self.dwell_s:
                 visit.end_s, visit.aligned = t, True
                 if self.errors is not None:
                     visit.daemon_collar_mm = self.errors.collar_error_mm

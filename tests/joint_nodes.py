@@ -45,6 +45,7 @@ class JointNodes:
         self.frozen_q = {}
         self.commands: list[tuple[float, int, float, bool]] = []  # (t, joint, rate, enable) received
         self.bad_commands = 0
+        self.rng = np.random.default_rng(0)
         self._thread = None
         self._stop = threading.Event()
 
@@ -110,6 +111,9 @@ class JointNodes:
         q = self.q[j]
         if kind == "freeze_position":
             q = self.frozen_q[j]
+            noise = args.get("noise_counts", 0)  # a stuck joint still shows its encoder's noise
+            if noise:
+                q += self.codec.resolution(j) * int(self.rng.integers(-noise, noise + 1))
         if kind == "out_of_range":
             q = self.model.q_max[j] + args.get("by", 0.2 if not self.model.prismatic[j] else 100.0)
         v = 5.0 * self.model.a_max[j] if kind == "overspeed" else self.v[j]

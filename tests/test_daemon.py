@@ -167,6 +167,66 @@ def test_stale_position_while_commanded(tmp_path, model):
         r.close()
 
 
+def test_stale_position_despite_encoder_noise(tmp_path, model):
+    """A stuck joint whose encoder still flickers by ±1 count is stale all the same."""
+    r = Rig(tmp_path, model, feedback={"stale_position_ms": 100})
+    try:
+        seeking(r, cycles=10)
+        j = next(j for j in range(8) if abs(r.daemon.u_prev[j]) >= 0.25 * model.a_max[j])
+        r.nodes.inject(j, "freeze_position", noise_counts=1)
+        states = [r.cycle()["state"] for _ in range(3)]
+        assert "FAULT" in states and r.daemon.fault_code == FaultCode.STALE_POSITION, r.daemon.fault_reason
+    finally:
+        r.close()
+
+
+def test_aligned_only_when_settled(tmp_path, model):
+    """Within tolerance is not enough: the sent rates must have settled, or the boom coasts on."""
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    never = Rig(tmp_path / "a", model, alignment={"still_fraction": 0.0})
+    try:
+        never.open()
+        never.until("IDLE", 5)
+        never.operator(OperatorCommand.SEEK, 0)
+        never.cycle(300)
+        assert never.daemon.state.name == "SEEKING"  # rates never reach exactly zero while seeking
+        tol = never.config.alignment["tol_mm"]
+        rec = never.daemon.last_record
+        assert max(math.dist(rec["delta_current_mm"], [0, 0, 0]), math.dist(rec["delta_preview_mm"], [0, 0, 0])) <= tol
+    finally:
+        never.close()
+    r = Rig(tmp_path / "b", model)
+    try:
+        r.open()
+        r.until("IDLE", 5)
+        r.operator(OperatorCommand.SEEK, 0)
+        rates = []
+        r.daemon.on_cycle = lambda rec: rates.append(rec["limited_output"])
+        r.until("ALIGNED", 300)
+        hold = r.config.alignment["hold_cycles"]
+        frac = r.config.alignment["still_fraction"]
+        assert np.all(np.abs(np.array(rates[-hold:])) <= frac * model.a_max + 1e-12)
+    finally:
+        r.close()
+
+
+def test_drift_out_of_tolerance_seeks_again(rig, model):
+    rig.open()
+    rig.until("IDLE", 5)
+    rig.operator(OperatorCommand.SEEK, 0)
+    rig.until("ALIGNED", 300)
+    telescope = 2
+    for _ in range(10):  # the boom creeps 2 mm a cycle (slow enough to be plausible)
+        rig.nodes.q[telescope] = min(rig.nodes.q[telescope] + 2.0, model.q_max[telescope])
+        rig.cycle()
+        if rig.daemon.state.name != "ALIGNED":
+            break
+    assert rig.daemon.state.name == "SEEKING", rig.daemon.fault_reason
+    assert rig.daemon.hole_index == 0
+    rig.until("ALIGNED", 300)  # and it aligns again
+
+
 def test_a_node_at_rest_is_not_stale(rig):
     rig.open()
     rig.until("IDLE", 5)

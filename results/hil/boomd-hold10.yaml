@@ -31,12 +31,14 @@ feedback:
   jump_factor: 3.0            # a jump larger than factor·a_max·Δt + jump_counts counts → FAULT
   jump_counts: 4
   stale_position_ms: 300      # encoder unchanged this long while commanded to move → FAULT
+  stale_position_counts: 3    # ... "unchanged" = within this many encoder counts (noise is ±1)
   stale_rate_fraction: 0.25   # ... "commanded to move" = |rate| ≥ this fraction of a_max
   comm_lost_grace_cycles: 3   # a node may report comm-lost this many cycles after enable
 
 alignment:
   tol_mm: 10.0                # collar and toe errors both within this → aligned
   hold_cycles: 10              # ... for this many cycles → ALIGNED (the demo default: 5)
+  still_fraction: 0.05        # ... while every sent rate is below this fraction of a_max (settled)
 
 timing:
   rate_hz: 10.0
