@@ -35,10 +35,6 @@ def run(args) -> int:
     unknown = [t for t in args.tables if t not in ("table1", "table3")]
     if unknown:
         raise BoomdError(f"unknown table {unknown[0]!r}; choose table1 and/or table3")
-    try:
-        import torch  # noqa: F401
-    except ImportError:
-        raise BoomdError("the sweep needs torch: install the learn extra (pip install -e '.[learn]')") from None
     from learn import sweep
     from learn.config import TrainConfig
     from learn.export import command_line
@@ -55,6 +51,10 @@ def run(args) -> int:
         for job in job_list:
             print(sweep.run_name(job))
         return 0
+    try:
+        import torch  # noqa: F401
+    except ImportError:
+        raise BoomdError("the sweep needs torch: install the learn extra (pip install -e '.[learn]')") from None
     full = TrainConfig()
     cfg = TrainConfig.from_dict(dict(base, algo="dsac-t"))
     reduced = (cfg.iterations, cfg.env_steps_per_iter) != (full.iterations, full.env_steps_per_iter)
