@@ -28,6 +28,8 @@ args=(--policy policies/bptt-dh-preview-v1.npz
 args+=(--compare "resolved-rate (classical), held-out plan, from home=policies/eval/heldout-seed31415-home-resolved-rate.json"
   --compare "alternative policies/alt/bptt-dh-preview-dr-st.npz, held-out plan, from home=policies/eval/alt-dr-st-heldout-seed31415-home.json")
 [ -f policies/eval/alt-dr-st-hil-default-plan-home.json ] && args+=(--compare "alternative policies/alt/bptt-dh-preview-dr-st.npz, default plan, from home, HIL=policies/eval/alt-dr-st-hil-default-plan-home.json")
+[ -f policies/eval/alt-nodr-heldout-seed31415-home.json ] && args+=(--compare "ablation policies/alt/bptt-dh-preview-nodr.npz (no randomisation), held-out plan, from home=policies/eval/alt-nodr-heldout-seed31415-home.json")
+[ -f policies/eval/alt-nodr-hil-default-plan-home.json ] && args+=(--compare "ablation policies/alt/bptt-dh-preview-nodr.npz (no randomisation), default plan, from home, HIL=policies/eval/alt-nodr-hil-default-plan-home.json")
 args+=(--bench policies/eval/bench-policy.json
   --command "boomd train --algo bptt --seed 0 --domain-randomization --iterations 6000 --out runs/bptt-dr-s0   # OMP_NUM_THREADS=1, nohup, background"
   --command "boomd plan sample --seed 31415 --holes 100 --name heldout-seed31415-n100 --out policies/heldout-seed31415-n100.yaml"
@@ -43,10 +45,14 @@ args+=(--bench policies/eval/bench-policy.json
   --command "boomd export runs/bptt-dr-st-s1 --out policies/alt/bptt-dh-preview-dr-st.npz"
   --command "boomd eval --plan policies/heldout-seed31415-n100.yaml --controller policy:policies/alt/bptt-dh-preview-dr-st.npz --json policies/eval/alt-dr-st-heldout-seed31415-home.json"
   --command "boomd demo --controller policy:policies/alt/bptt-dh-preview-dr-st.npz --start home --json policies/eval/alt-dr-st-hil-default-plan-home.json"
+  --command "boomd train --algo bptt --seed 0 --iterations 6000 --out runs/bptt-s0   # the no-randomisation ablation"
+  --command "boomd export runs/bptt-s0 --out policies/alt/bptt-dh-preview-nodr.npz"
+  --command "boomd eval --plan policies/heldout-seed31415-n100.yaml --controller policy:policies/alt/bptt-dh-preview-nodr.npz --json policies/eval/alt-nodr-heldout-seed31415-home.json"
+  --command "boomd demo --controller policy:policies/alt/bptt-dh-preview-nodr.npz --start home --json policies/eval/alt-nodr-hil-default-plan-home.json"
   --command "policies/make-card.sh   # this card"
   --note "Training seed 0 draws the training targets and start postures; the held-out plan's seed 31415 is used nowhere in training (the in-training evaluation uses seed 1000003)."
   --note "$ablation"
-  --note "Domain randomisation was on for half of the rollouts. Its cost in kinematic accuracy was not measured with a run without it (no time on this shared machine); SPEC §12's noise-free prototype reached 0.012 mm, the same order as the figures above."
+  --note "Domain randomisation was on for half of the rollouts. The ablation rows above (policies/alt/bptt-dh-preview-nodr.npz: the same command without --domain-randomization, seed 0, 6000 steps; training files in policies/training/ablation-no-dr/) show what it cost or gained in kinematic and HIL accuracy; one seed each."
   --note "run.json's source_revision was taken when training ended (the version that trained did so); learn/bptt.py at that commit is byte-identical to b13387a, the commit it was launched from. The trainer now records the revision at the start."
   --note "The eval JSONs name the file's sha256 before the figures were embedded by the second export; their weights_sha256 is the shipped file's."
   --note "Sequential starts (each hole from the last one's posture) are short moves with small time-optimal bounds; the policy's final approach into the 10 mm ball takes a similar number of steps whatever the distance, so its ratio to the bound is high there. The ≤ 1.25 target is stated from home."
