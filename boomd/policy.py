@@ -31,7 +31,7 @@ from boomd.task import ObservationLayout
 FORMAT = "boomd-policy/1"
 ACTIVATIONS = ("relu", "tanh", "elu")
 # The shipped policy, in the repository's policies/ folder; `policy:default` names it.
-DEFAULT_POLICY_NAME = "bptt-dh-preview-v1.npz"
+DEFAULT_POLICY_NAME = "bptt-dh-preview-dr-st-v2.npz"
 POLICY_DIR_ENV = "BOOMD_POLICY_DIR"
 _LAYER_KEY = re.compile(r"^([Wb])(\d+)$")
 

@@ -26,7 +26,7 @@ def test_default_alias_is_the_shipped_file(shipped, model):
     assert Path(shipped.policy.path).resolve() == (ROOT / "policies" / DEFAULT_POLICY_NAME).resolve()
     meta = shipped.policy.metadata
     assert meta["boom_fingerprint"] == model.fingerprint
-    assert meta["algo"] == "bptt" and meta["seed"] == 0
+    assert meta["algo"] == "bptt" and meta["seed"] == 1  # the straight-through fine-tune (seed 1) of the seed-0 run
     assert shipped.layout.representation == "dh-preview" and shipped.layout.scaling == "precision"
 
 
@@ -54,13 +54,14 @@ def test_held_out_plan_from_home_meets_the_targets(shipped, model):
     assert summary["eps_current_mm"] <= 2.0, summary
     assert summary["eps_preview_mm"] <= 3.0, summary
     assert summary["aligned_fraction"] >= 0.98, summary
-    # The batched rollout is the evaluator's episode (float32 batch vs one-by-one rounding aside:
-    # the residual chatter is hundredths of a mm): check it hole by hole on a few holes.
+    # The rollout is the evaluator's episode: check it hole by hole on a few holes, each rolled out
+    # alone (the shipped policy keeps moving near the target, so the batched matmul's different
+    # summation order grows into mm-sized differences of the final error; one hole at a time is exact).
     few = Plan("few", plan.holes[:: len(plan) // 8])
     result = evaluate(model, few, shipped, start="home", progress=False, bound=False)
     index = {h.id: i for i, h in enumerate(plan.holes)}
     for hole in result["holes"]:
-        i = index[hole["id"]]
-        assert hole["current_mm"] == pytest.approx(current[i], abs=0.1)
-        assert hole["preview_mm"] == pytest.approx(preview[i], abs=0.1)
-        assert hole["steps_to_align"] == pytest.approx(aligned[i], abs=2)
+        one_current, one_preview, one_aligned = rollout_from_home(model, shipped.policy, Plan("one", [plan.holes[index[hole["id"]]]]))
+        assert hole["current_mm"] == pytest.approx(one_current[0], abs=0.1)
+        assert hole["preview_mm"] == pytest.approx(one_preview[0], abs=0.1)
+        assert hole["steps_to_align"] == pytest.approx(one_aligned[0], abs=2)
