@@ -1,0 +1,35 @@
+"""results/hil/README.md is generated: its figures come from the JSON files, and the verdict
+names the targets a run misses."""
+
+import json
+
+from sim_bridge import hil_report
+
+
+def _summary(current, preview, aligned):
+    return {"holes": 2, "eps_current_mm": current, "eps_current_mm_std": 0.5, "eps_preview_mm": preview,
+            "eps_preview_mm_std": 0.25, "eps_current_mm_max": current + 1, "eps_preview_mm_max": preview + 1,
+            "steps_to_align_mean": 123.4, "aligned_fraction": aligned, "moving_steps_integrated_mean": 130.0,
+            "moving_steps_hierarchical_mean": 900.0, "decision_ms_per_step": 1.0, "steps_ratio_to_bound_mean": 1.5}
+
+
+def _result(summary, holes):
+    return {"plan": "p", "controller": {"name": "resolved-rate"}, "start": "sequential", "tol_mm": 10.0,
+            "summary": summary, "holes": holes}
+
+
+def test_verdict_names_each_missed_target():
+    assert hil_report.verdict(_summary(4.0, 7.0, 1.0)).startswith("meets all three")
+    text = hil_report.verdict(_summary(5.5, 7.0, 0.9))
+    assert "ε_current" in text and "aligned fraction" in text and "ε_preview" not in text
+
+
+def test_page_is_built_from_the_json_files(tmp_path):
+    run = hil_report.RUNS[0]
+    holes = [{"id": "T001", "aligned": True, "daemon_aligned": True},
+             {"id": "T002", "aligned": False, "daemon_aligned": False}]
+    (tmp_path / f"{run.stem}.json").write_text(json.dumps(_result(_summary(3.217, 6.5, 0.5), holes)))
+    page = hil_report.build(tmp_path)
+    assert "3.22 ± 0.5" in page and "6.5 ± 0.25" in page and "50.0 %" in page
+    assert "misses aligned fraction" in page and "T002" in page
+    assert run.command() in page  # the commands are the run list's
