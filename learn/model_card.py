@@ -35,7 +35,8 @@ def eval_row(label: str, path: Path) -> str:
 
 
 def render(policy_path: Path, evals: list[tuple[str, Path]], commands: list[str], notes: list[str],
-           bench: Path | None = None, extra: list[tuple[str, Path]] | None = None) -> str:
+           bench: Path | None = None, extra: list[tuple[str, Path]] | None = None,
+           training_dir: str = "training") -> str:
     layers, meta, sha = read_policy_file(policy_path)
     cfg = meta["config"]
     shapes = " → ".join([str(layers[0][0].shape[1])] + [str(w.shape[0]) for w, _ in layers])
@@ -101,9 +102,9 @@ def render(policy_path: Path, evals: list[tuple[str, Path]], commands: list[str]
                   f"ε_preview {_fmt(tr.get('eval_preview_mm'))} mm, aligned {100 * tr.get('eval_aligned_fraction', 0):.0f} % |"]
     lines += [
         "",
-        "Training log, learning curve and run metadata: `policies/training/` (`log.csv`, `learning_curve.png`, `run.json`).",
+        f"Training log, learning curve and run metadata: `policies/{training_dir}/` (`log.csv`, `learning_curve.png`, `run.json`).",
         "",
-        "![learning curve](training/learning_curve.png)",
+        f"![learning curve]({training_dir}/learning_curve.png)",
         "",
         "## Evaluation (`boomd eval --controller policy:default --json …`; HIL rows: `boomd demo … --json`)",
         "",
@@ -135,11 +136,13 @@ def main(argv=None) -> int:
     p.add_argument("--note", action="append", default=[])
     p.add_argument("--bench", help="`boomd bench policy --json` result")
     p.add_argument("--compare", action="append", default=[], metavar="LABEL=JSON", help="another controller's eval, for scale")
+    p.add_argument("--training-dir", default="training", help="the run's training files, relative to policies/")
     p.add_argument("--out")
     args = p.parse_args(argv)
     evals = [(e.split("=", 1)[0], Path(e.split("=", 1)[1])) for e in args.eval]
     extra = [(e.split("=", 1)[0], Path(e.split("=", 1)[1])) for e in args.compare]
-    text = render(Path(args.policy), evals, args.command, args.note, Path(args.bench) if args.bench else None, extra)
+    text = render(Path(args.policy), evals, args.command, args.note, Path(args.bench) if args.bench else None, extra,
+                  args.training_dir)
     if args.out:
         Path(args.out).write_text(text)
     else:
