@@ -276,14 +276,17 @@ def test_time_scale_mismatch_is_refused(model):
 
 def test_matching_time_scale_is_accepted(model):
     bridge, peer = _realtime_rig(model, 4.0)
+    wall0 = time.monotonic()
     bridge.start()
     try:
         _peer_loop(peer, model, 0.1 / 4.0, 2.0)
     finally:
         bridge.stop()
+    wall = time.monotonic() - wall0
     assert bridge.mismatch is None and bridge.node_status() == [NodeStatus.OK] * 8, bridge.summary()
-    # Simulated time ran at 4× the wall clock, less what a starved CPU made it slip.
-    assert bridge.t + bridge.slipped_s == pytest.approx(8.0, abs=0.5)
+    # Simulated time ran at 4× the wall clock (measured, not assumed: a loaded machine runs the
+    # loop long), less what a starved CPU made it slip.
+    assert bridge.t + bridge.slipped_s == pytest.approx(4.0 * wall, rel=0.1)
     bridge.close()
     bridge.bus.shutdown()
     peer.bus.shutdown()
