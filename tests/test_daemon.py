@@ -151,31 +151,20 @@ def test_stale_feedback_frames_arrive_but_none_valid(tmp_path, model):
         r.close()
 
 
-def test_stale_position_while_commanded(tmp_path, model):
-    """A node that keeps sending a frozen encoder value while its joint is driven."""
+@pytest.mark.parametrize("noise_counts, cycles", [(0, 2), (1, 3)])
+def test_stale_position_while_commanded(tmp_path, model, noise_counts, cycles):
+    """A node that keeps sending a frozen encoder value while its joint is driven; a stuck joint
+    whose encoder still flickers by ±1 count is stale all the same."""
     r = Rig(tmp_path, model, feedback={"stale_position_ms": 100})
     try:
         seeking(r, cycles=10)
         moving = [j for j in range(8) if abs(r.daemon.u_prev[j]) >= 0.25 * model.a_max[j]]
         assert moving
         j = moving[0]
-        r.nodes.inject(j, "freeze_position")
-        states = [r.cycle()["state"] for _ in range(2)]
+        r.nodes.inject(j, "freeze_position", noise_counts=noise_counts)
+        states = [r.cycle()["state"] for _ in range(cycles)]
         assert "FAULT" in states and r.daemon.fault_code == FaultCode.STALE_POSITION, r.daemon.fault_reason
         assert r.daemon.fault_joint == j + 1
-    finally:
-        r.close()
-
-
-def test_stale_position_despite_encoder_noise(tmp_path, model):
-    """A stuck joint whose encoder still flickers by ±1 count is stale all the same."""
-    r = Rig(tmp_path, model, feedback={"stale_position_ms": 100})
-    try:
-        seeking(r, cycles=10)
-        j = next(j for j in range(8) if abs(r.daemon.u_prev[j]) >= 0.25 * model.a_max[j])
-        r.nodes.inject(j, "freeze_position", noise_counts=1)
-        states = [r.cycle()["state"] for _ in range(3)]
-        assert "FAULT" in states and r.daemon.fault_code == FaultCode.STALE_POSITION, r.daemon.fault_reason
     finally:
         r.close()
 
