@@ -11,7 +11,7 @@ bus:
 
 model: null            # boom model YAML; null = the packaged boomd/data/boom.yaml
 plan: null             # drill plan YAML; null = the packaged default plan
-controller: resolved-rate   # resolved-rate | policy:PATH | policy:default
+controller: policy:default   # the shipped policy; or resolved-rate | ik-synchronized | policy:PATH
 
 limits:
   rate_scale: 1.0             # fraction of each joint's a_max the daemon may command
