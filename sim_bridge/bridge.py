@@ -29,6 +29,12 @@ from sim_bridge.nodes import JointNodes
 from sim_bridge.plant import Plant
 
 DAEMON_PERIOD_S = 0.1  # the daemon's cycle (SPEC §7: 10 Hz) in simulated time
+# A wake-up that finds ticks overdue runs them back to back (a batch per wake) while the oldest
+# is at most this many encoder periods late: at 20× a period is 0.5 ms of real time, shorter than
+# a GIL hand-off or the OS's sleep granularity, so slipping at the first late tick slipped most of
+# the run. 3 periods (30 ms simulated) keep every feedback frame younger than the daemon's 50 ms
+# max_age; later than that the schedule slips (counted) rather than burst through silence.
+CATCH_UP_TICKS = 3
 
 
 class ScaledClock:
@@ -168,7 +174,7 @@ class Bridge:
                 if self.plant.n % 100 == 0 and (self.clock.now() < due - 2 * self.period_s or self.plant.n % 5000 == 0):
                     gc.collect(0)
                 late = self.clock.sleep_until(due)
-                if late > self.period_s:
+                if late > CATCH_UP_TICKS * self.period_s:
                     # Starved of CPU: a real boom cannot fall behind, and a burst of catch-up
                     # ticks would be a stretch of simulated time with no commands in it. So
                     # the schedule slips instead (counted; the demo reports it).

@@ -17,6 +17,7 @@ and the progress line read the bus, like an operator would).
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import time
@@ -227,6 +228,13 @@ class Session:
         daemon, bridge = self.daemon, self.bridge
         previous = sys.getswitchinterval()
         sys.setswitchinterval(0.0005)  # the bridge thread must not wait 5 ms for the GIL at 0.5 ms ticks
+        # Only one of the two threads holds the interpreter lock at a time, so a second core buys
+        # nothing but cross-core lock hand-offs (interleaved, a tick and a cycle cost ~50 % more
+        # CPU than in lock step; on one core somewhat less, fewer slips and overruns in short
+        # runs). Both threads inherit this thread's affinity; it is restored afterwards.
+        cpus = os.sched_getaffinity(0) if hasattr(os, "sched_setaffinity") else set()
+        if len(cpus) > 1:
+            os.sched_setaffinity(0, {max(cpus)})
         runner = threading.Thread(target=daemon.run, kwargs={"install_signals": False}, name="boomd-daemon",
                                   daemon=True)
         try:
@@ -245,6 +253,8 @@ class Session:
             time.sleep(0.05)
             bridge.stop()
             sys.setswitchinterval(previous)
+            if len(cpus) > 1:
+                os.sched_setaffinity(0, cpus)
 
     def _run_process(self) -> None:
         """`boomd run` in its own process (another core), the bridge and panel here."""
