@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from boomd.kinematics import frames
+from boomd.kinematics import frames, jacobian_from_frames
 from boomd.model import BoomModel
 from boomd.task import CONTROL_HZ
 
@@ -69,27 +69,12 @@ def residuals(model: BoomModel, q, collar_mm, toe_mm):
 
 def error_and_jacobian(model: BoomModel, q, collar_mm, toe_mm, length_mm):
     """Task error (K, 6) = (collar − tip, toe − preview point) and the Jacobian (K, 6, 8) of
-    (tip, preview point) w.r.t. q, from one FK pass (kinematics.jacobian would redo it)."""
+    (tip, preview point) w.r.t. q, from one FK pass."""
     f = frames(model, q)
-    z = f[:, :-1, :3, 2]
-    o = f[:, :-1, :3, 3]
     tip = f[:, 8, :3, 3]
     preview = tip + length_mm * f[:, 8, :3, 2]
     err = np.concatenate([collar_mm - tip, toe_mm - preview], -1)
-    rev = ~model.prismatic[:, None]
-    jac = np.empty((q.shape[0], 6, model.n_joints))
-    jac[:, :3, :] = np.where(rev, _cross(z, tip[:, None, :] - o), z).swapaxes(-1, -2)
-    jac[:, 3:, :] = np.where(rev, _cross(z, preview[:, None, :] - o), z).swapaxes(-1, -2)
-    return err, jac
-
-
-def _cross(a, b):
-    """a × b over the last axis (np.cross is several times slower on small batches)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
-    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
-    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    return out
+    return err, jacobian_from_frames(model, f, np.full(q.shape[0], float(length_mm)))
 
 
 def _damped_solve(jw, rhs):

@@ -97,19 +97,32 @@ def forward(model: BoomModel, q, xp=np) -> Pose:
 
 
 def jacobian(model: BoomModel, q, length_mm) -> np.ndarray:
-    """Analytic 6×8 Jacobian of (bit tip, preview point) w.r.t. q, batched (..., 6, 8).
+    """Analytic 6×8 Jacobian of (bit tip, preview point) w.r.t. q, batched (..., 6, 8)."""
+    return jacobian_from_frames(model, frames(model, np.asarray(q, dtype=float)), length_mm)
+
+
+def jacobian_from_frames(model: BoomModel, f: np.ndarray, length_mm) -> np.ndarray:
+    """The task Jacobian from already computed frames (..., 9, 4, 4), so a caller that needs the
+    pose too (IK, resolved rate) runs FK once.
 
     A revolute joint i turns everything after it about z_{i-1} through o_{i-1}; a prismatic one
     moves it along z_{i-1}. The preview point p + L·z moves as a point of the last body.
     """
-    q = np.asarray(q, dtype=float)
-    f = frames(model, q)
     z = f[..., :-1, :3, 2]  # z_{i-1}, (..., 8, 3)
     o = f[..., :-1, :3, 3]
     tip = f[..., 8, :3, 3]
     preview = tip + np.asarray(length_mm, dtype=float)[..., None] * f[..., 8, :3, 2]
-    jac = np.empty(q.shape[:-1] + (6, model.n_joints))
-    rev = ~model.prismatic
-    jac[..., :3, :] = np.where(rev[:, None], np.cross(z, tip[..., None, :] - o), z).swapaxes(-1, -2)
-    jac[..., 3:, :] = np.where(rev[:, None], np.cross(z, preview[..., None, :] - o), z).swapaxes(-1, -2)
+    jac = np.empty(f.shape[:-3] + (6, model.n_joints))
+    rev = ~model.prismatic[:, None]
+    jac[..., :3, :] = np.where(rev, _cross(z, tip[..., None, :] - o), z).swapaxes(-1, -2)
+    jac[..., 3:, :] = np.where(rev, _cross(z, preview[..., None, :] - o), z).swapaxes(-1, -2)
     return jac
+
+
+def _cross(a, b):
+    """a × b over the last axis (np.cross is several times slower on small batches)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
