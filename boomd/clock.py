@@ -9,10 +9,16 @@ comm-lost timeout becomes 300/scale ms. `boomd run --time-scale S` sets it from 
 
 `ManualClock` never sleeps: time moves only when the test advances it, so a test can step the
 daemon cycle by cycle, deterministically.
+
+`collector_in_slack()` is the garbage-collector policy of every periodic loop here (the daemon's
+schedule, the sim bridge's ticks, a one-process HIL session serving both): no automatic
+collection inside a cycle; the loop collects young objects itself where it has slack.
 """
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import time
 
 
@@ -35,6 +41,19 @@ class ScaledClock:
             if remaining <= 0:
                 return
             time.sleep(min(remaining, 0.1))
+
+    def late_s(self, t: float) -> float:
+        """How far (scaled seconds) the clock is past t; negative while t is ahead."""
+        return self.now() - t
+
+    def to_monotonic(self, t: float) -> float:
+        """The time.monotonic() at which the clock reads t: loops on different clocks compare there."""
+        return self._m0 + t / self.scale
+
+    def slip(self, dt: float) -> None:
+        """Move the origin so the clock reads dt (scaled seconds) less: a schedule that fell too far
+        behind slips instead of bursting through the time it lost."""
+        self._m0 += dt / self.scale
 
     def from_wall(self, wall_s: float) -> float | None:
         """Daemon time of a wall-clock timestamp (python-can's message timestamps)."""
@@ -71,3 +90,19 @@ class ManualClock:
 
     def wall_ns(self, t: float) -> int:
         return int((self.epoch_s + t) * 1e9)
+
+
+@contextlib.contextmanager
+def collector_in_slack():
+    """No automatic garbage collection while the loop inside runs: the heap of the setup is frozen
+    (so a full collection stays short) and the loop calls gc.collect itself where it has slack."""
+    gc.collect()
+    gc.freeze()
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+        gc.unfreeze()

@@ -50,7 +50,7 @@ import numpy as np
 from boomd import __version__
 from boomd.can import (AliveCounter, Codec, CounterCheck, CounterMonitor, DaemonState, E2EError, FaultCode,
                        FeedbackFrame, NodeStatus, OperatorCommand, OperatorFrame, open_bus)
-from boomd.clock import ScaledClock
+from boomd.clock import ScaledClock, collector_in_slack
 from boomd.config import Config, Resolved, resolve
 from boomd.errors import BoomdError
 from boomd.kinematics import forward
@@ -63,6 +63,7 @@ ENABLED_STATES = (S.SEEKING, S.ALIGNED)
 LATCHED = (S.FAULT, S.ESTOP, S.SHUTDOWN)
 CAN_ERR_BUSOFF = 0x40
 MAX_FRAMES_PER_CYCLE = 2000  # a flood cannot hold the cycle in its read phase; the rest waits
+FULL_COLLECTION_WALL_S = 0.03  # wall-clock slack a full garbage collection waits for
 SCENE_EVERY = 5  # cycles between foxglove.SceneUpdate messages (and whenever the target changes)
 
 
@@ -619,45 +620,15 @@ class Daemon:
         if self.bus is None or self.state == S.STARTUP:
             self.open()
         self._realtime()
-        gc.collect()
-        gc.freeze()
-        gc_was = gc.isenabled()
-        gc.disable()  # collections run in the slack after a cycle, never inside it
-        period = self.dt
-        deadline = self.clock.now()
         try:
-            while not self._stop.is_set() and (max_cycles is None or self.stats.cycles < max_cycles):
-                self.clock.sleep_until(deadline)
-                if self._stop.is_set():
-                    break
-                start = self.clock.now()
-                late = start - deadline
-                if late >= period:  # woke up after the next deadline: skip, never catch up
-                    missed = int(late // period)
-                    self.stats.overruns += missed
-                    deadline += missed * period
-                    late = start - deadline
-                good = not self._cycle(late)
-                deadline += period
-                after = self.clock.now()
-                if after > deadline:
-                    missed = int((after - deadline) // period) + 1
-                    self.stats.overruns += missed
-                    deadline += missed * period
-                    good = False
-                if good:
-                    self.stats.good_cycles += 1
-                    self._watchdog(after)
-                if deadline - self.clock.now() > 0.3 * period:  # slack left: collect there
-                    gc.collect(0)
-                    if self.stats.cycles % 600 == 0:
-                        gc.collect(1)
-                    if self.stats.cycles % 6000 == 0:  # the heap of the setup is frozen: this stays short
-                        gc.collect(2)
+            with collector_in_slack():
+                schedule = CycleSchedule(self)
+                while not self._stop.is_set() and (max_cycles is None or self.stats.cycles < max_cycles):
+                    self.clock.sleep_until(schedule.deadline)
+                    if self._stop.is_set():
+                        break
+                    schedule.serve()
         finally:
-            if gc_was:
-                gc.enable()
-            gc.unfreeze()
             self.shutdown("signal" if self._stop.is_set() else "cycle limit")
         return 0
 
@@ -685,6 +656,57 @@ class Daemon:
         except (PermissionError, OSError, AttributeError) as exc:
             self._event(3, f"SCHED_FIFO not permitted ({exc}); running with the normal scheduler")
             print(f"boomd: warning: SCHED_FIFO not permitted ({exc})", file=sys.stderr)
+
+
+class CycleSchedule:
+    """The daemon's 10 Hz absolute-deadline schedule, served one deadline at a time: `Daemon.run`
+    serves it alone; a one-process HIL session (sim_bridge.session) serves it between the sim
+    bridge's ticks on one thread. A cycle that starts a period or more late skips the missed
+    deadlines (counted as overruns), never catches up; one that ends past its next deadline
+    starves the systemd watchdog."""
+
+    def __init__(self, daemon: Daemon):
+        self.daemon = daemon
+        self.period = daemon.dt
+        self.deadline = daemon.clock.now()
+        self._full_due = False
+
+    def due_monotonic(self) -> float:
+        return self.daemon.clock.to_monotonic(self.deadline)
+
+    def serve(self) -> None:
+        """Run the cycle that is due (call at or after `deadline`)."""
+        daemon, clock, period, stats = self.daemon, self.daemon.clock, self.period, self.daemon.stats
+        start = clock.now()
+        late = start - self.deadline
+        if late >= period:  # woke up after the next deadline: skip, never catch up
+            missed = int(late // period)
+            stats.overruns += missed
+            self.deadline += missed * period
+            late = start - self.deadline
+        good = not daemon._cycle(late)
+        self.deadline += period
+        after = clock.now()
+        if after > self.deadline:
+            missed = int((after - self.deadline) // period) + 1
+            stats.overruns += missed
+            self.deadline += missed * period
+            good = False
+        if good:
+            stats.good_cycles += 1
+            daemon._watchdog(after)
+        slack = self.deadline - clock.now()
+        if slack > 0.3 * period:  # slack left: collect there
+            gc.collect(0)
+            if stats.cycles % 600 == 0:
+                gc.collect(1)
+            # The heap of the setup is frozen, so a full collection stays short (~15 ms here), but
+            # at a time scale of 20 a whole period is 5 ms of wall time: it waits for a cycle with
+            # that much slack in real seconds.
+            self._full_due = self._full_due or stats.cycles % 6000 == 0
+            if self._full_due and slack / clock.scale > FULL_COLLECTION_WALL_S:
+                gc.collect(2)
+                self._full_due = False
 
 
 def _frames(messages, t: float, cycle: int) -> dict:

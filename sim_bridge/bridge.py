@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from boomd.can import Codec, NodeStatus, open_bus
+from boomd.clock import ScaledClock, collector_in_slack
 from boomd.kinematics import forward
 from boomd.model import BoomModel, load_model
 from sim_bridge.config import BridgeConfig
@@ -35,25 +36,6 @@ DAEMON_PERIOD_S = 0.1  # the daemon's cycle (SPEC §7: 10 Hz) in simulated time
 # the run. 3 periods (30 ms simulated) keep every feedback frame younger than the daemon's 50 ms
 # max_age; later than that the schedule slips (counted) rather than burst through silence.
 CATCH_UP_TICKS = 3
-
-
-class ScaledClock:
-    """Simulated seconds since start = monotonic seconds × time_scale."""
-
-    def __init__(self, time_scale: float = 1.0):
-        self.time_scale = float(time_scale)
-        self.t0 = time.monotonic()
-
-    def now(self) -> float:
-        return (time.monotonic() - self.t0) * self.time_scale
-
-    def sleep_until(self, t_sim: float) -> float:
-        """Sleep until simulated time t_sim; returns how late (simulated s) we already were."""
-        delay = self.t0 + t_sim / self.time_scale - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
-            return 0.0
-        return -delay * self.time_scale
 
 
 class TimeScaleMismatch(Exception):
@@ -95,6 +77,7 @@ class Bridge:
         self._fault_marks = list(self.faults.transitions())
         self._stop = threading.Event()
         self._realtime = False
+        self._schedule_start = 0.0
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
         self.lock = threading.Lock()  # held while a tick runs: readers of the plant take it
@@ -118,15 +101,15 @@ class Bridge:
         # promptly this thread got to read it.
         self._cmd_wall.append(sent_wall_s or time.time())
         if len(self._cmd_wall) == self._cmd_wall.maxlen:
-            gaps = np.diff(np.array(self._cmd_wall)) * self.clock.time_scale
+            gaps = np.diff(np.array(self._cmd_wall)) * self.clock.scale
             # A daemon that overruns skips cycles (longer gaps, never shorter): the lower
             # quartile is its period unless it skips most of them.
             period = float(np.percentile(gaps, 25))
             if not 0.6 * DAEMON_PERIOD_S <= period <= 1.6 * DAEMON_PERIOD_S:
-                scale = self.clock.time_scale * DAEMON_PERIOD_S / period
+                scale = self.clock.scale * DAEMON_PERIOD_S / period
                 self.mismatch = (f"time scale mismatch: the daemon cycles every {period * 1000:.0f} ms of the bridge's "
                                  f"simulated time instead of {DAEMON_PERIOD_S * 1000:.0f} ms, so it runs at about "
-                                 f"{scale:.2g}× while the bridge runs at {self.clock.time_scale:g}×; "
+                                 f"{scale:.2g}× while the bridge runs at {self.clock.scale:g}×; "
                                  "start both with the same --time-scale (or the daemon overruns most of its cycles)")
                 self._event(t, self.mismatch)
                 for j, node in enumerate(self.nodes.logic):
@@ -157,40 +140,51 @@ class Bridge:
     def run(self, duration_s: float | None = None, stop: threading.Event | None = None) -> None:
         """Tick in scaled real time until `duration_s` of simulated time, `stop`, or `close()`."""
         stop = stop or self._stop
-        self.clock = ScaledClock(self.config.time_scale)
+        self.begin_schedule()
         start = self.plant.t
-        self._realtime = True
-        # Like the daemon: no collector pauses inside a tick; young objects are collected in
-        # the slack before a tick, the old ones frozen at the start.
-        gc_was = gc.isenabled()
-        gc.collect()
-        gc.freeze()
-        gc.disable()
         try:
-            while not stop.is_set() and not self._stop.is_set():
-                due = self.plant.t - start
-                if duration_s is not None and due >= duration_s - 1e-9:
-                    break
-                if self.plant.n % 100 == 0 and (self.clock.now() < due - 2 * self.period_s or self.plant.n % 5000 == 0):
-                    gc.collect(0)
-                late = self.clock.sleep_until(due)
-                if late > CATCH_UP_TICKS * self.period_s:
-                    # Starved of CPU: a real boom cannot fall behind, and a burst of catch-up
-                    # ticks would be a stretch of simulated time with no commands in it. So
-                    # the schedule slips instead (counted; the demo reports it).
-                    self.late_ticks += 1
-                    self.max_late_s = max(self.max_late_s, late)
-                    self.clock.t0 += late / self.clock.time_scale
-                    self.slipped_s += late
-                self.tick()
+            # Like the daemon: no collector pauses inside a tick (young objects are collected in
+            # the slack after one, the heap of the setup is frozen).
+            with collector_in_slack():
+                while not stop.is_set() and not self._stop.is_set():
+                    if duration_s is not None and self.plant.t - start >= duration_s - 1e-9:
+                        break
+                    delay = self.due_monotonic() - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)
+                    self.serve()
         except BaseException as exc:  # a thread has no one else to tell
             self.error = exc
             raise
         finally:
             self._realtime = False
-            gc.unfreeze()
-            if gc_was:
-                gc.enable()
+
+    def begin_schedule(self) -> None:
+        """Start the scaled real-time schedule now: the tick due next is the plant's current time."""
+        self.clock = ScaledClock(self.config.time_scale)
+        self._schedule_start = self.plant.t
+        self._realtime = True
+
+    def due_monotonic(self) -> float:
+        """When (time.monotonic()) the next tick is due."""
+        return self.clock.to_monotonic(self.plant.t - self._schedule_start)
+
+    def serve(self) -> None:
+        """Run the tick that is due (call at or after `due_monotonic()`)."""
+        due = self.plant.t - self._schedule_start
+        late = self.clock.late_s(due)
+        if late > CATCH_UP_TICKS * self.period_s:
+            # Starved of CPU: a real boom cannot fall behind, and a burst of catch-up ticks
+            # would be a stretch of simulated time with no commands in it. So the schedule
+            # slips instead (counted; the demo reports it).
+            self.late_ticks += 1
+            self.max_late_s = max(self.max_late_s, late)
+            self.clock.slip(late)
+            self.slipped_s += late
+        self.tick()
+        if self.plant.n % 100 == 0 and (self.clock.late_s(self.plant.t - self._schedule_start) < -2 * self.period_s
+                                        or self.plant.n % 5000 == 0):
+            gc.collect(0)
 
     def start(self) -> "Bridge":
         self._thread = threading.Thread(target=self._run_thread, name="sim-bridge", daemon=True)

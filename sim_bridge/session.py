@@ -2,10 +2,12 @@
 
 Two ways to run them together:
 
-- **scaled real time** (`time_scale=K`): the bridge ticks in its own thread on its clock, the
-  daemon runs its own absolute-deadline schedule (`Daemon.run`) on a `boomd.clock.ScaledClock`
-  of the same scale, each only sees the other's frames on the bus — as on the machine. Needs
-  the CPU to keep up: what is late is counted (daemon overruns, bridge slips) and reported.
+- **scaled real time** (`time_scale=K`): the bridge ticks on its clock, the daemon runs its own
+  absolute-deadline schedule (`boomd.daemon.CycleSchedule`, what `Daemon.run` serves) on a
+  `boomd.clock.ScaledClock` of the same scale, each only sees the other's frames on the bus — as
+  on the machine. One thread serves both schedules, whichever is due first; with
+  `daemon_process=True` the daemon is `boomd run` in its own process. Needs the CPU to keep up:
+  what is late is counted (daemon overruns, bridge slips) and reported.
 - **lock step** (`time_scale=None`): one thread steps the bridge ten encoder periods, then one
   daemon cycle (`Daemon.step` on a `ManualClock`), and so on: the same frames, codec, checks,
   limits and log, deterministic and as fast as the CPU allows, whatever else the machine runs.
@@ -17,15 +19,14 @@ and the progress line read the bus, like an operator would).
 
 from __future__ import annotations
 
-import os
 import sys
-import threading
 import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from boomd.can import DaemonState, FaultCode
+from boomd.clock import collector_in_slack
 from sim_bridge.bridge import DAEMON_PERIOD_S, Bridge
 from sim_bridge.config import BridgeConfig
 from sim_bridge.operator_panel import OperatorPanel
@@ -108,6 +109,7 @@ class Session:
         self.records = 0
         self.last_record: dict = {}
         self._time_offset = 0.0  # bridge time − daemon time (a daemon in its own process)
+        self.overrun_spans: list[tuple[float, float, int]] = []  # (from, to, cycles missed), monotonic s
 
     def _write_daemon_config(self, config) -> Path:
         """The daemon's config as a file for `boomd run` in its own process (paths made absolute)."""
@@ -195,7 +197,8 @@ class Session:
         if self.daemon is not None:
             s = self.daemon.stats
             return {"cycles": s.cycles, "overruns": s.overruns, "good_cycles": s.good_cycles, "drops": dict(s.drops),
-                    "time_scale": None if self.lockstep else self.time_scale}
+                    "time_scale": None if self.lockstep else self.time_scale,
+                    "overrun_spans_monotonic_s": [[round(a, 6), round(b, 6), n] for a, b, n in self.overrun_spans]}
         last = self.last_record
         return {"cycles": last.get("cycle", 0), "overruns": last.get("overruns", 0), "drops": last.get("drops", {}),
                 "time_scale": self.time_scale, "exit_status": self.process.returncode if self.process else None}
@@ -225,36 +228,50 @@ class Session:
             bridge.tick()
 
     def _run_realtime(self) -> None:
+        """Bridge and daemon each on its own scaled clock and absolute-deadline schedule, served by
+        one thread. The bridge goes first whenever a tick is due (on the machine the boom never
+        waits for the controller; after a pause of the whole process the daemon then reads the
+        feedback of the moment it resumed, as it would there), else whichever is due first.
+        Two threads would contend for the one interpreter lock: measured, interleaving made a
+        tick and a cycle cost ~50 % more CPU than here, and a cycle could wait tens of ms for the
+        lock (results/bench/demo.md)."""
+        from boomd.daemon import CycleSchedule
+
         daemon, bridge = self.daemon, self.bridge
-        previous = sys.getswitchinterval()
-        sys.setswitchinterval(0.0005)  # the bridge thread must not wait 5 ms for the GIL at 0.5 ms ticks
-        # Only one of the two threads holds the interpreter lock at a time, so a second core buys
-        # nothing but cross-core lock hand-offs (interleaved, a tick and a cycle cost ~50 % more
-        # CPU than in lock step; on one core somewhat less, fewer slips and overruns in short
-        # runs). Both threads inherit this thread's affinity; it is restored afterwards.
-        cpus = os.sched_getaffinity(0) if hasattr(os, "sched_setaffinity") else set()
-        if len(cpus) > 1:
-            os.sched_setaffinity(0, {max(cpus)})
-        runner = threading.Thread(target=daemon.run, kwargs={"install_signals": False}, name="boomd-daemon",
-                                  daemon=True)
+        daemon.open()
+        bridge.begin_schedule()
+        cycles = self.cycle_schedule = CycleSchedule(daemon)
+
+        def serve_cycle():
+            self._serve_cycle(cycles)
+
+        next_progress = time.monotonic()
         try:
-            daemon.open()
-            bridge.start()
-            runner.start()
-            while not self.panel.finished and not self._limit_reached() and runner.is_alive():
-                time.sleep(0.05)
-                if self.progress is not None:
-                    self.progress(self)
-                if bridge.error is not None:
-                    raise bridge.error
+            with collector_in_slack():
+                while not self.panel.finished and not self._limit_reached():
+                    now = time.monotonic()
+                    tick_due, cycle_due = bridge.due_monotonic(), cycles.due_monotonic()
+                    due_at, serve = (tick_due, bridge.serve) if bridge_first(now, tick_due, cycle_due) else (cycle_due, serve_cycle)
+                    if self.progress is not None and now >= next_progress and due_at - now > 0.0002:
+                        self.progress(self)  # in the slack before the next deadline
+                        next_progress = now + 0.05
+                        continue
+                    wait_until(due_at)
+                    serve()
         finally:
-            daemon.request_stop()
-            runner.join(timeout=10.0)
-            time.sleep(0.05)
-            bridge.stop()
-            sys.setswitchinterval(previous)
-            if len(cpus) > 1:
-                os.sched_setaffinity(0, cpus)
+            bridge._realtime = False
+            daemon.shutdown("demo finished")
+            for _ in range(int(round(DAEMON_PERIOD_S / bridge.period_s))):  # the nodes read the safe frames
+                bridge.tick()
+
+    def _serve_cycle(self, cycles) -> None:
+        """One daemon cycle; an overrun is kept with its time span (time.monotonic()), so that a
+        benchmark can tell overruns of the software from pauses of the whole machine."""
+        due, before = cycles.due_monotonic(), self.daemon.stats.overruns
+        cycles.serve()
+        missed = self.daemon.stats.overruns - before
+        if missed:
+            self.overrun_spans.append((due, time.monotonic(), missed))
 
     def _run_process(self) -> None:
         """`boomd run` in its own process (another core), the bridge and panel here."""
@@ -331,6 +348,26 @@ class Session:
         late = "" if self.lockstep else f" overruns {overruns} slips {self.bridge.late_ticks}"
         return (f"hole {done + (0 if p.finished else 1)}/{n} {hole} {state}{fault} {step} {err} | "
                 f"sim {self.bridge.t:7.1f} s{late}")
+
+
+def bridge_first(now: float, tick_due: float, cycle_due: float) -> bool:
+    """Whether the bridge's tick goes before the daemon's cycle: when it is due no later than the
+    cycle, or overdue at all (the boom never waits for the controller)."""
+    return tick_due <= max(now, cycle_due)
+
+
+SPIN_S = 0.002  # waits shorter than this spin instead of sleeping
+
+
+def wait_until(monotonic_s: float) -> None:
+    """Sleep until shortly before, then spin. At 20× a tick is due every 0.5 ms: sleeping that
+    long halts the (virtual) CPU, and the wake-ups — cache and frequency lost with them — made
+    the same tick and cycle cost ~60 % more than in lock step, measured here."""
+    delay = monotonic_s - time.monotonic()
+    if delay > SPIN_S:
+        time.sleep(delay - SPIN_S)
+    while time.monotonic() < monotonic_s:
+        pass
 
 
 def cycle_records(path, topic: str = "/boomd/cycle") -> list[dict]:

@@ -130,3 +130,23 @@ def test_both_e2e_implementations_agree(codec, rng):
         e2e.p02.e2e_p02_protect(data, bytes([data_id]) * 16, length=8, increment_counter=False)
         assert data[0] == ref
     assert codec.e2e_backend == "autosar-e2e"
+
+
+def test_filters_cover_every_id_once_feedback_first(codec):
+    """Software-filtering buses try filters in order: the feedback ids, most of the traffic, first."""
+    ids = [f["can_id"] for f in codec.can_filters()]
+    assert sorted(ids) == sorted(codec.ids) and len(set(ids)) == len(ids)
+    assert ids[:8] == codec.feedback_ids
+
+
+def test_frames_copy_as_independent_equal_messages(codec):
+    """The virtual bus deep-copies every frame for each receiver: the copy must equal the frame and
+    not share its payload."""
+    import copy
+
+    frame = codec.encode_feedback(2, 0.25, -0.01, NodeStatus.OK, 7)
+    frame.timestamp = 123.5
+    twin = copy.deepcopy(frame)
+    assert twin.equals(frame, timestamp_delta=None) and twin.timestamp == 123.5 and isinstance(twin, can.Message)
+    twin.data[0] ^= 0xFF
+    assert twin.data != frame.data and codec.decode(frame).joint == 2

@@ -515,3 +515,28 @@ def test_waits_for_every_joint(rig):
     assert rig.daemon.state.name == "WAITING"  # and a seek is refused meanwhile
     rig.nodes.clear()
     assert rig.until("IDLE", 3) <= 2
+
+
+def test_a_full_collection_waits_for_wall_clock_slack(monkeypatch):
+    """Cycle 6000 asks for a full garbage collection. At 20× (5 ms of wall time a period) it is
+    put off; at 1× there are ~100 ms of slack and it runs."""
+    import gc
+    from types import SimpleNamespace
+
+    from boomd.daemon import CycleSchedule, Stats
+
+    collected = []
+    monkeypatch.setattr(gc, "collect", lambda generation=2: collected.append(generation))
+    for scale, expect_full in ((20.0, False), (1.0, True)):
+        collected.clear()
+        stats = Stats(cycles=5999)
+
+        def cycle(late, stats=stats):
+            stats.cycles += 1
+            return False
+
+        fake = SimpleNamespace(dt=0.1, clock=ScaledClock(scale), stats=stats, _cycle=cycle, _watchdog=lambda now: None)
+        schedule = CycleSchedule(fake)
+        schedule.serve()
+        assert stats.overruns == 0 and 0 in collected
+        assert (2 in collected) == expect_full, (scale, collected)

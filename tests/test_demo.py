@@ -110,8 +110,9 @@ def test_demo_from_home_drives_home_between_holes(tmp_path):
 
 
 def test_scaled_real_time_in_one_process(tmp_path):
-    """Bridge and daemon on their own clocks (threads, 2× real time): the daemon's schedule,
-    not lock step. The hole is reached; cycles match the simulated time the bridge saw."""
+    """Bridge and daemon on their own clocks (2× real time, one thread serving both schedules):
+    the daemon's schedule, not lock step. The hole is reached; cycles match the simulated time
+    the bridge saw."""
     from boomd.config import load_config
     from sim_bridge.config import load_bridge_config
     from sim_bridge.session import Session
@@ -130,3 +131,45 @@ def test_scaled_real_time_in_one_process(tmp_path):
     assert result.bridge["time_scale_mismatch"] is None and result.bridge["mode"] == "scaled real time, one process"
     expected = (result.simulated_s + result.bridge["slipped_s"]) / 0.1
     assert result.daemon["cycles"] + result.daemon["overruns"] == pytest.approx(expected, rel=0.2)
+
+
+def test_the_bridge_goes_first_when_it_is_due_or_overdue():
+    from sim_bridge.session import bridge_first
+
+    assert bridge_first(now=5.0, tick_due=7.0, cycle_due=8.0)  # the tick is due sooner
+    assert bridge_first(now=5.0, tick_due=8.0, cycle_due=8.0)  # a tie: the daemon reads fresh feedback
+    assert not bridge_first(now=5.0, tick_due=9.0, cycle_due=8.0)  # the cycle is due sooner
+    assert bridge_first(now=10.0, tick_due=9.0, cycle_due=8.0)  # both overdue (a pause): the boom first
+
+
+def test_a_pause_of_the_whole_process_is_an_overrun_not_a_feedback_fault(tmp_path):
+    """The process stops for 60 ms of wall time (240 ms simulated at 4×) while seeking, as when the
+    machine pauses it, just before a daemon cycle that is due ahead of the next tick. Both bridge
+    and daemon were stopped: the daemon counts the overrun, with its time span, and does not take
+    the gap for silent nodes (the bridge catches up first)."""
+    import time
+
+    from boomd.config import load_config
+    from sim_bridge.config import load_bridge_config
+    from sim_bridge.session import Session
+
+    cfg = load_config()
+    cfg.controller = "resolved-rate"
+    cfg.logging["enabled"] = False
+    cfg.systemd["notify"] = False
+    session = Session(cfg, load_bridge_config(), time_scale=4.0, max_holes=1, max_wall_s=60)
+    paused = []
+
+    def pause(t):
+        if (not paused and session.daemon.state.name == "SEEKING" and session.daemon.step_count >= 5
+                and session.cycle_schedule.due_monotonic() < session.bridge.due_monotonic()):
+            paused.append(time.monotonic())
+            time.sleep(0.06)
+
+    session.bridge.after_tick.append(pause)
+    result = session.run()
+    faults = [e.to_dict() for e in result.events if e.fault_code != "NONE"]
+    assert paused and result.finished and session.panel.visits[0].aligned and not faults, faults
+    spans = result.daemon["overrun_spans_monotonic_s"]
+    assert result.daemon["overruns"] == sum(n for _, _, n in spans) >= 2
+    assert any(a <= paused[0] + 0.06 and b >= paused[0] + 0.06 for a, b, _ in spans), (paused, spans)

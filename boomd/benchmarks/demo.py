@@ -3,27 +3,19 @@
 Rows:
 - lock step (one process): bridge and daemon stepped alternately, as fast as the CPU goes;
   its simulated-to-wall ratio is the ceiling for any real-time scale on this machine;
-- --time-scale 20, one process (the default `boomd demo`): python-can's virtual bus, the bridge
-  and the daemon (`Daemon.run`, its absolute-deadline 10 Hz schedule) each on its own scaled
-  clock in its own thread. This row is judged against the target — the plan completes in under
-  3 minutes without daemon overruns: it is what `boomd demo --time-scale 20` runs on this
-  machine, whose cross-process buses (below) cost far more per frame than the machine's CAN;
+- --time-scale 20, one process (what `boomd demo --time-scale 20` runs): python-can's virtual
+  bus, the bridge and the daemon each on its own scaled clock and absolute-deadline schedule
+  (the daemon's is `boomd.daemon.CycleSchedule`, what `Daemon.run` serves), one thread serving
+  both. This row is judged against the target: the plan completes in under 3 minutes without
+  daemon overruns. A pause witness (boomd.benchmarks.pauses) runs on the other CPU meanwhile: it
+  tells overruns during pauses of the whole machine from overruns of the software;
 - --time-scale 20, the daemon as its own process (`boomd run`) over python-can's udp_multicast
-  bus, the bridge and panel in this one: both on their own clocks, as on the machine
-  (informative: bounded by udp_multicast's send cost, see below).
+  bus, the bridge and panel in this one, as on the machine (informative: a multicast `sendto`
+  costs ~40 µs a frame, so the bridge alone needs about a core at 20×).
 
-What it costs (measured on this machine): the bridge ~0.1 ms of CPU per 10 ms tick on the
-virtual bus, ~0.55 ms on udp_multicast (a multicast `sendto` takes ~40 µs per frame), so at 20×
-the bridge alone needs about a core on udp_multicast; the daemon's cycle (about 80 frames
-received and E2E-checked, controller, limits, log) needs a second one. In one process the two
-share one interpreter lock: lock step spends ~1.9 ms of CPU on ten ticks and ~1.1 ms on one
-daemon cycle (3 ms per 100 ms simulated; 20× leaves 5 ms), but the same work interleaved in two
-threads costs ~50 % more per tick and per cycle (lock hand-offs every 0.5 ms, caches shared with
-the other thread), ~4.5 ms of the 5: the one-process row runs at the edge of 20×, so any stall
-is a daemon overrun or a bridge slip. vcan (socketcan) sends are far cheaper.
-
-`BOOMD_BENCH_DEMO_CASE=N` runs only row N (0, 1 or 2). The load of the machine matters (everything here shares its CPUs): the table prints the load
-average at the start of each row.
+At 20× a daemon period is 5 ms of wall time: any pause of the process longer than that is an
+overrun, whatever the software does. The table prints the load average at the start of each row
+and, for the judged row, the witness's pauses. `BOOMD_BENCH_DEMO_CASE=N` runs only row N (0, 1, 2).
 """
 
 from __future__ import annotations
@@ -36,6 +28,8 @@ import os
 import tempfile
 import time
 from pathlib import Path
+
+from boomd.benchmarks.pauses import PauseWitness, other_cpu
 
 TARGET_WALL_S = 180.0
 TIME_SCALE = 20.0
@@ -60,6 +54,40 @@ def _demo(extra: list[str], log_dir: Path) -> dict:
     return result
 
 
+def damon_state() -> str | None:
+    """The kernel's DAMON memory monitor, when one runs (its sampling pauses a VM's CPUs here)."""
+    root = Path("/sys/kernel/mm/damon/admin/kdamonds")
+    try:
+        states = [(d / "state").read_text().strip() for d in sorted(root.iterdir()) if d.name.isdigit()]
+    except OSError:
+        return None
+    on = [d for d, st in zip(sorted(p for p in root.iterdir() if p.name.isdigit()), states) if st == "on"]
+    if not on:
+        return None
+    parts = []
+    for d in on:
+        for ctx in sorted((d / "contexts").glob("[0-9]*")):
+            try:
+                sample_ms = int((ctx / "monitoring_attrs/intervals/sample_us").read_text()) / 1000
+                ops = (ctx / "operations").read_text().strip()
+                actions = [x.read_text().strip() for x in sorted(ctx.glob("schemes/[0-9]*/action"))]
+            except (OSError, ValueError):
+                continue
+            parts.append(f"{ops}, sampling every {sample_ms:g} ms" + (f", action {'/'.join(actions)}" if actions else ""))
+    return f"kernel DAMON on ({'; '.join(parts) or 'details unreadable'})"
+
+
+def _attribute(result: dict, pauses) -> dict:
+    spans = result["daemon"].get("overrun_spans_monotonic_s") or []
+    during = sum(n for a, b, n in spans if pauses.overlapping(a, b))
+    total = sum(n for _, _, n in spans)
+    long_pauses = pauses.longer_than(0.1 / TIME_SCALE)  # one daemon period
+    return {"overruns_in_machine_pauses": during, "overruns_outside_pauses": total - during,
+            "pauses_over_period": len(long_pauses),
+            "longest_pause_ms": 1000 * max((b - a for a, b in pauses.spans), default=0.0),
+            "paused_fraction": pauses.paused_fraction}
+
+
 def run(args) -> int:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     rows = []
@@ -76,7 +104,18 @@ def run(args) -> int:
             if only is not None and i != only:
                 continue
             load = os.getloadavg()[0]
-            r = _demo(extra, Path(tmp) / f"case{i}")
+            witness = None
+            work_cpu, witness_cpu = other_cpu()
+            if i == 1 and witness_cpu is not None:
+                cpus = os.sched_getaffinity(0)
+                os.sched_setaffinity(0, {work_cpu})
+                try:
+                    with PauseWitness(cpu=witness_cpu) as witness:
+                        r = _demo(extra, Path(tmp) / f"case{i}")
+                finally:
+                    os.sched_setaffinity(0, cpus)
+            else:
+                r = _demo(extra, Path(tmp) / f"case{i}")
             s = r["summary"] or {}
             faults = [e for e in r["events"] if e["fault_code"] != "NONE"]
             rows.append({
@@ -87,6 +126,7 @@ def run(args) -> int:
                 "faults": len(faults),
                 "eps_current_mm": s.get("eps_current_mm"), "eps_preview_mm": s.get("eps_preview_mm"),
                 "aligned_fraction": s.get("aligned_fraction"),
+                **(_attribute(r, witness.result) if witness is not None else {}),
             })
     print("| case | load avg | holes | done | wall s | simulated s | sim/wall | daemon overruns | bridge slips "
           "| slipped s | fault events | ε_current mm | ε_preview mm | aligned |")
@@ -98,6 +138,19 @@ def run(args) -> int:
               f"| {r['simulated_s']:.1f} | {r['speed']:.1f}× | {f(r['overruns'], 'd')} | {f(r['bridge_slips'], 'd')} "
               f"| {f(r['slipped_s'], '.1f')} | {r['faults']} | {f(r['eps_current_mm'], '.3f')} | {f(r['eps_preview_mm'], '.3f')} "
               f"| {f(100 * r['aligned_fraction'] if r['aligned_fraction'] is not None else None, '.1f')} % |")
+    witnessed = [r for r in rows if "overruns_in_machine_pauses" in r]
+    if witnessed:
+        print("\n| case | daemon overruns | during machine pauses | outside them | machine pauses > 5 ms | longest ms "
+              "| time paused |")
+        print("|---|---:|---:|---:|---:|---:|---:|")
+        for r in witnessed:
+            print(f"| {r['case']} | {r['overruns']} | {r['overruns_in_machine_pauses']} | {r['overruns_outside_pauses']} "
+                  f"| {r['pauses_over_period']} | {r['longest_pause_ms']:.1f} | {100 * r['paused_fraction']:.2f} % |")
+        print("\nmachine pauses: gaps of more than 2 ms in a bare loop on the other CPU (boomd.benchmarks.pauses); "
+              "> 5 ms is one daemon period at 20×.")
+        damon = damon_state()
+        if damon:
+            print(f"this machine: {damon}")
     scaled = [r for r in rows if r["case"].startswith("time scale")]  # the one-process row first
     ok = True
     if scaled:

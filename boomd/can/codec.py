@@ -169,6 +169,20 @@ class _Signal:
         return raw * self.scale * self.to_model
 
 
+class Frame(can.Message):
+    """A can.Message that copies itself cheaply. python-can's virtual bus deep-copies every frame
+    for every receiver, and copy.deepcopy of the bytearray payload goes the slow, generic
+    reduce path (~3 µs; a 20× HIL session sends ~18 000 frames a second)."""
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo):
+        return Frame(timestamp=self.timestamp, arbitration_id=self.arbitration_id, is_extended_id=self.is_extended_id,
+                     is_remote_frame=self.is_remote_frame, is_error_frame=self.is_error_frame, channel=self.channel,
+                     dlc=self.dlc, data=bytearray(self.data), is_fd=self.is_fd, is_rx=self.is_rx,
+                     bitrate_switch=self.bitrate_switch, error_state_indicator=self.error_state_indicator)
+
+
 class Codec:
     """All frames of dbc/boom.dbc. Thread-compatible (no mutable state)."""
 
@@ -253,7 +267,10 @@ class Codec:
 
     def can_filters(self) -> list[dict]:
         """python-can filters for every id of the DBC (foreign ids never reach the daemon)."""
-        return [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in sorted(self._kind)]
+        # Where a bus filters in software (python-can's virtual bus tries them in order), the
+        # feedback ids, 80 of every 90 frames the daemon reads, are tried first.
+        order = sorted(self._kind, key=lambda fid: (self._kind[fid][0] != "feedback", fid))
+        return [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in order]
 
     # --- E2E ---------------------------------------------------------------------------
 
@@ -263,7 +280,7 @@ class Codec:
             _p02_protect(buf, self._data_id_list[message.frame_id], length=8, increment_counter=False)
         else:
             buf[0] = compute_profile2_crc(bytes(buf), self._data_id[message.frame_id])
-        return can.Message(arbitration_id=message.frame_id, data=buf, is_extended_id=False)
+        return Frame(arbitration_id=message.frame_id, data=buf, is_extended_id=False)
 
     def check_e2e(self, frame_id: int, data: bytes) -> int:
         """Verify length and CRC; return the alive counter (profile 2: low nibble of byte 1,
