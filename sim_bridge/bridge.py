@@ -36,6 +36,7 @@ DAEMON_PERIOD_S = 0.1  # the daemon's cycle (SPEC §7: 10 Hz) in simulated time
 # the run. 3 periods (30 ms simulated) keep every feedback frame younger than the daemon's 50 ms
 # max_age; later than that the schedule slips (counted) rather than burst through silence.
 CATCH_UP_TICKS = 3
+MISMATCH_WINDOW = 51  # command frames (50 gaps) the daemon's period is judged over
 
 
 class TimeScaleMismatch(Exception):
@@ -73,7 +74,7 @@ class Bridge:
         self.max_late_s = 0.0
         self.slipped_s = 0.0  # simulated seconds the schedule slipped in all
         self.mismatch: str | None = None
-        self._cmd_wall: deque[float] = deque(maxlen=25)
+        self._cmd_wall: deque[float] = deque(maxlen=MISMATCH_WINDOW)
         self._fault_marks = list(self.faults.transitions())
         self._stop = threading.Event()
         self._realtime = False
@@ -102,8 +103,10 @@ class Bridge:
         self._cmd_wall.append(sent_wall_s or time.time())
         if len(self._cmd_wall) == self._cmd_wall.maxlen:
             gaps = np.diff(np.array(self._cmd_wall)) * self.clock.scale
-            # A daemon that overruns skips cycles (longer gaps, never shorter): the lower
-            # quartile is its period unless it skips most of them.
+            # A daemon on another scale cycles at another period from its first cycle on. One that
+            # overruns skips cycles (longer gaps, never shorter), often in stretches (a paused or
+            # starved machine): the lower quartile over 5 s of its cycles stays its period unless
+            # it skips three in four for that long.
             period = float(np.percentile(gaps, 25))
             if not 0.6 * DAEMON_PERIOD_S <= period <= 1.6 * DAEMON_PERIOD_S:
                 scale = self.clock.scale * DAEMON_PERIOD_S / period

@@ -256,7 +256,9 @@ class Session:
                         self.progress(self)  # in the slack before the next deadline
                         next_progress = now + 0.05
                         continue
-                    wait_until(due_at)
+                    if due_at > now:
+                        wait_until(due_at)
+                        continue  # choose again: the machine may have paused this process meanwhile
                     serve()
         finally:
             bridge._realtime = False

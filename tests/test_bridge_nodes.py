@@ -263,12 +263,33 @@ def test_time_scale_mismatch_is_refused(model):
     bridge, peer = _realtime_rig(model, 4.0)
     bridge.start()
     try:
-        _peer_loop(peer, model, 0.1, 3.0, until=lambda: bridge.mismatch is not None)
+        _peer_loop(peer, model, 0.1, 10.0, until=lambda: bridge.mismatch is not None)
     finally:
         bridge.stop()
     assert bridge.mismatch and "time scale mismatch" in bridge.mismatch and "--time-scale" in bridge.mismatch
     assert "about 1×" in bridge.mismatch
     assert bridge.node_status() == [NodeStatus.FAULT] * 8
+    bridge.close()
+    bridge.bus.shutdown()
+    peer.bus.shutdown()
+
+
+def test_a_daemon_that_overruns_for_a_while_is_not_taken_for_another_scale(model):
+    """At the bridge's scale, but for 30 cycles in a row every other one is skipped (a starved or
+    paused machine): late cycles, not a mismatch; the nodes keep moving."""
+    bridge, peer = _realtime_rig(model, 4.0)
+    bridge.start()
+    period = 0.1 / 4.0
+    try:
+        for stretch, skip in ((40, 1), (30, 2), (30, 1)):
+            deadline = time.monotonic()
+            for _ in range(stretch):
+                peer.command(0.2 * model.a_max)
+                deadline += skip * period
+                time.sleep(max(0.0, deadline - time.monotonic()))
+    finally:
+        bridge.stop()
+    assert bridge.mismatch is None and bridge.node_status() == [NodeStatus.OK] * 8, bridge.summary()
     bridge.close()
     bridge.bus.shutdown()
     peer.bus.shutdown()
