@@ -160,13 +160,16 @@ class Bridge:
             self.error = exc
             raise
         finally:
-            self._realtime = False
+            self.end_schedule()
 
     def begin_schedule(self) -> None:
         """Start the scaled real-time schedule now: the tick due next is the plant's current time."""
         self.clock = ScaledClock(self.config.time_scale)
         self._schedule_start = self.plant.t
         self._realtime = True
+
+    def end_schedule(self) -> None:
+        self._realtime = False  # ticks from here on are stepped by hand: no time-scale check
 
     def due_monotonic(self) -> float:
         """When (time.monotonic()) the next tick is due."""

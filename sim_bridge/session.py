@@ -223,9 +223,13 @@ class Session:
             daemon.step()
             if self.progress is not None:
                 self.progress(self)
-        daemon.shutdown("demo finished")
-        for _ in range(ticks):  # the nodes read the safe frames
-            bridge.tick()
+        self._finish_in_process()
+
+    def _finish_in_process(self) -> None:
+        """The daemon's safe shutdown, then one daemon period of ticks: the nodes read its frames."""
+        self.daemon.shutdown("demo finished")
+        for _ in range(int(round(DAEMON_PERIOD_S / self.bridge.period_s))):
+            self.bridge.tick()
 
     def _run_realtime(self) -> None:
         """Bridge and daemon each on its own scaled clock and absolute-deadline schedule, served by
@@ -261,10 +265,8 @@ class Session:
                         continue  # choose again: the machine may have paused this process meanwhile
                     serve()
         finally:
-            bridge._realtime = False
-            daemon.shutdown("demo finished")
-            for _ in range(int(round(DAEMON_PERIOD_S / bridge.period_s))):  # the nodes read the safe frames
-                bridge.tick()
+            bridge.end_schedule()
+            self._finish_in_process()
 
     def _serve_cycle(self, cycles) -> None:
         """One daemon cycle; an overrun is kept with its time span (time.monotonic()), so that a

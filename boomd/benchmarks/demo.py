@@ -123,20 +123,22 @@ def run(args) -> int:
                 "wall_s": r["bench_wall_s"], "simulated_s": r["simulated_s"],
                 "speed": r["simulated_s"] / r["bench_wall_s"], "overruns": r["daemon"].get("overruns"),
                 "bridge_slips": r["bridge"].get("late_ticks"), "slipped_s": r["bridge"].get("slipped_s"),
-                "faults": len(faults),
+                "faults": len(faults), "scale_refused": bool(r["bridge"].get("time_scale_mismatch")),
+                "fault_kinds": sorted({e["fault_code"] for e in faults}),
                 "eps_current_mm": s.get("eps_current_mm"), "eps_preview_mm": s.get("eps_preview_mm"),
                 "aligned_fraction": s.get("aligned_fraction"),
                 **(_attribute(r, witness.result) if witness is not None else {}),
             })
     print("| case | load avg | holes | done | wall s | simulated s | sim/wall | daemon overruns | bridge slips "
-          "| slipped s | fault events | ε_current mm | ε_preview mm | aligned |")
-    print("|---|---:|---:|:-:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "| slipped s | fault events | scale refused | ε_current mm | ε_preview mm | aligned |")
+    print("|---|---:|---:|:-:|---:|---:|---:|---:|---:|---:|---:|:-:|---:|---:|---:|")
     for r in rows:
         def f(x, fmt):
             return "-" if x is None else format(x, fmt)
         print(f"| {r['case']} | {r['load']:.1f} | {r['holes']} | {'yes' if r['finished'] else 'no'} | {r['wall_s']:.1f} "
               f"| {r['simulated_s']:.1f} | {r['speed']:.1f}× | {f(r['overruns'], 'd')} | {f(r['bridge_slips'], 'd')} "
-              f"| {f(r['slipped_s'], '.1f')} | {r['faults']} | {f(r['eps_current_mm'], '.3f')} | {f(r['eps_preview_mm'], '.3f')} "
+              f"| {f(r['slipped_s'], '.1f')} | {r['faults']} | {'yes' if r['scale_refused'] else 'no'} "
+              f"| {f(r['eps_current_mm'], '.3f')} | {f(r['eps_preview_mm'], '.3f')} "
               f"| {f(100 * r['aligned_fraction'] if r['aligned_fraction'] is not None else None, '.1f')} % |")
     witnessed = [r for r in rows if "overruns_in_machine_pauses" in r]
     if witnessed:
@@ -159,6 +161,10 @@ def run(args) -> int:
         verdict = "meets" if ok else "MISSES"
         print(f"\ndefault plan at --time-scale {TIME_SCALE:g} ({r['case']}): {r['wall_s']:.1f} s wall, {r['overruns']} daemon overruns — "
               f"{verdict} the target (finished, 0 overruns, < {TARGET_WALL_S:g} s)")
+        if "overruns_outside_pauses" in r:
+            print(f"of the {r['overruns']} overruns, {r['overruns_in_machine_pauses']} fell in pauses of the whole machine "
+                  f"(seen on the other CPU) and {r['overruns_outside_pauses']} outside them; faults seen: "
+                  f"{', '.join(r['fault_kinds']) or 'none'}")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2))
     return 0 if ok else 1
