@@ -14,10 +14,25 @@ def test_witness_reports_the_time_it_was_stopped():
         time.sleep(0.15)
         os.kill(witness._proc.pid, signal.SIGCONT)
         resumed = time.monotonic()
-        time.sleep(0.05)
+        time.sleep(0.5)  # time to run again and say so, on a busy machine too
     pauses = witness.result
     long = pauses.longer_than(0.1)
     assert long, pauses.spans
     assert pauses.overlapping(stopped + 0.05, resumed - 0.05)
     assert not pauses.overlapping(resumed + 1.0, resumed + 2.0)
     assert 0.1 / pauses.watched_s <= pauses.paused_fraction <= 1.0
+
+
+def test_overruns_are_attributed_to_the_pauses_they_overlap():
+    import pytest
+
+    from boomd.benchmarks.demo import _attribute
+    from boomd.benchmarks.pauses import Pauses
+
+    pauses = Pauses([(10.0, 10.05), (11.0, 11.006), (11.5, 11.501)], watched_s=10.0, cpu=1)
+    result = {"daemon": {"overrun_spans_monotonic_s": [[10.01, 10.06, 10], [12.0, 12.006, 1]]}}
+    a = _attribute(result, pauses)
+    assert a["overruns_in_machine_pauses"] == 10 and a["overruns_outside_pauses"] == 1
+    assert a["pauses_over_period"] == 2  # over 5 ms, one daemon period at 20×
+    assert a["longest_pause_ms"] == pytest.approx(50.0) and a["pause_interval_median_ms"] == pytest.approx(1000.0)
+    assert a["paused_fraction"] == pytest.approx(0.057 / 10.0)

@@ -55,13 +55,13 @@ def _demo(extra: list[str], log_dir: Path) -> dict:
 
 
 def damon_state() -> str | None:
-    """The kernel's DAMON memory monitor, when one runs (its sampling pauses a VM's CPUs here)."""
+    """The kernel's DAMON memory monitor, when one runs: a suspect for the machine's pauses here
+    (it samples every 500 ms; the pauses come about every 0.5 s), printed for the reader."""
     root = Path("/sys/kernel/mm/damon/admin/kdamonds")
     try:
-        states = [(d / "state").read_text().strip() for d in sorted(root.iterdir()) if d.name.isdigit()]
+        on = [d for d in sorted(root.iterdir()) if d.name.isdigit() and (d / "state").read_text().strip() == "on"]
     except OSError:
         return None
-    on = [d for d, st in zip(sorted(p for p in root.iterdir() if p.name.isdigit()), states) if st == "on"]
     if not on:
         return None
     parts = []
@@ -82,8 +82,11 @@ def _attribute(result: dict, pauses) -> dict:
     during = sum(n for a, b, n in spans if pauses.overlapping(a, b))
     total = sum(n for _, _, n in spans)
     long_pauses = pauses.longer_than(0.1 / TIME_SCALE)  # one daemon period
+    starts = [a for a, _ in long_pauses]
+    gaps = sorted(b - a for a, b in zip(starts, starts[1:]))
     return {"overruns_in_machine_pauses": during, "overruns_outside_pauses": total - during,
             "pauses_over_period": len(long_pauses),
+            "pause_interval_median_ms": 1000 * gaps[len(gaps) // 2] if gaps else None,
             "longest_pause_ms": 1000 * max((b - a for a, b in pauses.spans), default=0.0),
             "paused_fraction": pauses.paused_fraction}
 
@@ -143,11 +146,12 @@ def run(args) -> int:
     witnessed = [r for r in rows if "overruns_in_machine_pauses" in r]
     if witnessed:
         print("\n| case | daemon overruns | during machine pauses | outside them | machine pauses > 5 ms | longest ms "
-              "| time paused |")
-        print("|---|---:|---:|---:|---:|---:|---:|")
+              "| time paused | median ms between pauses > 5 ms |")
+        print("|---|---:|---:|---:|---:|---:|---:|---:|")
         for r in witnessed:
             print(f"| {r['case']} | {r['overruns']} | {r['overruns_in_machine_pauses']} | {r['overruns_outside_pauses']} "
-                  f"| {r['pauses_over_period']} | {r['longest_pause_ms']:.1f} | {100 * r['paused_fraction']:.2f} % |")
+                  f"| {r['pauses_over_period']} | {r['longest_pause_ms']:.1f} | {100 * r['paused_fraction']:.2f} % "
+                  f"| {'-' if r['pause_interval_median_ms'] is None else format(r['pause_interval_median_ms'], '.0f')} |")
         print("\nmachine pauses: gaps of more than 2 ms in a bare loop on the other CPU (boomd.benchmarks.pauses); "
               "> 5 ms is one daemon period at 20×.")
         damon = damon_state()

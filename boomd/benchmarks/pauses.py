@@ -19,9 +19,9 @@ _LOOP = r"""
 import os, sys, time
 threshold = float(sys.argv[1])
 out = sys.stdout
-out.write("ready\n")
-out.flush()
 prev = time.monotonic()
+out.write("ready\n")  # watching from prev on
+out.flush()
 while True:
     now = time.monotonic()
     if now - prev > threshold:
