@@ -10,12 +10,15 @@ Rows:
   daemon overruns. A pause witness (boomd.benchmarks.pauses) runs on the other CPU meanwhile: it
   tells overruns during pauses of the whole machine from overruns of the software;
 - --time-scale 20, the daemon as its own process (`boomd run`) over python-can's udp_multicast
-  bus, the bridge and panel in this one, as on the machine (informative: a multicast `sendto`
-  costs ~40 µs a frame, so the bridge alone needs about a core at 20×).
+  bus, the bridge and panel in this one, as on the machine. Only on request (row 2): a multicast
+  `sendto` costs ~40 µs a frame, so the bridge thread alone needs about a core at 20× and falls
+  behind; the daemon, not paused with it, then sees silent nodes (FEEDBACK_SILENT) — from a
+  few holes' worth of faults to no hole finished in 270 s, run to run.
 
 At 20× a daemon period is 5 ms of wall time: any pause of the process longer than that is an
 overrun, whatever the software does. The table prints the load average at the start of each row
-and, for the judged row, the witness's pauses. `BOOMD_BENCH_DEMO_CASE=N` runs only row N (0, 1, 2).
+and, for the judged row, the witness's pauses. `BOOMD_BENCH_DEMO_CASE` picks rows: `1`, `0,2`,
+`all` (default `0,1`).
 """
 
 from __future__ import annotations
@@ -55,8 +58,8 @@ def _demo(extra: list[str], log_dir: Path) -> dict:
 
 
 def damon_state() -> str | None:
-    """The kernel's DAMON memory monitor, when one runs: a suspect for the machine's pauses here
-    (it samples every 500 ms; the pauses come about every 0.5 s), printed for the reader."""
+    """The kernel's DAMON memory monitor, when one runs: a suspect (not proven) for the pauses of
+    a virtual machine, printed for the reader."""
     root = Path("/sys/kernel/mm/damon/admin/kdamonds")
     try:
         on = [d for d in sorted(root.iterdir()) if d.name.isdigit() and (d / "state").read_text().strip() == "on"]
@@ -100,11 +103,11 @@ def run(args) -> int:
              (f"time scale {TIME_SCALE:g}, daemon process, udp_multicast",
               ["--time-scale", str(TIME_SCALE), "--bus", f"udp_multicast:{MULTICAST_GROUP},port={MULTICAST_PORT}",
                "--max-wall-s", str(1.5 * TARGET_WALL_S)])]
-    only = os.environ.get("BOOMD_BENCH_DEMO_CASE")  # "0", "1" or "2": only that row
-    only = int(only) if only not in (None, "") else None
+    chosen = os.environ.get("BOOMD_BENCH_DEMO_CASE", "")  # "1", "0,1,2", "all"; default rows 0 and 1
+    wanted = {0, 1, 2} if chosen == "all" else {int(x) for x in chosen.split(",")} if chosen else {0, 1}
     with tempfile.TemporaryDirectory(prefix="boomd-bench-demo-") as tmp:
         for i, (name, extra) in enumerate(cases):
-            if only is not None and i != only:
+            if i not in wanted:
                 continue
             load = os.getloadavg()[0]
             witness = None
