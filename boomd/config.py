@@ -122,22 +122,6 @@ class Config:
         return yaml.safe_dump(self.raw, sort_keys=False)
 
 
-def _value(value: Any, path: str, spec: tuple):
-    kind = spec[0]
-    if kind == "bool":
-        if not isinstance(value, bool):
-            raise ValidationError(path, f"expected true or false, got {value!r}")
-        return value
-    if kind == "str":
-        return v.string(value, path)
-    if kind == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ValidationError(path, f"expected an integer, got {value!r}")
-        v.number(value, path, spec[1], spec[2])
-        return int(value)
-    return v.number(value, path, spec[1], spec[2])
-
-
 def parse_config(data: Any, source: str, base_dir: Path | None = None) -> Config:
     v.mapping(data, source, _TOP)
     bus = v.mapping(data["bus"], f"{source}.bus", _BUS_KEYS, _BUS_OPTIONAL)
@@ -150,10 +134,10 @@ def parse_config(data: Any, source: str, base_dir: Path | None = None) -> Config
     if not isinstance(bus["channel"], (str, int)) or isinstance(bus["channel"], bool):
         raise ValidationError(f"{source}.bus.channel", f"expected a channel name, got {bus['channel']!r}")
     if "bitrate" in bus:
-        _value(bus["bitrate"], f"{source}.bus.bitrate", ("int", 10000, 1000000))
+        v.typed(bus["bitrate"], f"{source}.bus.bitrate", ("int", 10000, 1000000))
     for key in ("receive_own_messages", "preserve_timestamps"):
         if key in bus:
-            _value(bus[key], f"{source}.bus.{key}", ("bool",))
+            v.typed(bus[key], f"{source}.bus.{key}", ("bool",))
     if bus.get("fd"):
         raise ValidationError(f"{source}.bus.fd", "the boomd protocol is classic CAN; fd must be false")
     if "options" in bus and not isinstance(bus["options"], dict):
@@ -164,8 +148,7 @@ def parse_config(data: Any, source: str, base_dir: Path | None = None) -> Config
     controller = v.string(data["controller"], f"{source}.controller")
     sections = {}
     for name, schema in _SCHEMA.items():
-        section = v.mapping(data[name], f"{source}.{name}", set(schema))
-        sections[name] = {k: _value(section[k], f"{source}.{name}.{k}", spec) for k, spec in schema.items()}
+        sections[name] = v.section(data[name], f"{source}.{name}", schema)
     t = sections["timing"]
     if t["sched_fifo"] and t["time_scale"] != 1.0:
         raise ValidationError(f"{source}.timing.time_scale", "must be 1.0 when sched_fifo is on (a real-time run)")

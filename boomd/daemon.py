@@ -483,7 +483,7 @@ class Daemon:
             tol = self.cfg.alignment["tol_mm"]
             if self.state == S.SEEKING:
                 try:
-                    request = np.asarray(self.controller.command(q, hole), dtype=float)
+                    request = np.asarray(self.controller.command(q, hole, pose=pose), dtype=float)
                 except Exception as exc:  # noqa: BLE001
                     self._fault(FaultCode.CONTROLLER_ERROR, None, f"command failed: {exc!r}")
                     request = np.full(self.n, np.nan)

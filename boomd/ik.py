@@ -67,10 +67,10 @@ def residuals(model: BoomModel, q, collar_mm, toe_mm):
     return np.linalg.norm(tip - collar_mm, axis=-1), np.linalg.norm(preview - toe_mm, axis=-1)
 
 
-def error_and_jacobian(model: BoomModel, q, collar_mm, toe_mm, length_mm):
+def error_and_jacobian(model: BoomModel, q, collar_mm, toe_mm, length_mm, frames_of_q=None):
     """Task error (K, 6) = (collar − tip, toe − preview point) and the Jacobian (K, 6, 8) of
-    (tip, preview point) w.r.t. q, from one FK pass."""
-    f = frames(model, q)
+    (tip, preview point) w.r.t. q, from one FK pass (`frames_of_q`, when the caller ran it)."""
+    f = frames(model, q) if frames_of_q is None else frames_of_q
     tip = f[:, 8, :3, 3]
     preview = tip + length_mm * f[:, 8, :3, 2]
     err = np.concatenate([collar_mm - tip, toe_mm - preview], -1)

@@ -241,8 +241,8 @@ class PolicyController(Controller):
         self.layout = self.policy.layout
         self.name = f"policy:{self.spec}"
 
-    def command(self, q, hole):
-        obs = self.layout.build(self.model, np.asarray(q, dtype=float), hole.collar_mm, hole.toe_mm)
+    def command(self, q, hole, pose=None):
+        obs = self.layout.build(self.model, np.asarray(q, dtype=float), hole.collar_mm, hole.toe_mm, pose=pose)
         return self.policy.rates(obs)
 
     def describe(self) -> dict:

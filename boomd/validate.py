@@ -63,3 +63,28 @@ def string(value: Any, path: str, choices: tuple[str, ...] | None = None) -> str
     if choices is not None and value not in choices:
         raise ValidationError(path, f"{value!r} is not one of {', '.join(choices)}")
     return value
+
+
+def typed(value: Any, path: str, spec: tuple):
+    """A value by its schema entry: ("number", lo, hi), ("int", lo, hi), ("bool",) or ("str",);
+    lo and hi may be None."""
+    kind = spec[0]
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ValidationError(path, f"expected true or false, got {value!r}")
+        return value
+    if kind == "str":
+        return string(value, path)
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValidationError(path, f"expected an integer, got {value!r}")
+        number(value, path, spec[1], spec[2])
+        return int(value)
+    return number(value, path, spec[1], spec[2])
+
+
+def section(value: Any, path: str, schema: dict[str, tuple], all_required: bool = True) -> dict:
+    """A mapping checked against `schema` (key → `typed` spec): every key required, or with
+    `all_required=False` each optional; returns the keys present, validated."""
+    m = mapping(value, path, set(schema) if all_required else set(), set(schema))
+    return {k: typed(m[k], f"{path}.{k}", spec) for k, spec in schema.items() if k in m}

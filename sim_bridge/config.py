@@ -65,22 +65,13 @@ class BridgeConfig:
 
 
 _TOP = {"boom", "seed", "time_scale", "physics", "valve", "encoder", "node", "start_q", "bus"}
-_PHYSICS = {"rate_hz", "gravity"}
-_VALVE = {"deadband_fraction", "lag_s", "gain_error", "dead_time_s", "saturation_fraction"}
-_ENCODER = {"period_s", "revolute_counts_per_turn", "linear_resolution_mm", "noise_counts"}
-_NODE = {"comm_lost_timeout_s"}
-
-
-def _integer(value, path: str, lo: int, hi: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ValidationError(path, f"expected an integer, got {value!r}")
-    return int(v.number(value, path, lo, hi))
-
-
-def _boolean(value, path: str) -> bool:
-    if not isinstance(value, bool):
-        raise ValidationError(path, f"expected true or false, got {value!r}")
-    return value
+# section → key → boomd.validate.typed spec; every key optional (the dataclass defaults stand)
+_PHYSICS = {"rate_hz": ("number", 500.0, 20000.0), "gravity": ("bool",)}
+_VALVE = {"deadband_fraction": ("number", 0.0, 0.5), "lag_s": ("number", 0.0, 5.0), "gain_error": ("number", 0.0, 0.5),
+          "dead_time_s": ("number", 0.0, 1.0), "saturation_fraction": ("number", 0.1, 1.0)}
+_ENCODER = {"period_s": ("number", 0.001, 0.1), "revolute_counts_per_turn": ("int", 360, 2 ** 30),
+            "linear_resolution_mm": ("number", 1e-4, 10.0), "noise_counts": ("int", 0, 1000)}
+_NODE = {"comm_lost_timeout_s": ("number", 0.05, 10.0)}
 
 
 def parse_bridge_config(data, source: str = "bridge.yaml") -> BridgeConfig:
@@ -91,51 +82,25 @@ def parse_bridge_config(data, source: str = "bridge.yaml") -> BridgeConfig:
     if data.get("boom") is not None:
         out["boom"] = v.string(data["boom"], f"{source}.boom")
     if "seed" in data:
-        out["seed"] = _integer(data["seed"], f"{source}.seed", 0)
+        out["seed"] = v.typed(data["seed"], f"{source}.seed", ("int", 0, None))
     if "time_scale" in data:
         out["time_scale"] = v.number(data["time_scale"], f"{source}.time_scale", 0.01, 1000.0)
     if "physics" in data:
-        p = v.mapping(data["physics"], f"{source}.physics", set(), _PHYSICS)
+        p = v.section(data["physics"], f"{source}.physics", _PHYSICS, all_required=False)
         if "rate_hz" in p:
-            rate = v.number(p["rate_hz"], f"{source}.physics.rate_hz", 500.0, 20000.0)
+            rate = p["rate_hz"]
             # The encoder period and the daemon's 10 Hz must be whole numbers of physics steps.
             if abs(rate / 100.0 - round(rate / 100.0)) > 1e-9:
                 raise ValidationError(f"{source}.physics.rate_hz", f"{rate:g} Hz must be a multiple of 100 Hz")
             out["physics_hz"] = rate
         if "gravity" in p:
-            out["gravity"] = _boolean(p["gravity"], f"{source}.physics.gravity")
+            out["gravity"] = p["gravity"]
     if "valve" in data:
-        p = v.mapping(data["valve"], f"{source}.valve", set(), _VALVE)
-        path = f"{source}.valve"
-        kw = {}
-        if "deadband_fraction" in p:
-            kw["deadband_fraction"] = v.number(p["deadband_fraction"], f"{path}.deadband_fraction", 0.0, 0.5)
-        if "lag_s" in p:
-            kw["lag_s"] = v.number(p["lag_s"], f"{path}.lag_s", 0.0, 5.0)
-        if "gain_error" in p:
-            kw["gain_error"] = v.number(p["gain_error"], f"{path}.gain_error", 0.0, 0.5)
-        if "dead_time_s" in p:
-            kw["dead_time_s"] = v.number(p["dead_time_s"], f"{path}.dead_time_s", 0.0, 1.0)
-        if "saturation_fraction" in p:
-            kw["saturation_fraction"] = v.number(p["saturation_fraction"], f"{path}.saturation_fraction", 0.1, 1.0)
-        out["valve"] = ValveConfig(**kw)
+        out["valve"] = ValveConfig(**v.section(data["valve"], f"{source}.valve", _VALVE, all_required=False))
     if "encoder" in data:
-        p = v.mapping(data["encoder"], f"{source}.encoder", set(), _ENCODER)
-        path = f"{source}.encoder"
-        kw = {}
-        if "period_s" in p:
-            kw["period_s"] = v.number(p["period_s"], f"{path}.period_s", 0.001, 0.1)
-        if "revolute_counts_per_turn" in p:
-            kw["revolute_counts_per_turn"] = _integer(p["revolute_counts_per_turn"], f"{path}.revolute_counts_per_turn", 360, 2 ** 30)
-        if "linear_resolution_mm" in p:
-            kw["linear_resolution_mm"] = v.number(p["linear_resolution_mm"], f"{path}.linear_resolution_mm", 1e-4, 10.0)
-        if "noise_counts" in p:
-            kw["noise_counts"] = _integer(p["noise_counts"], f"{path}.noise_counts", 0, 1000)
-        out["encoder"] = EncoderConfig(**kw)
+        out["encoder"] = EncoderConfig(**v.section(data["encoder"], f"{source}.encoder", _ENCODER, all_required=False))
     if "node" in data:
-        p = v.mapping(data["node"], f"{source}.node", set(), _NODE)
-        if "comm_lost_timeout_s" in p:
-            out["comm_lost_timeout_s"] = v.number(p["comm_lost_timeout_s"], f"{source}.node.comm_lost_timeout_s", 0.05, 10.0)
+        out.update(v.section(data["node"], f"{source}.node", _NODE, all_required=False))
     if data.get("start_q") is not None:
         out["start_q"] = tuple(v.vector(data["start_q"], f"{source}.start_q", 8))
     if "bus" in data:

@@ -366,7 +366,8 @@ SPIN_S = 0.002  # waits shorter than this spin instead of sleeping
 def wait_until(monotonic_s: float) -> None:
     """Sleep until shortly before, then spin. At 20× a tick is due every 0.5 ms: sleeping that
     long halts the (virtual) CPU, and the wake-ups — cache and frequency lost with them — made
-    the same tick and cycle cost ~60 % more than in lock step, measured here."""
+    the same tick and cycle cost ~60 % more than in lock step (a one-off profile of 100
+    simulated seconds on this machine, not a benchmark)."""
     delay = monotonic_s - time.monotonic()
     if delay > SPIN_S:
         time.sleep(delay - SPIN_S)

@@ -196,3 +196,18 @@ def test_bench_baselines_small(monkeypatch, tmp_path, capsys, model):
     assert data["plans"][1]["plan"] == f"held-out-seed{baselines.HELD_OUT_SEED}"
     ctl = data["plans"][0]["controllers"]
     assert ctl["ik-sequential"]["moving_steps_hierarchical_mean"] > ctl["resolved-rate"]["moving_steps_integrated_mean"]
+
+
+@pytest.mark.parametrize("spec", ["resolved-rate", "policy:default"])
+def test_a_controller_uses_the_pose_it_is_given(spec, model):
+    """Given forward(q) it answers as without it; given another posture's pose its answer changes:
+    it used the pose, not FK of its own."""
+    from boomd.plans import default_plan_path
+
+    hole = load_plan(default_plan_path()).holes[0]
+    q = model.home
+    q_other = model.home + 0.1 * (model.q_max - model.q_min)
+    controller = make_controller(spec, model)
+    plain = controller.command(q, hole)
+    np.testing.assert_allclose(controller.command(q, hole, pose=forward(model, q)), plain, rtol=1e-12, atol=1e-12)
+    assert not np.allclose(controller.command(q, hole, pose=forward(model, q_other)), plain)

@@ -288,7 +288,7 @@ class NaNController:
     def reset(self, q, hole):
         pass
 
-    def command(self, q, hole):
+    def command(self, q, hole, pose=None):
         return np.full(8, np.nan)
 
     def describe(self):
@@ -448,7 +448,7 @@ class PushController:
     def reset(self, q, hole):
         pass
 
-    def command(self, q, hole):
+    def command(self, q, hole, pose=None):
         self.k += 1
         sign = 1.0 if (self.k // 40) % 2 == 0 else -1.0
         return np.full(8, sign * 1e9)
@@ -540,3 +540,25 @@ def test_a_full_collection_waits_for_wall_clock_slack(monkeypatch):
         schedule.serve()
         assert stats.overruns == 0 and 0 in collected
         assert (2 in collected) == expect_full, (scale, collected)
+
+
+def test_the_controller_gets_the_cycles_pose(rig, model):
+    """The daemon runs FK once a cycle (errors, log) and hands that pose to the controller."""
+    from boomd.kinematics import forward
+
+    seen = []
+
+    class Recording(NaNController):
+        def command(self, q, hole, pose=None):
+            seen.append((np.array(q), pose))
+            return np.zeros(8)
+
+    rig.open()
+    rig.until("IDLE", 5)
+    rig.daemon.controller = Recording()
+    rig.operator(OperatorCommand.SEEK, 1)
+    rig.cycle()
+    rig.cycle()
+    assert seen and all(pose is not None for _, pose in seen)
+    q, pose = seen[-1]
+    np.testing.assert_allclose(pose.frames, forward(model, q).frames)

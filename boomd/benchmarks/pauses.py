@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 from dataclasses import dataclass
 
 _LOOP = r"""
@@ -57,13 +58,10 @@ class PauseWitness:
         self.result: Pauses | None = None
 
     def __enter__(self) -> "PauseWitness":
-        import time
-
         def pin():
             if self.cpu is not None and hasattr(os, "sched_setaffinity"):
                 os.sched_setaffinity(0, {self.cpu})
 
-        self._t0 = time.monotonic()
         self._proc = subprocess.Popen([sys.executable, "-c", _LOOP, str(self.threshold_s)], stdout=subprocess.PIPE,
                                       text=True, preexec_fn=pin)
         if self._proc.stdout.readline().strip() != "ready":  # watching from here on
@@ -72,8 +70,6 @@ class PauseWitness:
         return self
 
     def __exit__(self, *exc) -> None:
-        import time
-
         watched = time.monotonic() - self._t0
         self._proc.terminate()
         out, _ = self._proc.communicate(timeout=10)

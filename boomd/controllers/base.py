@@ -8,6 +8,7 @@ from typing import Callable
 import numpy as np
 
 from boomd.errors import BoomdError
+from boomd.kinematics import Pose
 from boomd.model import BoomModel
 from boomd.plans import Hole
 
@@ -29,8 +30,9 @@ class Controller(ABC):
         """Start a new target from posture q."""
 
     @abstractmethod
-    def command(self, q: np.ndarray, hole: Hole) -> np.ndarray:
-        """Joint rates for this cycle."""
+    def command(self, q: np.ndarray, hole: Hole, pose: Pose | None = None) -> np.ndarray:
+        """Joint rates for this cycle. `pose` is forward(model, q) when the caller has it already
+        (the daemon computes it every cycle for its errors and log), so FK runs once a cycle."""
 
     def describe(self) -> dict:
         return {"name": self.name}

@@ -48,10 +48,11 @@ class ResolvedRate(Controller):
     def describe(self):
         return {"name": self.name, "gain_per_s": self.gain, "damping": self.damping, "limit_gain": self.limit_gain}
 
-    def command(self, q, hole):
+    def command(self, q, hole, pose=None):
         q = np.asarray(q, dtype=float)
-        # (collar − tip, toe − preview point) and their 6×8 Jacobian from one FK pass
-        error, jac = error_and_jacobian(self.model, q[None], hole.collar_mm, hole.toe_mm, hole.length_mm)
+        # (collar − tip, toe − preview point) and their 6×8 Jacobian from one FK pass (the caller's)
+        error, jac = error_and_jacobian(self.model, q[None], hole.collar_mm, hole.toe_mm, hole.length_mm,
+                                        frames_of_q=None if pose is None else pose.frames[None])
         error = error[0]
         # Weight columns by a_max: solve for rates as fractions of each joint's top speed.
         weighted = jac[0] * self.model.a_max
