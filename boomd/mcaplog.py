@@ -3,8 +3,12 @@ there is one, crash-safe by small chunks flushed on a timer, rotated by size or 
 
 The python `mcap` Writer keeps a chunk in memory until it is full; `McapLog.maybe_flush`
 finishes the chunk every `flush_interval_s`, so a SIGKILL loses at most that much. A killed
-file has no summary section: `read_log` reads any file record by record and stops at the
+file has no summary section: `read_log` reads any file front to back (the mcap library's
+`NonSeekingReader(...).iter_messages(log_time_order=False)`, docs/logs.md) and stops at the
 last whole record, so a truncated log still reads back.
+
+Every message is strict JSON (RFC 8259): a non-finite number (the posture before the first
+feedback, a NaN request) is written as null, so any JSON parser reads every message.
 
 Channels
     /boomd/cycle        boomd.Cycle: one record per control cycle
@@ -18,7 +22,9 @@ Channels
 from __future__ import annotations
 
 import json
+import math
 import os
+import struct
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +32,8 @@ from typing import Iterator
 
 import numpy as np
 from mcap.exceptions import McapError
-from mcap.records import Channel, Message, Metadata, Schema
+from mcap.reader import NonSeekingReader
+from mcap.records import Chunk, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
@@ -37,6 +44,9 @@ _TIME = {"type": "object", "title": "time", "properties": {"sec": {"type": "inte
 _VEC3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
 _QUAT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}}
 _NUMS = {"type": "array", "items": {"type": "number"}}
+# Arrays that hold NaN in memory before valid data exists (q before the first feedback): null in JSON.
+_NUMS_OR_NULL = {"type": "array", "items": {"type": ["number", "null"]},
+                 "description": "null where the value is not known (no valid feedback yet) or not finite"}
 
 SCHEMAS: dict[str, dict] = {
     "foxglove.FrameTransforms": {
@@ -75,9 +85,11 @@ SCHEMAS: dict[str, dict] = {
             "cpu_ms": {"type": "number", "description": "the previous cycle's, thread CPU time"},
             "send_ms": {"type": "number", "description": "the previous cycle's start → last frame sent"}, "overruns": {"type": "integer"}, "state": {"type": "string"}, "fault": {"type": "string"},
             "fault_joint": {"type": "integer"}, "hole_index": {"type": ["integer", "null"]},
-            "hole_id": {"type": ["string", "null"]}, "q": _NUMS, "qd": _NUMS, "target_collar_mm": _NUMS,
+            "hole_id": {"type": ["string", "null"]}, "q": _NUMS_OR_NULL, "qd": _NUMS_OR_NULL, "target_collar_mm": _NUMS,
             "target_toe_mm": _NUMS, "delta_current_mm": _NUMS, "delta_preview_mm": _NUMS,
-            "controller_output": _NUMS, "limited_output": _NUMS, "enable": {"type": "boolean"},
+            "controller_output": {"type": "array", "items": {"type": ["number", "string", "null"]},
+                                  "description": "the request; a non-finite one as its text (\"nan\", \"inf\")"},
+            "limited_output": _NUMS, "enable": {"type": "boolean"},
             "limits_acted": {"type": "array", "items": {"type": "array", "items": {"type": "string"}}},
             "faults": {"type": "array", "items": {"type": "string"}},
             "drops": {"type": "object"}, "step_count": {"type": "integer"},
@@ -116,6 +128,25 @@ TOPICS = {
     "/boomd/log": "foxglove.Log",
     "/boomd/scene": "foxglove.SceneUpdate",
 }
+
+
+def encode_json(obj) -> bytes:
+    """Strict JSON: non-finite floats become null. The fast path is the plain encoder; only a
+    message that holds NaN or ±inf (rare: before the first feedback) is rebuilt."""
+    try:
+        return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+    except ValueError:
+        return json.dumps(_finite_or_none(obj), separators=(",", ":"), allow_nan=False).encode()
+
+
+def _finite_or_none(obj):
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_or_none(v) for v in obj]
+    return obj
 
 
 def stamp(ns: int) -> dict:
@@ -212,7 +243,7 @@ class McapLog:
     def write(self, topic: str, log_time_ns: int, obj: dict) -> None:
         self._seq += 1
         self._writer.add_message(self._channels[topic], log_time=log_time_ns, publish_time=log_time_ns,
-                                 data=json.dumps(obj, separators=(",", ":"), allow_nan=True).encode(), sequence=self._seq)
+                                 data=encode_json(obj), sequence=self._seq)
         self.messages += 1
 
     def event(self, log_time_ns: int, level: int, message: str, name: str = "boomd") -> None:
@@ -247,47 +278,70 @@ class LogMessage:
     data: dict
 
 
+RECORD_SIZE_LIMIT = 1 << 30  # bytes; a longer record is garbage (a cut file read past its end)
+
+
 @dataclass
 class LogContents:
     messages: list[LogMessage]
     metadata: dict[str, dict[str, str]]
     truncated: bool  # the file ended inside a record or without its footer
+    size_bytes: int = 0
+    whole_bytes: int = 0  # where the last whole message's record ends: what follows was lost (truncated)
+    cut_reason: str = ""  # the reader's error at the cut
+    undecodable: int = 0  # messages that are not JSON
 
     def topic(self, topic: str) -> list[dict]:
         return [m.data for m in self.messages if m.topic == topic]
 
+    @property
+    def lost_bytes(self) -> int:
+        return self.size_bytes - self.whole_bytes if self.truncated else 0
+
+
+def leading_metadata(stream) -> dict[str, dict[str, str]]:
+    """The metadata records before the first chunk (McapLog writes them right after the header),
+    read without reading on through the file."""
+    out: dict[str, dict[str, str]] = {}
+    try:
+        for record in StreamReader(stream, emit_chunks=True, record_size_limit=RECORD_SIZE_LIMIT).records:
+            if isinstance(record, Metadata):
+                out[record.name] = dict(record.metadata)
+            elif isinstance(record, (Chunk, Message)):
+                break
+    except (McapError, struct.error):
+        pass
+    return out
+
 
 def read_log(path: str | Path, topics=None) -> LogContents:
-    """Every whole record of an MCAP file, also of one cut short by a crash. `topics` (a set of
-    names) decodes only those messages: a long run logs ~100 raw frames a cycle."""
+    """Every whole message of an MCAP file, also of one cut short by a crash. `topics` (a set of
+    names) decodes only those messages: a long run logs ~100 raw frames a cycle.
+
+    Messages come from the mcap library's front-to-back reader in file order
+    (`NonSeekingReader.iter_messages(log_time_order=False)`): the seeking reader that
+    `make_reader` picks for a file starts at the footer, which a killed daemon never wrote, and
+    in log-time order the non-seeking one sorts the whole file before the first message."""
     messages: list[LogMessage] = []
-    metadata: dict[str, dict[str, str]] = {}
-    schemas: dict[int, str] = {}
-    channels: dict[int, tuple[str, str]] = {}
-    truncated = True
+    size = os.path.getsize(path)
+    whole, cut, undecodable = 0, "", 0
     with open(path, "rb") as f:
-        reader = StreamReader(f, record_size_limit=1 << 30)
+        metadata = leading_metadata(f)
+        f.seek(0)
+        reader = NonSeekingReader(f, record_size_limit=RECORD_SIZE_LIMIT)
         try:
-            for record in reader.records:
-                if isinstance(record, Schema):
-                    schemas[record.id] = record.name
-                elif isinstance(record, Channel):
-                    channels[record.id] = (record.topic, schemas.get(record.schema_id, ""))
-                elif isinstance(record, Message):
-                    topic, schema = channels.get(record.channel_id, ("?", ""))
-                    if topics is not None and topic not in topics:
-                        continue
-                    try:
-                        data = json.loads(record.data)
-                    except ValueError:
-                        continue
-                    messages.append(LogMessage(topic, schema, record.log_time, data))
-                elif isinstance(record, Metadata):
-                    metadata[record.name] = dict(record.metadata)
-            truncated = False
-        except (McapError, EOFError, ValueError, IndexError, OSError, Exception):  # noqa: B014 - any cut
-            truncated = True
-    return LogContents(messages, metadata, truncated)
+            for schema, channel, record in reader.iter_messages(topics=topics, log_time_order=False):
+                whole = f.tell()
+                try:
+                    data = json.loads(record.data)
+                except ValueError:
+                    undecodable += 1
+                    continue
+                messages.append(LogMessage(channel.topic, schema.name if schema else "", record.log_time, data))
+            whole = size
+        except (McapError, struct.error) as exc:  # the cut: a record that ends past the file's end
+            cut = f"{type(exc).__name__}: {exc}".rstrip(": ")
+    return LogContents(messages, metadata, bool(cut), size, whole, cut, undecodable)
 
 
 def read_logs(paths) -> Iterator[LogContents]:

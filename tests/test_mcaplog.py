@@ -263,3 +263,58 @@ def test_log_command_summarises_a_run_and_a_cut_file(tmp_path, model, capsys):
     assert "cut short" in capsys.readouterr().out
     (tmp_path / "junk.mcap").write_bytes(b"nope")
     assert main(["log", str(tmp_path / "junk.mcap")]) == 2
+
+
+def test_a_waiting_only_log_is_strict_json_within_its_schemas(tmp_path, model):
+    """Before the first feedback the posture is unknown (NaN in memory): null in the log."""
+    from log_checks import check_standard, strict_loads
+
+    r = Rig(tmp_path, model, log=True).open()
+    try:
+        r.cycle(5, nodes=False)  # no node answers: WAITING
+        assert r.daemon.state.name == "WAITING"
+        r.daemon.shutdown("test")
+    finally:
+        r.close()
+    counts = check_standard(r.daemon.log.path)
+    assert counts["/boomd/cycle"] == 5
+    cycles = read_log(r.daemon.log.path).topic("/boomd/cycle")
+    assert cycles[0]["q"] == [None] * model.n_joints  # not NaN, which no strict parser reads
+    strict_loads(json.dumps(cycles[0]).encode())
+
+
+def test_strict_json_encoder_keeps_finite_numbers_and_nulls_the_rest():
+    from boomd.mcaplog import encode_json
+    from log_checks import strict_loads
+
+    obj = {"q": [1.5, float("nan"), float("inf"), -float("inf")], "n": 3, "s": "nan", "nested": [{"x": float("nan")}]}
+    assert strict_loads(encode_json(obj)) == {"q": [1.5, None, None, None], "n": 3, "s": "nan", "nested": [{"x": None}]}
+
+
+def test_the_mcap_library_reads_a_killed_log_front_to_back(tmp_path):
+    """The reader call docs/logs.md names: make_reader's seeking reader fails on a file without
+    its footer; NonSeekingReader(...).iter_messages(log_time_order=False) yields every whole
+    message up to the cut, then raises there."""
+    import struct
+
+    import pytest
+    from mcap.exceptions import McapError
+    from mcap.reader import NonSeekingReader, make_reader
+
+    log = McapLog(tmp_path, {"x": {"a": "b"}}, chunk_size=512, flush_interval_s=0.0)
+    for i in range(200):
+        log.write("/boomd/cycle", i * 1000, {"cycle": i, "pad": "x" * 50})
+        log.maybe_flush()
+    log.close()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(log.path.read_bytes()[:-700])
+    with open(cut, "rb") as f, pytest.raises(McapError):
+        list(make_reader(f).iter_messages())
+    seen = []
+    with open(cut, "rb") as f, pytest.raises((McapError, struct.error)):
+        for _, channel, message in NonSeekingReader(f).iter_messages(log_time_order=False):
+            seen.append(json.loads(message.data)["cycle"])
+    assert seen == list(range(len(seen))) and len(seen) >= 150
+    got = read_log(cut)
+    assert got.truncated and [d["cycle"] for d in got.topic("/boomd/cycle")] == seen
+    assert got.lost_bytes > 0 and got.whole_bytes + got.lost_bytes == got.size_bytes == cut.stat().st_size
