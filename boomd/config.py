@@ -9,6 +9,7 @@ loaded by `resolve()` so that `boomd config check` reports a bad plan or policy 
 from __future__ import annotations
 
 import copy
+import functools
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -22,6 +23,14 @@ from boomd.errors import BoomdError, ValidationError
 
 def default_config_path() -> Path:
     return Path(str(resources.files("boomd") / "data" / "boomd.yaml"))
+
+
+@functools.lru_cache(maxsize=1)
+def packaged_rate_hz() -> float:
+    """`timing.rate_hz` of the packaged config: the one place the control rate is written. Everything
+    that steps the task (controllers, environments, trainers, the bridge's expectation of the daemon)
+    takes its rate from a config, or from here by default."""
+    return float(yaml.safe_load(default_config_path().read_text())["timing"]["rate_hz"])
 
 
 # section → key → (type, lo, hi); type is "number", "int", "bool", "str"

@@ -9,11 +9,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from boomd.config import packaged_rate_hz
 from boomd.errors import ValidationError
 from boomd.kinematics import Pose, forward
 from boomd.model import BoomModel
 
-CONTROL_HZ = 10.0
+CONTROL_HZ = packaged_rate_hz()  # the default control rate (the packaged daemon config's timing.rate_hz)
 HORIZON = 600
 ALIGN_TOL_MM = 10.0
 MOVING_FRACTION = 0.01  # a joint "moves" in a step when |a_j| > 1 % of a_max_j

@@ -48,6 +48,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from boomd import actuator
+from boomd.actuator import EncoderParams, ValveParams, ValveRanges
 from boomd.errors import BoomdError
 from boomd.kinematics import Pose, forward
 from boomd.model import BoomModel, load_model
@@ -57,9 +59,6 @@ from boomd.task import ALIGN_TOL_MM, CONTROL_HZ, HORIZON, ObservationLayout
 from learn.export import command_line, cpu_name, source_revision, write_run_policy
 
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
-# Encoder resolutions of SPEC §6: 2^-18 turn (revolute), 0.05 mm (linear).
-REVOLUTE_RESOLUTION_RAD = 2.0 * math.pi / 2 ** 18
-LINEAR_RESOLUTION_MM = 0.05
 EVAL_SEED_OFFSET = 1_000_003  # the in-training evaluation targets never overlap the training targets
 
 
@@ -86,11 +85,13 @@ class BpttConfig:
     # --- domain randomisation (the bridge's actuator model, SPEC §9) ---
     domain_randomization: bool = False
     dr_fraction: float = 0.5          # fraction of rollouts with the actuator model (the rest: ideal kinematics)
-    dr_lag_s: list = field(default_factory=lambda: [0.10, 0.20])
-    dr_dead_time_s: list = field(default_factory=lambda: [0.0, 0.04])
-    dr_gain_error: float = 0.05
-    dr_deadband_fraction: list = field(default_factory=lambda: [0.0, 0.03])
-    dr_encoder_noise_counts: int = 1
+    # the actuator model's ranges (boomd.actuator.ValveRanges; the same names as the bridge's valve section)
+    lag_s: list = field(default_factory=lambda: list(ValveRanges().lag_s))
+    dead_time_s: list = field(default_factory=lambda: list(ValveRanges().dead_time_s))
+    gain_error: float = ValveRanges().gain_error
+    deadband_fraction: list = field(default_factory=lambda: list(ValveRanges().deadband_fraction))
+    noise_counts: int = EncoderParams().noise_counts
+    control_hz: float = CONTROL_HZ    # the rate the policy is trained at (recorded in the policy file)
     # Below the deadband the valve passes nothing, so the exact gradient is zero there and a policy
     # stuck just short of the target learns nothing; "straight-through" keeps the forward model
     # exact but back-propagates as if the deadband were not there (it says: push harder).
@@ -148,6 +149,8 @@ class Rollouts:
 
     def __init__(self, model: BoomModel, cfg: BpttConfig, rng: np.random.Generator, dtype=torch.float64):
         self.model, self.cfg, self.rng = model, cfg, rng
+        self.ranges = ValveRanges(lag_s=tuple(cfg.lag_s), dead_time_s=tuple(cfg.dead_time_s), gain_error=cfg.gain_error,
+                                  deadband_fraction=tuple(cfg.deadband_fraction))
         n = cfg.rollouts
         holes = sample_holes(rng, cfg.target_pool)
         self.pool_collar = torch.tensor(np.array([h.collar_mm for h in holes]), dtype=dtype)
@@ -155,7 +158,7 @@ class Rollouts:
         self.q_min = torch.tensor(model.q_min, dtype=dtype)
         self.q_max = torch.tensor(model.q_max, dtype=dtype)
         self.a_max = torch.tensor(model.a_max, dtype=dtype)
-        self.resolution = torch.tensor(np.where(model.prismatic, LINEAR_RESOLUTION_MM, REVOLUTE_RESOLUTION_RAD), dtype=dtype)
+        self.resolution = torch.tensor(EncoderParams().resolution(model.prismatic), dtype=dtype)
         self.home_start = torch.arange(n) < int(round(cfg.home_fraction * n))
         self.dr = torch.zeros(n, dtype=torch.bool)
         if cfg.domain_randomization:
@@ -192,32 +195,11 @@ class Rollouts:
         self.flow[ti] = 0.0
         self.prev_u[ti] = 0.0
         if cfg.domain_randomization:
-            self.lag[ti] = torch.as_tensor(rng.uniform(*cfg.dr_lag_s, (k, 1)), dtype=self.q.dtype)
-            self.dead[ti] = torch.as_tensor(rng.uniform(*cfg.dr_dead_time_s, (k, 1)), dtype=self.q.dtype)
-            self.gain[ti] = torch.as_tensor(1.0 + rng.uniform(-cfg.dr_gain_error, cfg.dr_gain_error, (k, self.model.n_joints)), dtype=self.q.dtype)
-            self.deadband[ti] = torch.as_tensor(rng.uniform(*cfg.dr_deadband_fraction, (k, 1)) * self.model.a_max, dtype=self.q.dtype)
-
-
-def actuator_step(u, prev_u, flow, gain, deadband, lag_s, dead_s, a_max, dt, straight_through: bool = False):
-    """Joint displacement over one control step through the valve model, and the flow at its end.
-
-    Target flow w(u) = clip(gain · u · [|u| ≥ deadband], ±a_max); the previous command's target
-    holds for the first dead_s seconds, the new one for the rest; the flow follows with a
-    first-order lag, integrated exactly over both pieces.
-    """
-    def target(x):
-        passed = torch.where(torch.abs(x) < deadband, x * 0.0, x)
-        if straight_through:
-            passed = x + (passed - x).detach()
-        return torch.clamp(passed * gain, -a_max, a_max)
-
-    def piece(v0, w, s):
-        decay = torch.exp(-s / lag_s)
-        return w * s + (v0 - w) * lag_s * (1.0 - decay), w + (v0 - w) * decay
-
-    d1, v1 = piece(flow, target(prev_u), dead_s)
-    d2, v2 = piece(v1, target(u), dt - dead_s)
-    return d1 + d2, v2
+            v = actuator.draw_randomized(self.ranges, self.model.a_max, rng, k)
+            self.lag[ti] = torch.as_tensor(v.lag_s, dtype=self.q.dtype)
+            self.dead[ti] = torch.as_tensor(v.dead_time_s, dtype=self.q.dtype)
+            self.gain[ti] = torch.as_tensor(v.gain, dtype=self.q.dtype)
+            self.deadband[ti] = torch.as_tensor(v.deadband, dtype=self.q.dtype)
 
 
 class Trainer:
@@ -231,7 +213,7 @@ class Trainer:
         final = cfg.lr * cfg.lr_final_fraction
         self.sched = torch.optim.lr_scheduler.CosineAnnealingLR(self.opt, T_max=max(1, cfg.iterations), eta_min=final)
         self.roll = Rollouts(model, cfg, self.rng)
-        self.dt = 1.0 / CONTROL_HZ
+        self.dt = 1.0 / cfg.control_hz
         self.iteration = 0
         self.wall_s = 0.0
         self.history: list[dict] = []
@@ -264,14 +246,14 @@ class Trainer:
         """H steps from q under the current actor; the summed cost and the end state."""
         model, cfg, r = self.model, self.cfg, self.roll
         a_max, q_min, q_max = r.a_max, r.q_min, r.q_max
-        noisy = cfg.domain_randomization and cfg.dr_encoder_noise_counts > 0
+        noisy = cfg.domain_randomization and cfg.noise_counts > 0
         total = q.new_zeros(q.shape[0])
         pose = forward(model, q, xp=torch)
         cost = dc = dp = total
         for _ in range(cfg.window):
             q_seen = q.detach()
             if noisy:  # encoder counts with ±n counts of noise, on the randomised rollouts only
-                n = cfg.dr_encoder_noise_counts
+                n = cfg.noise_counts
                 counts = torch.round(q_seen / r.resolution) + torch.randint(-n, n + 1, q_seen.shape, dtype=q.dtype)
                 q_seen = torch.where(dr[:, None], counts * r.resolution, q_seen)
                 obs = self.layout.build(model, q_seen, collar, toe, xp=torch)
@@ -280,8 +262,9 @@ class Trainer:
             u = self.actor(obs.float()).double() * a_max
             step = u * self.dt
             if cfg.domain_randomization:
-                moved, new_flow = actuator_step(u, prev_u, flow, gain, deadband, lag, dead, a_max, self.dt,
-                                                straight_through=cfg.dr_deadband_gradient == "straight-through")
+                valves = actuator.ValveDraw(gain=gain, deadband=deadband, limit=a_max, lag_s=lag, dead_time_s=dead)
+                moved, new_flow = actuator.control_step(u, prev_u, flow, valves, self.dt, xp=torch,
+                                                        straight_through=cfg.dr_deadband_gradient == "straight-through")
                 step = torch.where(dr[:, None], moved, step)
                 flow = torch.where(dr[:, None], new_flow, u)
                 prev_u = u
@@ -315,34 +298,35 @@ class Trainer:
 
     # --- evaluation: deterministic, ideal kinematics, from home, on held-out sampled targets ----
     @torch.no_grad()
-    def evaluate(self, collar=None, toe=None, horizon: int | None = None, actuator: bool = False) -> dict:
-        """From home on the evaluation targets; `actuator`: through the bridge's nominal valve model
-        (lag 0.15 s, dead time 20 ms, deadband 2 % of a_max, gain ±5 % drawn once, encoder counts
-        with ±1 count of noise) instead of the ideal transition, with no daemon stopping the seek."""
+    def evaluate(self, collar=None, toe=None, horizon: int | None = None, through_valves: bool = False) -> dict:
+        """From home on the evaluation targets; `through_valves`: through the nominal actuator model
+        (`boomd.actuator.ValveParams()`, each joint's gain and deadband drawn once, encoder counts with
+        noise) instead of the ideal transition, with no daemon stopping the seek."""
         collar = self.eval_collar if collar is None else collar
         toe = self.eval_toe if toe is None else toe
         horizon = horizon or self.cfg.horizon
         n = collar.shape[0]
         q = torch.zeros(n, self.model.n_joints, dtype=torch.float64)
         r = self.roll
-        if actuator:
+        if through_valves:
             g = torch.Generator().manual_seed(12345)
-            gain = 1.0 + (torch.rand(n, self.model.n_joints, generator=g, dtype=torch.float64) * 2 - 1) * 0.05
+            drawn = actuator.draw_valves(ValveParams(), self.model.a_max, np.random.default_rng(12345), batch=(n,))
+            valves = actuator.ValveDraw(**{k: torch.as_tensor(getattr(drawn, k), dtype=torch.float64)
+                                           for k in ("gain", "deadband", "limit", "lag_s", "dead_time_s")})
             flow, prev_u = torch.zeros_like(q), torch.zeros_like(q)
-            one = torch.ones(n, 1, dtype=torch.float64)
         last_outside = np.full(n, -1)
         ret = torch.zeros(n, dtype=torch.float64)
         dc = dp = None
         for t in range(horizon):
             seen = q
-            if actuator:
+            if through_valves:
                 counts = torch.round(q / r.resolution) + torch.randint(-1, 2, q.shape, generator=g, dtype=q.dtype)
                 seen = counts * r.resolution
             obs = self.layout.build(self.model, seen, collar, toe, xp=torch)
             u = self.actor(obs.float()).double() * r.a_max
             step = u * self.dt
-            if actuator:
-                step, flow = actuator_step(u, prev_u, flow, gain, 0.02 * r.a_max, 0.15 * one, 0.02 * one, r.a_max, self.dt)
+            if through_valves:
+                step, flow = actuator.control_step(u, prev_u, flow, valves, self.dt, xp=torch)
                 prev_u = u
             q = torch.maximum(torch.minimum(q + step, r.q_max), r.q_min)
             pose = forward(self.model, q, xp=torch)
@@ -455,7 +439,7 @@ def train_bptt(cfg: BpttConfig, out: Path, model: BoomModel | None = None, resum
             if it % cfg.eval_every == 0 or it == cfg.iterations:
                 row.update(trainer.evaluate())
                 if cfg.domain_randomization:
-                    row.update({"actuator_" + k: v for k, v in trainer.evaluate(actuator=True).items()})
+                    row.update({"actuator_" + k: v for k, v in trainer.evaluate(through_valves=True).items()})
                 last = row
             if it % cfg.log_every == 0 or "eval_current_mm" in row:
                 writer.writerow(row)
@@ -473,7 +457,7 @@ def train_bptt(cfg: BpttConfig, out: Path, model: BoomModel | None = None, resum
     trainer.save_checkpoint()
     final = trainer.evaluate()
     if cfg.domain_randomization:
-        final.update({"actuator_" + k: v for k, v in trainer.evaluate(actuator=True).items()})
+        final.update({"actuator_" + k: v for k, v in trainer.evaluate(through_valves=True).items()})
     plot_curve(trainer.history, out / "learning_curve.png", f"bptt seed {cfg.seed}, {cfg.iterations} steps")
     meta = {"algo": "bptt", "seed": cfg.seed, "iterations": cfg.iterations, "wall_time_s": round(trainer.wall_s, 1),
             "cpu": cpu_name(), "command": command or command_line(), "source_revision": revision,

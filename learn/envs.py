@@ -7,49 +7,42 @@ from __future__ import annotations
 
 import numpy as np
 
+from boomd import actuator
 from boomd.model import BoomModel, default_model
 from boomd.plans import sample_holes
-
-REVOLUTE_COUNT_RAD = 2.0 * np.pi / 2**18  # SPEC §6 encoder resolutions
-LINEAR_COUNT_MM = 0.05
-
+from boomd.task import CONTROL_HZ
 
 class DomainRandomized:
-    """The bridge's joint-node model (SPEC §9) on top of the kinematic transition, per env and
-    per episode: gain error (±5 %), first-order valve lag (τ ≈ 0.15 s), dead time (≈ 20 ms,
-    a blend with the previous command at 10 Hz), residual deadband (2 % of a_max),
-    saturation at a_max, and one-count encoder noise on the observed joints.
+    """The joint nodes' actuator model (`boomd.actuator`, the one the sim bridge runs) on top of the
+    kinematic transition, drawn per env and per episode from `ValveRanges`, and encoder counts with
+    noise on the observed joints. The joints move by the valve's displacement over each control step.
     """
 
-    def __init__(self, env, gain_error=0.05, lag_s=(0.10, 0.20), dead_time_s=(0.0, 0.04), deadband=0.02,
-                 encoder_counts=1, seed=0):
+    def __init__(self, env, ranges: actuator.ValveRanges | None = None, encoder: actuator.EncoderParams | None = None,
+                 seed=0):
         self.env, self.model = env, env.model
-        self.gain_error, self.lag_s, self.dead_time_s = gain_error, lag_s, dead_time_s
-        self.deadband, self.encoder_counts = deadband, encoder_counts
+        self.ranges = ranges or actuator.ValveRanges()
+        self.encoder = encoder or actuator.EncoderParams()
         self.rng = np.random.default_rng(seed)
         n, j = env.n, self.model.n_joints
-        self.gain = np.ones((n, j))
-        self.alpha = np.ones((n, 1))
-        self.delay = np.zeros((n, 1))
-        self.rate = np.zeros((n, j))      # the valve's actual output, normalised
-        self.prev_cmd = np.zeros((n, j))
-        self.count = np.where(self.model.prismatic, LINEAR_COUNT_MM, REVOLUTE_COUNT_RAD)
+        self.valves = actuator.draw_randomized(self.ranges, self.model.a_max, self.rng, n)
+        self.flow = np.zeros((n, j))      # the valve's flow, joint units per s
+        self.prev_cmd = np.zeros((n, j))  # the set-point of the previous step, joint units per s
+        self.count = self.encoder.resolution(self.model.prismatic)
 
     def __getattr__(self, name):
         return getattr(self.env, name)
 
     def _draw(self, idx):
-        k, j = len(idx), self.model.n_joints
-        self.gain[idx] = 1.0 + self.rng.uniform(-self.gain_error, self.gain_error, (k, j))
-        tau = self.rng.uniform(*self.lag_s, (k, 1))
-        self.alpha[idx] = 1.0 - np.exp(-self.env.dt / tau)
-        self.delay[idx] = self.rng.uniform(*self.dead_time_s, (k, 1)) / self.env.dt
-        self.rate[idx] = 0.0
+        fresh = actuator.draw_randomized(self.ranges, self.model.a_max, self.rng, len(idx))
+        for name in ("gain", "deadband", "limit", "lag_s", "dead_time_s"):
+            getattr(self.valves, name)[idx] = getattr(fresh, name)
+        self.flow[idx] = 0.0
         self.prev_cmd[idx] = 0.0
 
     def _noisy(self, obs):
-        noise = self.rng.integers(-self.encoder_counts, self.encoder_counts + 1, self.env.q.shape) * self.count
-        q = self.model.clip(self.env.q + noise)
+        counts = actuator.encoder_counts(self.env.q, self.count, self.encoder.noise_counts, self.rng)
+        q = self.model.clip(counts * self.count)
         return self.env.layout.build(self.model, q, self.env.collar, self.env.toe).astype(obs.dtype)
 
     def reset(self):
@@ -58,12 +51,11 @@ class DomainRandomized:
         return self._noisy(obs)
 
     def step(self, action):
-        cmd = np.clip(np.asarray(action, float), -1.0, 1.0)
-        cmd = np.where(np.abs(cmd) < self.deadband, 0.0, cmd)
-        delayed = (1.0 - self.delay) * cmd + self.delay * self.prev_cmd
+        cmd = np.clip(np.asarray(action, float), -1.0, 1.0) * self.model.a_max
+        moved, self.flow = actuator.control_step(cmd, self.prev_cmd, self.flow, self.valves, self.env.dt)
         self.prev_cmd = cmd
-        self.rate += self.alpha * (self.gain * delayed - self.rate)
-        obs, rew, term, trunc, info = self.env.step(np.clip(self.rate, -1.0, 1.0))
+        # The kinematic env moves q by action · a_max · dt: hand it the period's mean flow.
+        obs, rew, term, trunc, info = self.env.step(moved / (self.env.dt * self.model.a_max))
         done = np.flatnonzero(trunc)
         if done.size:
             # final_obs was built from exact joints; keep it (the critic bootstraps from it)
@@ -71,14 +63,15 @@ class DomainRandomized:
         return self._noisy(obs), rew, term, trunc, info
 
     def get_state(self):
-        return {"rng": self.rng.bit_generator.state, "gain": self.gain.copy(), "alpha": self.alpha.copy(),
-                "delay": self.delay.copy(), "rate": self.rate.copy(), "prev_cmd": self.prev_cmd.copy(),
+        return {"rng": self.rng.bit_generator.state, "flow": self.flow.copy(), "prev_cmd": self.prev_cmd.copy(),
+                "valves": {k: getattr(self.valves, k).copy() for k in ("gain", "deadband", "limit", "lag_s", "dead_time_s")},
                 "env": self.env.get_state()}
 
     def set_state(self, s):
         self.rng.bit_generator.state = s["rng"]
-        for k in ("gain", "alpha", "delay", "rate", "prev_cmd"):
-            setattr(self, k, s[k].copy())
+        self.flow, self.prev_cmd = s["flow"].copy(), s["prev_cmd"].copy()
+        for k, val in s["valves"].items():
+            setattr(self.valves, k, val.copy())
         self.env.set_state(s["env"])
 
 
@@ -157,7 +150,7 @@ class MujocoBatch:
         self.n, self.model, self.seed = n, model, seed
         self.envs = [HoleSeekingEnv(model, representation, scaling, "mujoco", start, horizon) for _ in range(n)]
         self.layout = self.envs[0].layout
-        self.dt = 0.1
+        self.dt = 1.0 / CONTROL_HZ
         self.t = np.zeros(n, dtype=int)
         self._episode = 0
 

@@ -7,43 +7,18 @@ SPEC §9 figures; `load_bridge_config(None)` returns it.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from boomd import validate as v
+from boomd.actuator import ENCODER_SCHEMA, VALVE_SCHEMA, EncoderParams, ValveParams
 from boomd.errors import ValidationError
 
 
 def default_bridge_config_path() -> Path:
     return Path(__file__).resolve().parent / "data" / "bridge.yaml"
-
-
-@dataclass(frozen=True)
-class ValveConfig:
-    deadband_fraction: float = 0.02  # residual deadband, fraction of a_max
-    lag_s: float = 0.15  # first-order lag of the spool and cylinder
-    gain_error: float = 0.05  # each joint's gain is drawn once in 1 ± this (seeded)
-    dead_time_s: float = 0.02  # from a command frame's arrival to the spool starting to move
-    saturation_fraction: float = 1.0  # flow saturates at this fraction of a_max
-
-
-@dataclass(frozen=True)
-class EncoderConfig:
-    period_s: float = 0.01
-    revolute_counts_per_turn: int = 2 ** 18
-    linear_resolution_mm: float = 0.05
-    noise_counts: int = 1  # uniform integer noise in ±this many counts
-
-    @property
-    def revolute_resolution_rad(self) -> float:
-        return 2.0 * math.pi / self.revolute_counts_per_turn
-
-    def resolution(self, prismatic: np.ndarray) -> np.ndarray:
-        """One count per joint, in the joint's units (rad or mm)."""
-        return np.where(prismatic, self.linear_resolution_mm, self.revolute_resolution_rad)
 
 
 @dataclass(frozen=True)
@@ -53,8 +28,8 @@ class BridgeConfig:
     time_scale: float = 1.0
     physics_hz: float = 500.0
     gravity: bool = True
-    valve: ValveConfig = field(default_factory=ValveConfig)
-    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    valve: ValveParams = field(default_factory=ValveParams)
+    encoder: EncoderParams = field(default_factory=EncoderParams)
     comm_lost_timeout_s: float = 0.3
     start_q: tuple[float, ...] | None = None  # boomd units; None: home
     bus: dict = field(default_factory=lambda: {"interface": "virtual", "channel": "boomd"})
@@ -67,10 +42,6 @@ class BridgeConfig:
 _TOP = {"boom", "seed", "time_scale", "physics", "valve", "encoder", "node", "start_q", "bus"}
 # section → key → boomd.validate.typed spec; every key optional (the dataclass defaults stand)
 _PHYSICS = {"rate_hz": ("number", 500.0, 20000.0), "gravity": ("bool",)}
-_VALVE = {"deadband_fraction": ("number", 0.0, 0.5), "lag_s": ("number", 0.0, 5.0), "gain_error": ("number", 0.0, 0.5),
-          "dead_time_s": ("number", 0.0, 1.0), "saturation_fraction": ("number", 0.1, 1.0)}
-_ENCODER = {"period_s": ("number", 0.001, 0.1), "revolute_counts_per_turn": ("int", 360, 2 ** 30),
-            "linear_resolution_mm": ("number", 1e-4, 10.0), "noise_counts": ("int", 0, 1000)}
 _NODE = {"comm_lost_timeout_s": ("number", 0.05, 10.0)}
 
 
@@ -96,9 +67,9 @@ def parse_bridge_config(data, source: str = "bridge.yaml") -> BridgeConfig:
         if "gravity" in p:
             out["gravity"] = p["gravity"]
     if "valve" in data:
-        out["valve"] = ValveConfig(**v.section(data["valve"], f"{source}.valve", _VALVE, all_required=False))
+        out["valve"] = ValveParams(**v.section(data["valve"], f"{source}.valve", VALVE_SCHEMA, all_required=False))
     if "encoder" in data:
-        out["encoder"] = EncoderConfig(**v.section(data["encoder"], f"{source}.encoder", _ENCODER, all_required=False))
+        out["encoder"] = EncoderParams(**v.section(data["encoder"], f"{source}.encoder", ENCODER_SCHEMA, all_required=False))
     if "node" in data:
         out.update(v.section(data["node"], f"{source}.node", _NODE, all_required=False))
     if data.get("start_q") is not None:

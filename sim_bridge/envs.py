@@ -12,7 +12,7 @@ import numpy as np
 from boomd.kinematics import forward
 from boomd.model import BoomModel, default_model
 from boomd.plans import Hole, Plan, sample_holes
-from boomd.task import HORIZON, ObservationLayout, hole_errors, paper_reward
+from boomd.task import CONTROL_HZ, HORIZON, ObservationLayout, hole_errors, paper_reward
 
 STARTS = ("home", "random", "mixed")
 
@@ -106,7 +106,7 @@ class BatchedHoleSeekingEnv:
         self.collar = np.zeros((n, 3))
         self.toe = np.zeros((n, 3))
         self.t = np.zeros(n, dtype=int)
-        self.dt = 0.1
+        self.dt = 1.0 / CONTROL_HZ
 
     @property
     def obs_dim(self) -> int:

@@ -9,31 +9,27 @@ Both work on all eight joints at once (numpy arrays, one entry per joint).
 
 from __future__ import annotations
 
-import math
 from collections import deque
 
 import numpy as np
 
-from sim_bridge.config import EncoderConfig, ValveConfig
+from boomd import actuator
+from boomd.actuator import EncoderParams, ValveParams
 
 
 class ValveBank:
-    """Set-point → flow for eight joints, advanced in physics steps of `dt` seconds.
-
-    Order along the signal path: dead time (the set-point takes effect `dead_time_s` after it
-    arrived), residual deadband (|u| below it gives no flow; above it the driver's overlap
-    compensation passes u unchanged), gain error (fixed per joint, seeded), saturation at
-    a_max, then a first-order lag on the flow.
+    """Set-point → flow for eight joints, advanced in physics steps of `dt` seconds, through the
+    one actuator model (`boomd.actuator`): a set-point takes effect `dead_time_s` after it arrived;
+    each physics step integrates the lag exactly toward `boomd.actuator.target_flow`. Each joint's
+    gain and deadband are drawn once per run (seeded).
     """
 
-    def __init__(self, a_max, config: ValveConfig, dt: float, rng: np.random.Generator):
+    def __init__(self, a_max, config: ValveParams, dt: float, rng: np.random.Generator):
         self.a_max = np.asarray(a_max, float)
         self.config = config
         self.dt = dt
-        self.deadband = config.deadband_fraction * self.a_max
-        self.limit = config.saturation_fraction * self.a_max
-        self.gain = 1.0 + rng.uniform(-config.gain_error, config.gain_error, self.a_max.shape)
-        self.alpha = 1.0 - math.exp(-dt / config.lag_s) if config.lag_s > 0 else 1.0
+        self.draw = actuator.draw_valves(config, self.a_max, rng)
+        self.gain, self.deadband = self.draw.gain, self.draw.deadband
         self.setpoint = np.zeros_like(self.a_max)  # what the spool currently sees (after dead time)
         self.flow = np.zeros_like(self.a_max)
         self._target = np.zeros_like(self.a_max)
@@ -60,19 +56,19 @@ class ValveBank:
         self._target = self.target_flow()
 
     def target_flow(self) -> np.ndarray:
-        u = self.setpoint if self.manual is None else self.manual
-        u = np.where(np.abs(u) < self.deadband, 0.0, u) * self.gain
-        return np.clip(u, -self.limit, self.limit)
+        return actuator.target_flow(self.setpoint if self.manual is None else self.manual, self.draw)
 
     def step(self, t: float) -> np.ndarray:
-        """Advance one physics step ending at t; returns the flow (joint rate) for that step."""
+        """Advance one physics step ending at t; returns the flow (joint rate) at its end. A set-point
+        due at or before the step's start drives the whole step (the dead time is exact)."""
         pending = self._pending
-        if pending and pending[0][0] <= t + 1e-12:
-            while pending and pending[0][0] <= t + 1e-12:
+        start = t - self.dt + 1e-9
+        if pending and pending[0][0] <= start:
+            while pending and pending[0][0] <= start:
                 _, joint, rate = pending.popleft()
                 self.setpoint[joint] = rate
             self._target = self.target_flow()  # only recomputed when a set-point changed
-        self.flow += self.alpha * (self._target - self.flow)
+        _, self.flow = actuator.lag(self.flow, self._target, self.dt, self.config.lag_s)
         return self.flow
 
     def stop(self, joints) -> None:
@@ -83,17 +79,13 @@ class ValveBank:
 class EncoderBank:
     """Absolute encoders: position quantised to one count, plus ±noise_counts of noise."""
 
-    def __init__(self, prismatic, config: EncoderConfig, rng: np.random.Generator):
+    def __init__(self, prismatic, config: EncoderParams, rng: np.random.Generator):
         self.config = config
-        self.resolution = config.resolution(np.asarray(prismatic, bool))
+        self.resolution = config.resolution(prismatic)
         self.rng = rng
 
     def counts(self, q) -> np.ndarray:
-        counts = np.rint(np.asarray(q, float) / self.resolution).astype(np.int64)
-        n = self.config.noise_counts
-        if n:
-            counts = counts + self.rng.integers(-n, n + 1, counts.shape)
-        return counts
+        return actuator.encoder_counts(q, self.resolution, self.config.noise_counts, self.rng)
 
     def sample(self, q) -> np.ndarray:
         """Measured position in joint units (rad, mm), a whole number of counts."""

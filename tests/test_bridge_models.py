@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from boomd.errors import ValidationError
-from sim_bridge.config import (BridgeConfig, EncoderConfig, ValveConfig, load_bridge_config, parse_bridge_config,
+from sim_bridge.config import (BridgeConfig, EncoderParams, ValveParams, load_bridge_config, parse_bridge_config,
                                parse_bus_spec)
 from sim_bridge.faults import KINDS, FaultScript, load_faults
 from sim_bridge.valves import EncoderBank, ValveBank
@@ -16,7 +16,8 @@ DT = 0.002
 
 
 def _bank(model, **kw):
-    return ValveBank(model.a_max, ValveConfig(**kw), DT, np.random.default_rng(0))
+    kw.setdefault("deadband_spread", 0.0)  # the deadband exactly at its fraction of a_max
+    return ValveBank(model.a_max, ValveParams(**kw), DT, np.random.default_rng(0))
 
 
 def _run(bank, seconds, t0=0.0):
@@ -58,7 +59,7 @@ def test_gain_error_is_seeded_and_bounded(model):
     b = _bank(model, gain_error=0.05).gain
     np.testing.assert_array_equal(a, b)
     assert np.all(np.abs(a - 1) <= 0.05) and np.std(a) > 0
-    other = ValveBank(model.a_max, ValveConfig(gain_error=0.05), DT, np.random.default_rng(1)).gain
+    other = ValveBank(model.a_max, ValveParams(gain_error=0.05), DT, np.random.default_rng(1)).gain
     assert not np.allclose(a, other)
     bank = _bank(model, gain_error=0.05, lag_s=0.0, dead_time_s=0.0)
     bank.command_all(0.5 * model.a_max, 0.0)
@@ -83,7 +84,7 @@ def test_hold_stops_at_once_and_cancels_pending(model):
 # --- encoders -------------------------------------------------------------------------
 
 def test_encoder_resolutions_are_spec_6(model):
-    enc = EncoderBank(model.prismatic, EncoderConfig(noise_counts=0), np.random.default_rng(0))
+    enc = EncoderBank(model.prismatic, EncoderParams(noise_counts=0), np.random.default_rng(0))
     np.testing.assert_allclose(enc.resolution[~model.prismatic], 2 * np.pi / 2 ** 18)
     np.testing.assert_allclose(enc.resolution[model.prismatic], 0.05)
     q = np.array([0.1234567, -0.2, 123.456, 1.0, 0.3, -0.5, 2.0, 77.77])
@@ -93,8 +94,8 @@ def test_encoder_resolutions_are_spec_6(model):
 
 
 def test_encoder_noise_is_at_most_one_count_and_present(model):
-    enc = EncoderBank(model.prismatic, EncoderConfig(noise_counts=1), np.random.default_rng(0))
-    exact = EncoderBank(model.prismatic, EncoderConfig(noise_counts=0), np.random.default_rng(0))
+    enc = EncoderBank(model.prismatic, EncoderParams(noise_counts=1), np.random.default_rng(0))
+    exact = EncoderBank(model.prismatic, EncoderParams(noise_counts=0), np.random.default_rng(0))
     q = np.full(8, 0.3)
     diffs = np.array([enc.counts(q) - exact.counts(q) for _ in range(500)])
     assert set(np.unique(diffs)) == {-1, 0, 1}
@@ -106,7 +107,7 @@ def test_plant_follows_the_valve_with_lag_and_holds_end_stops(model):
     pytest.importorskip("mujoco")
     from sim_bridge.plant import Plant
 
-    cfg = BridgeConfig(valve=ValveConfig(gain_error=0.0, deadband_fraction=0.0))
+    cfg = BridgeConfig(valve=ValveParams(gain_error=0.0, deadband_fraction=0.0))
     plant = Plant(model, cfg)
     rates = 0.5 * model.a_max
     rates[3] = -rates[3]

@@ -13,7 +13,7 @@ pytest.importorskip("mujoco")
 
 from boomd.can import AliveCounter, Codec, E2EError, FeedbackFrame, NodeStatus  # noqa: E402
 from sim_bridge.bridge import Bridge  # noqa: E402
-from sim_bridge.config import BridgeConfig, ValveConfig  # noqa: E402
+from sim_bridge.config import BridgeConfig, ValveParams  # noqa: E402
 from sim_bridge.faults import Fault  # noqa: E402
 from sim_bridge.nodes import FLOOD_ID  # noqa: E402
 
@@ -100,7 +100,7 @@ def test_feedback_every_10_ms_e2e_valid_and_quantised(rig, model):
 
 def test_commands_move_the_joints_with_lag(rig, model):
     make, peer = rig
-    bridge = make(valve=ValveConfig(gain_error=0.0))
+    bridge = make(valve=ValveParams(gain_error=0.0))
     rates = 0.5 * model.a_max * np.array([1, 1, 1, -1, 1, 1, 1, 1])
     cycle(bridge, peer, rates, n=20)
     moved = bridge.plant.q

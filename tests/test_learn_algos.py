@@ -194,8 +194,9 @@ def test_domain_randomization_lags_the_valves_and_adds_encoder_noise():
     full = np.abs(nominal.base.q - q0)
     moved = np.abs(dr.base.q - q0)
     unclipped = full > 0
-    # first-order lag (τ 0.1–0.2 s at 10 Hz) and dead time: well under a full step at a_max
-    assert np.all(moved[unclipped] < 0.8 * full[unclipped]) and np.all(moved[unclipped] > 0.2 * full[unclipped])
+    # first-order lag (τ 0.1–0.2 s) after a dead time of up to 40 ms, from rest: well under a full step
+    # at a_max (the exact lag gives 8–39 % of it in the first 100 ms)
+    assert np.all(moved[unclipped] < 0.5 * full[unclipped]) and np.all(moved[unclipped] > 0.05 * full[unclipped])
     exact = dr.layout.build(dr.model, dr.base.q, dr.base.collar, dr.base.toe)
     assert 0 < np.abs(obs - exact)[:, :8].max() < 1e-3  # one encoder count, on the joints only
 
