@@ -17,6 +17,9 @@ Channels
     /tf                 foxglove.FrameTransforms: the DH frames, for Foxglove's 3-D panel (m)
     /boomd/log          foxglove.Log: events (state changes, faults, operator commands)
     /boomd/scene        foxglove.SceneUpdate: the boom as a line through its joints, the target hole
+  and in a HIL demo's log only (`add_topics(SIM_TOPICS)`, written by sim_bridge.session):
+    /sim/true_q         boomd.SimTruth: the simulated boom's true posture at each daemon command
+    /sim/visit          boomd.SimVisit: each hole the operator panel sought, when it ended
 """
 
 from __future__ import annotations
@@ -119,6 +122,25 @@ SCHEMAS["foxglove.SceneUpdate"] = {
     },
 }
 
+_OPT_NUM = {"type": ["number", "null"]}
+SCHEMAS["boomd.SimTruth"] = {
+    "title": "boomd.SimTruth", "type": "object",
+    "description": "the simulated boom when joint 1's command of a daemon cycle arrived (the truth the "
+                   "demo's per-hole errors are computed from)",
+    "properties": {"t": {"type": "number", "description": "simulated time since the run started, s"},
+                   "q": _NUMS, "rates": {**_NUMS, "description": "the set-points the nodes accepted"}},
+}
+SCHEMAS["boomd.SimVisit"] = {
+    "title": "boomd.SimVisit", "type": "object",
+    "description": "one hole the operator panel sought (simulated seconds since the run started)",
+    "properties": {"index": {"type": "integer"}, "id": {"type": "string"}, "seek_s": {"type": "number"},
+                   "start_s": _OPT_NUM, "end_s": _OPT_NUM, "aligned": {"type": "boolean"},
+                   "steps": {"type": ["integer", "null"]}, "daemon_collar_mm": _OPT_NUM, "daemon_toe_mm": _OPT_NUM,
+                   "faults": {"type": "array", "items": {"type": "string"}}, "resets": {"type": "integer"}},
+}
+
+SIM_TOPICS = {"/sim/true_q": "boomd.SimTruth", "/sim/visit": "boomd.SimVisit"}
+
 TOPICS = {
     "/boomd/cycle": "boomd.Cycle",
     "/can/rx": "boomd.CanFrames",
@@ -203,8 +225,10 @@ class McapLog:
 
     def __init__(self, directory: str | Path, metadata: dict[str, dict[str, str]], *, rotate_bytes: float = 256e6,
                  rotate_s: float = 3600.0, chunk_size: int = 65536, flush_interval_s: float = 0.5,
-                 prefix: str = "boomd"):
+                 prefix: str = "boomd", keep_bytes: float = 0.0, keep_s: float = 0.0):
         self.directory = Path(directory)
+        self.keep_bytes, self.keep_s, self._run_prefix = keep_bytes, keep_s, prefix  # retention (prune_logs)
+        self.pruned: list[Path] = []
         self.directory.mkdir(parents=True, exist_ok=True)
         self.metadata = metadata
         self.rotate_bytes = rotate_bytes
@@ -213,10 +237,17 @@ class McapLog:
         self.flush_interval_s = flush_interval_s
         self.prefix = f"{prefix}-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}-{os.getpid()}"
         self.files: list[Path] = []
+        self.topics = dict(TOPICS)  # topic → schema name; add_topics adds more, kept across rotation
         self.messages = 0
         self._stream = None
         self._writer: Writer | None = None
         self._open()
+        self._prune()
+
+    def _prune(self) -> None:
+        """Retention at open and at each rotation, so the disk never fills: see prune_logs."""
+        self.pruned += prune_logs(self.directory, self.keep_bytes, self.keep_s, prefix=self._run_prefix,
+                                  spare=(self.path,))
 
     def _open(self) -> None:
         path = self.directory / f"{self.prefix}-{len(self.files):03d}.mcap"
@@ -227,14 +258,24 @@ class McapLog:
         for name, data in self.metadata.items():
             w.add_metadata(name, {str(k): str(v) for k, v in data.items()})
         self._channels = {}
-        schema_ids = {name: w.register_schema(name, "jsonschema", json.dumps(s).encode()) for name, s in SCHEMAS.items()}
-        for topic, schema in TOPICS.items():
-            self._channels[topic] = w.register_channel(topic, "json", schema_ids[schema])
+        self._schema_ids = {name: w.register_schema(name, "jsonschema", json.dumps(s).encode())
+                            for name, s in SCHEMAS.items()}
         self._writer = w
+        self._register(self.topics)
         self._opened_at = time.monotonic()
         self._last_flush = time.monotonic()
         self._seq = 0
         self._stream.flush()
+
+    def _register(self, topics: dict[str, str]) -> None:
+        for topic, schema in topics.items():
+            self._channels[topic] = self._writer.register_channel(topic, "json", self._schema_ids[schema])
+
+    def add_topics(self, topics: dict[str, str]) -> None:
+        """More channels (topic → a schema of SCHEMAS), in this file and every rotated one."""
+        new = {t: s for t, s in topics.items() if t not in self.topics}
+        self.topics.update(new)
+        self._register(new)
 
     @property
     def path(self) -> Path:
@@ -260,12 +301,50 @@ class McapLog:
                 self._writer.finish()
                 self._stream.close()
                 self._open()
+                self._prune()
 
     def close(self) -> None:
         if self._writer is not None:
             self._writer.finish()
             self._stream.close()
             self._writer = None
+
+
+def prune_logs(directory: str | Path, keep_bytes: float = 0.0, keep_s: float = 0.0, keep_runs: int = 0,
+               prefix: str = "boomd", spare=()) -> list[Path]:
+    """Remove the oldest `<prefix>-*.mcap` files of `directory` while together they take more than
+    `keep_bytes`, while they are older than `keep_s`, or while they belong to more than `keep_runs`
+    runs (a run: the files that differ only in their rotation number); 0 = no such limit. Files in
+    `spare` (the one being written) stay. Returns the files removed."""
+    directory = Path(directory)
+    spare = {Path(p).resolve() for p in spare}
+    found = []
+    for p in directory.glob(f"{prefix}-*.mcap"):
+        try:
+            st = p.stat()
+        except OSError:
+            continue
+        found.append((st.st_mtime, st.st_size, p))
+    found.sort()
+    total = sum(size for _, size, _ in found)
+    newest_run: dict[str, float] = {}
+    for mtime, _, p in found:
+        newest_run[p.stem.rsplit("-", 1)[0]] = mtime
+    kept_runs = set(sorted(newest_run, key=newest_run.get)[-keep_runs:]) if keep_runs > 0 else set(newest_run)
+    now = time.time()
+    removed = []
+    for mtime, size, p in found:
+        if p.resolve() in spare:
+            continue
+        if ((keep_bytes > 0 and total > keep_bytes) or (keep_s > 0 and now - mtime > keep_s)
+                or p.stem.rsplit("-", 1)[0] not in kept_runs):
+            try:
+                p.unlink()
+            except OSError:
+                continue
+            total -= size
+            removed.append(p)
+    return removed
 
 
 # --- reading -----------------------------------------------------------------------------

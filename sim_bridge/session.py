@@ -22,7 +22,7 @@ from __future__ import annotations
 import sys
 import time
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from boomd.can import DaemonState, FaultCode
@@ -215,6 +215,7 @@ class Session:
         daemon, bridge = self.daemon, self.bridge
         ticks = int(round(DAEMON_PERIOD_S / bridge.period_s))
         daemon.open()
+        self._start_truth_log()
         # The daemon's clock and the bridge's simulated time are the same number.
         while not self.panel.finished and not self._limit_reached():
             for _ in range(ticks):
@@ -227,6 +228,9 @@ class Session:
 
     def _finish_in_process(self) -> None:
         """The daemon's safe shutdown, then one daemon period of ticks: the nodes read its frames."""
+        self._log_truth(final=True)
+        if self._log_truth in self.bridge.after_tick:
+            self.bridge.after_tick.remove(self._log_truth)  # the log closes now
         self.daemon.shutdown("demo finished")
         for _ in range(int(round(DAEMON_PERIOD_S / self.bridge.period_s))):
             self.bridge.tick()
@@ -243,6 +247,7 @@ class Session:
 
         daemon, bridge = self.daemon, self.bridge
         daemon.open()
+        self._start_truth_log()
         bridge.begin_schedule()
         cycles = self.cycle_schedule = CycleSchedule(daemon)
 
@@ -320,6 +325,29 @@ class Session:
             self._time_offset = first - seeking  # both see the first SEEKING within a cycle
         for r in records:
             self._on_cycle(r)
+
+    def _start_truth_log(self) -> None:
+        """The simulator's true posture (and the panel's hole visits) on their own channels of the
+        daemon's log, so that `boomd replay` reproduces the demo's per-hole true errors."""
+        from boomd.mcaplog import SIM_TOPICS
+
+        self._truth_logged = self._visits_logged = 0
+        if self.daemon.log is not None:
+            self.daemon.log.add_topics(SIM_TOPICS)
+            self.bridge.after_tick.append(self._log_truth)  # after the panel's poll
+
+    def _log_truth(self, _t: float | None = None, final: bool = False) -> None:
+        log = self.daemon.log
+        if log is None or not hasattr(self, "_truth_logged"):
+            return
+        ns = self.daemon.clock.wall_ns(self.daemon.clock.now())
+        for c in self.bridge.cycles[self._truth_logged:]:
+            log.write("/sim/true_q", ns, {"t": c.t, "q": c.q.tolist(), "rates": c.rates.tolist()})
+        self._truth_logged = len(self.bridge.cycles)
+        visits = self.panel.visits
+        while self._visits_logged < len(visits) and (final or visits[self._visits_logged].end_s is not None):
+            log.write("/sim/visit", ns, asdict(visits[self._visits_logged]))
+            self._visits_logged += 1
 
     def _close(self) -> None:
         self.bridge.close()
