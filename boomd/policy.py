@@ -19,6 +19,7 @@ import json
 import os
 import re
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +31,8 @@ from boomd.task import ObservationLayout
 
 FORMAT = "boomd-policy/1"
 ACTIVATIONS = ("relu", "tanh", "elu")
-# The shipped policy, in the repository's policies/ folder; `policy:default` names it.
+# The shipped policy; `policy:default` names it. It is package data (boomd/data/policies/, so a
+# plain `pip install .` carries it); the repository's policies/ holds a symlink to that one copy.
 DEFAULT_POLICY_NAME = "bptt-dh-preview-dr-st-v2.npz"
 POLICY_DIR_ENV = "BOOMD_POLICY_DIR"
 _LAYER_KEY = re.compile(r"^([Wb])(\d+)$")
@@ -127,12 +129,18 @@ class Policy:
         return self.act(obs).astype(float) * self.action_scale
 
 
+def packaged_policy_dir() -> Path:
+    """The policies installed with the package (package data), the shipped one among them."""
+    return Path(str(resources.files("boomd") / "data" / "policies"))
+
+
 def policy_dirs() -> list[Path]:
     """Where `policy:default` and bare file names are looked for, first match wins: $BOOMD_POLICY_DIR,
-    the repository's policies/ next to the package, ./policies."""
+    the package's own policies, the repository's policies/ next to the package, ./policies."""
     dirs = []
     if os.environ.get(POLICY_DIR_ENV):
         dirs.append(Path(os.environ[POLICY_DIR_ENV]))
+    dirs.append(packaged_policy_dir())
     dirs.append(Path(__file__).resolve().parent.parent / "policies")
     dirs.append(Path.cwd() / "policies")
     unique = []
