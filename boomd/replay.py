@@ -380,3 +380,92 @@ def format_summary(s: dict) -> str:
     for name in names:
         lines.append(f"  {name:<32}" + "".join(f"{s['limits'][name][k]:>10}" for k in kinds))
     return "\n".join(lines)
+
+
+# --- CAN traffic: export and playback ------------------------------------------------------------
+
+def can_frames(run: Run, topics=CAN_TOPICS):
+    """The logged frames as python-can Messages in time order (a cycle's received frames before
+    what it sent), time-stamped epoch + daemon time (wall-clock time for a run at time scale 1).
+    /can/rx frames are `is_rx`, /can/tx ones not."""
+    import can
+
+    epoch_s = run.epoch_ns / 1e9
+    keyed = []
+    for order, topic in enumerate(topics):
+        rx = topic == "/can/rx"
+        for msg in run.can.get(topic, []):
+            for t_us, fid, dlc, data in zip(msg["t_us"], msg["id"], msg["dlc"], msg["data"]):
+                keyed.append((t_us, msg["cycle"], order, can.Message(
+                    timestamp=epoch_s + t_us / 1e6, arbitration_id=fid, is_extended_id=fid > 0x7FF, dlc=dlc,
+                    data=bytes.fromhex(data), is_rx=rx, channel=0)))
+    keyed.sort(key=lambda k: k[:3])  # stable: a cycle's frames keep their logged order
+    return [k[3] for k in keyed]
+
+
+EXPORT_SUFFIXES = (".asc", ".blf", ".log", ".csv")
+
+
+def export_format(path: str | Path) -> Path:
+    path = Path(path)
+    if path.suffix.lower() not in EXPORT_SUFFIXES:
+        raise BoomdError(f"--export {path}: unknown suffix {path.suffix!r}; one of {', '.join(EXPORT_SUFFIXES)}")
+    return path
+
+
+def export_can(run: Run, path: str | Path) -> int:
+    """Write /can/rx and /can/tx in a format python-can writes (by suffix); returns the frame count."""
+    import can
+
+    path = export_format(path)
+    frames = can_frames(run)
+    if not frames:
+        raise BoomdError(f"{run.files[0].path}: the log holds no CAN frames (logging.raw_frames off?)")
+    with can.Logger(str(path)) as writer:
+        for m in frames:
+            writer.on_message_received(m)
+    return len(frames)
+
+
+MOVING_KINDS = ("command", "operator")  # frames that move a boom: the daemon's rates, the operator's seeks
+
+
+def playback_frames(run: Run, ids=None, with_commands: bool = False):
+    """The frames `--to-bus` sends: by default the nodes' feedback only (what a daemon under test
+    needs); `ids` picks frame ids instead. Rate and operator commands move a boom on a real bus:
+    they go only with `with_commands`."""
+    from boomd.can import Codec
+
+    codec = Codec()
+    frames = can_frames(run)
+    if ids is None:
+        pick = [m for m in frames if (codec.kind(m.arbitration_id) or ("",))[0] == "feedback"]
+        if with_commands:
+            pick = [m for m in frames if (codec.kind(m.arbitration_id) or ("",))[0] in ("feedback", *MOVING_KINDS)]
+        return pick
+    wanted = set(ids)
+    moving = sorted(i for i in wanted if (codec.kind(i) or ("",))[0] in MOVING_KINDS)
+    if moving and not with_commands:
+        raise BoomdError(f"--ids {', '.join(f'0x{i:03X}' for i in moving)}: rate/operator commands move a boom; "
+                         "add --send-commands to send them")
+    return [m for m in frames if m.arbitration_id in wanted]
+
+
+def play(frames, bus, clock, speed: float = 1.0) -> list[tuple[float, float]]:
+    """Send `frames` on `bus` with their logged intervals divided by `speed` (as canplayer does),
+    on `clock` (now(), sleep_until(t); boomd.clock's). Returns (due, sent) clock times per frame."""
+    import can
+
+    if not speed > 0:
+        raise BoomdError(f"--speed {speed:g}: must be positive")
+    times = []
+    if not frames:
+        return times
+    t0, start = frames[0].timestamp, clock.now()
+    for m in frames:
+        due = start + (m.timestamp - t0) / speed
+        clock.sleep_until(due)
+        out = can.Message(arbitration_id=m.arbitration_id, is_extended_id=m.is_extended_id, dlc=m.dlc, data=m.data)
+        bus.send(out, timeout=0.1)
+        times.append((due, clock.now()))
+    return times

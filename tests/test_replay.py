@@ -74,3 +74,70 @@ def test_replay_refuses_what_is_not_a_log(tmp_path, capsys):
     assert main(["replay", str(tmp_path / "none")]) == 2
     (tmp_path / "empty").mkdir()
     assert main(["replay", str(tmp_path / "empty")]) == 2
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".blf", ".log", ".csv"])
+def test_export_round_trips_frame_count_and_contents_through_can_logreader(demo, tmp_path, suffix, capsys):
+    import can
+
+    from boomd import replay
+
+    _, _, log = demo
+    run = replay.load_run([log])
+    logged = replay.can_frames(run)
+    assert len(logged) == sum(len(m["id"]) for t in ("/can/rx", "/can/tx") for m in run.can[t]) > 1000
+    out = tmp_path / f"traffic{suffix}"
+    assert main(["replay", log, "--export", str(out)]) == 0
+    assert f"exported {len(logged)} frames" in capsys.readouterr().out
+    back = list(can.LogReader(str(out)))
+    assert len(back) == len(logged)
+    for a, b in zip(logged, back):
+        assert (a.arbitration_id, a.dlc, bytes(a.data)) == (b.arbitration_id, b.dlc, bytes(b.data))
+        assert (b.timestamp - back[0].timestamp) == pytest.approx(a.timestamp - logged[0].timestamp, abs=2e-6)
+        if suffix != ".csv":  # python-can's CSV has no direction column
+            assert a.is_rx == b.is_rx
+    assert {m.arbitration_id for m in back} >= {0x181, 0x101, 0x200}
+
+
+def test_to_bus_sends_feedback_in_order_with_the_recorded_intervals_on_a_manual_clock(demo):
+    import can
+
+    from boomd import replay
+    from boomd.can import Codec
+    from boomd.clock import ManualClock
+
+    _, _, log = demo
+    run = replay.load_run([log])
+    frames = replay.playback_frames(run)
+    codec = Codec()
+    assert frames and {codec.kind(m.arbitration_id)[0] for m in frames} == {"feedback"}  # by default: feedback only
+    frames = frames[:400]
+    sender, receiver = can.Bus(interface="virtual", channel="play-t"), can.Bus(interface="virtual", channel="play-t")
+    try:
+        clock = ManualClock(start=5.0)
+        times = replay.play(frames, sender, clock, speed=2.0)
+        got = [receiver.recv(0.0) for _ in frames]
+        assert receiver.recv(0.0) is None
+    finally:
+        sender.shutdown()
+        receiver.shutdown()
+    assert [(m.arbitration_id, bytes(m.data)) for m in got] == [(m.arbitration_id, bytes(m.data)) for m in frames]
+    sent = [s for _, s in times]
+    assert sent[0] == 5.0 and all(d == s for d, s in times)  # a manual clock is never late
+    recorded = [m.timestamp - frames[0].timestamp for m in frames]
+    assert sent == pytest.approx([5.0 + r / 2.0 for r in recorded], abs=1e-9)
+    # Several cycles' worth (a lock-step log stamps received frames with their cycle's time).
+    assert len({round(s, 6) for s in sent}) >= 4
+
+
+def test_to_bus_sends_commands_only_when_asked_and_warns(demo, capsys):
+    from boomd import replay
+
+    _, _, log = demo
+    run = replay.load_run([log])
+    with_commands = replay.playback_frames(run, with_commands=True)
+    assert {m.arbitration_id for m in with_commands} >= {0x101, 0x108, 0x181}
+    assert main(["replay", log, "--to-bus", "virtual:refused", "--ids", "0x101"]) == 2
+    assert "--send-commands" in capsys.readouterr().err
+    assert main(["replay", log, "--to-bus", "virtual:warned", "--ids", "0x010", "--send-commands", "--speed", "1000"]) == 0
+    assert "WARNING" in capsys.readouterr().err
