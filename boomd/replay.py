@@ -469,3 +469,135 @@ def play(frames, bus, clock, speed: float = 1.0) -> list[tuple[float, float]]:
         bus.send(out, timeout=0.1)
         times.append((due, clock.now()))
     return times
+
+
+# --- re-running a controller on the logged feedback --------------------------------------------------
+
+def logged_controller_spec(run: Run) -> str:
+    """The controller the daemon ran: its policy file (by path) or its registry name."""
+    meta = run.metadata
+    if "policy" in meta and meta["policy"].get("path"):
+        return f"policy:{meta['policy']['path']}"
+    name = meta.get("controller", {}).get("name")
+    if not name:
+        raise BoomdError(f"{run.files[0].path}: the log's metadata names no controller; give --controller")
+    return name
+
+
+def _floats(values) -> np.ndarray:
+    """A logged array (null or text for a non-finite value) as floats (NaN there)."""
+    return np.array([float(v) if v is not None else math.nan for v in values], dtype=float)
+
+
+def _diff(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """|a − b| per joint, NaN against NaN counting as equal (a NaN request is logged as such)."""
+    both = np.isnan(a) & np.isnan(b)
+    with np.errstate(invalid="ignore"):
+        d = np.abs(a - b)
+    return np.where(both, 0.0, np.where(np.isnan(d), np.inf, d))
+
+
+def output_stage(daemon, request, q, qd, u_prev):
+    """The daemon's output stage: boomd.limits.enforce with the daemon's own LimitParams (built
+    by boomd.daemon.Daemon from the logged config) and the previous cycle's sent rates. The one
+    place to change when the daemon's output stage keeps more state (it is then in the cycle record)."""
+    from boomd.limits import enforce
+
+    return enforce(daemon.limit_params, request, q, qd, u_prev)
+
+
+def rerun(run: Run, controller_spec: str | None = None, top: int = 5) -> dict:
+    """Run a controller cycle by cycle on the logged feedback (q, q̇, target of each
+    /boomd/cycle record), through the daemon's output stage, and compare with what the daemon
+    asked for (controller_output) and sent (limited_output).
+
+    Which cycles asked the controller is read off the records: the daemon asks it when it is
+    SEEKING at decision time, i.e. in a cycle that ends SEEKING/ALIGNED (or faults on the
+    request), unless the one before ended ALIGNED and no new seek came (a seek resets the step
+    count: step_count 1); a new seek resets the controller on that cycle's posture, as the daemon does."""
+    from boomd.clock import ManualClock
+    from boomd.config import Resolved
+    from boomd.controllers import make_controller
+    from boomd.daemon import Daemon
+    from boomd.kinematics import forward
+    from boomd.notify import Notifier
+    from boomd.plans import Hole
+
+    model = logged_model(run)
+    plan = logged_plan(run, model)
+    config = logged_config(run)
+    spec = controller_spec or logged_controller_spec(run)
+    controller = make_controller(spec, model)
+    daemon = Daemon(config, Resolved(config, model, plan, controller), clock=ManualClock(),
+                    notifier=Notifier(enabled=False), enable_log=False)
+    n = model.n_joints
+    d_request = np.zeros(n)
+    d_sent = np.zeros(n)
+    compared = differ = skipped = 0
+    worst: list[tuple] = []
+    prev = None
+    for rec in run.cycles:
+        enabled = rec["state"] in ENABLED or any(f.startswith("CONTROLLER_NONFINITE") or
+                                                  (f.startswith("CONTROLLER_ERROR") and "command failed" in f)
+                                                  for f in rec["faults"])
+        if not enabled:
+            prev = rec
+            continue
+        if prev is not None and prev["cycle"] == rec["cycle"] - 1:
+            u_prev = np.array(prev["limited_output"], dtype=float)
+        elif rec["cycle"] == 1:
+            u_prev = np.zeros(n)
+        else:
+            skipped += 1  # the cycle before is not in the log (a later rotated file alone)
+            prev = rec
+            continue
+        q, qd = _floats(rec["q"]), _floats(rec["qd"])
+        i = rec["hole_index"]
+        hole = plan.holes[i] if i is not None and i < len(plan) and plan.holes[i].collar_mm.tolist() == rec["target_collar_mm"] \
+            else Hole(rec["hole_id"], np.array(rec["target_collar_mm"]), np.array(rec["target_toe_mm"]))
+        asked = not (prev is not None and prev["state"] == "ALIGNED" and rec["step_count"] != 1)
+        request = np.zeros(n)
+        if asked:
+            try:
+                if rec["step_count"] == 1:
+                    controller.reset(q, hole)
+                request = np.asarray(controller.command(q, hole, pose=forward(model, q)), dtype=float)
+            except Exception:  # noqa: BLE001 - as the daemon: a failing controller is a NaN request
+                request = np.full(n, math.nan)
+        res = output_stage(daemon, request, q, qd, u_prev)
+        sent = np.zeros(n) if res.fault else res.rates
+        dr = _diff(request, _floats(rec["controller_output"]))
+        ds = _diff(sent, np.array(rec["limited_output"], dtype=float))
+        d_request, d_sent = np.maximum(d_request, dr), np.maximum(d_sent, ds)
+        compared += 1
+        if dr.any() or ds.any():
+            differ += 1
+            j = int(np.argmax(ds / model.a_max))
+            worst.append((float(ds[j] / model.a_max[j]), rec["t"], rec["cycle"], rec["hole_id"], j,
+                          float(rec["limited_output"][j]), float(sent[j])))
+        prev = rec
+    worst.sort(reverse=True)
+    names = list(model.joint_names)
+    return {
+        "controller": spec, "logged_controller": run.metadata.get("controller", {}).get("name"),
+        "cycles_compared": compared, "cycles_differing": differ, "cycles_skipped": skipped,
+        "max_request_divergence": dict(zip(names, d_request.tolist())),
+        "max_sent_divergence": dict(zip(names, d_sent.tolist())),
+        "max_sent_divergence_of_a_max": float(np.max(d_sent / model.a_max)) if compared else 0.0,
+        "largest": [{"t": t, "cycle": c, "hole_id": h, "joint": names[j], "logged_sent": a, "rerun_sent": b,
+                     "of_a_max": f} for f, t, c, h, j, a, b in worst[:top]],
+    }
+
+
+def format_rerun(r: dict) -> str:
+    lines = [f"re-run of {r['controller']} on the logged feedback (logged controller {r['logged_controller']}): "
+             f"{r['cycles_compared']} cycles compared, {r['cycles_differing']} differ"
+             + (f", {r['cycles_skipped']} skipped (no cycle before them in the log)" if r["cycles_skipped"] else "")]
+    lines.append(f"{'joint':<18}{'max |Δ request|':>18}{'max |Δ sent|':>16}")
+    for name, dr in r["max_request_divergence"].items():
+        lines.append(f"{name:<18}{dr:>18.6g}{r['max_sent_divergence'][name]:>16.6g}")
+    lines.append(f"largest divergence of the sent rates: {r['max_sent_divergence_of_a_max'] * 100:.2f} % of a_max")
+    for w in r["largest"]:
+        lines.append(f"  [{w['t']:9.2f} s] cycle {w['cycle']} hole {w['hole_id']} {w['joint']}: sent {w['logged_sent']:.4g}, "
+                     f"re-run {w['rerun_sent']:.4g} ({w['of_a_max'] * 100:.1f} % of a_max)")
+    return "\n".join(lines)

@@ -141,3 +141,27 @@ def test_to_bus_sends_commands_only_when_asked_and_warns(demo, capsys):
     assert "--send-commands" in capsys.readouterr().err
     assert main(["replay", log, "--to-bus", "virtual:warned", "--ids", "0x010", "--send-commands", "--speed", "1000"]) == 0
     assert "WARNING" in capsys.readouterr().err
+
+
+def test_rerun_of_the_logged_controller_diverges_by_exactly_zero_on_every_cycle(demo, tmp_path, capsys):
+    from boomd.mcaplog import read_log
+
+    _, _, log = demo
+    assert main(["replay", log, "--rerun", "--json", str(tmp_path / "r.json")]) == 0
+    r = json.loads((tmp_path / "r.json").read_text())["rerun"]
+    enabled = [c for c in read_log(log, topics={"/boomd/cycle"}).topic("/boomd/cycle") if c["state"] in ("SEEKING", "ALIGNED")]
+    assert r["controller"] == "resolved-rate" and r["cycles_compared"] == len(enabled) > 100
+    assert r["cycles_differing"] == 0 and r["cycles_skipped"] == 0
+    assert set(r["max_request_divergence"].values()) == {0.0} and set(r["max_sent_divergence"].values()) == {0.0}
+    assert "0 differ" in capsys.readouterr().out
+
+
+def test_rerun_of_another_controller_diverges_and_says_where(demo, tmp_path, capsys):
+    _, _, log = demo
+    assert main(["replay", log, "--rerun", "--controller", "ik-synchronized", "--json", str(tmp_path / "r.json")]) == 0
+    r = json.loads((tmp_path / "r.json").read_text())["rerun"]
+    assert r["controller"] == "ik-synchronized" and r["cycles_differing"] > 0
+    assert max(r["max_request_divergence"].values()) > 0 and r["max_sent_divergence_of_a_max"] > 0.01
+    top = r["largest"][0]
+    assert top["of_a_max"] == r["max_sent_divergence_of_a_max"] and top["logged_sent"] != top["rerun_sent"]
+    assert "re-run of ik-synchronized" in capsys.readouterr().out

@@ -21,6 +21,9 @@ def add_parser(sub):
     p.add_argument("--ids", metavar="ID,…", help="--to-bus only these frame ids (hex, e.g. 0x181,0x182)")
     p.add_argument("--send-commands", action="store_true", help="--to-bus also the daemon's rate commands and the "
                    "operator's commands: on a real bus these MOVE A BOOM")
+    p.add_argument("--rerun", action="store_true", help="run a controller cycle by cycle on the logged feedback and "
+                   "report its divergence from the logged request and sent rates")
+    p.add_argument("--controller", metavar="NAME", help="--rerun this controller (default: the logged one)")
     p.set_defaults(handler=run)
 
 
@@ -44,6 +47,10 @@ def run(args) -> int:
     if args.export:
         n = replay.export_can(log, args.export)
         print(f"exported {n} frames (/can/rx, /can/tx) to {args.export}")
+    if args.rerun:
+        summary["rerun"] = replay.rerun(log, args.controller)
+        print()
+        print(replay.format_rerun(summary["rerun"]))
     if args.to_bus:
         to_bus(frames, args)
     if args.json:
