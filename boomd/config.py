@@ -19,6 +19,7 @@ import yaml
 
 from boomd import validate as v
 from boomd.errors import BoomdError, ValidationError
+from boomd.yamlfile import load_yaml_file
 
 
 def default_config_path() -> Path:
@@ -138,10 +139,10 @@ def parse_config(data: Any, source: str, base_dir: Path | None = None) -> Config
 
     interface = v.string(bus["interface"], f"{source}.bus.interface")
     if interface not in can.VALID_INTERFACES:
-        raise ValidationError(f"{source}.bus.interface", f"{interface!r} is not a python-can interface "
+        raise ValidationError(f"{source}.bus.interface", f"{v.shown(interface)} is not a python-can interface "
                               f"(known: {', '.join(sorted(can.VALID_INTERFACES))})")
     if not isinstance(bus["channel"], (str, int)) or isinstance(bus["channel"], bool):
-        raise ValidationError(f"{source}.bus.channel", f"expected a channel name, got {bus['channel']!r}")
+        raise ValidationError(f"{source}.bus.channel", f"expected a channel name, got {v.shown(bus['channel'])}")
     if "bitrate" in bus:
         v.typed(bus["bitrate"], f"{source}.bus.bitrate", ("int", 10000, 1000000))
     for key in ("receive_own_messages", "preserve_timestamps"):
@@ -149,8 +150,8 @@ def parse_config(data: Any, source: str, base_dir: Path | None = None) -> Config
             v.typed(bus[key], f"{source}.bus.{key}", ("bool",))
     if bus.get("fd"):
         raise ValidationError(f"{source}.bus.fd", "the boomd protocol is classic CAN; fd must be false")
-    if "options" in bus and not isinstance(bus["options"], dict):
-        raise ValidationError(f"{source}.bus.options", f"expected a mapping of python-can arguments, got {bus['options']!r}")
+    if "options" in bus:
+        v.bus_options(interface, bus["options"], f"{source}.bus.options", _BUS_KEYS | _BUS_OPTIONAL - {"options"})
     for key in ("model", "plan"):
         if data[key] is not None:
             v.string(data[key], f"{source}.{key}")
@@ -167,7 +168,7 @@ def parse_config(data: Any, source: str, base_dir: Path | None = None) -> Config
 
 def load_config(path: str | Path | None = None) -> Config:
     path = Path(path) if path is not None else default_config_path()
-    data = v.load_yaml(path)
+    data = load_yaml_file(path, "daemon config")
     if data is None:
         raise ValidationError(str(path), "empty file")
     return parse_config(data, str(path), path.resolve().parent)

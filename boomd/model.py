@@ -6,6 +6,7 @@ actuator limits from a `BoomModel`; none of them describes the boom a second tim
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from dataclasses import dataclass, field
@@ -16,6 +17,7 @@ import numpy as np
 
 from boomd import validate as v
 from boomd.errors import ValidationError
+from boomd.yamlfile import load_yaml_file
 
 JOINT_TYPES = ("revolute", "prismatic")
 _JOINT_KEYS = {"name", "type", "theta_offset_deg", "d_offset_mm", "a_mm", "alpha_deg", "range", "a_max"}
@@ -82,6 +84,16 @@ class BoomModel:
         return np.clip(q, self.q_min, self.q_max)
 
 
+@functools.cache
+def rate_limits() -> tuple[float, ...]:
+    """Per joint, the largest rate the protocol's RateSetpoint signal carries (model units/s),
+    read from the DBC through the codec: an a_max above it could never be commanded."""
+    from boomd.can import N_JOINTS, Codec
+
+    codec = Codec()
+    return tuple(codec.rate_limit(j) for j in range(N_JOINTS))
+
+
 def parse_model(data, source: str = "boom.yaml") -> BoomModel:
     v.mapping(data, source, {"name", "pivot_height_mm", "joints"})
     name = v.string(data["name"], f"{source}.name")
@@ -117,6 +129,11 @@ def parse_model(data, source: str = "boom.yaml") -> BoomModel:
         a_max = v.number(joint["a_max"], f"{path}.a_max", 0.0)
         if a_max <= 0.0:
             raise ValidationError(f"{path}.a_max", "must be positive")
+        carried = rate_limits()[i]
+        if a_max > carried:
+            unit = "mm/s" if jtype == "prismatic" else "rad/s"
+            raise ValidationError(f"{path}.a_max", f"{a_max:g} {unit} is more than the RateSetpoint of RateCommand{i + 1} "
+                                  f"carries ({carried:.6g} {unit} in the DBC); the codec would clamp it")
         rows.append((jtype == "prismatic", theta, d, a, alpha, lo, hi, a_max))
     arr = np.array(rows, dtype=float)
     prismatic = arr[:, 0].astype(bool)
@@ -151,7 +168,7 @@ def parse_model(data, source: str = "boom.yaml") -> BoomModel:
 
 def load_model(path: str | Path | None = None) -> BoomModel:
     path = Path(path) if path is not None else default_model_path()
-    return parse_model(v.load_yaml(path), str(path))
+    return parse_model(load_yaml_file(path, "boom model"), str(path))
 
 
 _DEFAULT: BoomModel | None = None

@@ -6,6 +6,7 @@ training targets, so the hole distribution is written down once.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import Counter
 from dataclasses import dataclass
@@ -18,11 +19,14 @@ import yaml
 from boomd import validate as v
 from boomd.errors import ValidationError
 from boomd.model import BoomModel
+from boomd.yamlfile import load_yaml_file
 
 HOLE_KINDS = ("contour", "lifter", "stoping", "cut")
 MIN_HOLE_MM = 500.0
 MAX_HOLE_MM = 6000.0
 DEFAULT_PLAN_NAME = "face-6x6-default"
+MAX_HOLE_ID_CHARS = 64  # ids travel into status lines, logs and systemd's STATUS= field
+MAX_PLAN_NAME_CHARS = 120
 
 
 @dataclass(frozen=True)
@@ -62,7 +66,7 @@ class Plan:
         for hole in self.holes:
             if hole.id == hole_id:
                 return hole
-        raise ValidationError(self.source or self.name, f"no hole with id {hole_id!r}")
+        raise ValidationError(self.source or self.name, f"no hole with id {v.shown(hole_id)}")
 
     def kinds(self) -> Counter:
         return Counter(h.kind or "unspecified" for h in self.holes)
@@ -77,7 +81,7 @@ class Plan:
 def parse_plan(data, source: str, model: BoomModel | None = None) -> Plan:
     """Validate a parsed plan; every message names the hole (by id where it has one)."""
     v.mapping(data, source, {"name", "holes"}, {"frame", "units"})
-    name = v.string(data["name"], f"{source}.name")
+    name = v.label(data["name"], f"{source}.name", MAX_PLAN_NAME_CHARS)
     if "frame" in data:
         v.string(data["frame"], f"{source}.frame", ("boom_base",))
     if "units" in data:
@@ -85,14 +89,18 @@ def parse_plan(data, source: str, model: BoomModel | None = None) -> Plan:
     raw = data["holes"]
     if not isinstance(raw, list) or not raw:
         raise ValidationError(f"{source}.holes", "expected a non-empty list of holes")
+    addressable = addressable_holes()
+    if len(raw) > addressable:
+        raise ValidationError(f"{source}.holes", f"{len(raw)} holes, but the protocol's HoleIndex signal "
+                              f"addresses at most {addressable} (the DBC); split the plan")
     holes: list[Hole] = []
     seen: dict[str, int] = {}
     for i, entry in enumerate(raw):
-        label = f"{source}: hole #{i + 1}"
-        if isinstance(entry, dict) and isinstance(entry.get("id"), (str, int)):
-            label = f"{source}: hole {entry['id']}"
+        label = f"{source}: hole #{i + 1}"  # by position until its id is known to be a fit name
+        if isinstance(entry, dict) and "id" in entry:
+            label = f"{source}: hole {v.label(entry['id'], f'{label}.id', MAX_HOLE_ID_CHARS)}"
         v.mapping(entry, label, {"id", "collar_mm", "toe_mm"}, {"kind"})
-        hole_id = str(entry["id"])
+        hole_id = entry["id"]
         if hole_id in seen:
             raise ValidationError(label, f"duplicate id (hole #{seen[hole_id] + 1} has it too)")
         seen[hole_id] = i
@@ -111,9 +119,18 @@ def parse_plan(data, source: str, model: BoomModel | None = None) -> Plan:
     return Plan(name, tuple(holes), source)
 
 
+@functools.cache
+def addressable_holes() -> int:
+    """How many holes the CAN protocol can name: HoleIndex's values below its top one, which
+    means "no hole" (read from the DBC through the codec)."""
+    from boomd.can import Codec
+
+    return Codec().addressable_holes
+
+
 def load_plan(path: str | Path | None = None, model: BoomModel | None = None) -> Plan:
     path = Path(path) if path is not None else default_plan_path()
-    return parse_plan(v.load_yaml(path), str(path), model)
+    return parse_plan(load_yaml_file(path, "drill plan"), str(path), model)
 
 
 def default_plan_path() -> Path:

@@ -28,11 +28,13 @@ from boomd.controllers.base import Controller, register
 from boomd.errors import BoomdError, ValidationError
 from boomd.model import BoomModel
 from boomd.task import ObservationLayout
+from boomd.validate import cut, shown
 
 FORMAT = "boomd-policy/1"
 ACTIVATIONS = ("relu", "tanh", "elu")
 # The shipped policy; `policy:default` names it. It is package data (boomd/data/policies/, so a
 # plain `pip install .` carries it); the repository's policies/ holds a symlink to that one copy.
+MAX_POLICY_BYTES = 64 * 1024 ** 2  # file and unpacked arrays; the shipped policy is 0.3 MB
 DEFAULT_POLICY_NAME = "bptt-dh-preview-dr-st-v2.npz"
 POLICY_DIR_ENV = "BOOMD_POLICY_DIR"
 _LAYER_KEY = re.compile(r"^([Wb])(\d+)$")
@@ -168,28 +170,39 @@ def resolve_policy_path(spec: str) -> Path:
 def read_policy_file(path) -> tuple[list[tuple[np.ndarray, np.ndarray]], dict, str]:
     """Layers, metadata and the file's sha256; the file is opened without pickle."""
     path = Path(path)
-    source = str(path)
+    source = cut(str(path))
     try:
+        size = path.stat().st_size
+        if size > MAX_POLICY_BYTES:
+            raise ValidationError(source, f"policy file is larger than {MAX_POLICY_BYTES // 1024 ** 2} MiB ({size:,} bytes)")
         raw = path.read_bytes()
     except OSError as exc:
         raise BoomdError(f"cannot read policy file {source}: {exc.strerror or exc}") from None
     try:
         import io
+        import zipfile
 
+        with zipfile.ZipFile(io.BytesIO(raw)) as archive:  # sizes from the zip directory, before unpacking
+            unpacked = sum(info.file_size for info in archive.infolist())
+        if unpacked > MAX_POLICY_BYTES:
+            raise ValidationError(source, f"policy file unpacks to more than {MAX_POLICY_BYTES // 1024 ** 2} MiB "
+                                          f"({unpacked:,} bytes)")
         with np.load(io.BytesIO(raw), allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
+    except ValidationError:
+        raise
     except Exception as exc:  # a truncated or foreign file: zipfile / ValueError / OSError
-        raise ValidationError(source, f"not a boomd policy file (.npz without pickle): {exc}") from None
+        raise ValidationError(source, f"not a boomd policy file (.npz without pickle): {cut(str(exc))}") from None
     if "metadata" not in arrays:
         raise ValidationError(source, "no 'metadata' entry")
     try:
         metadata = json.loads(str(arrays.pop("metadata")))
-    except json.JSONDecodeError as exc:
-        raise ValidationError(f"{source}: metadata", f"not JSON: {exc}") from None
+    except (json.JSONDecodeError, RecursionError) as exc:
+        raise ValidationError(f"{source}: metadata", f"not JSON (or nested too deep): {cut(str(exc))}") from None
     if not isinstance(metadata, dict):
         raise ValidationError(f"{source}: metadata", "expected a JSON object")
     if metadata.get("format") != FORMAT:
-        raise ValidationError(f"{source}: metadata.format", f"{metadata.get('format')!r} is not {FORMAT!r}")
+        raise ValidationError(f"{source}: metadata.format", f"{shown(metadata.get('format'))} is not {FORMAT!r}")
     return read_layers(arrays, source), metadata, hashlib.sha256(raw).hexdigest()
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 from boomd import validate as v
 from boomd.errors import ValidationError
 from boomd.task import HORIZON, REPRESENTATIONS, SCALINGS
+from boomd.yamlfile import load_yaml_file
 
 ALGO_NAMES = ("dsac-t", "sac", "td3", "ddpg")
 REWARDS = ("paper", "shaped")
@@ -110,7 +111,7 @@ class TrainConfig:
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> "TrainConfig":
-        data = v.load_yaml(path) or {}
+        data = load_yaml_file(path, "training config") or {}
         return cls.from_dict(data, str(path))
 
     def replace(self, **changes) -> "TrainConfig":

@@ -15,6 +15,7 @@ import numpy as np
 from boomd import validate as v
 from boomd.actuator import ENCODER_SCHEMA, VALVE_SCHEMA, EncoderParams, ValveParams
 from boomd.errors import ValidationError
+from boomd.yamlfile import load_yaml_file
 
 
 def default_bridge_config_path() -> Path:
@@ -79,6 +80,8 @@ def parse_bridge_config(data, source: str = "bridge.yaml") -> BridgeConfig:
         if not isinstance(bus, dict) or "interface" not in bus:
             raise ValidationError(f"{source}.bus", "expected a mapping of python-can arguments with at least `interface`")
         v.string(bus["interface"], f"{source}.bus.interface")
+        if "options" in bus:
+            v.bus_options(bus["interface"], bus["options"], f"{source}.bus.options", set(bus) - {"options"})
         out["bus"] = dict(bus)
     cfg = BridgeConfig(**out)
     physics_dt = 1.0 / cfg.physics_hz
@@ -90,7 +93,7 @@ def parse_bridge_config(data, source: str = "bridge.yaml") -> BridgeConfig:
 
 def load_bridge_config(path: str | Path | None = None) -> BridgeConfig:
     path = Path(path) if path is not None else default_bridge_config_path()
-    return parse_bridge_config(v.load_yaml(path), str(path))
+    return parse_bridge_config(load_yaml_file(path, "bridge config"), str(path))
 
 
 def parse_bus_spec(spec: str) -> dict:
@@ -99,11 +102,11 @@ def parse_bus_spec(spec: str) -> dict:
     head, *extra = spec.split(",")
     interface, sep, channel = head.partition(":")
     if not interface:
-        raise ValidationError("--bus", f"expected INTERFACE[:CHANNEL][,key=value…], got {spec!r}")
+        raise ValidationError("--bus", f"expected INTERFACE[:CHANNEL][,key=value…], got {v.shown(spec)}")
     import can
 
     if interface not in can.VALID_INTERFACES:
-        raise ValidationError("--bus", f"unknown python-can interface {interface!r}; known: {', '.join(sorted(can.VALID_INTERFACES))}")
+        raise ValidationError("--bus", f"unknown python-can interface {v.shown(interface)}; known: {', '.join(sorted(can.VALID_INTERFACES))}")
     out: dict = {"interface": interface}
     if sep and channel:
         out["channel"] = channel
@@ -111,11 +114,11 @@ def parse_bus_spec(spec: str) -> dict:
     for item in extra:
         key, eq, value = item.partition("=")
         if not eq or not key:
-            raise ValidationError("--bus", f"expected key=value after the channel, got {item!r}")
+            raise ValidationError("--bus", f"expected key=value after the channel, got {v.shown(item)}")
         try:
             options[key] = int(value)
         except ValueError:
             options[key] = {"true": True, "false": False}.get(value.lower(), value)
     if options:
-        out["options"] = options
+        out["options"] = v.bus_options(interface, options, "--bus", out)
     return out

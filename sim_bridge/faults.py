@@ -21,6 +21,7 @@ import yaml
 
 from boomd import validate as v
 from boomd.errors import ValidationError
+from boomd.yamlfile import load_yaml_document
 
 # kind -> (joint: "required" | "optional" | "refused", the kind-specific keys it needs)
 KINDS: dict[str, tuple[str, tuple[str, ...]]] = {
@@ -77,12 +78,8 @@ class Fault:
         return out
 
 
-def _lines(text: str) -> list[dict[str, int]]:
+def _lines(root: yaml.Node | None) -> list[dict[str, int]]:
     """For each fault entry, the 1-based line of each of its keys (and of the entry, under '')."""
-    try:
-        root = yaml.compose(text)
-    except yaml.YAMLError:
-        return []
     out: list[dict[str, int]] = []
     if not isinstance(root, yaml.MappingNode):
         return out
@@ -106,7 +103,7 @@ def parse_faults(data, source: str = "faults.yaml", lines: list[dict[str, int]] 
     if entries is None:
         return []
     if not isinstance(entries, list):
-        raise ValidationError(f"{source}: faults", f"expected a list of faults, got {type(entries).__name__}")
+        raise ValidationError(f"{source}: faults", f"expected a list of faults, got {type(entries).__name__} {v.shown(entries)}")
     faults = []
     for i, entry in enumerate(entries):
         where = lines[i] if i < len(lines) else {}
@@ -123,16 +120,16 @@ def parse_faults(data, source: str = "faults.yaml", lines: list[dict[str, int]] 
 
 def _parse_one(entry, path: str) -> Fault:
     if not isinstance(entry, dict):
-        raise ValidationError(path, f"expected a mapping with at_s and kind, got {entry!r}")
+        raise ValidationError(path, f"expected a mapping with at_s and kind, got {v.shown(entry)}")
     unknown = sorted(set(map(str, entry)) - set(COMMON_KEYS) - set(SPECIFIC_KEYS))
     if unknown:
-        raise ValidationError(f"{path}.{unknown[0]}", f"unknown key (allowed: {', '.join(COMMON_KEYS + SPECIFIC_KEYS)})")
+        raise ValidationError(f"{path}.{v.cut(unknown[0])}", f"unknown key (allowed: {', '.join(COMMON_KEYS + SPECIFIC_KEYS)})")
     for key in ("at_s", "kind"):
         if key not in entry:
             raise ValidationError(f"{path}.{key}", "missing key")
     kind = entry["kind"]
-    if kind not in KINDS:
-        raise ValidationError(f"{path}.kind", f"unknown kind {kind!r} (one of: {', '.join(KINDS)})")
+    if not isinstance(kind, str) or kind not in KINDS:
+        raise ValidationError(f"{path}.kind", f"unknown kind {v.shown(kind)} (one of: {', '.join(KINDS)})")
     joint_rule, specific = KINDS[kind]
     for key in SPECIFIC_KEYS:
         if key in entry and key not in specific:
@@ -146,7 +143,7 @@ def _parse_one(entry, path: str) -> Fault:
             raise ValidationError(f"{path}.joint", f"kind {kind} acts on the whole bus, not on one joint")
         value = entry["joint"]
         if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 8:
-            raise ValidationError(f"{path}.joint", f"expected a joint number 1..8, got {value!r}")
+            raise ValidationError(f"{path}.joint", f"expected a joint number 1..8, got {v.shown(value)}")
         kw["joint"] = value
     elif joint_rule == "required":
         raise ValidationError(f"{path}.joint", f"missing key (kind {kind} acts on one joint, 1..8)")
@@ -167,9 +164,8 @@ def _parse_one(entry, path: str) -> Fault:
 
 
 def load_faults(path: str | Path) -> list[Fault]:
-    path = Path(path)
-    data = v.load_yaml(path)
-    return parse_faults(data, str(path), _lines(path.read_text()))
+    data, root = load_yaml_document(path, "fault script")
+    return parse_faults(data, str(path), _lines(root))
 
 
 class FaultScript:

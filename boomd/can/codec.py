@@ -211,6 +211,8 @@ class Codec:
         self._vel = [_Signal(m, "Velocity") for m in self.feedback_msgs]
         self._rate = [_Signal(m, "RateSetpoint") for m in self.command_msgs]
         self._errors = _Signal(self.errors_msg, "CollarError")
+        # HoleIndex's top value means "no hole"; the values below it address the plan's holes.
+        self.addressable_holes = min(_Signal(m, "HoleIndex").raw_max for m in (self.status_msg, self.operator_msg))
         self.feedback_ids = [m.frame_id for m in self.feedback_msgs]
         self.command_ids = [m.frame_id for m in self.command_msgs]
         self.STATUS_ID = self.status_msg.frame_id
@@ -260,6 +262,11 @@ class Codec:
 
     def rate_resolution(self, joint: int) -> float:
         return self._rate[joint].value(1)
+
+    def rate_limit(self, joint: int) -> float:
+        """The largest rate magnitude RateSetpoint carries both ways, in model units per second."""
+        sig = self._rate[joint]
+        return min(-sig.value(sig.raw_min), sig.value(sig.raw_max))
 
     @property
     def ids(self) -> set[int]:

@@ -3,48 +3,78 @@ on the configured bus; `boomd status` prints the daemon's status frames."""
 
 from __future__ import annotations
 
+import argparse
+import math
 import os
 import time
 
 from boomd.can import HOLE_NONE, Codec, DaemonState, E2EError, FaultCode, OperatorCommand, open_bus
 from boomd.config import load_config
 from boomd.errors import BoomdError
+from boomd.validate import cut, shown
 
 REPEATS = 3  # each command frame goes out this often (same counter): the daemon acts once
 
 
 def add_parser(sub):
-    for name, helptext in (("seek", "seek a hole of the plan (index, or id from the plan)"),
+    for name, helptext in (("seek", "seek a hole of the plan, by its id (or by position with --index)"),
                            ("stop", "stop seeking (IDLE)"), ("reset", "reset a fault or an emergency stop"),
                            ("estop", "emergency stop")):
         p = sub.add_parser(name, help=helptext)
         if name == "seek":
-            p.add_argument("hole", help="0-based index in the daemon's plan, or a hole id")
+            which = p.add_mutually_exclusive_group(required=True)
+            which.add_argument("hole", nargs="?", help="a hole id of the daemon's plan (ids are text: `seek 2` is hole \"2\")")
+            which.add_argument("--index", type=int, metavar="N", help="the hole at 0-based position N of the plan instead")
         _common(p)
         p.add_argument("--no-wait", action="store_true", help="do not wait for the daemon's status")
         p.set_defaults(handler=command, action=name)
     p = sub.add_parser("status", help="print the daemon's status frames")
     _common(p)
-    p.add_argument("--count", type=int, default=1, help="frames to print (0: until interrupted)")
+    p.add_argument("--count", type=_count, default=1, help="frames to print (0: until interrupted)")
     p.set_defaults(handler=status)
 
 
 def _common(p):
     p.add_argument("--config", help="daemon config YAML (its bus and plan; default: the packaged one)")
-    p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for a status frame")
+    p.add_argument("--timeout", type=_seconds, default=2.0, help="seconds to wait for a status frame")
 
 
-def _hole_index(spec: str, config) -> int:
-    if spec.isdigit():
-        return int(spec)
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {shown(text)}")
+    return value
+
+
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a count ≥ 0, got {shown(text)}")
+    return value
+
+
+def _hole_index(hole_id: str | None, index: int | None, config) -> int:
+    """The plan position to send: of the hole with this id, or `index` itself when in range.
+    An id is only ever matched as an id (a plan's ids may be digits in any order)."""
     from boomd.model import load_model
     from boomd.plans import load_plan
 
     plan = load_plan(config.path(config.plan), load_model(config.path(config.model)))
+    if index is not None:
+        if not 0 <= index < len(plan):
+            raise BoomdError(f"--index {shown(index)} is outside plan {plan.name} (0…{len(plan) - 1})")
+        return index
     for i, hole in enumerate(plan.holes):
-        if hole.id == spec:
+        if hole.id == hole_id:
             return i
-    raise BoomdError(f"no hole {spec!r} in plan {plan.name} (give an index 0…{len(plan) - 1} or a hole id)")
+    raise BoomdError(f"no hole {shown(hole_id)} in plan {plan.name} (ids: {cut(', '.join(h.id for h in plan.holes))}; "
+                     f"--index N picks by position)")
 
 
 def _describe(frame, errors=None) -> str:
@@ -91,7 +121,7 @@ def command(args) -> int:
     codec = Codec()
     cmd = {"seek": OperatorCommand.SEEK, "stop": OperatorCommand.STOP, "reset": OperatorCommand.RESET,
            "estop": OperatorCommand.ESTOP}[args.action]
-    hole = _hole_index(args.hole, config) if args.action == "seek" else None
+    hole = _hole_index(args.hole, args.index, config) if args.action == "seek" else None
     counter = os.urandom(1)[0] & 0xF
     msg = codec.encode_operator(cmd, hole, counter)
     bus = open_bus(config.bus, [{"can_id": codec.STATUS_ID, "can_mask": 0x7FE, "extended": False}])
