@@ -1,28 +1,26 @@
 """The boomd daemon: the SPEC §7 state machine on a 10 Hz absolute-deadline schedule.
 
-Each cycle is read → update → write, as in ros2_control:
-  read    drain the bus; every feedback frame is E2E-checked (CRC, alive counter), range- and
-          jump-checked, and time-stamped in daemon time; operator commands are queued;
-  update  feedback freshness and node status are checked, operator commands applied, the
-          controller asked (SEEKING only) and its request passed through the limit layer,
-          which alone decides what is sent;
+Each cycle is read → check → decide → write → log, as in ros2_control:
+  read    drain the bus; every feedback frame is E2E-checked (CRC, alive counter) and time-stamped
+          in daemon time, the newest valid one of each joint decoded and checked for plausibility;
+          operator commands are queued;
+  check   feedback freshness and node status;
+  decide  operator commands applied, the controller asked (SEEKING only) and its request passed
+          through the limit layer (`_output`), which alone decides what is sent; alignment judged;
   write   eight rate commands (zero with enable off unless SEEKING/ALIGNED), the status
-          heartbeat, the error frame; then the cycle is logged and systemd notified.
+          heartbeat, the error frame;
+  log     the cycle record to MCAP; systemd is notified by the schedule.
+The feedback checks themselves are the pure layer `boomd.feedback` (its docstring lists the
+feedback faults), the rate limits the pure layer `boomd.limits`; this module owns the bus, the
+clock, the log and the state machine.
 
 States: STARTUP → WAITING (until valid feedback from all joints) → IDLE ⇄ SEEKING → ALIGNED
 (within tolerance and settled for hold_cycles) → IDLE (stop) or SEEKING (next seek, or the boom
 drifted out of tolerance); FAULT (latched until RESET with healthy feedback);
 ESTOP (latched until RESET with healthy feedback); SHUTDOWN on SIGTERM/SIGINT.
 
-Faults (FaultCode, reported in BoomdStatus with the joint), each latching FAULT at once:
-  FEEDBACK_SILENT       no frame at all from a joint for feedback.max_age_ms
-  FEEDBACK_STALE        frames arrive, but none valid for max_age_ms
-  FEEDBACK_BAD_CRC      max_bad_in_row frames in a row fail E2E (CRC, length)
-  FEEDBACK_FROZEN_COUNTER  max_bad_in_row frames in a row repeat the alive counter
-  FEEDBACK_JUMP         a position jump or a speed no joint can make (jump_factor · a_max)
-  FEEDBACK_OUT_OF_RANGE position outside the joint range ± range_margin
-  STALE_POSITION        encoder unchanged for stale_position_ms while commanded to move
-  NODE_FAULT / NODE_COMM_LOST   the node says so (comm-lost: while enabled, after a grace)
+Faults (FaultCode, reported in BoomdStatus with the joint), each latching FAULT at once: the
+feedback faults of `boomd.feedback`, and
   CONTROLLER_NONFINITE / CONTROLLER_ERROR   the limit layer got NaN/inf, or the controller raised
   BUS_ERROR / LOG_ERROR bus-off error frame or sends failing / the log cannot be written
 Bad frames are dropped and counted (Stats.drops, logged every cycle).
@@ -47,16 +45,17 @@ from pathlib import Path
 import can
 import numpy as np
 
-from boomd import __version__
-from boomd.can import (AliveCounter, Codec, CounterCheck, CounterMonitor, DaemonState, E2EError, FaultCode,
-                       FeedbackFrame, NodeStatus, OperatorCommand, OperatorFrame, open_bus)
+from boomd import __version__, feedback
+from boomd.can import AliveCounter, Codec, DaemonState, E2EError, FaultCode, OperatorCommand, OperatorFrame, open_bus
 from boomd.clock import ScaledClock, collector_in_slack
 from boomd.config import Config, Resolved, resolve
 from boomd.errors import BoomdError
+from boomd.feedback import FeedbackParams
 from boomd.kinematics import forward
 from boomd.limits import LimitParams, enforce
 from boomd.notify import Notifier
 from boomd.task import hole_errors
+
 
 S = DaemonState
 ENABLED_STATES = (S.SEEKING, S.ALIGNED)
@@ -68,23 +67,19 @@ SCENE_EVERY = 5  # cycles between foxglove.SceneUpdate messages (and whenever th
 
 
 @dataclass
-class JointTrack:
-    """What the daemon knows of one joint node."""
+class Cycle:
+    """One cycle's working values, from the measured posture to the rates sent."""
 
-    counter: CounterMonitor
-    seen: bool = False
-    position: float = math.nan
-    velocity: float = 0.0
-    status: int = NodeStatus.OK
-    position_raw: int | None = None
-    decoded_t: float = -math.inf
-    last_valid_t: float = -math.inf
-    last_any_t: float = -math.inf
-    last_change_t: float = -math.inf
-    bad_in_row: int = 0
-    moving_since: float | None = None  # daemon time since which it is commanded to move
-    change_ref_raw: int | None = None  # the encoder reading the stale-position check compares against
-    comm_lost_cycles: int = 0
+    now: float
+    q: np.ndarray
+    qd: np.ndarray
+    hole: object | None  # the plan's Hole being sought, if any
+    pose: object | None  # FK of q (None while some joint is unknown)
+    errors: tuple | None  # (delta_current_mm, delta_preview_mm, |current|, |preview|) toward the hole
+    request: np.ndarray  # the controller's request (zero unless SEEKING)
+    rates: np.ndarray  # what the limit layer allowed and is sent
+    acted: list  # per joint, the limits that acted
+    enable: bool = False
 
 
 @dataclass
@@ -107,25 +102,16 @@ class Daemon:
         self.codec = Codec(model=self.model)
         self.clock = clock or ScaledClock(config.timing["time_scale"])
         self.dt = config.dt
-        lim, fb = config.limits, config.feedback
+        lim = config.limits
         margin = np.where(self.model.prismatic, lim["position_margin_mm"], np.deg2rad(lim["position_margin_deg"]))
         self.limit_params = LimitParams.from_model(
             self.model, self.dt, rate_scale=lim["rate_scale"], ramp_time_s=lim["ramp_time_s"],
             valve_lag_s=lim["valve_lag_s"], dead_time_s=lim["dead_time_s"], gain_margin=lim["gain_margin"],
             margin=margin)
-        self.range_margin = np.where(self.model.prismatic, fb["range_margin_mm"], np.deg2rad(fb["range_margin_deg"]))
-        self.feedback_period_s = (self.codec.feedback_msgs[0].cycle_time or 10) / 1000.0
-        # Plain floats for the per-frame checks (numpy scalars cost more there).
-        self._range_lo = [float(x) for x in self.model.q_min - self.range_margin]
-        self._range_hi = [float(x) for x in self.model.q_max + self.range_margin]
-        self._a_max = [float(x) for x in self.model.a_max]
-        self._resolution = [self.codec.resolution(j) for j in range(self.model.n_joints)]
+        self.feedback_params = FeedbackParams.from_config(config.feedback, self.model, self.codec)
         self._cycle_faults: list[str] = []
-        self.max_age = fb["max_age_ms"] / 1000.0
-        self.stale_s = fb["stale_position_ms"] / 1000.0
-        self.stale_counts = fb["stale_position_counts"]
         self.n = self.model.n_joints
-        self.tracks = [JointTrack(CounterMonitor(fb["counter_max_delta"])) for _ in range(self.n)]
+        self.tracks = feedback.new_tracks(self.feedback_params)
         self.cmd_counters = [AliveCounter() for _ in range(self.n)]
         self.status_counter = AliveCounter()
         self.errors_counter = AliveCounter()
@@ -259,7 +245,7 @@ class Daemon:
 
     def _read(self, now: float) -> tuple[dict, list[OperatorFrame]]:
         """Drain the bus. Every feedback frame is E2E-checked (CRC, alive counter); the newest
-        valid frame of each joint is then decoded and checked for plausibility."""
+        valid frame of each joint is then decoded and checked for plausibility (`boomd.feedback`)."""
         rx_t: list[int] = []
         rx_id: list[int] = []
         rx_data: list[str] = []
@@ -267,8 +253,7 @@ class Daemon:
         newest: dict[int, tuple[can.Message, float]] = {}
         log_raw = self.log is not None and self.cfg.logging["raw_frames"]
         floor_t = self.t_prev_cycle if self.t_prev_cycle > -math.inf else now - self.dt
-        fb = self.cfg.feedback
-        max_bad = fb["max_bad_in_row"]
+        p, tracks, drops = self.feedback_params, self.tracks, self.stats.drops
         kinds = self.codec._kind
         for _ in range(MAX_FRAMES_PER_CYCLE):
             try:
@@ -285,7 +270,7 @@ class Daemon:
                 rx_id.append(msg.arbitration_id)
                 rx_data.append(msg.data.hex())
             if msg.is_error_frame:
-                self.stats.drops["error_frames"] += 1
+                drops["error_frames"] += 1
                 if msg.arbitration_id & CAN_ERR_BUSOFF:
                     self._fault(FaultCode.BUS_ERROR, None, "bus-off")
                 continue
@@ -296,111 +281,47 @@ class Daemon:
                 continue
             name, j = kind
             if name == "feedback":
-                tr = self.tracks[j]
-                tr.last_any_t = t
                 try:
-                    counter = self.codec.check_e2e(msg.arbitration_id, msg.data)
+                    verdict = feedback.check_frame(p, tracks[j], j, t, self.codec.check_e2e(msg.arbitration_id, msg.data))
                 except E2EError as exc:
-                    self.stats.drops["bad_length" if "length" in exc.reason else "bad_crc"] += 1
-                    tr.bad_in_row += 1
-                    if tr.bad_in_row >= max_bad:
-                        self._fault(FaultCode.FEEDBACK_BAD_CRC, j, f"{tr.bad_in_row} frames in a row failed E2E ({exc.reason})")
-                    continue
-                check = tr.counter.check(counter)
-                if check == CounterCheck.REPEATED:
-                    self.stats.drops["counter_repeated"] += 1
-                    tr.bad_in_row += 1
-                    if tr.bad_in_row >= max_bad:
-                        self._fault(FaultCode.FEEDBACK_FROZEN_COUNTER, j,
-                                    f"alive counter stuck at {counter} for {tr.bad_in_row} frames")
-                    continue
-                if check == CounterCheck.WRONG_SEQUENCE:
-                    self.stats.drops["counter_jump"] += 1  # frames were lost; this one is still valid
-                tr.bad_in_row = 0
-                tr.last_valid_t = t
-                newest[j] = (msg, t)
+                    verdict = feedback.check_frame(p, tracks[j], j, t, None, exc.reason)
+                if verdict.drop is not None:
+                    drops[verdict.drop] += 1
+                if verdict.fault is not None:
+                    self._fault(*verdict.fault)
+                if verdict.valid:
+                    newest[j] = (msg, t)
             elif name == "operator":
                 try:
                     operator.append(self.codec.decode(msg))
                 except E2EError as exc:
-                    self.stats.drops["operator_bad"] += 1
+                    drops["operator_bad"] += 1
                     self._event(3, f"operator frame dropped: {exc}")
         else:
-            self.stats.drops["rx_backlog"] += 1  # the cap was hit: frames left for the next cycle
+            drops["rx_backlog"] += 1  # the cap was hit: frames left for the next cycle
         for j, (msg, t) in newest.items():
-            self._feedback(j, self.codec.decode(msg, check=False), t)
+            for fault in feedback.check_reading(p, tracks[j], self.codec.decode(msg, check=False), t):
+                self._fault(*fault)
         rx_log = {"t_us": rx_t, "id": rx_id, "dlc": [len(d) // 2 for d in rx_data], "data": rx_data}
         return rx_log, operator
 
-    def _feedback(self, j: int, f: FeedbackFrame, t: float) -> None:
-        """Plausibility of a joint's newest valid frame: range (with margin), speed, jumps."""
-        tr = self.tracks[j]
-        fb = self.cfg.feedback
-        lo, hi = self._range_lo[j], self._range_hi[j]
-        if not lo <= f.position <= hi:
-            self._fault(FaultCode.FEEDBACK_OUT_OF_RANGE, j, f"position {self._show(j, f.position)} outside "
-                        f"{self._show(j, lo)}…{self._show(j, hi)}")
-        if abs(f.velocity) > fb["jump_factor"] * self._a_max[j]:
-            self._fault(FaultCode.FEEDBACK_JUMP, j, f"velocity {self._show(j, f.velocity)}/s is implausible")
-        if tr.position_raw is not None:
-            elapsed = max(t - tr.decoded_t, self.feedback_period_s)
-            allowed = fb["jump_factor"] * self._a_max[j] * elapsed + fb["jump_counts"] * self._resolution[j]
-            if abs(f.position - tr.position) > allowed:
-                self._fault(FaultCode.FEEDBACK_JUMP, j, f"position jumped {self._show(j, f.position - tr.position)} "
-                            f"in {elapsed * 1000:.0f} ms (at most {self._show(j, allowed)})")
-        if f.status == NodeStatus.FAULT and tr.status != NodeStatus.FAULT:
-            self._fault(FaultCode.NODE_FAULT, j, "the node reports a fault")
-        # "Unchanged" allows for encoder noise: the reading must leave a band of a few counts.
-        if tr.change_ref_raw is None or f.position_raw is None or abs(f.position_raw - tr.change_ref_raw) > self.stale_counts:
-            tr.last_change_t = t
-            tr.change_ref_raw = f.position_raw
-        tr.position, tr.velocity, tr.status = f.position, f.velocity, f.status
-        tr.position_raw, tr.decoded_t = f.position_raw, t
-        tr.seen = True
+    # --- check --------------------------------------------------------------------------
 
-    def _show(self, j: int, value: float) -> str:
-        return f"{value:.2f} mm" if self.model.prismatic[j] else f"{math.degrees(value):.3f} deg"
-
-    # --- update -----------------------------------------------------------------------
-
-    def _check_feedback(self, now: float) -> None:
-        if self.state in (S.STARTUP, S.WAITING):
-            for j, tr in enumerate(self.tracks):
-                if tr.status == NodeStatus.FAULT:
-                    self._fault(FaultCode.NODE_FAULT, j, "the node reports a fault")
-            return
-        fb = self.cfg.feedback
-        for j, tr in enumerate(self.tracks):
-            age = now - tr.last_valid_t
-            if age > self.max_age:
-                if now - tr.last_any_t > self.max_age:
-                    self._fault(FaultCode.FEEDBACK_SILENT, j, f"no frame for {age * 1000:.0f} ms")
-                else:
-                    self._fault(FaultCode.FEEDBACK_STALE, j, f"last valid frame {age * 1000:.0f} ms old")
-            if (tr.moving_since is not None and now - tr.moving_since >= self.stale_s
-                    and now - tr.last_change_t >= self.stale_s):
-                self._fault(FaultCode.STALE_POSITION, j, f"encoder unchanged for {(now - tr.last_change_t) * 1000:.0f} ms "
-                            "while commanded to move")
-            if self.state in ENABLED_STATES and tr.status == NodeStatus.COMM_LOST_STOP:
-                tr.comm_lost_cycles += 1
-                if self.enabled_cycles > fb["comm_lost_grace_cycles"] and tr.comm_lost_cycles > fb["comm_lost_grace_cycles"]:
-                    self._fault(FaultCode.NODE_COMM_LOST, j, "the node stopped: it reports comm-lost")
-            else:
-                tr.comm_lost_cycles = 0
+    def _check(self, now: float) -> None:
+        """The cycle's feedback checks (freshness, stale position, comm-lost); WAITING ends once
+        every joint has sent valid feedback."""
+        for fault in feedback.check_cycle(self.feedback_params, self.tracks, now,
+                                          started=self.state not in (S.STARTUP, S.WAITING),
+                                          enabled=self.state in ENABLED_STATES, enabled_cycles=self.enabled_cycles):
+            self._fault(*fault)
+        if self.state == S.WAITING and feedback.all_fresh(self.feedback_params, self.tracks, now):
+            self._set_state(S.IDLE, "valid feedback from all joints")
 
     def healthy(self, now: float) -> tuple[bool, str]:
         """Every joint has fresh, valid, in-range feedback and no node reports a fault."""
-        for j, tr in enumerate(self.tracks):
-            name = f"joint {j + 1} ({self.model.joint_names[j]})"
-            if not tr.seen or now - tr.last_valid_t > self.max_age:
-                return False, f"{name}: no fresh valid feedback"
-            if tr.bad_in_row:
-                return False, f"{name}: its last frame was bad"
-            if tr.status == NodeStatus.FAULT:
-                return False, f"{name}: the node reports a fault"
-            if not self._range_lo[j] <= tr.position <= self._range_hi[j]:
-                return False, f"{name}: position out of range"
-        return True, ""
+        return feedback.healthy(self.feedback_params, self.tracks, now)
+
+    # --- decide -------------------------------------------------------------------------
 
     def _operator(self, frames: list[OperatorFrame], now: float) -> None:
         for f in frames:
@@ -434,7 +355,7 @@ class Daemon:
                     self.hole_index = f.hole_index
                     hole = self.plan.holes[f.hole_index]
                     try:
-                        self.controller.reset(self._q(), hole)
+                        self.controller.reset(feedback.positions(self.tracks), hole)
                     except Exception as exc:  # noqa: BLE001 - any controller failure is a fault
                         self._fault(FaultCode.CONTROLLER_ERROR, None, f"reset failed: {exc!r}")
                         continue
@@ -446,12 +367,6 @@ class Daemon:
                 else:
                     self._event(3, f"seek refused in {self.state.name}")
 
-    def _q(self) -> np.ndarray:
-        return np.array([tr.position for tr in self.tracks])
-
-    def _qd(self) -> np.ndarray:
-        return np.array([tr.velocity for tr in self.tracks])
-
     # --- the cycle ----------------------------------------------------------------------
 
     def step(self, jitter_s: float = 0.0) -> dict:
@@ -462,62 +377,93 @@ class Daemon:
         self._cycle_faults: list[str] = []
         self.stats.cycles += 1
         rx_log, operator = self._read(now)
-        self._check_feedback(now)
-        if self.state == S.WAITING and all(now - tr.last_valid_t <= self.max_age for tr in self.tracks):
-            self._set_state(S.IDLE, "valid feedback from all joints")
+        self._check(now)
         self._operator(operator, now)
+        c = self._observe(now)
+        self._decide(c)
+        tx_log = self._write(c)
+        sent_ms = (time.perf_counter() - t0) * 1000.0  # frames in → frames out: the control latency
+        record = self._record(c, jitter_s)
+        self._log(record, rx_log, tx_log, c)
+        self.t_prev_cycle = now
+        record["compute_ms"] = (time.perf_counter() - t0) * 1000.0
+        record["send_ms"] = sent_ms
+        record["cpu_ms"] = (time.thread_time() - c0) * 1000.0  # without time lost to other processes
+        self._log_housekeeping()
+        self.last_record = record
+        if self.on_cycle is not None:
+            self.on_cycle(record)
+        return record
 
-        q, qd = self._q(), self._qd()
-        request = np.zeros(self.n)
-        rates = np.zeros(self.n)
-        acted = [[] for _ in range(self.n)]
+    def _observe(self, now: float) -> Cycle:
+        """The measured posture, its FK and the errors toward the selected hole."""
+        q, qd = feedback.positions(self.tracks), feedback.velocities(self.tracks)
         errors = None
         hole = self.plan.holes[self.hole_index] if self.hole_index is not None else None
         pose = forward(self.model, q) if np.all(np.isfinite(q)) else None
         if hole is not None and pose is not None:
             e = hole_errors(pose, hole.collar_mm, hole.toe_mm)
             errors = (e.current_mm, e.preview_mm, float(np.linalg.norm(e.current_mm)), float(np.linalg.norm(e.preview_mm)))
+        return Cycle(now=now, q=q, qd=qd, hole=hole, pose=pose, errors=errors, request=np.zeros(self.n),
+                     rates=np.zeros(self.n), acted=[[] for _ in range(self.n)])
+
+    def _decide(self, c: Cycle) -> None:
+        """SEEKING/ALIGNED: the controller's request, the limit layer's rates, the alignment
+        verdict; in every other state zero rates with enable off."""
         if self.state in ENABLED_STATES:
             self.step_count += 1
             self.enabled_cycles += 1
-            tol = self.cfg.alignment["tol_mm"]
             if self.state == S.SEEKING:
-                try:
-                    request = np.asarray(self.controller.command(q, hole, pose=pose), dtype=float)
-                except Exception as exc:  # noqa: BLE001
-                    self._fault(FaultCode.CONTROLLER_ERROR, None, f"command failed: {exc!r}")
-                    request = np.full(self.n, np.nan)
-            res = enforce(self.limit_params, request, q, qd, self.u_prev)
-            acted = res.acted_names()
-            if res.fault:
-                self._fault(FaultCode.CONTROLLER_NONFINITE, None, f"non-finite request {request.tolist()}")
-            elif self.state in ENABLED_STATES:
-                rates = res.rates
-            if self.state == S.SEEKING and errors is not None:
-                # Aligned = within tolerance AND settled: a boom still moving when the rates drop to
-                # zero coasts on through the valves' lag and dead time, out of tolerance.
-                settled = bool(np.all(np.abs(rates) <= self.cfg.alignment["still_fraction"] * self.model.a_max))
-                within = max(errors[2], errors[3]) <= tol
-                self.aligned_count = self.aligned_count + 1 if within and settled else 0
-                if self.aligned_count >= self.cfg.alignment["hold_cycles"]:
-                    self._set_state(S.ALIGNED, f"within {tol:g} mm and settled for {self.aligned_count} cycles")
-            elif self.state == S.ALIGNED and errors is not None and max(errors[2], errors[3]) > tol:
-                self.aligned_count = 0
-                self._set_state(S.SEEKING, f"drifted out of tolerance (collar {errors[2]:.1f} mm, toe "
-                                f"{errors[3]:.1f} mm): seeking again")
-        enable = self.state in ENABLED_STATES
-        if not enable:
-            rates = np.zeros(self.n)
-        self.u_prev = rates.copy()
-        frac = self.cfg.feedback["stale_rate_fraction"]
-        for j, tr in enumerate(self.tracks):
-            if enable and abs(rates[j]) >= frac * self.model.a_max[j]:
-                if tr.moving_since is None:
-                    tr.moving_since = now
-            else:
-                tr.moving_since = None
+                c.request = self._request(c)
+            self._output(c)
+            self._align(c)
+        c.enable = self.state in ENABLED_STATES
+        if not c.enable:
+            c.rates = np.zeros(self.n)
+        self.u_prev = c.rates.copy()
+        feedback.note_command(self.feedback_params, self.tracks, c.rates, c.enable, c.now)
 
-        # write
+    def _request(self, c: Cycle) -> np.ndarray:
+        """The controller's rates toward the hole (NaN, and a fault, when it raises)."""
+        try:
+            return np.asarray(self.controller.command(c.q, c.hole, pose=c.pose), dtype=float)
+        except Exception as exc:  # noqa: BLE001
+            self._fault(FaultCode.CONTROLLER_ERROR, None, f"command failed: {exc!r}")
+            return np.full(self.n, np.nan)
+
+    def _output(self, c: Cycle) -> None:
+        """The limit layer alone decides the rates sent; a non-finite request faults."""
+        res = enforce(self.limit_params, c.request, c.q, c.qd, self.u_prev)
+        c.acted = res.acted_names()
+        if res.fault:
+            self._fault(FaultCode.CONTROLLER_NONFINITE, None, f"non-finite request {c.request.tolist()}")
+        elif self.state in ENABLED_STATES:
+            c.rates = res.rates
+
+    def _align(self, c: Cycle) -> None:
+        """SEEKING → ALIGNED once within tolerance and settled for hold_cycles; ALIGNED → SEEKING
+        when the boom drifts out of tolerance."""
+        errors = c.errors
+        tol = self.cfg.alignment["tol_mm"]
+        if self.state == S.SEEKING and errors is not None:
+            # Aligned = within tolerance AND settled: a boom still moving when the rates drop to
+            # zero coasts on through the valves' lag and dead time, out of tolerance.
+            settled = bool(np.all(np.abs(c.rates) <= self.cfg.alignment["still_fraction"] * self.model.a_max))
+            within = max(errors[2], errors[3]) <= tol
+            self.aligned_count = self.aligned_count + 1 if within and settled else 0
+            if self.aligned_count >= self.cfg.alignment["hold_cycles"]:
+                self._set_state(S.ALIGNED, f"within {tol:g} mm and settled for {self.aligned_count} cycles")
+        elif self.state == S.ALIGNED and errors is not None and max(errors[2], errors[3]) > tol:
+            self.aligned_count = 0
+            self._set_state(S.SEEKING, f"drifted out of tolerance (collar {errors[2]:.1f} mm, toe "
+                            f"{errors[3]:.1f} mm): seeking again")
+
+    # --- write ----------------------------------------------------------------------------
+
+    def _write(self, c: Cycle) -> list[can.Message | None]:
+        """Eight rate commands, every status_every_cycles the status and errors frames; sends that
+        keep failing are a bus fault. Returns what was sent (None where a send failed)."""
+        rates, enable, errors = c.rates, c.enable, c.errors
         tx_log = [self._send(self.codec.encode_command(j, float(rates[j]), enable, self.cmd_counters[j].next()))
                   for j in range(self.n)]
         if self.stats.cycles % self.cfg.timing["status_every_cycles"] == 0:
@@ -527,48 +473,52 @@ class Daemon:
             tx_log.append(self._send(self.codec.encode_errors(ce, te, self.errors_counter.next())))
         if self.stats.drops["send_errors"] >= 3 * (self.n + 2):
             self._fault(FaultCode.BUS_ERROR, None, "sending fails")
-        sent_ms = (time.perf_counter() - t0) * 1000.0  # frames in → frames out: the control latency
+        return tx_log
 
-        record = {
-            "t": now, "cycle": self.stats.cycles, "jitter_ms": jitter_s * 1000.0, "overruns": self.stats.overruns,
+    # --- log ------------------------------------------------------------------------------
+
+    def _record(self, c: Cycle, jitter_s: float) -> dict:
+        """The cycle record (/boomd/cycle; `on_cycle` gets it too)."""
+        hole, errors, request, rates = c.hole, c.errors, c.request, c.rates
+        return {
+            "t": c.now, "cycle": self.stats.cycles, "jitter_ms": jitter_s * 1000.0, "overruns": self.stats.overruns,
             "state": self.state.name, "fault": self.fault_reason, "fault_joint": self.fault_joint,
             "hole_index": self.hole_index, "hole_id": hole.id if hole is not None else None,
-            "q": q.tolist(), "qd": qd.tolist(),
+            "q": c.q.tolist(), "qd": c.qd.tolist(),
             "target_collar_mm": hole.collar_mm.tolist() if hole is not None else [],
             "target_toe_mm": hole.toe_mm.tolist() if hole is not None else [],
             "delta_current_mm": errors[0].tolist() if errors else [], "delta_preview_mm": errors[1].tolist() if errors else [],
             "controller_output": [x if math.isfinite(x) else str(x) for x in request.tolist()],
-            "limited_output": rates.tolist(), "enable": enable, "limits_acted": acted,
+            "limited_output": rates.tolist(), "enable": c.enable, "limits_acted": c.acted,
             "faults": list(self._cycle_faults), "drops": dict(self.stats.drops), "step_count": self.step_count,
         }
-        if self.log is not None:
+
+    def _log(self, record: dict, rx_log: dict, tx_log: list, c: Cycle) -> None:
+        """Write the cycle to the log; a log that fails stops logging and faults (the machine stays safe)."""
+        if self.log is None:
+            return
+        try:
+            self._write_log(c.now, record, rx_log, tx_log, c.q, c.qd, c.pose)
+        except OSError as exc:  # disk full, device gone: keep the machine safe, say so
+            print(f"boomd: error: the log failed ({exc}); logging stopped", file=sys.stderr)
+            self._fault(FaultCode.LOG_ERROR, None, f"log write failed: {exc}")
             try:
-                self._write_log(now, record, rx_log, tx_log, q, qd, pose)
-            except OSError as exc:  # disk full, device gone: keep the machine safe, say so
-                print(f"boomd: error: the log failed ({exc}); logging stopped", file=sys.stderr)
-                self._fault(FaultCode.LOG_ERROR, None, f"log write failed: {exc}")
-                try:
-                    self.log.close()
-                except OSError:
-                    pass
-                self.log = None
-        self.t_prev_cycle = now
-        record["compute_ms"] = (time.perf_counter() - t0) * 1000.0
-        record["send_ms"] = sent_ms
-        record["cpu_ms"] = (time.thread_time() - c0) * 1000.0  # without time lost to other processes
-        if self.log is not None:
-            # Housekeeping after the cycle's critical path: finish the chunk on its timer
-            # (crash safety), rotate the file when due.
-            try:
-                self.log.maybe_flush()
-            except OSError as exc:
-                print(f"boomd: error: the log failed ({exc}); logging stopped", file=sys.stderr)
-                self._fault(FaultCode.LOG_ERROR, None, f"log flush failed: {exc}")
-                self.log = None
-        self.last_record = record
-        if self.on_cycle is not None:
-            self.on_cycle(record)
-        return record
+                self.log.close()
+            except OSError:
+                pass
+            self.log = None
+
+    def _log_housekeeping(self) -> None:
+        """After the cycle's critical path: finish the chunk on its timer (crash safety), rotate
+        the file when due."""
+        if self.log is None:
+            return
+        try:
+            self.log.maybe_flush()
+        except OSError as exc:
+            print(f"boomd: error: the log failed ({exc}); logging stopped", file=sys.stderr)
+            self._fault(FaultCode.LOG_ERROR, None, f"log flush failed: {exc}")
+            self.log = None
 
     def _status_frame(self) -> can.Message:
         return self.codec.encode_status(self.state, self.fault_code, self.fault_joint, self.hole_index,
