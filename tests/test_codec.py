@@ -150,3 +150,34 @@ def test_frames_copy_as_independent_equal_messages(codec):
     assert twin.equals(frame, timestamp_delta=None) and twin.timestamp == 123.5 and isinstance(twin, can.Message)
     twin.data[0] ^= 0xFF
     assert twin.data != frame.data and codec.decode(frame).joint == 2
+
+
+def test_protocol_enums_are_the_dbc_value_tables(codec):
+    """NodeStatus, OperatorCommand, DaemonState and FaultCode are built from the DBC: each member is
+    a label of its signal's value table (read here by cantools, straight from the file)."""
+    import cantools
+
+    from boomd.can.codec import ENUM_TABLES, PROTOCOL_ENUMS, enum_name
+
+    db = cantools.database.load_file(str(REPO / "dbc" / "boom.dbc"))
+    assert set(PROTOCOL_ENUMS) == set(ENUM_TABLES)
+    for name, (messages, signal) in ENUM_TABLES.items():
+        members = {int(m): m.name for m in PROTOCOL_ENUMS[name]}
+        for message in messages:
+            choices = db.get_message_by_name(message).get_signal_by_name(signal).choices
+            assert members == {int(v): enum_name(str(label)) for v, label in choices.items()}, (message, signal)
+    # The names the code uses come out of the DBC's labels.
+    assert NodeStatus.COMM_LOST_STOP == 2 and OperatorCommand.ESTOP == 4
+    assert (enum_name("CommLostStop"), enum_name("EStop"), enum_name("FEEDBACK_SILENT")) == \
+        ("COMM_LOST_STOP", "ESTOP", "FEEDBACK_SILENT")
+
+
+def test_a_dbc_whose_value_table_differs_is_refused(tmp_path):
+    text = (REPO / "dbc" / "boom.dbc").read_text()
+    changed = text.replace('6 "ESTOP" 7 "SHUTDOWN"', '6 "ESTOP" 7 "HALT"', 1)
+    assert changed != text
+    path = tmp_path / "boom.dbc"
+    path.write_text(changed)
+    with pytest.raises(BoomdError, match=r"BoomdStatus\.State value table .* differs from DaemonState"):
+        Codec(path)
+    Codec(REPO / "dbc" / "boom.dbc")  # the repository's own file loads

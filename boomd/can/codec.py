@@ -1,7 +1,8 @@
 """Encode and decode every boomd frame through cantools from `dbc/boom.dbc`.
 
-The DBC is the only definition of the frames; this module adds what a DBC can't say: the
-conversion between the DBC's units (deg, deg/s for revolute joints) and the model's (rad,
+The DBC is the only definition of the frames and of the protocol's enums (NodeStatus,
+OperatorCommand, DaemonState, FaultCode: built from its value tables at import); this module
+adds what a DBC can't say: the conversion between the DBC's units (deg, deg/s for revolute joints) and the model's (rad,
 rad/s), and the AUTOSAR E2E protection (profile 2: CRC-8 0x2F in byte 0, a 4-bit alive
 counter in the low nibble of byte 1, CRC over bytes 1..7 plus the message's data ID), computed
 by the `autosar-e2e` package when it is installed, else by cantools' `autosar.end_to_end`
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import re
 from dataclasses import dataclass
 from enum import IntEnum
 from importlib import resources
@@ -41,46 +43,47 @@ N_JOINTS = 8
 HOLE_NONE = 4095  # HoleIndex value meaning "no hole selected"
 
 
-class NodeStatus(IntEnum):
-    OK = 0
-    FAULT = 1
-    COMM_LOST_STOP = 2
+def packaged_dbc_path() -> Path:
+    """The DBC shipped with the package (in a checkout: a link to the repository's dbc/boom.dbc)."""
+    return Path(str(resources.files("boomd") / "data" / "boom.dbc"))
 
 
-class OperatorCommand(IntEnum):
-    NONE = 0
-    SEEK = 1
-    STOP = 2
-    RESET = 3
-    ESTOP = 4
+def enum_name(label: str) -> str:
+    """A DBC value label as a Python enum member name: CommLostStop → COMM_LOST_STOP, EStop → ESTOP,
+    FEEDBACK_SILENT stays."""
+    return re.sub(r"(?<=[a-z])(?=[A-Z])", "_", label).upper()
 
 
-class DaemonState(IntEnum):
-    STARTUP = 0
-    WAITING = 1
-    IDLE = 2
-    SEEKING = 3
-    ALIGNED = 4
-    FAULT = 5
-    ESTOP = 6
-    SHUTDOWN = 7
+# The protocol's enums are the DBC's value tables (VAL_ lines), built here: enum → the message
+# and signal whose table defines it (every message listed carries the same table).
+ENUM_TABLES: dict[str, tuple[tuple[str, ...], str]] = {
+    "NodeStatus": (tuple(f"JointFeedback{j + 1}" for j in range(N_JOINTS)), "Status"),
+    "OperatorCommand": (("OperatorCommand",), "Command"),
+    "DaemonState": (("BoomdStatus",), "State"),
+    "FaultCode": (("BoomdStatus",), "FaultCode"),
+}
 
 
-class FaultCode(IntEnum):
-    NONE = 0
-    FEEDBACK_SILENT = 1
-    FEEDBACK_STALE = 2
-    FEEDBACK_BAD_CRC = 3
-    FEEDBACK_FROZEN_COUNTER = 4
-    FEEDBACK_JUMP = 5
-    FEEDBACK_OUT_OF_RANGE = 6
-    NODE_FAULT = 7
-    NODE_COMM_LOST = 8
-    CONTROLLER_NONFINITE = 9
-    CONTROLLER_ERROR = 10
-    BUS_ERROR = 11
-    STALE_POSITION = 12
-    LOG_ERROR = 13
+def value_table(db, message: str, signal: str) -> dict[int, str]:
+    """A signal's value table in `db` as {value: enum member name} (empty where it has none)."""
+    choices = db.get_message_by_name(message).get_signal_by_name(signal).choices or {}
+    return {int(value): enum_name(str(label)) for value, label in choices.items()}
+
+
+def _dbc_enum(db, name: str) -> type[IntEnum]:
+    messages, signal = ENUM_TABLES[name]
+    table = value_table(db, messages[0], signal)
+    return IntEnum(name, [(label, value) for value, label in sorted(table.items())], module=__name__)
+
+
+# Their members are the DBC's labels (VAL_ lines of dbc/boom.dbc): NodeStatus.COMM_LOST_STOP is
+# JointFeedback*.Status "CommLostStop", DaemonState.SEEKING is BoomdStatus.State "SEEKING".
+_PACKAGED_DB = cantools.database.load_file(str(packaged_dbc_path()))
+NodeStatus = _dbc_enum(_PACKAGED_DB, "NodeStatus")
+OperatorCommand = _dbc_enum(_PACKAGED_DB, "OperatorCommand")
+DaemonState = _dbc_enum(_PACKAGED_DB, "DaemonState")
+FaultCode = _dbc_enum(_PACKAGED_DB, "FaultCode")
+PROTOCOL_ENUMS = {e.__name__: e for e in (NodeStatus, OperatorCommand, DaemonState, FaultCode)}
 
 
 class E2EError(BoomdError):
@@ -134,11 +137,6 @@ class OperatorFrame:
     command: int
     hole_index: int
     counter: int
-
-
-def packaged_dbc_path() -> Path:
-    """The DBC shipped with the package (in a checkout: a link to the repository's dbc/boom.dbc)."""
-    return Path(str(resources.files("boomd") / "data" / "boom.dbc"))
 
 
 def dbc_sha256(path: str | Path | None = None) -> str:
@@ -207,6 +205,7 @@ class Codec:
         self._data_id_list = {fid: bytes([did]) * 16 for fid, did in self._data_id.items()}
         self.e2e_backend = "autosar-e2e" if _p02_check is not None else "cantools"
         self._check_layout()
+        self._check_value_tables()
         self._pos = [_Signal(m, "Position") for m in self.feedback_msgs]
         self._vel = [_Signal(m, "Velocity") for m in self.feedback_msgs]
         self._rate = [_Signal(m, "RateSetpoint") for m in self.command_msgs]
@@ -247,6 +246,19 @@ class Codec:
                     raise BoomdError(f"{self.dbc_path}: message {m.name} has no {name} signal") from None
                 if (sig.start, sig.length, sig.byte_order) != (start, length, "little_endian") or m.length != 8:
                     raise BoomdError(f"{self.dbc_path}: {m.name}.{name} must be {start}|{length} little-endian in 8 bytes")
+
+    def _check_value_tables(self) -> None:
+        """A DBC other than the packaged one must carry the value tables the enums were built from."""
+        for name, (messages, signal) in ENUM_TABLES.items():
+            expected = {int(m): m.name for m in PROTOCOL_ENUMS[name]}
+            for message in messages:
+                try:
+                    table = value_table(self.db, message, signal)
+                except KeyError:
+                    raise BoomdError(f"{self.dbc_path}: message {message} has no {signal} signal") from None
+                if table != expected:
+                    raise BoomdError(f"{self.dbc_path}: {message}.{signal} value table {table} differs from "
+                                     f"{name} {expected} (the packaged DBC's)")
 
     def check_model(self, model) -> None:
         """Refuse a boom model whose joint types disagree with the DBC's units."""
