@@ -199,5 +199,5 @@ def resolve(config: Config) -> Resolved:
     except BoomdError as exc:
         raise ValidationError(f"{config.source}.controller", str(exc)) from None
     except (OSError, ValueError, KeyError) as exc:
-        raise ValidationError(f"{config.source}.controller", f"cannot load {config.controller!r}: {exc}") from None
+        raise ValidationError(f"{config.source}.controller", f"cannot load {v.shown(config.controller)}: {v.cut(str(exc))}") from None
     return Resolved(config, model, plan, controller)

@@ -100,7 +100,7 @@ def parse_model(data, source: str = "boom.yaml") -> BoomModel:
     pivot = v.number(data["pivot_height_mm"], f"{source}.pivot_height_mm", 0.0, 10000.0)
     joints = data["joints"]
     if not isinstance(joints, list) or len(joints) != 8:
-        raise ValidationError(f"{source}.joints", f"expected a list of 8 joints, got {len(joints) if isinstance(joints, list) else joints!r}")
+        raise ValidationError(f"{source}.joints", f"expected a list of 8 joints, got {len(joints) if isinstance(joints, list) else v.shown(joints)}")
     rows = []
     names: list[str] = []
     parts: list[str] = []
@@ -109,7 +109,7 @@ def parse_model(data, source: str = "boom.yaml") -> BoomModel:
         v.mapping(joint, path, _JOINT_KEYS, {"part"})
         jname = v.string(joint["name"], f"{path}.name")
         if jname in names:
-            raise ValidationError(f"{path}.name", f"duplicate joint name {jname!r}")
+            raise ValidationError(f"{path}.name", f"duplicate joint name {v.shown(jname)}")
         names.append(jname)
         parts.append(str(joint.get("part", "")))
         jtype = v.string(joint["type"], f"{path}.type", JOINT_TYPES)

@@ -383,3 +383,18 @@ def test_a_file_that_is_not_an_mcap_log_is_refused(tmp_path, capsys, content):
     path = tmp_path / "run.mcap"
     path.write_bytes(content)
     assert str(path) in refused(["log", str(path)], capsys)
+
+
+def test_long_controller_and_joint_names_are_cut(raw_model, tmp_path, capsys):
+    path = tmp_path / "boomd.yaml"
+    path.write_text(yaml.safe_dump(config_dict(controller="magic" * 200_000)))
+    err = refused(["config", "check", str(path)], capsys)
+    assert f"{path}.controller" in err and "unknown controller" in err and "…" in err
+    raw_model["joints"][1]["name"] = raw_model["joints"][0]["name"] = "j" * 1_000_000
+    with pytest.raises(ValidationError) as info:
+        parse_model(raw_model, "boom.yaml")
+    assert "joints[1].name" in one_line(info.value) and "…" in str(info.value)
+    raw_model["joints"] = "x" * 1_000_000
+    with pytest.raises(ValidationError) as info:
+        parse_model(raw_model, "boom.yaml")
+    assert "boom.yaml.joints" in one_line(info.value)

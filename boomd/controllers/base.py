@@ -11,6 +11,7 @@ from boomd.errors import BoomdError
 from boomd.kinematics import Pose
 from boomd.model import BoomModel
 from boomd.plans import Hole
+from boomd.validate import shown
 
 
 class Controller(ABC):
@@ -61,4 +62,4 @@ def make_controller(spec: str, model: BoomModel, **options) -> Controller:
     head, sep, arg = spec.partition(":")
     if sep and head in _PREFIXES:
         return _PREFIXES[head](model, arg, **options)
-    raise BoomdError(f"unknown controller {spec!r}; available: {', '.join(available())}")
+    raise BoomdError(f"unknown controller {shown(spec)}; available: {', '.join(available())}")
