@@ -75,6 +75,8 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
         "dir": ("str",),
         "rotate_mb": ("number", 0.1, 100000.0),
         "rotate_s": ("number", 1.0, 7 * 86400.0),
+        "keep_mb": ("number", 0.0, 1e9),     # retention: oldest logs removed past this total; 0 = no limit
+        "keep_days": ("number", 0.0, 36500.0),  # ... and past this age; 0 = no limit
         "chunk_kb": ("int", 1, 65536),
         "flush_interval_s": ("number", 0.01, 10.0),
         "raw_frames": ("bool",),

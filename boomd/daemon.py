@@ -95,7 +95,7 @@ class Stats:
 class Daemon:
     def __init__(self, config: Config, resolved: Resolved | None = None, *, bus: can.BusABC | None = None,
                  clock=None, notifier: Notifier | None = None, log_dir: str | Path | None = None,
-                 enable_log: bool | None = None):
+                 enable_log: bool | None = None, stop: threading.Event | None = None):
         self.cfg = config
         r = resolved or resolve(config)
         self.model, self.plan, self.controller = r.model, r.plan, r.controller
@@ -131,7 +131,7 @@ class Daemon:
         self.enable_log = config.logging["enabled"] if enable_log is None else enable_log
         self.log_dir = Path(log_dir) if log_dir is not None else Path(config.logging["dir"])
         self.log = None
-        self._stop = threading.Event()
+        self._stop = stop if stop is not None else threading.Event()  # `boomd run` sets it from its signal handler
         self._last_operator: tuple | None = None
         self._last_operator_t = -math.inf
         self._events: list[tuple[int, str]] = []
@@ -140,6 +140,7 @@ class Daemon:
         self.last_record: dict = {}
         self.t_prev_cycle = -math.inf
         self.on_cycle = None  # test hook: called with each cycle record
+        self.on_event = None  # called with (foxglove level, text) of each event: `boomd run` prints them
         self._scene_hole: int | None = -1
 
     # --- setup and teardown -----------------------------------------------------------
@@ -155,7 +156,8 @@ class Daemon:
             try:
                 self.log = McapLog(self.log_dir, self.log_metadata(), rotate_bytes=lg["rotate_mb"] * 1e6,
                                    rotate_s=lg["rotate_s"] / self.clock.scale, chunk_size=lg["chunk_kb"] * 1024,
-                                   flush_interval_s=lg["flush_interval_s"] / self.clock.scale)
+                                   flush_interval_s=lg["flush_interval_s"] / self.clock.scale,
+                                   keep_bytes=lg["keep_mb"] * 1e6, keep_s=lg["keep_days"] * 86400.0)
             except OSError as exc:
                 if self._own_bus:
                     self.bus.shutdown()
@@ -164,7 +166,6 @@ class Daemon:
         watchdog = self.notifier.watchdog_interval_s()
         if watchdog is not None and watchdog < 3 * self.dt / self.clock.scale:
             self._event(3, f"systemd WatchdogSec {watchdog:g} s is under three cycles: expect restarts")
-            print(f"boomd: warning: WatchdogSec {watchdog:g} s is under three cycles", file=sys.stderr)
         self.notifier.ready(self.status_text())
 
     def log_metadata(self) -> dict[str, dict[str, str]]:
@@ -217,6 +218,8 @@ class Daemon:
 
     def _event(self, level: int, text: str) -> None:
         self._events.append((level, text))
+        if self.on_event is not None:
+            self.on_event(level, text)
 
     def _set_state(self, new: DaemonState, why: str) -> None:
         if new != self.state:
@@ -605,7 +608,6 @@ class Daemon:
             self._event(2, f"SCHED_FIFO priority {t['sched_priority']}")
         except (PermissionError, OSError, AttributeError) as exc:
             self._event(3, f"SCHED_FIFO not permitted ({exc}); running with the normal scheduler")
-            print(f"boomd: warning: SCHED_FIFO not permitted ({exc})", file=sys.stderr)
 
 
 class CycleSchedule:
