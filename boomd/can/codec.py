@@ -2,11 +2,12 @@
 
 The DBC is the only definition of the frames and of the protocol's enums (NodeStatus,
 OperatorCommand, DaemonState, FaultCode: built from its value tables at import); this module
-adds what a DBC can't say: the conversion between the DBC's units (deg, deg/s for revolute joints) and the model's (rad,
-rad/s), and the AUTOSAR E2E protection (profile 2: CRC-8 0x2F in byte 0, a 4-bit alive
-counter in the low nibble of byte 1, CRC over bytes 1..7 plus the message's data ID), computed
-by the `autosar-e2e` package when it is installed, else by cantools' `autosar.end_to_end`
-(both maintained implementations; a test shows they agree byte for byte). Both the daemon and the sim bridge use this codec.
+adds what a DBC can't say: the conversion between the DBC's units (deg, deg/s for revolute
+joints) and the model's (rad, rad/s), and the AUTOSAR E2E protection (profile 2: CRC-8 0x2F in
+byte 0, a 4-bit alive counter in the low nibble of byte 1, CRC over bytes 1..7 plus the
+message's data ID), computed by the `autosar-e2e` package when it is installed, else by
+cantools' `autosar.end_to_end` (both maintained implementations; a test shows they agree byte
+for byte). Both the daemon and the sim bridge use this codec.
 
     codec = Codec()                                   # packaged DBC
     msg = codec.encode_feedback(joint=0, position=0.1, velocity=0.0, status=NodeStatus.OK, counter=3)
