@@ -161,7 +161,7 @@ def test_default_config_carries_the_spec_figures():
 def test_bad_config_is_refused_with_the_key_path(data, where):
     with pytest.raises(ValidationError) as err:
         parse_bridge_config(data, "b.yaml")
-    assert f"b.yaml.{where}" in str(err.value)
+    assert f"b.yaml: {where}" in str(err.value)
 
 
 def test_bus_spec():
@@ -251,6 +251,6 @@ def test_block_style_fault_points_at_the_key_line(tmp_path):
 
 
 def test_top_level_must_be_faults(tmp_path):
-    with pytest.raises(ValidationError, match=r"fault\.yaml\.fault: unknown key"):
+    with pytest.raises(ValidationError, match=r"fault\.yaml: fault: unknown key"):
         from sim_bridge.faults import parse_faults
         parse_faults({"fault": []}, "fault.yaml")

@@ -40,18 +40,18 @@ def test_shown_config_is_a_working_starting_point(tmp_path, capsys):
 
 
 BAD = [
-    ({"extra": 1}, "boomd.yaml.extra", "unknown key"),
-    ({"limits": {"slew": 2}}, "boomd.yaml.limits.slew", "unknown key"),
-    ({"timing": {"rate_hz": 1000}}, "boomd.yaml.timing.rate_hz", "above the maximum"),
-    ({"timing": {"time_scale": 0}}, "boomd.yaml.timing.time_scale", "below the minimum"),
-    ({"timing": {"sched_fifo": "yes"}}, "boomd.yaml.timing.sched_fifo", "true or false"),
-    ({"feedback": {"max_bad_in_row": 2.5}}, "boomd.yaml.feedback.max_bad_in_row", "integer"),
-    ({"limits": {"rate_scale": 1.5}}, "boomd.yaml.limits.rate_scale", "above the maximum"),
-    ({"bus": {"interface": "nosuchcan", "channel": "x"}}, "boomd.yaml.bus.interface", "not a python-can interface"),
-    ({"bus": {"interface": "virtual", "channel": "x", "fd": True}}, "boomd.yaml.bus.fd", "classic CAN"),
-    ({"bus": {"interface": "virtual"}}, "boomd.yaml.bus.channel", "missing key"),
-    ({"controller": "magic"}, "boomd.yaml.controller", "unknown controller"),
-    ({"timing": {"sched_fifo": True, "time_scale": 2.0}}, "boomd.yaml.timing.time_scale", "must be 1.0"),
+    ({"extra": 1}, "boomd.yaml: extra", "unknown key"),
+    ({"limits": {"slew": 2}}, "boomd.yaml: limits.slew", "unknown key"),
+    ({"timing": {"rate_hz": 1000}}, "boomd.yaml: timing.rate_hz", "above the maximum"),
+    ({"timing": {"time_scale": 0}}, "boomd.yaml: timing.time_scale", "below the minimum"),
+    ({"timing": {"sched_fifo": "yes"}}, "boomd.yaml: timing.sched_fifo", "true or false"),
+    ({"feedback": {"max_bad_in_row": 2.5}}, "boomd.yaml: feedback.max_bad_in_row", "integer"),
+    ({"limits": {"rate_scale": 1.5}}, "boomd.yaml: limits.rate_scale", "above the maximum"),
+    ({"bus": {"interface": "nosuchcan", "channel": "x"}}, "boomd.yaml: bus.interface", "not a python-can interface"),
+    ({"bus": {"interface": "virtual", "channel": "x", "fd": True}}, "boomd.yaml: bus.fd", "classic CAN"),
+    ({"bus": {"interface": "virtual"}}, "boomd.yaml: bus.channel", "missing key"),
+    ({"controller": "magic"}, "boomd.yaml: controller", "unknown controller"),
+    ({"timing": {"sched_fifo": True, "time_scale": 2.0}}, "boomd.yaml: timing.time_scale", "must be 1.0"),
 ]
 
 

@@ -131,7 +131,7 @@ def test_config_refuses_a_huge_integer_without_overflow(section, key):
         from boomd.config import parse_config
         parse_config(data, "boomd.yaml")
     text = one_line(info.value)
-    assert f"boomd.yaml.{section}.{key}" in text and "above the maximum" in text and "401 digits" in text
+    assert f"boomd.yaml: {section}.{key}" in text and "above the maximum" in text and "401 digits" in text
 
 
 def test_unbounded_numbers_refuse_a_huge_integer_too():
@@ -142,7 +142,7 @@ def test_unbounded_numbers_refuse_a_huge_integer_too():
     assert "collar_mm[0]" in one_line(info.value) and "too large" in str(info.value)
     with pytest.raises(ValidationError) as info:
         parse_bridge_config({"seed": HUGE}, "bridge.yaml")
-    assert "bridge.yaml.seed" in one_line(info.value)
+    assert "bridge.yaml: seed" in one_line(info.value)
     with pytest.raises(ValidationError) as info:
         parse_faults({"faults": [{"at_s": HUGE, "kind": "node_silent", "joint": 1}]}, "f.yaml")
     assert "faults[0].at_s" in one_line(info.value)
@@ -216,7 +216,7 @@ def test_plan_id_refusal_on_the_command_line(raw_plan, tmp_path, capsys):
 
 def test_plan_name_is_checked_like_an_id(raw_plan):
     raw_plan["name"] = "face\nWATCHDOG=trigger"
-    with pytest.raises(ValidationError, match=r"plan\.yaml\.name"):
+    with pytest.raises(ValidationError, match=r"plan\.yaml: name"):
         parse_plan(raw_plan, "plan.yaml")
 
 
@@ -233,7 +233,7 @@ def test_plan_beyond_what_hole_index_addresses_is_refused_up_front():
     with pytest.raises(ValidationError) as info:
         parse_plan({"name": "over", "holes": holes}, "p.yaml")
     text = one_line(info.value)
-    assert "p.yaml.holes" in text and f"{addressable + 1} holes" in text and "HoleIndex" in text
+    assert "p.yaml: holes" in text and f"{addressable + 1} holes" in text and "HoleIndex" in text
     assert f"at most {addressable}" in text
 
 
@@ -250,7 +250,7 @@ def test_model_a_max_beyond_the_rate_setpoint_is_refused(raw_model, joint, a_max
     with pytest.raises(ValidationError) as info:
         parse_model(raw_model, "boom.yaml")
     text = one_line(info.value)
-    assert f"boom.yaml.joints[{joint}].a_max" in text
+    assert f"boom.yaml: joints[{joint}].a_max" in text
     if a_max != HUGE:
         assert "RateSetpoint" in text and f"RateCommand{joint + 1}" in text
 
@@ -269,7 +269,7 @@ def test_unknown_bus_options_are_refused_by_config_check(tmp_path, capsys):
     path = tmp_path / "boomd.yaml"
     path.write_text(yaml.safe_dump(config_dict(bus={"options": {"rx_queue_size": 64, "colour": "red"}})))
     err = refused(["config", "check", str(path)], capsys)
-    assert f"{path}.bus.options.colour" in err and "rx_queue_size" in err  # names what virtual accepts
+    assert f"{path}: bus.options.colour" in err and "rx_queue_size" in err  # names what virtual accepts
     path.write_text(yaml.safe_dump(config_dict(bus={"options": {"rx_queue_size": 64}})))
     assert main(["config", "check", str(path)]) == 0
     path.write_text(yaml.safe_dump(config_dict(bus={"options": {"channel": "other"}})))
@@ -280,7 +280,7 @@ def test_unknown_bus_options_are_refused_in_bus_specs_and_bridge_configs():
     assert parse_bus_spec("udp_multicast:239.74.163.2,port=43200")["options"] == {"port": 43200}
     with pytest.raises(ValidationError, match=r"--bus.*colour"):
         parse_bus_spec("udp_multicast:239.74.163.2,colour=red")
-    with pytest.raises(ValidationError, match=r"bridge\.yaml\.bus\.options\.colour"):
+    with pytest.raises(ValidationError, match=r"bridge\.yaml: bus\.options\.colour"):
         parse_bridge_config({"bus": {"interface": "virtual", "channel": "x", "options": {"colour": 1}}}, "bridge.yaml")
 
 
@@ -389,7 +389,7 @@ def test_long_controller_and_joint_names_are_cut(raw_model, tmp_path, capsys):
     path = tmp_path / "boomd.yaml"
     path.write_text(yaml.safe_dump(config_dict(controller="magic" * 200_000)))
     err = refused(["config", "check", str(path)], capsys)
-    assert f"{path}.controller" in err and "unknown controller" in err and "…" in err
+    assert f"{path}: controller" in err and "unknown controller" in err and "…" in err
     raw_model["joints"][1]["name"] = raw_model["joints"][0]["name"] = "j" * 1_000_000
     with pytest.raises(ValidationError) as info:
         parse_model(raw_model, "boom.yaml")
@@ -397,4 +397,4 @@ def test_long_controller_and_joint_names_are_cut(raw_model, tmp_path, capsys):
     raw_model["joints"] = "x" * 1_000_000
     with pytest.raises(ValidationError) as info:
         parse_model(raw_model, "boom.yaml")
-    assert "boom.yaml.joints" in one_line(info.value)
+    assert "boom.yaml: joints" in one_line(info.value)

@@ -37,7 +37,7 @@ def test_fingerprint_is_of_content_not_formatting(raw, tmp_path):
     (lambda d: d["joints"][4].update(a_max=0), "joints[4].a_max", "positive"),
     (lambda d: d["joints"][4].update(type="spherical"), "joints[4].type", "not one of"),
     (lambda d: d["joints"][5].update(a_mm="wide"), "joints[5].a_mm", "expected a number"),
-    (lambda d: d.update(extra=1), "boom.yaml.extra", "unknown key"),
+    (lambda d: d.update(extra=1), "boom.yaml: extra", "unknown key"),
     (lambda d: d["joints"].pop(), "joints", "8 joints"),
 ])
 def test_bad_model_is_refused_with_key_path(raw, mutate, where, what):

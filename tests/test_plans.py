@@ -108,7 +108,7 @@ def test_plan_structure_errors(raw, tmp_path):
         parse_plan(bad, "p.yaml")
     bad = copy.deepcopy(raw)
     bad["owner"] = "x"
-    with pytest.raises(ValidationError, match="p.yaml.owner: unknown key"):
+    with pytest.raises(ValidationError, match="p.yaml: owner: unknown key"):
         parse_plan(bad, "p.yaml")
     (tmp_path / "x.yaml").write_text("holes: [\n")
     with pytest.raises(ValidationError, match="not valid YAML"):

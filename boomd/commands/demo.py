@@ -24,10 +24,16 @@ from pathlib import Path
 from boomd.errors import BoomdError
 
 DEFAULT_LOG_DIR = "boomd-demo"
+KEEP_RUNS = 3  # the demo's MCAP logs of this many runs stay in the log dir; older ones are removed
 
 
 def add_parser(sub):
-    p = sub.add_parser("demo", help="the main job: bridge + daemon + operator panel on the default plan (HIL)")
+    p = sub.add_parser("demo", help="the main job: bridge + daemon + operator panel on the default plan (HIL)",
+                       description="Hardware in the loop: the MuJoCo sim bridge plays the boom's eight CAN nodes, the "
+                                   "daemon drives them through its limit layer, and a simulated operator panel seeks "
+                                   "every hole of the plan in turn. Prints a per-hole table and writes the MCAP log, "
+                                   f"a PNG and (--json) a summary to --log-dir; the logs of the last {KEEP_RUNS} runs "
+                                   "are kept there. Needs the `sim` extra.")
     p.add_argument("--plan", help="drill plan YAML (default: the packaged default plan)")
     p.add_argument("--bus", metavar="INTERFACE:CHANNEL", help="python-can bus (default: in-process virtual)")
     p.add_argument("--start", choices=("home", "sequential"), default="sequential",
@@ -89,6 +95,7 @@ def run(args) -> int:
     if args.plan:
         config.plan = str(Path(args.plan).resolve())
     if args.controller:
+        _check_controller(args.controller, config)
         config.controller = args.controller
     elif args.config is None:
         config.controller = default_controller()
@@ -102,6 +109,9 @@ def run(args) -> int:
     faults = load_faults(args.faults) if args.faults else []
     log_dir = Path(args.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
+    from boomd.mcaplog import prune_logs
+
+    prune_logs(log_dir, keep_runs=KEEP_RUNS - 1)  # with this run's: the last KEEP_RUNS
     config.logging["dir"] = str(log_dir)
     config.systemd["notify"] = False
 
@@ -136,10 +146,10 @@ def run(args) -> int:
     result = session.run()
     if show:
         sys.stderr.write("\n")
-    return finish(args, session, result, log_dir, time_scale)
+    return finish(args, session, result, log_dir, time_scale, rate_hz=config.timing["rate_hz"])
 
 
-def finish(args, session, result, log_dir: Path, time_scale) -> int:
+def finish(args, session, result, log_dir: Path, time_scale, rate_hz: float | None = None) -> int:
     from sim_bridge import hil
 
     tol = session.tol_mm
@@ -172,6 +182,9 @@ def finish(args, session, result, log_dir: Path, time_scale) -> int:
         report["kinematic"] = _kinematic(session, args.start)
         report["ratio_to_kinematic"] = hil.ratios(report["summary"], report["kinematic"]["summary"])
     print(hil.format_table(report))
+    cycle = f" of {1000.0 / rate_hz:g} ms" if rate_hz else ""
+    print(f"units: collar and toe errors in mm (the simulated boom's true error when the hole ended); steps in daemon "
+          f"cycles{cycle}; seconds of simulated time")
     faults = [e for e in result.events if e.fault_code != "NONE"]
     d = result.daemon
     print(f"run: {result.simulated_s:.1f} s simulated in {result.wall_s:.1f} s wall; daemon {d['cycles']} cycles, "
@@ -189,6 +202,20 @@ def finish(args, session, result, log_dir: Path, time_scale) -> int:
         print(f"boomd demo: error: {result.bridge['time_scale_mismatch']}", file=sys.stderr)
         return 2
     return 0 if result.finished else 1
+
+
+def _check_controller(spec: str, config) -> None:
+    """--controller is checked on its own, so that an unknown name blames the argument, not the config."""
+    from boomd.controllers import make_controller
+    from boomd.errors import ValidationError
+    from boomd.model import load_model
+
+    try:
+        make_controller(spec, load_model(config.path(config.model)))
+    except BoomdError as exc:
+        raise ValidationError("--controller", str(exc)) from None
+    except (OSError, ValueError, KeyError) as exc:
+        raise ValidationError("--controller", f"cannot load {spec!r}: {exc}") from None
 
 
 def _kinematic(session, start: str) -> dict:

@@ -16,7 +16,10 @@ from boomd.errors import BoomdError
 
 
 def add_parser(sub):
-    p = sub.add_parser("sim", help="the sim bridge: the boom's CAN nodes on a bus (MuJoCo)")
+    p = sub.add_parser("sim", help="the sim bridge: the boom's CAN nodes on a bus (MuJoCo)",
+                       description="The MuJoCo sim bridge as its own process: the boom's eight CAN joint nodes on any "
+                                   "python-can bus that crosses processes (socketcan:vcan0, udp_multicast:GROUP); the "
+                                   "daemon runs elsewhere on the same --time-scale. Needs the `sim` extra.")
     p.add_argument("--config", help="bridge YAML (default: the packaged sim_bridge/data/bridge.yaml)")
     p.add_argument("--bus", metavar="INTERFACE:CHANNEL", help="python-can bus, e.g. socketcan:vcan0 (default: the config's)")
     p.add_argument("--time-scale", type=float, metavar="K", help="simulated seconds per wall second (the daemon's must match)")
@@ -44,6 +47,8 @@ def run(args) -> int:
         if not 0.01 <= args.time_scale <= 1000:
             raise BoomdError(f"--time-scale {args.time_scale:g} is outside 0.01…1000")
         config = config.with_overrides(time_scale=args.time_scale)
+    if args.duration is not None and not args.duration > 0:
+        raise BoomdError(f"--duration {args.duration:g}: expected a positive number of simulated seconds")
     faults = load_faults(args.faults) if args.faults else []
     if args.check:
         print(f"bridge config {config.source}: physics {config.physics_hz:g} Hz, time scale {config.time_scale:g}, bus {config.bus}")
