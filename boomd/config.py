@@ -27,11 +27,22 @@ def default_config_path() -> Path:
 
 
 @functools.lru_cache(maxsize=1)
+def _packaged() -> dict:
+    return yaml.safe_load(default_config_path().read_text())
+
+
 def packaged_rate_hz() -> float:
     """`timing.rate_hz` of the packaged config: the one place the control rate is written. Everything
     that steps the task (controllers, environments, trainers, the bridge's expectation of the daemon)
     takes its rate from a config, or from here by default."""
-    return float(yaml.safe_load(default_config_path().read_text())["timing"]["rate_hz"])
+    return float(_packaged()["timing"]["rate_hz"])
+
+
+def packaged_precision_mm() -> tuple[float, float]:
+    """(collar, toe) of the packaged `alignment`: the daemon's ALIGNED tolerances, which the
+    evaluator's "steps to precision" uses too."""
+    a = _packaged()["alignment"]
+    return float(a["precision_collar_mm"]), float(a["precision_toe_mm"])
 
 
 # section → key → (type, lo, hi); type is "number", "int", "bool", "str"
@@ -39,11 +50,24 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
     "limits": {
         "rate_scale": ("number", 0.01, 1.0),
         "ramp_time_s": ("number", 0.05, 10.0),
-        "valve_lag_s": ("number", 0.0, 2.0),
-        "dead_time_s": ("number", 0.0, 1.0),
-        "gain_margin": ("number", 0.0, 0.5),
         "position_margin_deg": ("number", 0.0, 10.0),
         "position_margin_mm": ("number", 0.0, 100.0),
+    },
+    # What the daemon assumes of the joint nodes' valves: boomd.actuator's names and meanings.
+    "actuator": {
+        "lag_s": ("number", 0.0, 2.0),
+        "dead_time_s": ("number", 0.0, 1.0),
+        "feedback_age_s": ("number", 0.0, 1.0),
+        "gain_error": ("number", 0.0, 0.5),
+        "deadband_fraction": ("per_joint", 0.0, 0.5),
+    },
+    "output": {
+        "deadband_compensation": ("bool",),
+        "compensation_margin": ("number", 0.0, 2.0),
+        "engage_fraction": ("number", 0.0, 1.0),
+        "release_fraction": ("number", 0.0, 1.0),
+        "keep_out": ("bool",),
+        "keep_out_until_mm": ("number", 0.0, 1000.0),
     },
     "feedback": {
         "max_age_ms": ("number", 5.0, 1000.0),
@@ -59,9 +83,11 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
         "comm_lost_grace_cycles": ("int", 0, 100),
     },
     "alignment": {
-        "tol_mm": ("number", 0.1, 1000.0),
+        "precision_collar_mm": ("number", 0.01, 1000.0),
+        "precision_toe_mm": ("number", 0.01, 1000.0),
         "hold_cycles": ("int", 1, 1000),
         "still_fraction": ("number", 0.0, 1.0),
+        "time_limit_s": ("number", 1.0, 3600.0),
     },
     "timing": {
         "rate_hz": ("number", 1.0, 100.0),
@@ -100,6 +126,8 @@ class Config:
     plan: str | None
     controller: str
     limits: dict
+    actuator: dict
+    output: dict
     feedback: dict
     alignment: dict
     timing: dict
@@ -161,6 +189,10 @@ def parse_config(data: Any, source: str, base_dir: Path | None = None) -> Config
     sections = {}
     for name, schema in _SCHEMA.items():
         sections[name] = v.section(data[name], f"{source}.{name}", schema)
+    o = sections["output"]
+    if o["release_fraction"] > o["engage_fraction"]:
+        raise ValidationError(f"{source}.output.release_fraction", f"{o['release_fraction']:g} is above engage_fraction "
+                              f"({o['engage_fraction']:g}): the hysteresis needs release ≤ engage")
     t = sections["timing"]
     if t["sched_fifo"] and t["time_scale"] != 1.0:
         raise ValidationError(f"{source}.timing.time_scale", "must be 1.0 when sched_fifo is on (a real-time run)")
@@ -193,11 +225,15 @@ def resolve(config: Config) -> Resolved:
     from boomd.plans import load_plan
 
     model = load_model(config.path(config.model))
+    deadband = config.actuator["deadband_fraction"]
+    if isinstance(deadband, list) and len(deadband) != model.n_joints:
+        raise ValidationError(f"{config.source}.actuator.deadband_fraction",
+                              f"{len(deadband)} values for a boom of {model.n_joints} joints")
     plan = load_plan(config.path(config.plan), model)
     if len(plan) == 0:
         raise ValidationError(f"{config.source}.plan", "the plan has no holes")
     try:
-        controller = make_controller(config.controller_spec(), model)
+        controller = make_controller(config.controller_spec(), model, control_hz=config.timing["rate_hz"])
     except BoomdError as exc:
         raise ValidationError(f"{config.source}.controller", str(exc)) from None
     except (OSError, ValueError, KeyError) as exc:

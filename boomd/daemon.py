@@ -31,6 +31,7 @@ Time is daemon time from `boomd.clock` (a scaled monotonic clock; tests use a ma
 from __future__ import annotations
 
 import gc
+from collections import deque
 import json
 import math
 import os
@@ -52,7 +53,8 @@ from boomd.config import Config, Resolved, resolve
 from boomd.errors import BoomdError
 from boomd.feedback import FeedbackParams
 from boomd.kinematics import forward
-from boomd.limits import LimitParams, enforce
+from boomd.kinematics import jacobian_from_frames
+from boomd.limits import Compensation, KeepOut, LimitParams, enforce
 from boomd.notify import Notifier
 from boomd.task import hole_errors
 
@@ -104,10 +106,18 @@ class Daemon:
         self.dt = config.dt
         lim = config.limits
         margin = np.where(self.model.prismatic, lim["position_margin_mm"], np.deg2rad(lim["position_margin_deg"]))
-        self.limit_params = LimitParams.from_model(
-            self.model, self.dt, rate_scale=lim["rate_scale"], ramp_time_s=lim["ramp_time_s"],
-            valve_lag_s=lim["valve_lag_s"], dead_time_s=lim["dead_time_s"], gain_margin=lim["gain_margin"],
-            margin=margin)
+        self.limit_params = LimitParams.from_config(config, self.model)
+        out = config.output
+        self.compensation = None
+        if out["deadband_compensation"]:
+            deadband = np.asarray(config.actuator["deadband_fraction"], float) * self.model.a_max * lim["rate_scale"]
+            self.compensation = Compensation.from_calibration(np.broadcast_to(deadband, (self.model.n_joints,)),
+                                                              out["compensation_margin"], out["engage_fraction"],
+                                                              out["release_fraction"])
+        self.engaged = np.zeros(self.model.n_joints, dtype=np.int64)  # the compensation's hysteresis state
+        self.seek_t = -math.inf  # when the current seek started (the precision time limit)
+        self.start_tip_x_mm = -math.inf  # the bit's x when it started (the face keep-out plane)
+        self._recent_q: deque = deque(maxlen=int(round(1.0 / self.dt)) + 1)  # one second of postures (stall report)
         self.feedback_params = FeedbackParams.from_config(config.feedback, self.model, self.codec)
         self._cycle_faults: list[str] = []
         self.n = self.model.n_joints
@@ -364,6 +374,10 @@ class Daemon:
                         continue
                     self.step_count = 0
                     self.aligned_count = 0
+                    self.seek_t = now
+                    q_now = feedback.positions(self.tracks)
+                    self.start_tip_x_mm = float(forward(self.model, q_now).tip_mm[0]) if np.all(np.isfinite(q_now)) else math.inf
+                    self._recent_q.clear()
                     if self.state not in ENABLED_STATES:
                         self.enabled_cycles = 0
                     self._set_state(S.SEEKING, f"seek hole {f.hole_index} ({hole.id})")
@@ -423,6 +437,7 @@ class Daemon:
         c.enable = self.state in ENABLED_STATES
         if not c.enable:
             c.rates = np.zeros(self.n)
+            self.engaged[:] = 0
         self.u_prev = c.rates.copy()
         feedback.note_command(self.feedback_params, self.tracks, c.rates, c.enable, c.now)
 
@@ -436,30 +451,62 @@ class Daemon:
 
     def _output(self, c: Cycle) -> None:
         """The limit layer alone decides the rates sent; a non-finite request faults."""
-        res = enforce(self.limit_params, c.request, c.q, c.qd, self.u_prev)
+        res = enforce(self.limit_params, c.request, c.q, c.qd, self.u_prev, keep_out=self._keep_out(c),
+                      compensation=self.compensation, engaged=self.engaged)
+        self.engaged = res.engaged
         c.acted = res.acted_names()
         if res.fault:
             self._fault(FaultCode.CONTROLLER_NONFINITE, None, f"non-finite request {c.request.tolist()}")
         elif self.state in ENABLED_STATES:
             c.rates = res.rates
 
+    def _keep_out(self, c: Cycle) -> KeepOut | None:
+        """While seeking and still away from the collar: the face plane x = collar x (or the bit's x at
+        the start of the seek, if it began past it), which the limit layer keeps the bit behind."""
+        out = self.cfg.output
+        if not out["keep_out"] or self.state != S.SEEKING or c.errors is None or c.errors[2] <= out["keep_out_until_mm"]:
+            return None
+        jac = jacobian_from_frames(self.model, c.pose.frames, 0.0)
+        return KeepOut(x_limit_mm=max(float(c.hole.collar_mm[0]), self.start_tip_x_mm),
+                       tip_x_mm=float(c.pose.tip_mm[0]), jacobian_x=jac[0])
+
     def _align(self, c: Cycle) -> None:
-        """SEEKING → ALIGNED once within tolerance and settled for hold_cycles; ALIGNED → SEEKING
-        when the boom drifts out of tolerance."""
-        errors = c.errors
-        tol = self.cfg.alignment["tol_mm"]
-        if self.state == S.SEEKING and errors is not None:
-            # Aligned = within tolerance AND settled: a boom still moving when the rates drop to
-            # zero coasts on through the valves' lag and dead time, out of tolerance.
-            settled = bool(np.all(np.abs(c.rates) <= self.cfg.alignment["still_fraction"] * self.model.a_max))
-            within = max(errors[2], errors[3]) <= tol
+        """SEEKING → ALIGNED once both errors are within the precision tolerances and the boom has
+        settled, for hold_cycles; ALIGNED → SEEKING when it drifts past twice the tolerances; a seek
+        that has not reached precision within time_limit_s ends (IDLE) with its residual and the
+        joints that stalled."""
+        errors, a = c.errors, self.cfg.alignment
+        if errors is None:
+            return
+        collar_tol, toe_tol = a["precision_collar_mm"], a["precision_toe_mm"]
+        self._recent_q.append(c.q)
+        if self.state == S.SEEKING:
+            # Settled too: a boom still moving when the rates drop to zero coasts on through the
+            # valves' lag and dead time, out of tolerance.
+            settled = bool(np.all(np.abs(c.rates) <= a["still_fraction"] * self.model.a_max))
+            within = errors[2] <= collar_tol and errors[3] <= toe_tol
             self.aligned_count = self.aligned_count + 1 if within and settled else 0
-            if self.aligned_count >= self.cfg.alignment["hold_cycles"]:
-                self._set_state(S.ALIGNED, f"within {tol:g} mm and settled for {self.aligned_count} cycles")
-        elif self.state == S.ALIGNED and errors is not None and max(errors[2], errors[3]) > tol:
+            if self.aligned_count >= a["hold_cycles"]:
+                self._set_state(S.ALIGNED, f"collar {errors[2]:.3f} mm, toe {errors[3]:.3f} mm (within {collar_tol:g} / "
+                                f"{toe_tol:g} mm) and settled for {self.aligned_count} cycles")
+            elif c.now - self.seek_t >= a["time_limit_s"]:
+                self._set_state(S.IDLE, f"hole {c.hole.id}: precision not reached in {a['time_limit_s']:g} s: collar "
+                                f"{errors[2]:.3f} mm, toe {errors[3]:.3f} mm (tolerances {collar_tol:g} / {toe_tol:g} mm); "
+                                f"{self._stalled(c)}")
+        elif self.state == S.ALIGNED and (errors[2] > 2 * collar_tol or errors[3] > 2 * toe_tol):
             self.aligned_count = 0
-            self._set_state(S.SEEKING, f"drifted out of tolerance (collar {errors[2]:.1f} mm, toe "
-                            f"{errors[3]:.1f} mm): seeking again")
+            self._set_state(S.SEEKING, f"drifted out of tolerance (collar {errors[2]:.3f} mm, toe "
+                            f"{errors[3]:.3f} mm): seeking again")
+
+    def _stalled(self, c: Cycle) -> str:
+        """The joints asked to move that did not move over the last second (less than the stale check's
+        counts), e.g. held by the valve deadband."""
+        moved = np.abs(self._recent_q[-1] - self._recent_q[0])
+        fp = self.feedback_params
+        asked = np.abs(c.request) > 0.001 * self.model.a_max
+        still = asked & (moved <= fp.stale_position_counts * np.array(fp.resolution))
+        names = [f"{j + 1} ({self.model.joint_names[j]})" for j in np.flatnonzero(still)]
+        return "joints asked to move that did not: " + (", ".join(names) if names else "none")
 
     # --- write ----------------------------------------------------------------------------
 
@@ -494,6 +541,9 @@ class Daemon:
             "controller_output": [x if math.isfinite(x) else str(x) for x in request.tolist()],
             "limited_output": rates.tolist(), "enable": c.enable, "limits_acted": c.acted,
             "faults": list(self._cycle_faults), "drops": dict(self.stats.drops), "step_count": self.step_count,
+            # the output stage's state after this cycle (the compensation's hysteresis; sent rates = next u_prev)
+            "output_state": {"engaged": self.engaged.tolist(), "start_tip_x_mm": self.start_tip_x_mm,
+                             "seek_t": self.seek_t},
         }
 
     def _log(self, record: dict, rx_log: dict, tx_log: list, c: Cycle) -> None:

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from boomd.config import packaged_precision_mm
 from boomd.bound import UnreachableHole, cached_time_optimal
 from boomd.controllers import Controller
 from boomd.kinematics import forward
@@ -42,6 +43,9 @@ class HoleResult:
     start_q: np.ndarray = field(repr=False)
     # The least steps any controller could need (boomd.bound, at the same tolerance); None if not computed.
     time_optimal_steps: int | None = None
+    steps_to_precision: int | None = None  # both errors within the daemon's precision tolerances for good
+    sign_reversals: list | None = None  # per joint, command sign reversals during the hole
+    face_overshoot_mm: float = 0.0  # bit past the face plane before the collar was reached (task.face_overshoot_mm)
 
     @property
     def aligned(self) -> bool:
@@ -55,6 +59,8 @@ class HoleResult:
             "moving_steps_integrated": self.moving_steps_integrated,
             "moving_steps_hierarchical": self.moving_steps_hierarchical,
             "time_optimal_steps": self.time_optimal_steps,
+            "steps_to_precision": self.steps_to_precision, "precise": self.steps_to_precision is not None,
+            "sign_reversals": self.sign_reversals, "face_overshoot_mm": self.face_overshoot_mm,
             "start_q": [float(x) for x in self.start_q], "final_q": [float(x) for x in self.final_q],
         }
 
@@ -69,6 +75,7 @@ def run_hole(model: BoomModel, controller: Controller, backend, hole, q_start, m
     rates = np.empty((max_steps, model.n_joints))
     qs = np.empty((max_steps + 1, model.n_joints))
     qs[0] = q
+    tip_x = np.empty(max_steps)
     decision_s = 0.0
     for t in range(max_steps):
         t0 = time.perf_counter()
@@ -77,14 +84,24 @@ def run_hole(model: BoomModel, controller: Controller, backend, hole, q_start, m
         # The action space of the task: finite rates within ±a_max.
         applied = np.clip(np.nan_to_num(np.asarray(request, float)), -model.a_max, model.a_max)
         q = backend.step(applied)
-        err = hole_errors(forward(model, q), hole.collar_mm, hole.toe_mm)
-        current[t], preview[t] = err.current_norm_mm, err.preview_norm_mm
+        pose = forward(model, q)
+        err = hole_errors(pose, hole.collar_mm, hole.toe_mm)
+        current[t], preview[t], tip_x[t] = err.current_norm_mm, err.preview_norm_mm, pose.tip_mm[0]
         rates[t] = applied
         qs[t + 1] = q
-    m = episode_metrics(current, preview, rates, model.a_max, tol_mm)
-    result = HoleResult(hole.id, hole.kind, m.current_mm, m.preview_mm, m.steps_to_align,
-                        m.moving_steps_integrated, m.moving_steps_hierarchical, q.copy(), np.asarray(q_start, float).copy())
+    m = episode_metrics(current, preview, rates, model.a_max, tol_mm, precision_mm=packaged_precision_mm(),
+                        tip_x_mm=tip_x, collar_x_mm=float(hole.collar_mm[0]),
+                        start_tip_x_mm=float(forward(model, qs[0]).tip_mm[0]))
+    result = result_from_metrics(hole, m, q, q_start)
     return result, decision_s, {"q": qs, "rates": rates, "current_mm": current, "preview_mm": preview}
+
+
+def result_from_metrics(hole, m, final_q, start_q) -> HoleResult:
+    return HoleResult(hole.id, hole.kind, m.current_mm, m.preview_mm, m.steps_to_align, m.moving_steps_integrated,
+                      m.moving_steps_hierarchical, np.array(final_q, float), np.array(start_q, float),
+                      steps_to_precision=m.steps_to_precision,
+                      sign_reversals=[int(x) for x in m.sign_reversals_per_joint],
+                      face_overshoot_mm=m.face_overshoot_mm)
 
 
 def evaluate(model: BoomModel, plan: Plan, controller: Controller, start: str = "home", backend: str = "kinematic",
@@ -127,6 +144,7 @@ def summarize(results: list[HoleResult], decision_ms_per_step: float) -> dict:
     current = np.array([r.current_mm for r in results])
     preview = np.array([r.preview_mm for r in results])
     aligned = [r.steps_to_align for r in results if r.aligned]
+    precise = [r.steps_to_precision for r in results if r.steps_to_precision is not None]
     ratios = [r.steps_to_align / r.time_optimal_steps for r in results if r.aligned and r.time_optimal_steps]
     return {
         "holes": len(results),
@@ -143,6 +161,11 @@ def summarize(results: list[HoleResult], decision_ms_per_step: float) -> dict:
         "decision_ms_per_step": decision_ms_per_step,
         # mean of steps_to_align / time_optimal_steps over aligned holes (None without the bound)
         "steps_ratio_to_bound_mean": float(np.mean(ratios)) if ratios else None,
+        "precise_fraction": len(precise) / len(results),
+        "steps_to_precision_mean": float(np.mean(precise)) if precise else None,
+        "face_overshoot_mm_max": float(max(r.face_overshoot_mm for r in results)),
+        "sign_reversals_per_joint_mean": (np.mean([r.sign_reversals for r in results], axis=0).round(2).tolist()
+                                          if all(r.sign_reversals is not None for r in results) else None),
     }
 
 

@@ -1,5 +1,6 @@
-"""The limit layer: the one place that decides which rates are sent (SPEC §7, like ros2_control's
-joint_limits). Pure: the same inputs give the same output, no state is kept here.
+"""The limit layer: the one place that decides which rates are sent (like ros2_control's
+joint_limits). Pure: the same inputs give the same output; the only state (the deadband
+compensation's hysteresis) is passed in and handed back, so a log can replay it.
 
 Order per cycle, per joint:
 1. any non-finite request → all zero and `fault` (the daemon goes to FAULT, enable off);
@@ -15,12 +16,21 @@ Order per cycle, per joint:
    because a first-order lag travels exactly τ·v₀ + ∫c dt beyond its input, and a slew-limited
    ramp from u travels at most u²/(2·accel). Past a limit only motion back into range remains.
    Where the joint is already unable to stop in time (a state the layer never leads into),
-   braking wins over the slew limit: the command drops as far as it must.
+   braking wins over the slew limit: the command drops as far as it must;
+5. face keep-out (while seeking, before the collar is reached): the whole command is scaled
+   so the bit's predicted x (toward the face) stays behind the face plane;
+6. deadband compensation (the output stage of a hydraulic valve driver): the standard inverse
+   deadband u → sign(u)·(d + |u|·(u_max − d)/u_max), engaged with hysteresis so it does not
+   chatter at zero; then the final bound of 2–4 again, so no frame exceeds a_max, the slew
+   limit or the braking bound whatever the compensation asked.
+
+Steps 2–4 are written once for numpy and torch (`xp`): the daemon runs them, and so does the
+differentiable trainer, so a policy learns with the layer it will meet.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -29,7 +39,14 @@ RATE = 1
 SLEW = 2
 POSITION = 4
 NONFINITE = 8
-LIMIT_NAMES = {RATE: "rate", SLEW: "slew", POSITION: "position", NONFINITE: "nonfinite"}
+KEEP_OUT = 16
+COMPENSATED = 32
+LIMIT_NAMES = {RATE: "rate", SLEW: "slew", POSITION: "position", NONFINITE: "nonfinite", KEEP_OUT: "keep_out",
+               COMPENSATED: "compensated"}
+
+
+def _pos(x, xp):
+    return xp.where(x > 0, x, x * 0)
 
 
 @dataclass(frozen=True)
@@ -41,46 +58,124 @@ class LimitParams:
     q_min: np.ndarray  # braking targets (the range shrunk by the margin)
     q_max: np.ndarray
     dt: float  # control period, s: each command is held at least this long
-    valve_lag_s: float = 0.15
-    dead_time_s: float = 0.03
+    lag_s: float = 0.15  # valve lag assumed
+    dead_time_s: float = 0.03  # valve dead time + feedback age assumed
     gain: float = 1.05  # worst-case valve gain (1 + gain error)
 
     @classmethod
     def from_model(cls, model, dt: float, rate_scale: float = 1.0, ramp_time_s: float = 0.5,
-                   valve_lag_s: float = 0.15, dead_time_s: float = 0.03, gain_margin: float = 0.05,
-                   margin=None) -> "LimitParams":
-        """accel = a_max / ramp_time_s; `margin` (per joint, model units) shrinks the range."""
+                   lag_s: float = 0.15, dead_time_s: float = 0.02, feedback_age_s: float = 0.01,
+                   gain_error: float = 0.05, margin=None) -> "LimitParams":
+        """accel = a_max / ramp_time_s; `margin` (per joint, model units) shrinks the range; the
+        braking dead time is the valve's plus the age of the feedback the cycle acts on."""
         rate = np.asarray(model.a_max, float) * rate_scale
         margin = np.zeros(model.n_joints) if margin is None else np.asarray(margin, float)
         return cls(rate_limit=rate, accel=np.asarray(model.a_max, float) / ramp_time_s,
                    q_min=np.asarray(model.q_min, float) + margin, q_max=np.asarray(model.q_max, float) - margin,
-                   dt=float(dt), valve_lag_s=float(valve_lag_s), dead_time_s=float(dead_time_s),
-                   gain=1.0 + float(gain_margin))
+                   dt=float(dt), lag_s=float(lag_s), dead_time_s=float(dead_time_s) + float(feedback_age_s),
+                   gain=1.0 + float(gain_error))
+
+    @classmethod
+    def from_config(cls, config, model) -> "LimitParams":
+        """The daemon config's limits (`limits:`) and valve assumptions (`actuator:`), at its control period."""
+        lim, act = config.limits, config.actuator
+        margin = np.where(model.prismatic, lim["position_margin_mm"], np.deg2rad(lim["position_margin_deg"]))
+        return cls.from_model(model, config.dt, rate_scale=lim["rate_scale"], ramp_time_s=lim["ramp_time_s"],
+                              lag_s=act["lag_s"], dead_time_s=act["dead_time_s"], feedback_age_s=act["feedback_age_s"],
+                              gain_error=act["gain_error"], margin=margin)
+
+    def to(self, convert) -> "LimitParams":
+        """The same limits with the arrays converted (e.g. to torch tensors for training)."""
+        return replace(self, rate_limit=convert(self.rate_limit), accel=convert(self.accel),
+                       q_min=convert(self.q_min), q_max=convert(self.q_max))
 
     def stopping_distance(self, u, v, u_prev):
         """Upper bound of the travel in the direction of u (≥ 0 arrays) before the joint stops."""
-        return self.gain * (self.valve_lag_s * v + self.dead_time_s * u_prev + self.dt * u + u * u / (2.0 * self.accel))
+        return self.gain * (self.lag_s * v + self.dead_time_s * u_prev + self.dt * u + u * u / (2.0 * self.accel))
 
-    def brake_rate(self, room, v, u_prev):
+    def brake_rate(self, room, v, u_prev, xp=np):
         """The largest u ≥ 0 whose stopping distance fits in `room` (0 where nothing fits)."""
-        r = room / self.gain - self.valve_lag_s * v - self.dead_time_s * u_prev
+        r = room / self.gain - self.lag_s * v - self.dead_time_s * u_prev
         a, dt = self.accel, self.dt
-        with np.errstate(invalid="ignore"):
-            u = a * (np.sqrt(dt * dt + 2.0 * np.maximum(r, 0.0) / a) - dt)
-        return np.where(r > 0.0, u, 0.0)
+        u = a * (xp.sqrt(dt * dt + 2.0 * _pos(r, xp) / a) - dt)
+        return xp.where(r > 0.0, u, u * 0)
+
+    def braking_band(self, q, v, u_prev, xp=np):
+        """(down, up): the largest allowed rate toward each end (≥ 0); 0 past (or at) a limit."""
+        up = self.brake_rate(self.q_max - q, _pos(v, xp), _pos(u_prev, xp), xp)
+        down = self.brake_rate(q - self.q_min, _pos(-v, xp), _pos(-u_prev, xp), xp)
+        return xp.where(q <= self.q_min, down * 0, down), xp.where(q >= self.q_max, up * 0, up)
+
+
+def bound(p: LimitParams, u, q, v, u_prev, xp=np):
+    """Steps 2–4 on finite inputs: rate, slew, braking. Returns (rate-bounded, slewed, braked)."""
+    rated = xp.clip(u, -p.rate_limit, p.rate_limit)
+    step = p.accel * p.dt
+    slewed = xp.clip(rated, u_prev - step, u_prev + step)
+    down, up = p.braking_band(q, v, u_prev, xp)
+    return rated, slewed, xp.clip(slewed, -down, up)
+
+
+@dataclass(frozen=True)
+class KeepOut:
+    """The face plane for this cycle: the bit's x must stay ≤ x_limit_mm (SEEKING, collar not reached).
+    `tip_x_mm` and `jacobian_x` (∂x/∂q, per joint) are the bit's at the measured posture."""
+
+    x_limit_mm: float
+    tip_x_mm: float
+    jacobian_x: np.ndarray
+
+
+def keep_out_scale(p: LimitParams, k: KeepOut, u, v) -> float:
+    """The largest s in [0, 1] such that the bit's predicted x under s·u stays behind the plane: the
+    bit coasts τ·ẋ on the current velocity and travels (dt + T_d + τ)·gain·ẋ(u) on the command."""
+    coast = p.lag_s * max(float(k.jacobian_x @ v), 0.0)
+    push = (p.dt + p.dead_time_s + p.lag_s) * p.gain * float(k.jacobian_x @ u)
+    room = k.x_limit_mm - k.tip_x_mm - coast
+    if push <= 0.0 or room >= push:
+        return 1.0
+    return max(room, 0.0) / push
+
+
+@dataclass(frozen=True)
+class Compensation:
+    """Per-joint inverse deadband (joint units per s): `floor` = calibrated deadband · (1 + margin);
+    engage when |u| ≥ `engage`, release below `release` (release < engage: the hysteresis)."""
+
+    floor: np.ndarray
+    engage: np.ndarray
+    release: np.ndarray
+
+    @classmethod
+    def from_calibration(cls, deadband, margin: float, engage_fraction: float, release_fraction: float) -> "Compensation":
+        floor = np.asarray(deadband, float) * (1.0 + margin)
+        return cls(floor=floor, engage=engage_fraction * floor, release=release_fraction * floor)
+
+
+def compensate(c: Compensation, u, engaged, rate_limit):
+    """(output, engaged'): engaged ∈ {−1, 0, +1} per joint; a joint engages in u's direction once
+    |u| ≥ engage and stays until |u| < release or u reverses."""
+    sign = np.sign(u)
+    stay = (engaged != 0) & (sign == engaged) & (np.abs(u) >= c.release)
+    start = np.abs(u) >= c.engage
+    new = np.where(stay, engaged, np.where(start, sign, 0)).astype(np.int64)
+    lifted = sign * (c.floor + np.abs(u) * (rate_limit - c.floor) / rate_limit)
+    return np.where(new != 0, lifted, 0.0), new
 
 
 @dataclass(frozen=True)
 class LimitResult:
     rates: np.ndarray  # what may be sent
-    acted: np.ndarray  # int bitmask per joint (RATE | SLEW | POSITION | NONFINITE)
+    acted: np.ndarray  # int bitmask per joint (RATE | SLEW | POSITION | NONFINITE | KEEP_OUT | COMPENSATED)
     fault: bool  # a non-finite request: the caller must go to FAULT
+    engaged: np.ndarray | None = None  # the compensation's hysteresis state after this cycle
 
     def acted_names(self) -> list[list[str]]:
         return [[n for bit, n in LIMIT_NAMES.items() if int(a) & bit] for a in self.acted]
 
 
-def enforce(p: LimitParams, request, q, v, u_prev) -> LimitResult:
+def enforce(p: LimitParams, request, q, v, u_prev, keep_out: KeepOut | None = None,
+            compensation: Compensation | None = None, engaged=None) -> LimitResult:
     """Limit `request` given measured position q, velocity v and the last sent rates u_prev."""
     request = np.asarray(request, dtype=float)
     q = np.asarray(q, dtype=float)
@@ -88,27 +183,29 @@ def enforce(p: LimitParams, request, q, v, u_prev) -> LimitResult:
     u_prev = np.asarray(u_prev, dtype=float)
     n = p.rate_limit.shape[0]
     acted = np.zeros(n, dtype=np.int64)
+    engaged = np.zeros(n, dtype=np.int64) if engaged is None else np.asarray(engaged, dtype=np.int64)
     if request.shape != (n,) or not np.all(np.isfinite(request)):
         bad = ~np.isfinite(request) if request.shape == (n,) else np.ones(n, bool)
         acted[bad] |= NONFINITE
-        return LimitResult(np.zeros(n), acted, True)
+        return LimitResult(np.zeros(n), acted, True, np.zeros(n, dtype=np.int64))
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(np.isfinite(u_prev))):
-        return LimitResult(np.zeros(n), acted | NONFINITE, True)
+        return LimitResult(np.zeros(n), acted | NONFINITE, True, np.zeros(n, dtype=np.int64))
 
-    u = np.clip(request, -p.rate_limit, p.rate_limit)
-    acted[u != request] |= RATE
-
-    step = p.accel * p.dt
-    lo, hi = u_prev - step, u_prev + step
-    slewed = np.clip(u, lo, hi)
-    acted[slewed != u] |= SLEW
-    u = slewed
-
-    # Braking toward each end: the largest allowed rate in that direction.
-    up = p.brake_rate(p.q_max - q, np.maximum(v, 0.0), np.maximum(u_prev, 0.0))
-    down = p.brake_rate(q - p.q_min, np.maximum(-v, 0.0), np.maximum(-u_prev, 0.0))
-    up = np.where(q >= p.q_max, 0.0, up)  # past (or at) a limit: only back into range
-    down = np.where(q <= p.q_min, 0.0, down)
-    braked = np.clip(u, -down, up)
-    acted[braked != u] |= POSITION
-    return LimitResult(braked, acted, False)
+    rated, slewed, u = bound(p, request, q, v, u_prev)
+    acted[rated != request] |= RATE
+    acted[slewed != rated] |= SLEW
+    acted[u != slewed] |= POSITION
+    if keep_out is not None:
+        s = keep_out_scale(p, keep_out, u, v)
+        if s < 1.0:
+            kept = u * s
+            acted[kept != u] |= KEEP_OUT
+            u = kept
+    if compensation is not None:
+        lifted, engaged = compensate(compensation, u, engaged, p.rate_limit)
+        _, _, final = bound(p, lifted, q, v, u_prev)
+        if keep_out is not None and keep_out_scale(p, keep_out, final, v) < 1.0:
+            final, engaged = u, np.zeros(n, dtype=np.int64)  # the lift may not push the bit into the face
+        acted[final != u] |= COMPENSATED
+        u = final
+    return LimitResult(u, acted, False, engaged)

@@ -27,7 +27,7 @@ import numpy as np
 from boomd.controllers.base import Controller, register
 from boomd.errors import BoomdError, ValidationError
 from boomd.model import BoomModel
-from boomd.task import ObservationLayout
+from boomd.task import CONTROL_HZ, ObservationLayout
 from boomd.validate import cut, shown
 
 FORMAT = "boomd-policy/1"
@@ -206,8 +206,11 @@ def read_policy_file(path) -> tuple[list[tuple[np.ndarray, np.ndarray]], dict, s
     return read_layers(arrays, source), metadata, hashlib.sha256(raw).hexdigest()
 
 
-def load_policy(path, model: BoomModel, layout: ObservationLayout | None = None) -> Policy:
-    """Load and check a policy file against the boom model (and the configured observation layout).
+def load_policy(path, model: BoomModel, layout: ObservationLayout | None = None,
+                control_hz: float | None = None) -> Policy:
+    """Load and check a policy file against the boom model (and the configured observation layout
+    and control rate: a policy acts on what one control period does, so it runs at the rate it
+    was trained at or not at all).
 
     Raises a `ValidationError` naming the file and what differs: the boom fingerprint, the
     observation layout (representation, scaling, dimension), the action scale or the layer shapes.
@@ -243,6 +246,15 @@ def load_policy(path, model: BoomModel, layout: ObservationLayout | None = None)
                               f"{file_layout.representation}/{file_layout.scaling} observation has {file_layout.dim}")
     if layers[-1][0].shape[0] != model.n_joints:
         raise ValidationError(f"{source}: W{len(layers) - 1}", f"gives {layers[-1][0].shape[0]} actions, the boom has {model.n_joints} joints")
+    recorded = meta.get("control_hz")
+    if control_hz is not None:
+        if not isinstance(recorded, (int, float)) or isinstance(recorded, bool):
+            raise ValidationError(f"{source}: metadata.control_hz", "the policy records no control rate; it cannot be "
+                                  "checked against timing.rate_hz (re-export it with the rate it was trained at)")
+        if abs(float(recorded) - float(control_hz)) > 1e-9 * float(control_hz):
+            raise ValidationError(f"{source}: control rate", f"the policy was trained at {float(recorded):g} Hz but "
+                                  f"timing.rate_hz is {float(control_hz):g} Hz; run it at {float(recorded):g} Hz or "
+                                  "retrain it at this rate")
     scale = np.asarray(meta["action_scale"], dtype=float)
     if scale.shape != model.a_max.shape or not np.allclose(scale, model.a_max, rtol=1e-9, atol=0.0):
         raise ValidationError(f"{source}: action scale", f"{scale.tolist()} differs from the model's a_max {model.a_max.tolist()}")
@@ -255,10 +267,11 @@ class PolicyController(Controller):
 
     name = "policy"
 
-    def __init__(self, model: BoomModel, spec: str = "default", layout: ObservationLayout | None = None):
+    def __init__(self, model: BoomModel, spec: str = "default", layout: ObservationLayout | None = None,
+                 control_hz: float = CONTROL_HZ):
         super().__init__(model)
         self.spec = spec or "default"
-        self.policy = load_policy(resolve_policy_path(self.spec), model, layout)
+        self.policy = load_policy(resolve_policy_path(self.spec), model, layout, control_hz)
         self.layout = self.policy.layout
         self.name = f"policy:{self.spec}"
 

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from boomd.task import ALIGN_TOL_MM
+
 from boomd.errors import BoomdError
 
 ENABLED = ("SEEKING", "ALIGNED")
@@ -328,10 +330,12 @@ def true_errors(run: Run) -> dict:
 
     model = logged_model(run)
     plan = logged_plan(run, model)
-    tol = logged_config(run).alignment["tol_mm"]
+    tol = ALIGN_TOL_MM  # the paper's steps-to-align metric, as the demo reports it
+    a = logged_config(run).alignment
+    precision = (a["precision_collar_mm"], a["precision_toe_mm"])
     samples = [SimpleNamespace(t=s["t"], q=np.array(s["q"]), rates=np.array(s["rates"])) for s in run.truth]
     visits = [HoleVisit(**v) for v in run.visits]
-    results, extras = hil.hole_results(model, plan, visits, samples, tol, bound=False)
+    results, extras = hil.hole_results(model, plan, visits, samples, tol, bound=False, precision_mm=precision)
     report = hil.report(results, extras, 0.0, plan, {"name": run.metadata.get("controller", {}).get("name")},
                         "?", tol)
     return {"summary": report["summary"], "holes": report["holes"], "tol_mm": tol}

@@ -79,11 +79,11 @@ def errors_figure(path, run):
                 va="bottom")
     tol = None
     try:
-        tol = replay.logged_config(run).alignment["tol_mm"]
+        tol = replay.logged_config(run).alignment["precision_collar_mm"]
     except BoomdError:
         pass
     if tol:
-        ax.axhline(tol, color="0.3", ls="--", lw=0.8, label=f"tolerance {tol:g} mm")
+        ax.axhline(tol, color="0.3", ls="--", lw=0.8, label=f"collar precision {tol:g} mm")
     ax.set_xlabel("daemon time, s")
     ax.set_ylabel("error, mm (log)")
     ax.legend(fontsize=8, loc="upper right")

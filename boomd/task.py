@@ -169,6 +169,9 @@ class EpisodeMetrics:
     preview_mm: float
     steps_to_align: int | None
     moving_steps_per_joint: np.ndarray
+    steps_to_precision: int | None = None  # as steps_to_align, at the daemon's precision tolerances
+    sign_reversals_per_joint: np.ndarray | None = None  # command sign changes (moving steps only)
+    face_overshoot_mm: float = 0.0  # how far the bit went past the face plane before the collar was reached
 
     @property
     def aligned(self) -> bool:
@@ -183,23 +186,57 @@ class EpisodeMetrics:
         return int(self.moving_steps_per_joint.sum())
 
 
-def steps_to_align(current_norm_mm, preview_norm_mm, tol_mm: float = ALIGN_TOL_MM) -> int | None:
+def steps_to_align(current_norm_mm, preview_norm_mm, tol_mm: float = ALIGN_TOL_MM,
+                   toe_tol_mm: float | None = None) -> int | None:
     """The first step count t after which both errors stay ≤ tol to the end; None if never.
 
     current_norm_mm[t-1] is the error after step t; t = 0 means aligned from the start.
+    `toe_tol_mm` (default: tol_mm) is the preview error's own tolerance.
     """
-    within = (np.asarray(current_norm_mm) <= tol_mm) & (np.asarray(preview_norm_mm) <= tol_mm)
+    toe_tol_mm = tol_mm if toe_tol_mm is None else toe_tol_mm
+    within = (np.asarray(current_norm_mm) <= tol_mm) & (np.asarray(preview_norm_mm) <= toe_tol_mm)
     if within.size == 0 or not within[-1]:
         return None
     outside = np.flatnonzero(~within)
     return int(outside[-1] + 1) + 1 if outside.size else 1
 
 
+def sign_reversals(rates, a_max) -> np.ndarray:
+    """Per joint, how often the command reversed direction (steps below the moving threshold skipped)."""
+    rates = np.asarray(rates, float)
+    counts = np.zeros(rates.shape[1], dtype=int)
+    for j in range(rates.shape[1]):
+        moving = rates[np.abs(rates[:, j]) > MOVING_FRACTION * a_max[j], j]
+        counts[j] = int(np.count_nonzero(np.diff(np.sign(moving)) != 0))
+    return counts
+
+
+def face_overshoot_mm(tip_x_mm, current_norm_mm, collar_x_mm: float, start_tip_x_mm: float,
+                      reached_mm: float = ALIGN_TOL_MM) -> float:
+    """How far the bit went past the face plane x = collar x (beyond where it already was when the
+    hole started) while still more than `reached_mm` from the collar: ≥ 0, the rock it would touch."""
+    tip_x_mm, current = np.asarray(tip_x_mm, float), np.asarray(current_norm_mm, float)
+    reached = np.flatnonzero(current <= reached_mm)
+    before = tip_x_mm[: reached[0]] if reached.size else tip_x_mm
+    if before.size == 0:
+        return 0.0
+    return float(max(0.0, before.max() - max(collar_x_mm, start_tip_x_mm)))
+
+
 def episode_metrics(current_norm_mm, preview_norm_mm, rates, a_max, tol_mm: float = ALIGN_TOL_MM,
-                    start_within: bool = False) -> EpisodeMetrics:
-    """Metrics of one episode from per-step error norms (after each step) and applied rates."""
-    moving = (np.abs(np.asarray(rates)) > MOVING_FRACTION * np.asarray(a_max)).sum(0)
+                    start_within: bool = False, precision_mm: tuple[float, float] | None = None,
+                    tip_x_mm=None, collar_x_mm: float | None = None, start_tip_x_mm: float | None = None) -> EpisodeMetrics:
+    """Metrics of one episode from per-step error norms (after each step) and applied rates;
+    with `precision_mm` (collar, toe) the steps to precision, with the bit's x per step the face overshoot."""
+    a_max = np.asarray(a_max)
+    moving = (np.abs(np.asarray(rates)) > MOVING_FRACTION * a_max).sum(0)
     align = steps_to_align(current_norm_mm, preview_norm_mm, tol_mm)
     if align == 1 and start_within and moving.max() == 0:
         align = 0
-    return EpisodeMetrics(float(current_norm_mm[-1]), float(preview_norm_mm[-1]), align, moving)
+    precise = None if precision_mm is None else steps_to_align(current_norm_mm, preview_norm_mm, *precision_mm)
+    overshoot = 0.0
+    if tip_x_mm is not None and collar_x_mm is not None:
+        overshoot = face_overshoot_mm(tip_x_mm, current_norm_mm, collar_x_mm,
+                                      tip_x_mm[0] if start_tip_x_mm is None else start_tip_x_mm)
+    return EpisodeMetrics(float(current_norm_mm[-1]), float(preview_norm_mm[-1]), align, moving, precise,
+                          sign_reversals(rates, a_max), overshoot)

@@ -51,6 +51,7 @@ from torch import nn
 from boomd import actuator
 from boomd.actuator import EncoderParams, ValveParams, ValveRanges
 from boomd.errors import BoomdError
+from boomd.limits import LimitParams, bound
 from boomd.kinematics import Pose, forward
 from boomd.model import BoomModel, load_model
 from boomd.plans import sample_holes
@@ -92,6 +93,9 @@ class BpttConfig:
     deadband_fraction: list = field(default_factory=lambda: list(ValveRanges().deadband_fraction))
     noise_counts: int = EncoderParams().noise_counts
     control_hz: float = CONTROL_HZ    # the rate the policy is trained at (recorded in the policy file)
+    limit_layer: bool = True          # every command through boomd.limits.bound (rate, slew, braking) as on the machine
+    smooth_weight: float = 0.02       # cost per step of ‖(u − u_prev)/a_max‖²: no jitter for the valves
+    face_weight: float = 0.05         # cost per step and mm of the bit past the face plane before the collar is reached
     # Below the deadband the valve passes nothing, so the exact gradient is zero there and a policy
     # stuck just short of the target learns nothing; "straight-through" keeps the forward model
     # exact but back-propagates as if the deadband were not there (it says: push harder).
@@ -114,6 +118,16 @@ class BpttConfig:
         if unknown:
             raise BoomdError(f"unknown bptt config keys: {', '.join(sorted(unknown))}")
         return cls(**data)
+
+
+def packaged_limits(model: BoomModel, dt: float) -> LimitParams:
+    """The limit layer of the packaged daemon config (the one the policy will run behind)."""
+    from boomd.config import load_config
+
+    config = load_config(None)
+    if abs(config.dt - dt) > 1e-12:
+        raise BoomdError(f"training at {1 / dt:g} Hz but the packaged daemon config runs at {1 / config.dt:g} Hz")
+    return LimitParams.from_config(config, model)
 
 
 class Actor(nn.Module):
@@ -176,6 +190,7 @@ class Rollouts:
         self.dead = torch.full((n, 1), 0.02, dtype=dtype)
         self.gain = torch.ones(n, model.n_joints, dtype=dtype)
         self.deadband = torch.zeros(n, model.n_joints, dtype=dtype)
+        self.start_x = torch.zeros(n, dtype=dtype)  # the bit's x when the episode started (face keep-out)
         self.reset(np.arange(n))
         # Stagger the episodes so a batch mixes far-away and nearly-aligned booms.
         self.t[:] = rng.integers(0, cfg.horizon // cfg.window, n) * cfg.window
@@ -191,6 +206,7 @@ class Rollouts:
         q = torch.as_tensor(rng.uniform(self.model.q_min, self.model.q_max, (k, self.model.n_joints)), dtype=self.q.dtype)
         q[self.home_start[ti]] = 0.0
         self.q[ti] = q
+        self.start_x[ti] = forward(self.model, q, xp=torch).tip_mm[:, 0]
         self.t[idx] = 0
         self.flow[ti] = 0.0
         self.prev_u[ti] = 0.0
@@ -214,6 +230,7 @@ class Trainer:
         self.sched = torch.optim.lr_scheduler.CosineAnnealingLR(self.opt, T_max=max(1, cfg.iterations), eta_min=final)
         self.roll = Rollouts(model, cfg, self.rng)
         self.dt = 1.0 / cfg.control_hz
+        self.limits = packaged_limits(model, self.dt).to(lambda a: torch.as_tensor(a, dtype=torch.float64))
         self.iteration = 0
         self.wall_s = 0.0
         self.history: list[dict] = []
@@ -242,6 +259,13 @@ class Trainer:
         # far off (the separate form's trap here: toe exact, collar stalled ~0.2–0.5 m away).
         return paper + 2.0 * w * torch.log1p((dc + dp) / (2.0 * s)), dc, dp
 
+    def extra_cost(self, pose: Pose, dc, u, prev_u, collar, start_x):
+        """Smoothness (no jitter) and the face keep-out (no rock before the collar), per rollout."""
+        jerk = (((u - prev_u) / self.roll.a_max) ** 2).sum(-1)
+        plane = torch.maximum(collar[:, 0], start_x)
+        past = torch.relu(pose.tip_mm[:, 0] - plane) * (dc.detach() > ALIGN_TOL_MM)
+        return self.cfg.smooth_weight * jerk + self.cfg.face_weight * past
+
     def _window_loss(self, q, flow, prev_u, collar, toe, dr, gain, deadband, lag, dead):
         """H steps from q under the current actor; the summed cost and the end state."""
         model, cfg, r = self.model, self.cfg, self.roll
@@ -260,6 +284,8 @@ class Trainer:
             else:
                 obs = self.layout.build(model, q_seen, collar, toe, xp=torch, pose=Pose(pose.frames.detach()))
             u = self.actor(obs.float()).double() * a_max
+            if cfg.limit_layer:
+                u = bound(self.limits, u, q.detach(), flow.detach(), prev_u.detach(), xp=torch)[2]
             step = u * self.dt
             if cfg.domain_randomization:
                 valves = actuator.ValveDraw(gain=gain, deadband=deadband, limit=a_max, lag_s=lag, dead_time_s=dead)
@@ -267,10 +293,13 @@ class Trainer:
                                                         straight_through=cfg.dr_deadband_gradient == "straight-through")
                 step = torch.where(dr[:, None], moved, step)
                 flow = torch.where(dr[:, None], new_flow, u)
-                prev_u = u
+            else:
+                flow = u
             q = torch.maximum(torch.minimum(q + step, q_max), q_min)
             pose = forward(model, q, xp=torch)
             cost, dc, dp = self.step_cost(pose, collar, toe, u)
+            cost = cost + self.extra_cost(pose, dc, u, prev_u, collar, r.start_x)
+            prev_u = u
             total = total + cost
         total = total + cfg.terminal_weight * cost
         return total.mean() / cfg.window, q, flow, prev_u, dc, dp
@@ -315,6 +344,7 @@ class Trainer:
                                            for k in ("gain", "deadband", "limit", "lag_s", "dead_time_s")})
             flow, prev_u = torch.zeros_like(q), torch.zeros_like(q)
         last_outside = np.full(n, -1)
+        last_u = torch.zeros_like(q)
         ret = torch.zeros(n, dtype=torch.float64)
         dc = dp = None
         for t in range(horizon):
@@ -324,6 +354,9 @@ class Trainer:
                 seen = counts * r.resolution
             obs = self.layout.build(self.model, seen, collar, toe, xp=torch)
             u = self.actor(obs.float()).double() * r.a_max
+            if self.cfg.limit_layer:
+                u = bound(self.limits, u, q, flow if through_valves else last_u, last_u, xp=torch)[2]
+            last_u = u
             step = u * self.dt
             if through_valves:
                 step, flow = actuator.control_step(u, prev_u, flow, valves, self.dt, xp=torch)
@@ -351,7 +384,8 @@ class Trainer:
         state = {"config": self.cfg.to_dict(), "iteration": self.iteration, "wall_s": self.wall_s,
                  "actor": self.actor.state_dict(), "opt": self.opt.state_dict(), "sched": self.sched.state_dict(),
                  "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "history": self.history,
-                 "roll": {k: getattr(r, k) for k in ("q", "collar", "toe", "t", "flow", "prev_u", "lag", "dead", "gain", "deadband")}}
+                 "roll": {k: getattr(r, k) for k in ("q", "collar", "toe", "t", "flow", "prev_u", "lag", "dead", "gain", "deadband",
+                                                   "start_x")}}
         tmp = self.checkpoint_path().with_suffix(".tmp")
         torch.save(state, tmp)
         tmp.replace(self.checkpoint_path())
@@ -418,6 +452,14 @@ def train_bptt(cfg: BpttConfig, out: Path, model: BoomModel | None = None, resum
     trainer = Trainer(cfg, model, out)
     if resume is not None:
         trainer.load_checkpoint(resume)
+    elif init_from is not None and Path(init_from).suffix == ".npz":  # an exported policy file
+        from boomd.policy import read_policy_file
+
+        layers, _, _ = read_policy_file(init_from)
+        linear = [m for m in trainer.actor.net if isinstance(m, nn.Linear)]
+        with torch.no_grad():
+            for m, (w, b) in zip(linear, layers, strict=True):
+                m.weight.copy_(torch.as_tensor(w)), m.bias.copy_(torch.as_tensor(b))
     elif init_from is not None:
         trainer.actor.load_state_dict(torch.load(init_from, weights_only=False)["actor"])
     csv_path = out / "log.csv"
@@ -459,7 +501,7 @@ def train_bptt(cfg: BpttConfig, out: Path, model: BoomModel | None = None, resum
     if cfg.domain_randomization:
         final.update({"actuator_" + k: v for k, v in trainer.evaluate(through_valves=True).items()})
     plot_curve(trainer.history, out / "learning_curve.png", f"bptt seed {cfg.seed}, {cfg.iterations} steps")
-    meta = {"algo": "bptt", "seed": cfg.seed, "iterations": cfg.iterations, "wall_time_s": round(trainer.wall_s, 1),
+    meta = {"algo": "bptt", "seed": cfg.seed, "iterations": cfg.iterations, "control_hz": cfg.control_hz, "wall_time_s": round(trainer.wall_s, 1),
             "cpu": cpu_name(), "command": command or command_line(), "source_revision": revision,
             "config": cfg.to_dict(), "init_from": str(init_from) if init_from else None, "eval": {"what": f"{cfg.eval_targets} sampled targets (seed {cfg.seed + EVAL_SEED_OFFSET}) "
                                                      f"from home, ideal kinematics, {cfg.horizon} steps", **final},
@@ -516,6 +558,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--domain-randomization", action="store_true", help="train part of the rollouts through the bridge's actuator model")
     p.add_argument("--dr-fraction", type=float, default=d.dr_fraction)
     p.add_argument("--dr-deadband-gradient", choices=("exact", "straight-through"), default=d.dr_deadband_gradient)
+    p.add_argument("--smooth-weight", type=float, default=d.smooth_weight)
+    p.add_argument("--face-weight", type=float, default=d.face_weight)
+    p.add_argument("--no-limit-layer", dest="limit_layer", action="store_false", help="train without boomd.limits in the loop")
     p.add_argument("--eval-every", type=int, default=d.eval_every)
     p.add_argument("--eval-targets", type=int, default=d.eval_targets)
     p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)

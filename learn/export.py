@@ -26,8 +26,9 @@ import numpy as np
 
 from boomd.errors import BoomdError, ValidationError
 from boomd.model import BoomModel
+from boomd import actuator
 from boomd.policy import ACTIVATIONS, FORMAT, load_policy, read_layers, weights_digest
-from boomd.task import ObservationLayout
+from boomd.task import CONTROL_HZ, ObservationLayout
 
 RUN_JSON = "run.json"
 RUN_LAYERS = "policy_layers.npz"
@@ -120,6 +121,8 @@ def write_run_policy(run_dir, layers, activation: str, layout: ObservationLayout
     run.setdefault("source_revision", source_revision())
     run.setdefault("cpu", cpu_name())
     run.setdefault("command", command_line())
+    run.setdefault("control_hz", CONTROL_HZ)  # every trainer steps the task at this rate unless it says otherwise
+    run.setdefault("actuator_fingerprint", actuator.fingerprint(actuator.ValveParams(), actuator.EncoderParams()))
     run.update({
         "activation": activation,
         "observation": layout.to_dict(),
@@ -193,6 +196,8 @@ def export_run(run_dir, out_path, model: BoomModel, evals: list | None = None, o
         "action_scale": run.get("action_scale", [float(x) for x in model.a_max]),
         "action_units": model.units(),
         "boom_fingerprint": run["boom_fingerprint"],
+        "control_hz": run.get("control_hz", CONTROL_HZ),
+        "actuator_fingerprint": run.get("actuator_fingerprint"),
         "boom_name": model.name,
         "joint_names": list(model.joint_names),
         "activation": run["activation"],

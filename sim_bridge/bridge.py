@@ -23,13 +23,13 @@ import numpy as np
 from boomd.can import Codec, NodeStatus, open_bus
 from boomd.clock import ScaledClock, collector_in_slack
 from boomd.kinematics import forward
+from boomd.task import CONTROL_HZ
 from boomd.model import BoomModel, load_model
 from sim_bridge.config import BridgeConfig
 from sim_bridge.faults import Fault, FaultScript
 from sim_bridge.nodes import JointNodes
 from sim_bridge.plant import Plant
 
-DAEMON_PERIOD_S = 0.1  # the daemon's cycle (SPEC §7: 10 Hz) in simulated time
 # A wake-up that finds ticks overdue runs them back to back (a batch per wake) while the oldest
 # is at most this many encoder periods late: at 20× a period is 0.5 ms of real time, shorter than
 # a GIL hand-off or the OS's sleep granularity, so slipping at the first late tick slipped most of
@@ -54,8 +54,10 @@ class CycleSample:
 
 class Bridge:
     def __init__(self, config: BridgeConfig, bus=None, faults: list[Fault] | None = None, model: BoomModel | None = None,
-                 codec: Codec | None = None, check_time_scale: bool = True, record: bool = False):
+                 codec: Codec | None = None, check_time_scale: bool = True, record: bool = False,
+                 daemon_rate_hz: float = CONTROL_HZ):
         self.config = config
+        self.daemon_period_s = 1.0 / daemon_rate_hz  # the daemon's cycle (its timing.rate_hz), simulated time
         self.model = model or load_model(config.boom)
         self.codec = codec or Codec(model=self.model)
         self.plant = Plant(self.model, config)
@@ -108,10 +110,10 @@ class Bridge:
             # starved machine): the lower quartile over 5 s of its cycles stays its period unless
             # it skips three in four for that long.
             period = float(np.percentile(gaps, 25))
-            if not 0.6 * DAEMON_PERIOD_S <= period <= 1.6 * DAEMON_PERIOD_S:
-                scale = self.clock.scale * DAEMON_PERIOD_S / period
+            if not 0.6 * self.daemon_period_s <= period <= 1.6 * self.daemon_period_s:
+                scale = self.clock.scale * self.daemon_period_s / period
                 self.mismatch = (f"time scale mismatch: the daemon cycles every {period * 1000:.0f} ms of the bridge's "
-                                 f"simulated time instead of {DAEMON_PERIOD_S * 1000:.0f} ms, so it runs at about "
+                                 f"simulated time instead of {self.daemon_period_s * 1000:.0f} ms, so it runs at about "
                                  f"{scale:.2g}× while the bridge runs at {self.clock.scale:g}×; "
                                  "start both with the same --time-scale (or the daemon overruns most of its cycles)")
                 self._event(t, self.mismatch)

@@ -122,3 +122,23 @@ def parse_bus_spec(spec: str) -> dict:
     if options:
         out["options"] = v.bus_options(interface, options, "--bus", out)
     return out
+
+
+def actuator_assumption_warnings(daemon_config, bridge: BridgeConfig) -> list[str]:
+    """Where the daemon's config assumes a gentler valve than the bridge simulates: its braking
+    would stop a joint late, or its compensation fall short of the deadband. One line each."""
+    a, v, out = daemon_config.actuator, bridge.valve, []
+    for key, bridge_value in (("lag_s", v.lag_s), ("dead_time_s", v.dead_time_s), ("gain_error", v.gain_error),
+                              ("feedback_age_s", bridge.encoder.period_s)):
+        if a[key] < bridge_value - 1e-12:
+            where = "encoder.period_s" if key == "feedback_age_s" else f"valve.{key}"
+            out.append(f"the daemon's actuator.{key} ({a[key]:g}) assumes less than the bridge's {where} "
+                       f"({bridge_value:g}): its braking may stop a joint late")
+    o = daemon_config.output
+    if o["deadband_compensation"]:
+        lifted = np.min(np.asarray(a["deadband_fraction"], float)) * (1.0 + o["compensation_margin"])
+        worst = v.deadband_fraction * (1.0 + v.deadband_spread)
+        if lifted < worst - 1e-12:
+            out.append(f"the daemon's compensation lifts to {lifted:.4g} of a_max but the bridge's deadband reaches "
+                       f"{worst:.4g} (valve.deadband_fraction · (1 + deadband_spread)): small commands may stall")
+    return out

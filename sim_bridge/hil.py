@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from boomd.evaluate import HoleResult, hole_bound, summarize
+from boomd.config import packaged_precision_mm
+from boomd.evaluate import HoleResult, hole_bound, result_from_metrics, summarize
 from boomd.kinematics import forward
 from boomd.model import BoomModel
 from boomd.plans import Plan
@@ -19,12 +20,13 @@ from boomd.task import episode_metrics, hole_errors
 def _trace(model: BoomModel, cycles, hole):
     q = np.array([c.q for c in cycles])
     rates = np.array([c.rates for c in cycles])
-    err = hole_errors(forward(model, q), hole.collar_mm, hole.toe_mm)
-    return q, rates, err.current_norm_mm, err.preview_norm_mm
+    pose = forward(model, q)
+    err = hole_errors(pose, hole.collar_mm, hole.toe_mm)
+    return q, rates, err.current_norm_mm, err.preview_norm_mm, pose.tip_mm[:, 0]
 
 
 def hole_results(model: BoomModel, plan: Plan, visits, cycles, tol_mm: float,
-                 bound: bool = True) -> tuple[list[HoleResult], list[dict]]:
+                 bound: bool = True, precision_mm: tuple[float, float] | None = None) -> tuple[list[HoleResult], list[dict]]:
     """One HoleResult per visited hole (the cycles between its seek and the panel moving on),
     and the per-hole extras the demo prints (daemon steps, seconds, faults)."""
     results, extras = [], []
@@ -36,10 +38,10 @@ def hole_results(model: BoomModel, plan: Plan, visits, cycles, tol_mm: float,
         if not pick:
             continue
         sel = [cycles[i] for i in pick]
-        q, rates, current, preview = _trace(model, sel, hole)
-        m = episode_metrics(current, preview, rates, model.a_max, tol_mm)
-        result = HoleResult(hole.id, hole.kind, m.current_mm, m.preview_mm, m.steps_to_align,
-                            m.moving_steps_integrated, m.moving_steps_hierarchical, q[-1].copy(), q[0].copy())
+        q, rates, current, preview, tip_x = _trace(model, sel, hole)
+        m = episode_metrics(current, preview, rates, model.a_max, tol_mm, precision_mm=precision_mm or packaged_precision_mm(),
+                            tip_x_mm=tip_x, collar_x_mm=float(hole.collar_mm[0]))
+        result = result_from_metrics(hole, m, q[-1], q[0])
         if bound:
             # The time-optimal steps from the hole's start posture, as `boomd eval` reports them
             # (trace["q"][t] must be the posture after t steps: q[t - 1] here).
@@ -140,7 +142,7 @@ def plot(path, model: BoomModel, plan: Plan, visits, cycles, events=()) -> None:
             end = visit.end_s if visit.end_s is not None else t[-1]
             sel = (t >= visit.seek_s) & (t <= end)
             if sel.any():
-                _, _, cur, pre = _trace(model, [c for c, s in zip(cycles, sel) if s], hole)
+                _, _, cur, pre, _ = _trace(model, [c for c, s in zip(cycles, sel) if s], hole)
                 ax_e.semilogy(t[sel], np.maximum(cur, 1e-2), color="tab:blue", lw=1)
                 ax_e.semilogy(t[sel], np.maximum(pre, 1e-2), color="tab:orange", lw=1)
             ax_q.axvline(visit.seek_s, color="0.85", lw=0.5)

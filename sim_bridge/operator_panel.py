@@ -27,6 +27,7 @@ class HoleVisit:
     start_s: float | None = None  # when the daemon first reported SEEKING it
     end_s: float | None = None
     aligned: bool = False
+    gave_up: bool = False  # the daemon ended the seek (precision not reached within its time limit)
     steps: int | None = None  # the daemon's step count when it reported ALIGNED
     daemon_collar_mm: float | None = None
     daemon_toe_mm: float | None = None
@@ -157,6 +158,11 @@ class OperatorPanel:
             if on_hole and s.state == DaemonState.ALIGNED:
                 visit.steps = s.step_count
                 self.phase, self._since = "dwell", t
+            elif on_hole and visit.start_s is not None and s.state == DaemonState.IDLE:
+                # The daemon ended the hole itself: precision not reached in its time limit (its log says why).
+                visit.end_s, visit.gave_up = t, True
+                self._event(t, f"operator: the daemon ended hole {visit.id} without precision, next hole")
+                self._next(t)
             elif visit.start_s is None and t - self._since > self.ack_timeout_s:
                 self.send(OperatorCommand.SEEK, self._target)  # not taken up: say it again
                 self._since = t

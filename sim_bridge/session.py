@@ -27,8 +27,9 @@ from pathlib import Path
 
 from boomd.can import DaemonState, FaultCode
 from boomd.clock import collector_in_slack
-from sim_bridge.bridge import DAEMON_PERIOD_S, Bridge
-from sim_bridge.config import BridgeConfig
+from sim_bridge.bridge import Bridge
+from boomd.task import ALIGN_TOL_MM
+from sim_bridge.config import BridgeConfig, actuator_assumption_warnings
 from sim_bridge.operator_panel import OperatorPanel
 
 
@@ -76,13 +77,17 @@ class Session:
         daemon_config.timing["time_scale"] = scale
         resolved = resolve(daemon_config)
         self.model, self.plan = resolved.model, resolved.plan
-        self.tol_mm = daemon_config.alignment["tol_mm"]
+        self.tol_mm = ALIGN_TOL_MM  # the paper's "steps to align" metric; the daemon's ALIGNED is its precision rule
+        self.precision_mm = (daemon_config.alignment["precision_collar_mm"], daemon_config.alignment["precision_toe_mm"])
+        self.assumption_warnings = actuator_assumption_warnings(daemon_config, bridge_config)
+        for line in self.assumption_warnings:
+            print(f"boomd demo: warning: {line}", file=sys.stderr)
         self.controller_info = resolved.controller.describe()
         self.controller_spec = daemon_config.controller_spec()
         self.time_scale = scale
         self.log_dir = Path(log_dir) if log_dir is not None else Path(daemon_config.logging["dir"])
         self.bridge = Bridge(bridge_config.with_overrides(time_scale=scale, bus=bus), faults=faults, model=self.model,
-                             record=True)
+                             record=True, daemon_rate_hz=daemon_config.timing["rate_hz"])
         self.process = None
         self.daemon = None
         self.clock = ManualClock() if self.lockstep else ScaledClock(scale)
@@ -213,7 +218,7 @@ class Session:
 
     def _run_lockstep(self) -> None:
         daemon, bridge = self.daemon, self.bridge
-        ticks = int(round(DAEMON_PERIOD_S / bridge.period_s))
+        ticks = int(round(bridge.daemon_period_s / bridge.period_s))
         daemon.open()
         self._start_truth_log()
         # The daemon's clock and the bridge's simulated time are the same number.
@@ -232,7 +237,7 @@ class Session:
         if self._log_truth in self.bridge.after_tick:
             self.bridge.after_tick.remove(self._log_truth)  # the log closes now
         self.daemon.shutdown("demo finished")
-        for _ in range(int(round(DAEMON_PERIOD_S / self.bridge.period_s))):
+        for _ in range(int(round(self.bridge.daemon_period_s / self.bridge.period_s))):
             self.bridge.tick()
 
     def _run_realtime(self) -> None:

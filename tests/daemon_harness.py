@@ -57,6 +57,8 @@ class Rig:
         sections.setdefault("controller", "resolved-rate")  # whatever the packaged default is
         sections.setdefault("bus", {"interface": "virtual", "channel": self.channel})
         sections.setdefault("logging", {"dir": str(tmp_path / "logs")})
+        # These nodes' valves are ideal (tests/joint_nodes.py): calibrate the compensation to that.
+        sections["actuator"] = {"deadband_fraction": 0.0, **sections.get("actuator", {})}
         path = tmp_path / "boomd.yaml"
         path.write_text(yaml.safe_dump(config_dict(**sections)))
         from boomd.config import load_config

@@ -62,8 +62,9 @@ def test_every_state_transition(rig):
     rig.until("ALIGNED", 300)
     assert any(en for _, _, _, en in rig.commands_since(t_seek))
     rec = d.last_record
-    tol = rig.config.alignment["tol_mm"]
-    assert math.dist(rec["delta_current_mm"], [0, 0, 0]) <= tol and math.dist(rec["delta_preview_mm"], [0, 0, 0]) <= tol
+    a = rig.config.alignment
+    assert math.dist(rec["delta_current_mm"], [0, 0, 0]) <= a["precision_collar_mm"]
+    assert math.dist(rec["delta_preview_mm"], [0, 0, 0]) <= a["precision_toe_mm"]
     # ALIGNED → SEEKING (a new seek), SEEKING → IDLE (stop while moving)
     rig.operator(OperatorCommand.SEEK, 1)
     rig.cycle(3)
@@ -180,9 +181,10 @@ def test_aligned_only_when_settled(tmp_path, model):
         never.operator(OperatorCommand.SEEK, 0)
         never.cycle(300)
         assert never.daemon.state.name == "SEEKING"  # rates never reach exactly zero while seeking
-        tol = never.config.alignment["tol_mm"]
+        a = never.config.alignment
         rec = never.daemon.last_record
-        assert max(math.dist(rec["delta_current_mm"], [0, 0, 0]), math.dist(rec["delta_preview_mm"], [0, 0, 0])) <= tol
+        assert math.dist(rec["delta_current_mm"], [0, 0, 0]) <= a["precision_collar_mm"]
+        assert math.dist(rec["delta_preview_mm"], [0, 0, 0]) <= a["precision_toe_mm"]
     finally:
         never.close()
     r = Rig(tmp_path / "b", model)
@@ -398,7 +400,7 @@ def test_operator_client_commands(tmp_path, model, capsys):
         assert rc == 0 and out.out.startswith("ESTOP"), out
         rc, out = client("reset")
         assert rc == 0 and out.out.startswith("IDLE"), out
-        rc, out = client("seek", "0")
+        rc, out = client("seek", "--index", "0")
         assert rc == 0 and out.out.startswith("SEEKING hole 0")
         rc, out = client("stop")
         assert rc == 0 and out.out.startswith("IDLE")

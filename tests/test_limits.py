@@ -8,7 +8,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from boomd.limits import NONFINITE, POSITION, RATE, SLEW, LimitParams, enforce
+from boomd.limits import (COMPENSATED, KEEP_OUT, NONFINITE, POSITION, RATE, SLEW, Compensation, KeepOut, LimitParams,
+                          bound, compensate, enforce, keep_out_scale)
 
 DT = 0.1
 LAG = 0.15
@@ -18,7 +19,7 @@ DEAD = 0.03
 @pytest.fixture(scope="module")
 def params(model):
     margin = np.where(model.prismatic, 5.0, np.deg2rad(0.5))
-    return LimitParams.from_model(model, DT, valve_lag_s=LAG, dead_time_s=DEAD, gain_margin=0.05, margin=margin)
+    return LimitParams.from_model(model, DT, lag_s=LAG, dead_time_s=DEAD, feedback_age_s=0.0, gain_error=0.05, margin=margin)
 
 
 def plant_step(q, v, c, h, tau=LAG):
@@ -147,3 +148,96 @@ def test_brake_rate_is_the_inverse_of_the_stopping_distance(params):
         fits = room / params.gain - LAG * v - DEAD * up > 0
         assert np.allclose(params.stopping_distance(u, v, up)[fits], room[fits], rtol=1e-9)
         assert np.all(u[~fits] == 0)
+
+
+# --- deadband compensation and the face keep-out -------------------------------------------
+
+def _compensation(params, margin=0.3):
+    return Compensation.from_calibration(0.02 * params.rate_limit, margin, engage_fraction=0.1, release_fraction=0.05)
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_compensation_plus_limits_never_exceed_a_max_slew_or_braking(params, model, data):
+    """Whatever the request and the hysteresis state, the compensated output stays within a_max,
+    within the slew limit of the last sent rate (unless braking overrides) and inside the braking band."""
+    n = model.n_joints
+    span = params.q_max - params.q_min
+    q = params.q_min + np.array(data.draw(st.lists(st.floats(-0.1, 1.1), min_size=n, max_size=n))) * span
+    v = np.array(data.draw(st.lists(st.floats(-1.5, 1.5), min_size=n, max_size=n))) * params.rate_limit
+    u_prev = np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=n, max_size=n))) * params.rate_limit
+    small = st.floats(-0.05, 0.05)
+    request = np.array(data.draw(st.lists(st.one_of(small, st.floats(-2.0, 2.0)), min_size=n, max_size=n))) * params.rate_limit
+    engaged = np.array(data.draw(st.lists(st.sampled_from([-1, 0, 1]), min_size=n, max_size=n)))
+    res = enforce(params, request, q, v, u_prev, compensation=_compensation(params), engaged=engaged)
+    u = res.rates
+    assert np.all(np.abs(u) <= params.rate_limit * (1 + 1e-12))
+    slew_ok = np.abs(u - u_prev) <= params.accel * DT * (1 + 1e-9) + 1e-12
+    assert np.all(slew_ok | (res.acted & POSITION).astype(bool))
+    down, up = params.braking_band(q, v, u_prev)
+    assert np.all(u <= up * (1 + 1e-12) + 1e-15) and np.all(u >= -down * (1 + 1e-12) - 1e-15)
+    assert set(np.unique(res.engaged)) <= {-1, 0, 1}
+
+
+def test_compensation_lifts_small_requests_past_the_deadband_with_hysteresis(params):
+    c = _compensation(params)
+    rate = params.rate_limit
+    tiny = 0.005 * rate  # a quarter of the 2 % deadband: the valve alone would pass nothing
+    out, eng = compensate(c, tiny, np.zeros(8, dtype=np.int64), rate)
+    assert np.all(out >= 0.02 * rate * 1.3 - 1e-15) and np.all(eng == 1)
+    # Below the engage threshold from rest: nothing; once engaged it holds down to the release one.
+    between = 0.5 * (c.engage + c.release)
+    out, eng = compensate(c, between, np.zeros(8, dtype=np.int64), rate)
+    assert np.all(out == 0) and np.all(eng == 0)
+    out, eng = compensate(c, between, np.ones(8, dtype=np.int64), rate)
+    assert np.all(out > 0) and np.all(eng == 1)
+    out, eng = compensate(c, 0.5 * c.release, np.ones(8, dtype=np.int64), rate)
+    assert np.all(out == 0) and np.all(eng == 0)
+    # Full rate stays full rate (monotone, continuous above the floor).
+    out, _ = compensate(c, rate, np.zeros(8, dtype=np.int64), rate)
+    np.testing.assert_allclose(out, rate)
+    q = (params.q_min + params.q_max) / 2
+    res = enforce(params, tiny, q, np.zeros(8), tiny, compensation=c)
+    assert np.all(res.acted & COMPENSATED) and np.all(res.rates > 0.02 * rate)
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_keep_out_keeps_the_predicted_bit_behind_the_face(params, model, data):
+    n = model.n_joints
+    jx = np.array(data.draw(st.lists(st.floats(-3000.0, 3000.0), min_size=n, max_size=n)))
+    u = np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=n, max_size=n))) * params.rate_limit
+    v = np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=n, max_size=n))) * params.rate_limit
+    gap = data.draw(st.floats(-5.0, 200.0))  # mm behind the plane (negative: already past it)
+    k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - gap, jacobian_x=jx)
+    s = keep_out_scale(params, k, u, v)
+    assert 0.0 <= s <= 1.0
+    coast = params.lag_s * max(float(jx @ v), 0.0)
+    predicted = k.tip_x_mm + coast + (params.dt + params.dead_time_s + params.lag_s) * params.gain * float(jx @ (s * u))
+    if gap - coast >= 0:
+        assert predicted <= k.x_limit_mm + 1e-6 * max(1.0, abs(predicted))
+    else:  # already past (or coasting past): nothing more toward the face
+        assert s == 0.0 or float(jx @ u) <= 0.0
+
+
+def test_keep_out_scales_the_whole_command_and_reports(params):
+    q = (params.q_min + params.q_max) / 2
+    jx = np.zeros(8)
+    jx[2] = 1.0  # the telescope pushes the bit straight at the face
+    u = 0.1 * params.rate_limit
+    k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - 0.1, jacobian_x=jx)
+    res = enforce(params, u, q, np.zeros(8), u, keep_out=k)
+    assert np.all(res.acted & KEEP_OUT) and np.all(res.rates < u) and np.all(res.rates >= 0)
+    np.testing.assert_allclose(res.rates / u, res.rates[0] / u[0])  # one scale for every joint
+
+
+def test_bound_is_the_same_in_numpy_and_torch(params, model):
+    torch = pytest.importorskip("torch")
+    rng = np.random.default_rng(3)
+    tp = params.to(lambda a: torch.as_tensor(a, dtype=torch.float64))
+    for _ in range(20):
+        q = params.q_min + rng.uniform(-0.1, 1.1, 8) * (params.q_max - params.q_min)
+        v, up, req = (rng.uniform(-1.5, 1.5, (3, 8)) * params.rate_limit)
+        a = bound(params, req, q, v, up)[2]
+        b = bound(tp, *(torch.as_tensor(x) for x in (req, q, v, up)), xp=torch)[2]
+        np.testing.assert_allclose(b.numpy(), a, rtol=0, atol=1e-12)

@@ -16,11 +16,27 @@ controller: policy:default   # the shipped policy; or resolved-rate | ik-synchro
 limits:
   rate_scale: 1.0             # fraction of each joint's a_max the daemon may command
   ramp_time_s: 0.5            # slew limit: 0 → a_max in this time
-  valve_lag_s: 0.15           # first-order valve lag assumed by position braking
-  dead_time_s: 0.03           # node dead time + feedback age assumed by braking
-  gain_margin: 0.05           # worst-case valve gain error assumed by braking
   position_margin_deg: 0.5    # braking stops revolute joints this far inside their range
   position_margin_mm: 5.0     # ... and prismatic joints
+
+# What the daemon assumes of the joint nodes' valves (the names of the bridge's `valve:` section).
+# Braking uses lag, dead time + feedback age and gain error; compensation the deadband calibration.
+# A HIL session warns when these assume less than the bridge it runs against.
+actuator:
+  lag_s: 0.15                 # first-order valve lag
+  dead_time_s: 0.02           # set-point arrival → spool moves
+  feedback_age_s: 0.01        # age of the newest feedback a cycle acts on (one encoder period)
+  gain_error: 0.05            # worst-case flow gain error
+  deadband_fraction: 0.02     # each joint's calibrated residual deadband (fraction of a_max; or a list of 8)
+
+# The output stage, after the limits (boomd/limits.py): valve deadband compensation and the face keep-out.
+output:
+  deadband_compensation: true # inverse deadband: small requests lifted past the valve's deadband
+  compensation_margin: 0.3    # ... to deadband · (1 + this): covers a calibration off by up to 30 %
+  engage_fraction: 0.1        # ... engaged once |request| ≥ this fraction of the lifted deadband
+  release_fraction: 0.05      # ... released below this fraction (hysteresis: no chatter at zero)
+  keep_out: true              # while seeking, scale commands so the bit stays behind the face plane
+  keep_out_until_mm: 10.0     # ... until the bit is this close to the collar
 
 feedback:
   max_age_ms: 50              # last valid frame older than this → FAULT (stale/silent)
@@ -36,9 +52,11 @@ feedback:
   comm_lost_grace_cycles: 3   # a node may report comm-lost this many cycles after enable
 
 alignment:
-  tol_mm: 10.0                # collar and toe errors both within this → aligned
-  hold_cycles: 5              # ... for this many cycles → ALIGNED
+  precision_collar_mm: 0.5    # ALIGNED: collar error within this ...
+  precision_toe_mm: 0.8       # ... and toe (preview) error within this ...
+  hold_cycles: 5              # ... for this many cycles ...
   still_fraction: 0.05        # ... while every sent rate is below this fraction of a_max (settled)
+  time_limit_s: 60.0          # a hole not at precision after this long ends (IDLE) with its residual and stalled joints
 
 timing:
   rate_hz: 10.0
