@@ -451,8 +451,10 @@ class Daemon:
 
     def _output(self, c: Cycle) -> None:
         """The limit layer alone decides the rates sent; a non-finite request faults."""
-        res = enforce(self.limit_params, c.request, c.q, c.qd, self.u_prev, keep_out=self._keep_out(c),
-                      compensation=self.compensation, engaged=self.engaged)
+        keep_out = None
+        if self.state == S.SEEKING and c.errors is not None:
+            keep_out = self.keep_out_for(c.hole, c.pose, c.errors[2], self.start_tip_x_mm)
+        res = self.output_stage(c.request, c.q, c.qd, self.u_prev, self.engaged, keep_out)
         self.engaged = res.engaged
         c.acted = res.acted_names()
         if res.fault:
@@ -460,15 +462,21 @@ class Daemon:
         elif self.state in ENABLED_STATES:
             c.rates = res.rates
 
-    def _keep_out(self, c: Cycle) -> KeepOut | None:
+    def output_stage(self, request, q, qd, u_prev, engaged, keep_out: KeepOut | None):
+        """The limit layer with this config's compensation: what `_output` runs, and `boomd replay
+        --rerun` with the logged state (u_prev, engaged, keep-out plane)."""
+        return enforce(self.limit_params, request, q, qd, u_prev, keep_out=keep_out, compensation=self.compensation,
+                       engaged=engaged)
+
+    def keep_out_for(self, hole, pose, collar_error_mm: float, start_tip_x_mm: float) -> KeepOut | None:
         """While seeking and still away from the collar: the face plane x = collar x (or the bit's x at
         the start of the seek, if it began past it), which the limit layer keeps the bit behind."""
         out = self.cfg.output
-        if not out["keep_out"] or self.state != S.SEEKING or c.errors is None or c.errors[2] <= out["keep_out_until_mm"]:
+        if not out["keep_out"] or pose is None or collar_error_mm <= out["keep_out_until_mm"]:
             return None
-        jac = jacobian_from_frames(self.model, c.pose.frames, 0.0)
-        return KeepOut(x_limit_mm=max(float(c.hole.collar_mm[0]), self.start_tip_x_mm),
-                       tip_x_mm=float(c.pose.tip_mm[0]), jacobian_x=jac[0])
+        jac = jacobian_from_frames(self.model, pose.frames, 0.0)
+        return KeepOut(x_limit_mm=max(float(hole.collar_mm[0]), start_tip_x_mm), tip_x_mm=float(pose.tip_mm[0]),
+                       jacobian_x=jac[0])
 
     def _align(self, c: Cycle) -> None:
         """SEEKING → ALIGNED once both errors are within the precision tolerances and the boom has

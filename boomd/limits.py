@@ -17,8 +17,9 @@ Order per cycle, per joint:
    ramp from u travels at most u²/(2·accel). Past a limit only motion back into range remains.
    Where the joint is already unable to stop in time (a state the layer never leads into),
    braking wins over the slew limit: the command drops as far as it must;
-5. face keep-out (while seeking, before the collar is reached): the whole command is scaled
-   so the bit's predicted x (toward the face) stays behind the face plane;
+5. face keep-out (while seeking, before the collar is reached): the command's motion toward the
+   face is removed (the least change) so the bit's predicted x stays behind the face plane, and
+   the whole command scaled where the limits keep that from being enough;
 6. deadband compensation (the output stage of a hydraulic valve driver): the standard inverse
    deadband u → sign(u)·(d + |u|·(u_max − d)/u_max), engaged with hysteresis so it does not
    chatter at zero; then the final bound of 2–4 again, so no frame exceeds a_max, the slew
@@ -137,6 +138,19 @@ def keep_out_scale(p: LimitParams, k: KeepOut, u, v) -> float:
     return max(room, 0.0) / push
 
 
+def keep_out_project(p: LimitParams, k: KeepOut, u, v):
+    """The command with only its excess motion toward the face removed (the least change in units
+    of a_max): sideways motion along the face goes on, so a seek that starts on the plane (the
+    last hole's collar) is not frozen, as scaling the whole command would freeze it."""
+    horizon = (p.dt + p.dead_time_s + p.lag_s) * p.gain
+    allowed = (k.x_limit_mm - k.tip_x_mm - p.lag_s * max(float(k.jacobian_x @ v), 0.0)) / horizon
+    jn = k.jacobian_x * p.rate_limit  # ∂x/∂(u / rate_limit)
+    excess = float(k.jacobian_x @ u) - max(allowed, 0.0)
+    if excess <= 0.0 or not np.any(jn):
+        return u
+    return u - excess * jn * p.rate_limit / float(jn @ jn)
+
+
 @dataclass(frozen=True)
 class Compensation:
     """Per-joint inverse deadband (joint units per s): `floor` = calibrated deadband · (1 + margin);
@@ -195,12 +209,12 @@ def enforce(p: LimitParams, request, q, v, u_prev, keep_out: KeepOut | None = No
     acted[rated != request] |= RATE
     acted[slewed != rated] |= SLEW
     acted[u != slewed] |= POSITION
-    if keep_out is not None:
-        s = keep_out_scale(p, keep_out, u, v)
-        if s < 1.0:
-            kept = u * s
-            acted[kept != u] |= KEEP_OUT
-            u = kept
+    if keep_out is not None and keep_out_scale(p, keep_out, u, v) < 1.0:
+        kept = keep_out_project(p, keep_out, u, v)
+        _, _, kept = bound(p, kept, q, v, u_prev)  # the correction within the limits again ...
+        kept = kept * keep_out_scale(p, keep_out, kept, v)  # ... and scaled where that is not enough
+        acted[kept != u] |= KEEP_OUT
+        u = kept
     if compensation is not None:
         lifted, engaged = compensate(compensation, u, engaged, p.rate_limit)
         _, _, final = bound(p, lifted, q, v, u_prev)

@@ -501,13 +501,19 @@ def _diff(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where(both, 0.0, np.where(np.isnan(d), np.inf, d))
 
 
-def output_stage(daemon, request, q, qd, u_prev):
-    """The daemon's output stage: boomd.limits.enforce with the daemon's own LimitParams (built
-    by boomd.daemon.Daemon from the logged config) and the previous cycle's sent rates. The one
-    place to change when the daemon's output stage keeps more state (it is then in the cycle record)."""
-    from boomd.limits import enforce
-
-    return enforce(daemon.limit_params, request, q, qd, u_prev)
+def output_stage(daemon, request, q, qd, u_prev, prev_record, record, hole, pose, seeking: bool):
+    """The daemon's own output stage (Daemon.output_stage, built from the logged config) with the
+    state the log holds: the previous cycle's sent rates and compensation hysteresis, and this
+    seek's face keep-out plane."""
+    n = len(u_prev)
+    before = (prev_record or {}).get("output_state") or {}
+    engaged = np.array(before.get("engaged") or [0] * n, dtype=np.int64)
+    keep_out = None
+    if seeking and record.get("delta_current_mm"):
+        start_x = (record.get("output_state") or {}).get("start_tip_x_mm")
+        keep_out = daemon.keep_out_for(hole, pose, float(np.linalg.norm(record["delta_current_mm"])),
+                                       -math.inf if start_x is None else float(start_x))
+    return daemon.output_stage(request, q, qd, u_prev, engaged, keep_out)
 
 
 def rerun(run: Run, controller_spec: str | None = None, top: int = 5) -> dict:
@@ -568,7 +574,8 @@ def rerun(run: Run, controller_spec: str | None = None, top: int = 5) -> dict:
                 request = np.asarray(controller.command(q, hole, pose=forward(model, q)), dtype=float)
             except Exception:  # noqa: BLE001 - as the daemon: a failing controller is a NaN request
                 request = np.full(n, math.nan)
-        res = output_stage(daemon, request, q, qd, u_prev)
+        pose = forward(model, q) if np.all(np.isfinite(q)) else None
+        res = output_stage(daemon, request, q, qd, u_prev, prev, rec, hole, pose, asked)
         sent = np.zeros(n) if res.fault else res.rates
         dr = _diff(request, _floats(rec["controller_output"]))
         ds = _diff(sent, np.array(rec["limited_output"], dtype=float))

@@ -220,15 +220,31 @@ def test_keep_out_keeps_the_predicted_bit_behind_the_face(params, model, data):
         assert s == 0.0 or float(jx @ u) <= 0.0
 
 
-def test_keep_out_scales_the_whole_command_and_reports(params):
+def test_keep_out_removes_only_the_motion_toward_the_face(params):
     q = (params.q_min + params.q_max) / 2
     jx = np.zeros(8)
-    jx[2] = 1.0  # the telescope pushes the bit straight at the face
+    jx[2] = 1.0  # the telescope pushes the bit straight at the face; the other joints move it sideways
     u = 0.1 * params.rate_limit
     k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - 0.1, jacobian_x=jx)
     res = enforce(params, u, q, np.zeros(8), u, keep_out=k)
-    assert np.all(res.acted & KEEP_OUT) and np.all(res.rates < u) and np.all(res.rates >= 0)
-    np.testing.assert_allclose(res.rates / u, res.rates[0] / u[0])  # one scale for every joint
+    assert res.acted[2] & KEEP_OUT and res.rates[2] < u[2]
+    np.testing.assert_allclose(np.delete(res.rates, 2), np.delete(u, 2))  # sideways motion goes on
+    assert keep_out_scale(params, k, res.rates, np.zeros(8)) == pytest.approx(1.0)
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_keep_out_through_enforce_never_pushes_the_predicted_bit_past(params, model, data):
+    n = model.n_joints
+    q = params.q_min + np.array(data.draw(st.lists(st.floats(0.0, 1.0), min_size=n, max_size=n))) * (params.q_max - params.q_min)
+    jx = np.array(data.draw(st.lists(st.floats(-3000.0, 3000.0), min_size=n, max_size=n)))
+    u_prev = np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=n, max_size=n))) * params.rate_limit
+    request = np.array(data.draw(st.lists(st.floats(-1.5, 1.5), min_size=n, max_size=n))) * params.rate_limit
+    gap = data.draw(st.floats(0.0, 200.0))
+    k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - gap, jacobian_x=jx)
+    u = enforce(params, request, q, np.zeros(n), u_prev, keep_out=k).rates
+    predicted = k.tip_x_mm + (params.dt + params.dead_time_s + params.lag_s) * params.gain * float(jx @ u)
+    assert predicted <= k.x_limit_mm + 1e-6 * max(1.0, abs(predicted))
 
 
 def test_bound_is_the_same_in_numpy_and_torch(params, model):

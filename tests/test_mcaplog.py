@@ -169,7 +169,7 @@ def _policy_file(path: Path, model) -> Path:
 
     layout = ObservationLayout("dh-preview", "precision")
     rng = np.random.default_rng(0)
-    meta = {"format": "boomd-policy/1", "boom_fingerprint": model.fingerprint, "observation": layout.to_dict(),
+    meta = {"format": "boomd-policy/1", "boom_fingerprint": model.fingerprint, "control_hz": 10.0, "observation": layout.to_dict(),
             "action_scale": model.a_max.tolist(), "activation": "relu", "algo": "test"}
     np.savez(path, metadata=np.array(json.dumps(meta)), W0=rng.normal(0, 0.1, (16, layout.dim)), b0=np.zeros(16),
              W1=rng.normal(0, 0.1, (8, 16)), b1=np.zeros(8))

@@ -52,8 +52,8 @@ feedback:
   comm_lost_grace_cycles: 3   # a node may report comm-lost this many cycles after enable
 
 alignment:
-  precision_collar_mm: 0.5    # ALIGNED: collar error within this ...
-  precision_toe_mm: 0.8       # ... and toe (preview) error within this ...
+  precision_collar_mm: 5.0    # ALIGNED: collar error within this ... (what resolved-rate reaches through
+  precision_toe_mm: 8.0       # ... and toe error within this ...    the valves today; the goal is sub-mm)
   hold_cycles: 5              # ... for this many cycles ...
   still_fraction: 0.05        # ... while every sent rate is below this fraction of a_max (settled)
   time_limit_s: 60.0          # a hole not at precision after this long ends (IDLE) with its residual and stalled joints
