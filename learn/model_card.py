@@ -80,9 +80,9 @@ def render(policy_path: Path, evals: list[tuple[str, Path]], commands: list[str]
         f"and {cfg['terminal_weight']:g}× the per-step cost again at each window's end. The observation is detached: the gradient reaches the actions through the joint trajectory only.",
         f"- Domain randomisation: {'on' if cfg['domain_randomization'] else 'off'}"
         + (f" for {100 * cfg['dr_fraction']:.0f} % of the rollouts (the rest ideal kinematics): the sim bridge's "
-           f"actuator model inside the differentiable rollout — valve lag τ ∈ {cfg['dr_lag_s']} s, dead time ∈ {cfg['dr_dead_time_s']} s, "
-           f"gain error ±{100 * cfg['dr_gain_error']:g} %, residual deadband ∈ {[100 * x for x in cfg['dr_deadband_fraction']]} % of a_max, "
-           f"saturation at a_max, encoder quantisation (SPEC §6) with ±{cfg['dr_encoder_noise_counts']} count of noise; drawn per episode."
+           f"actuator model inside the differentiable rollout — valve lag τ ∈ {cfg.get('lag_s', cfg.get('dr_lag_s'))} s, dead time ∈ {cfg.get('dead_time_s', cfg.get('dr_dead_time_s'))} s, "
+           f"gain error ±{100 * cfg.get('gain_error', cfg.get('dr_gain_error')):g} %, residual deadband ∈ {[100 * x for x in cfg.get('deadband_fraction', cfg.get('dr_deadband_fraction'))]} % of a_max, "
+           f"saturation at a_max, encoder quantisation (SPEC §6) with ±{cfg.get('noise_counts', cfg.get('dr_encoder_noise_counts'))} count of noise; drawn per episode."
            if cfg["domain_randomization"] else "."),
         "",
         "## Training run",
