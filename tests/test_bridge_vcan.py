@@ -54,6 +54,8 @@ def test_operator_panel_and_daemon_processes_on_socketcan(vcan_channel, tmp_path
     raw["systemd"]["notify"] = False
     raw["feedback"]["max_age_ms"] = 200  # one guest CPU for two processes: half speed, patient checks
     raw["timing"]["time_scale"] = 0.5
+    # Processes and SocketCAN are under test here, not precision (tests/test_precision.py): the paper's 10 mm.
+    raw["alignment"].update(precision_collar_mm=10.0, precision_toe_mm=10.0)
     config = tmp_path / "boomd.yaml"
     config.write_text(yaml.safe_dump(raw))
     sim = subprocess.Popen([sys.executable, "-m", "boomd", "sim", "--bus", f"socketcan:{vcan_channel}", "--panel",
