@@ -107,13 +107,7 @@ class Daemon:
         lim = config.limits
         margin = np.where(self.model.prismatic, lim["position_margin_mm"], np.deg2rad(lim["position_margin_deg"]))
         self.limit_params = LimitParams.from_config(config, self.model)
-        out = config.output
-        self.compensation = None
-        if out["deadband_compensation"]:
-            deadband = np.asarray(config.actuator["deadband_fraction"], float) * self.model.a_max * lim["rate_scale"]
-            self.compensation = Compensation.from_calibration(np.broadcast_to(deadband, (self.model.n_joints,)),
-                                                              out["compensation_margin"], out["engage_fraction"],
-                                                              out["release_fraction"])
+        self.compensation = Compensation.from_config(config, self.model)
         self.engaged = np.zeros(self.model.n_joints, dtype=np.int64)  # the compensation's hysteresis state
         self.seek_t = -math.inf  # when the current seek started (the precision time limit)
         self.start_tip_x_mm = -math.inf  # the bit's x when it started (the face keep-out plane)
@@ -444,7 +438,7 @@ class Daemon:
     def _request(self, c: Cycle) -> np.ndarray:
         """The controller's rates toward the hole (NaN, and a fault, when it raises)."""
         try:
-            return np.asarray(self.controller.command(c.q, c.hole, pose=c.pose), dtype=float)
+            return np.asarray(self.controller.command(c.q, c.hole, pose=c.pose, previous=self.u_prev), dtype=float)
         except Exception as exc:  # noqa: BLE001
             self._fault(FaultCode.CONTROLLER_ERROR, None, f"command failed: {exc!r}")
             return np.full(self.n, np.nan)

@@ -79,7 +79,7 @@ def run_hole(model: BoomModel, controller: Controller, backend, hole, q_start, m
     decision_s = 0.0
     for t in range(max_steps):
         t0 = time.perf_counter()
-        request = controller.command(q, hole)
+        request = controller.command(q, hole, previous=rates[t - 1] if t else np.zeros(model.n_joints))
         decision_s += time.perf_counter() - t0
         # The action space of the task: finite rates within ±a_max.
         applied = np.clip(np.nan_to_num(np.asarray(request, float)), -model.a_max, model.a_max)

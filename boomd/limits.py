@@ -161,20 +161,39 @@ class Compensation:
     release: np.ndarray
 
     @classmethod
+    def from_config(cls, config, model) -> "Compensation | None":
+        """The daemon config's `output:` compensation (None when off), on its `actuator.deadband_fraction`."""
+        out = config.output
+        if not out["deadband_compensation"]:
+            return None
+        deadband = np.asarray(config.actuator["deadband_fraction"], float) * model.a_max * config.limits["rate_scale"]
+        return cls.from_calibration(np.broadcast_to(deadband, (model.n_joints,)), out["compensation_margin"],
+                                    out["engage_fraction"], out["release_fraction"])
+
+    def to(self, convert) -> "Compensation":
+        return Compensation(convert(self.floor), convert(self.engage), convert(self.release))
+
+    @classmethod
     def from_calibration(cls, deadband, margin: float, engage_fraction: float, release_fraction: float) -> "Compensation":
         floor = np.asarray(deadband, float) * (1.0 + margin)
         return cls(floor=floor, engage=engage_fraction * floor, release=release_fraction * floor)
 
 
-def compensate(c: Compensation, u, engaged, rate_limit):
+def compensate(c: Compensation, u, engaged, rate_limit, xp=np, straight_through: bool = False):
     """(output, engaged'): engaged ∈ {−1, 0, +1} per joint; a joint engages in u's direction once
-    |u| ≥ engage and stays until |u| < release or u reverses."""
-    sign = np.sign(u)
-    stay = (engaged != 0) & (sign == engaged) & (np.abs(u) >= c.release)
-    start = np.abs(u) >= c.engage
-    new = np.where(stay, engaged, np.where(start, sign, 0)).astype(np.int64)
-    lifted = sign * (c.floor + np.abs(u) * (rate_limit - c.floor) / rate_limit)
-    return np.where(new != 0, lifted, 0.0), new
+    |u| ≥ engage and stays until |u| < release or u reverses. `straight_through` (torch training):
+    the forward value is exact, the gradient is the lifted line's slope everywhere."""
+    sign, mag = xp.sign(u), xp.abs(u)
+    stay = (engaged != 0) & (sign == engaged) & (mag >= c.release)
+    new = xp.where(stay, engaged, xp.where(mag >= c.engage, sign, sign * 0))
+    slope = (rate_limit - c.floor) / rate_limit
+    lifted = sign * c.floor + u * slope
+    out = xp.where(new != 0, lifted, u * 0)
+    if xp is np:
+        return out, new.astype(np.int64)
+    if straight_through:
+        out = out.detach() + (u - u.detach()) * slope
+    return out, new.detach()
 
 
 @dataclass(frozen=True)

@@ -275,8 +275,9 @@ class PolicyController(Controller):
         self.layout = self.policy.layout
         self.name = f"policy:{self.spec}"
 
-    def command(self, q, hole, pose=None):
-        obs = self.layout.build(self.model, np.asarray(q, dtype=float), hole.collar_mm, hole.toe_mm, pose=pose)
+    def command(self, q, hole, pose=None, previous=None):
+        obs = self.layout.build(self.model, np.asarray(q, dtype=float), hole.collar_mm, hole.toe_mm, pose=pose,
+                                previous=previous)
         return self.policy.rates(obs)
 
     def describe(self) -> dict:

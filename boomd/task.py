@@ -72,6 +72,9 @@ class ObservationLayout:
 
     representation: str = "dh-preview"
     scaling: str = "precision"
+    # The rate command sent last cycle, over a_max: with valve lag and dead time the boom still acts
+    # on it, so a policy that sees it can tell a joint about to move from one held by the deadband.
+    previous_command: bool = False
 
     def __post_init__(self):
         if self.representation not in REPRESENTATIONS:
@@ -91,7 +94,7 @@ class ObservationLayout:
     def dim(self) -> int:
         joints = 8 if self.joints == "dh" else 24
         task = 6 * (1 + len(PRECISION_GAINS)) if self.scaling == "precision" else 6
-        return joints + task
+        return joints + task + (8 if self.previous_command else 0)
 
     def names(self) -> list[str]:
         if self.joints == "dh":
@@ -104,20 +107,24 @@ class ObservationLayout:
         if self.scaling == "precision":
             for gain in PRECISION_GAINS:
                 out += [f"clip{gain:g}_{n}" for n in base]
+        if self.previous_command:
+            out += [f"u{j + 1}_prev_scaled" for j in range(8)]
         return out
 
     def to_dict(self) -> dict:
-        return {"representation": self.representation, "scaling": self.scaling, "dim": self.dim, "names": self.names()}
+        return {"representation": self.representation, "scaling": self.scaling, "previous_command": self.previous_command,
+                "dim": self.dim, "names": self.names()}
 
     @classmethod
     def from_dict(cls, data: dict) -> "ObservationLayout":
-        layout = cls(data["representation"], data["scaling"])
+        layout = cls(data["representation"], data["scaling"], bool(data.get("previous_command", False)))
         if "dim" in data and int(data["dim"]) != layout.dim:
             raise ValidationError("observation.dim", f"{data['dim']} does not match {layout.dim} for {layout.representation}/{layout.scaling}")
         return layout
 
-    def build(self, model: BoomModel, q, collar_mm, toe_mm, xp=np, pose: Pose | None = None):
-        """Observation (..., dim) for postures q and targets; float64 numpy (or xp tensors)."""
+    def build(self, model: BoomModel, q, collar_mm, toe_mm, xp=np, pose: Pose | None = None, previous=None):
+        """Observation (..., dim) for postures q and targets; float64 numpy (or xp tensors). `previous`:
+        the last sent rates (joint units), for a layout with `previous_command` (zero when not given)."""
         pose = pose if pose is not None else forward(model, q, xp)
         err = hole_errors(pose, collar_mm, toe_mm, xp)
         if self.joints == "dh":
@@ -131,6 +138,9 @@ class ObservationLayout:
         parts = [joints, task]
         if self.scaling == "precision":
             parts += [xp.clip(gain * task, -1.0, 1.0) for gain in PRECISION_GAINS]
+        if self.previous_command:
+            a_max = _c(model.a_max, q, xp)
+            parts.append(q * 0.0 if previous is None else previous / a_max)
         return _cat(parts, xp)
 
 

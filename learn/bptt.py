@@ -51,7 +51,7 @@ from torch import nn
 from boomd import actuator
 from boomd.actuator import EncoderParams, ValveParams, ValveRanges
 from boomd.errors import BoomdError
-from boomd.limits import LimitParams, bound
+from boomd.limits import Compensation, LimitParams, bound, compensate
 from boomd.kinematics import Pose, forward
 from boomd.model import BoomModel, load_model
 from boomd.plans import sample_holes
@@ -94,6 +94,8 @@ class BpttConfig:
     noise_counts: int = EncoderParams().noise_counts
     control_hz: float = CONTROL_HZ    # the rate the policy is trained at (recorded in the policy file)
     limit_layer: bool = True          # every command through boomd.limits.bound (rate, slew, braking) as on the machine
+    compensation: bool = False        # the randomised rollouts also through the packaged daemon's deadband compensation
+    previous_command: bool = False    # the observation carries the last sent rates (the daemon supplies them)
     smooth_weight: float = 0.02       # cost per step of ‖(u − u_prev)/a_max‖²: no jitter for the valves
     face_weight: float = 0.05         # cost per step and mm of the bit past the face plane before the collar is reached
     # Below the deadband the valve passes nothing, so the exact gradient is zero there and a policy
@@ -120,14 +122,14 @@ class BpttConfig:
         return cls(**data)
 
 
-def packaged_limits(model: BoomModel, dt: float) -> LimitParams:
-    """The limit layer of the packaged daemon config (the one the policy will run behind)."""
+def packaged_output_stage(model: BoomModel, dt: float) -> tuple[LimitParams, Compensation | None]:
+    """The limit layer and deadband compensation of the packaged daemon config (what the policy runs behind)."""
     from boomd.config import load_config
 
     config = load_config(None)
     if abs(config.dt - dt) > 1e-12:
         raise BoomdError(f"training at {1 / dt:g} Hz but the packaged daemon config runs at {1 / config.dt:g} Hz")
-    return LimitParams.from_config(config, model)
+    return LimitParams.from_config(config, model), Compensation.from_config(config, model)
 
 
 class Actor(nn.Module):
@@ -186,6 +188,7 @@ class Rollouts:
         # actuator state and parameters (used where self.dr)
         self.flow = torch.zeros(n, model.n_joints, dtype=dtype)
         self.prev_u = torch.zeros(n, model.n_joints, dtype=dtype)
+        self.engaged = torch.zeros(n, model.n_joints, dtype=dtype)  # the compensation's hysteresis state
         self.lag = torch.full((n, 1), 0.15, dtype=dtype)
         self.dead = torch.full((n, 1), 0.02, dtype=dtype)
         self.gain = torch.ones(n, model.n_joints, dtype=dtype)
@@ -210,6 +213,7 @@ class Rollouts:
         self.t[idx] = 0
         self.flow[ti] = 0.0
         self.prev_u[ti] = 0.0
+        self.engaged[ti] = 0.0
         if cfg.domain_randomization:
             v = actuator.draw_randomized(self.ranges, self.model.a_max, rng, k)
             self.lag[ti] = torch.as_tensor(v.lag_s, dtype=self.q.dtype)
@@ -223,14 +227,17 @@ class Trainer:
         self.cfg, self.model, self.out = cfg, model, out
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
-        self.layout = ObservationLayout(cfg.representation, cfg.scaling)
+        self.layout = ObservationLayout(cfg.representation, cfg.scaling, cfg.previous_command)
         self.actor = Actor(self.layout.dim, model.n_joints, cfg.hidden, cfg.activation)
         self.opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
         final = cfg.lr * cfg.lr_final_fraction
         self.sched = torch.optim.lr_scheduler.CosineAnnealingLR(self.opt, T_max=max(1, cfg.iterations), eta_min=final)
         self.roll = Rollouts(model, cfg, self.rng)
         self.dt = 1.0 / cfg.control_hz
-        self.limits = packaged_limits(model, self.dt).to(lambda a: torch.as_tensor(a, dtype=torch.float64))
+        self.limits, comp = packaged_output_stage(model, self.dt)
+        as_tensor = lambda a: torch.as_tensor(np.asarray(a, float), dtype=torch.float64)  # noqa: E731
+        self.limits = self.limits.to(as_tensor)
+        self.compensation = comp.to(as_tensor) if (cfg.compensation and comp is not None) else None
         self.iteration = 0
         self.wall_s = 0.0
         self.history: list[dict] = []
@@ -266,7 +273,22 @@ class Trainer:
         past = torch.relu(pose.tip_mm[:, 0] - plane) * (dc.detach() > ALIGN_TOL_MM)
         return self.cfg.smooth_weight * jerk + self.cfg.face_weight * past
 
-    def _window_loss(self, q, flow, prev_u, collar, toe, dr, gain, deadband, lag, dead):
+    def output_stage(self, u, q, flow, prev_u, engaged, through):
+        """The daemon's output stage on the rollouts: the limit layer for all, the deadband compensation
+        (then the final bound) for those `through` the valves. Returns (rates, engaged')."""
+        if not self.cfg.limit_layer:
+            return u, engaged
+        q, flow, prev_u = q.detach(), flow.detach(), prev_u.detach()
+        u = bound(self.limits, u, q, flow, prev_u, xp=torch)[2]
+        if self.compensation is None:
+            return u, engaged
+        st = self.cfg.dr_deadband_gradient == "straight-through"
+        lifted, new = compensate(self.compensation, u, engaged, self.limits.rate_limit, xp=torch, straight_through=st)
+        lifted = bound(self.limits, lifted, q, flow, prev_u, xp=torch)[2]
+        through = through[:, None]
+        return torch.where(through, lifted, u), torch.where(through, new, engaged * 0)
+
+    def _window_loss(self, q, flow, prev_u, collar, toe, dr, gain, deadband, lag, dead, engaged):
         """H steps from q under the current actor; the summed cost and the end state."""
         model, cfg, r = self.model, self.cfg, self.roll
         a_max, q_min, q_max = r.a_max, r.q_min, r.q_max
@@ -280,12 +302,12 @@ class Trainer:
                 n = cfg.noise_counts
                 counts = torch.round(q_seen / r.resolution) + torch.randint(-n, n + 1, q_seen.shape, dtype=q.dtype)
                 q_seen = torch.where(dr[:, None], counts * r.resolution, q_seen)
-                obs = self.layout.build(model, q_seen, collar, toe, xp=torch)
+                obs = self.layout.build(model, q_seen, collar, toe, xp=torch, previous=prev_u.detach())
             else:
-                obs = self.layout.build(model, q_seen, collar, toe, xp=torch, pose=Pose(pose.frames.detach()))
+                obs = self.layout.build(model, q_seen, collar, toe, xp=torch, pose=Pose(pose.frames.detach()),
+                                        previous=prev_u.detach())
             u = self.actor(obs.float()).double() * a_max
-            if cfg.limit_layer:
-                u = bound(self.limits, u, q.detach(), flow.detach(), prev_u.detach(), xp=torch)[2]
+            u, engaged = self.output_stage(u, q, flow, prev_u, engaged, dr)
             step = u * self.dt
             if cfg.domain_randomization:
                 valves = actuator.ValveDraw(gain=gain, deadband=deadband, limit=a_max, lag_s=lag, dead_time_s=dead)
@@ -302,18 +324,18 @@ class Trainer:
             prev_u = u
             total = total + cost
         total = total + cfg.terminal_weight * cost
-        return total.mean() / cfg.window, q, flow, prev_u, dc, dp
+        return total.mean() / cfg.window, q, flow, prev_u, dc, dp, engaged
 
     def train_step(self) -> dict:
         r, cfg = self.roll, self.cfg
-        loss, q, flow, prev_u, dc, dp = self._window(r.q, r.flow, r.prev_u, r.collar, r.toe, r.dr, r.gain,
-                                                     r.deadband, r.lag, r.dead)
+        loss, q, flow, prev_u, dc, dp, engaged = self._window(r.q, r.flow, r.prev_u, r.collar, r.toe, r.dr, r.gain,
+                                                              r.deadband, r.lag, r.dead, r.engaged)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = float(torch.nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip))
         self.opt.step()
         self.sched.step()
-        r.q, r.flow, r.prev_u = q.detach(), flow.detach(), prev_u.detach()
+        r.q, r.flow, r.prev_u, r.engaged = q.detach(), flow.detach(), prev_u.detach(), engaged.detach()
         r.t += cfg.window
         done = np.flatnonzero(r.t >= cfg.horizon)
         ended = done.size
@@ -345,6 +367,8 @@ class Trainer:
             flow, prev_u = torch.zeros_like(q), torch.zeros_like(q)
         last_outside = np.full(n, -1)
         last_u = torch.zeros_like(q)
+        engaged = torch.zeros_like(q)
+        flow = torch.zeros_like(q) if not through_valves else flow
         ret = torch.zeros(n, dtype=torch.float64)
         dc = dp = None
         for t in range(horizon):
@@ -352,10 +376,10 @@ class Trainer:
             if through_valves:
                 counts = torch.round(q / r.resolution) + torch.randint(-1, 2, q.shape, generator=g, dtype=q.dtype)
                 seen = counts * r.resolution
-            obs = self.layout.build(self.model, seen, collar, toe, xp=torch)
+            obs = self.layout.build(self.model, seen, collar, toe, xp=torch, previous=last_u)
             u = self.actor(obs.float()).double() * r.a_max
-            if self.cfg.limit_layer:
-                u = bound(self.limits, u, q, flow if through_valves else last_u, last_u, xp=torch)[2]
+            u, engaged = self.output_stage(u, q, flow if through_valves else last_u, last_u, engaged,
+                                           torch.full((n,), through_valves))
             last_u = u
             step = u * self.dt
             if through_valves:
@@ -384,7 +408,7 @@ class Trainer:
         state = {"config": self.cfg.to_dict(), "iteration": self.iteration, "wall_s": self.wall_s,
                  "actor": self.actor.state_dict(), "opt": self.opt.state_dict(), "sched": self.sched.state_dict(),
                  "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "history": self.history,
-                 "roll": {k: getattr(r, k) for k in ("q", "collar", "toe", "t", "flow", "prev_u", "lag", "dead", "gain", "deadband",
+                 "roll": {k: getattr(r, k) for k in ("q", "collar", "toe", "t", "flow", "prev_u", "lag", "dead", "gain", "deadband", "engaged",
                                                    "start_x")}}
         tmp = self.checkpoint_path().with_suffix(".tmp")
         torch.save(state, tmp)
@@ -458,8 +482,13 @@ def train_bptt(cfg: BpttConfig, out: Path, model: BoomModel | None = None, resum
         layers, _, _ = read_policy_file(init_from)
         linear = [m for m in trainer.actor.net if isinstance(m, nn.Linear)]
         with torch.no_grad():
-            for m, (w, b) in zip(linear, layers, strict=True):
-                m.weight.copy_(torch.as_tensor(w)), m.bias.copy_(torch.as_tensor(b))
+            for i, (m, (w, b)) in enumerate(zip(linear, layers, strict=True)):
+                if i == 0 and w.shape[1] < m.weight.shape[1]:  # new inputs appended (e.g. the previous command): start at 0
+                    m.weight.zero_()
+                    m.weight[:, : w.shape[1]] = torch.as_tensor(w)
+                else:
+                    m.weight.copy_(torch.as_tensor(w))
+                m.bias.copy_(torch.as_tensor(b))
     elif init_from is not None:
         trainer.actor.load_state_dict(torch.load(init_from, weights_only=False)["actor"])
     csv_path = out / "log.csv"
@@ -559,6 +588,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dr-fraction", type=float, default=d.dr_fraction)
     p.add_argument("--dr-deadband-gradient", choices=("exact", "straight-through"), default=d.dr_deadband_gradient)
     p.add_argument("--smooth-weight", type=float, default=d.smooth_weight)
+    p.add_argument("--compensation", action="store_true", help="randomised rollouts through the daemon's deadband compensation")
+    p.add_argument("--previous-command", action="store_true", help="the observation carries the last sent rates")
+    p.add_argument("--precision-scale-mm", type=float, default=d.precision_scale_mm)
     p.add_argument("--face-weight", type=float, default=d.face_weight)
     p.add_argument("--no-limit-layer", dest="limit_layer", action="store_false", help="train without boomd.limits in the loop")
     p.add_argument("--eval-every", type=int, default=d.eval_every)

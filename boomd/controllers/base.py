@@ -31,9 +31,10 @@ class Controller(ABC):
         """Start a new target from posture q."""
 
     @abstractmethod
-    def command(self, q: np.ndarray, hole: Hole, pose: Pose | None = None) -> np.ndarray:
+    def command(self, q: np.ndarray, hole: Hole, pose: Pose | None = None, previous: np.ndarray | None = None) -> np.ndarray:
         """Joint rates for this cycle. `pose` is forward(model, q) when the caller has it already
-        (the daemon computes it every cycle for its errors and log), so FK runs once a cycle."""
+        (the daemon computes it every cycle for its errors and log), so FK runs once a cycle;
+        `previous` is the rate command sent last cycle (what the valves are still acting on)."""
 
     def describe(self) -> dict:
         return {"name": self.name}

@@ -59,7 +59,7 @@ class IKSequential(_IKPlanned):
 
     name = "ik-sequential"
 
-    def command(self, q, hole, pose=None):
+    def command(self, q, hole, pose=None, previous=None):
         self._ensure(q, hole)
         rates = np.zeros(self.model.n_joints)
         if self.target is None:
@@ -79,7 +79,7 @@ class IKSynchronized(_IKPlanned):
 
     name = "ik-synchronized"
 
-    def command(self, q, hole, pose=None):
+    def command(self, q, hole, pose=None, previous=None):
         self._ensure(q, hole)
         if self.target is None:
             return np.zeros(self.model.n_joints)

@@ -48,7 +48,7 @@ class ResolvedRate(Controller):
     def describe(self):
         return {"name": self.name, "gain_per_s": self.gain, "damping": self.damping, "limit_gain": self.limit_gain}
 
-    def command(self, q, hole, pose=None):
+    def command(self, q, hole, pose=None, previous=None):
         q = np.asarray(q, dtype=float)
         # (collar − tip, toe − preview point) and their 6×8 Jacobian from one FK pass (the caller's)
         error, jac = error_and_jacobian(self.model, q[None], hole.collar_mm, hole.toe_mm, hole.length_mm,
