@@ -214,7 +214,7 @@ def cached_time_optimal(model: BoomModel, hole, q_start, known=None, tol_mm: flo
     more triggers a new solve seeded with it, so the answer only ever improves.
     """
     q_start = model.home if q_start is None else model.clip(np.asarray(q_start, float))
-    key = (model.fingerprint, np.asarray(hole.collar_mm, float).tobytes(), np.asarray(hole.toe_mm, float).tobytes(),
+    key = (model.geometry_fingerprint, np.asarray(hole.collar_mm, float).tobytes(), np.asarray(hole.toe_mm, float).tobytes(),
            q_start.tobytes(), float(tol_mm), float(control_hz))
     hit = _CACHE.get(key)
     if hit is not None:

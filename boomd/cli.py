@@ -11,7 +11,7 @@ from boomd import __version__
 from boomd.errors import BoomdError
 
 # Modules under boomd.commands, in the order `boomd --help` lists them.
-COMMAND_MODULES = ["demo", "fk", "plan", "eval", "bench", "export", "train", "sweep", "sim", "run", "config", "operator", "log", "replay", "report"]
+COMMAND_MODULES = ["demo", "fk", "plan", "eval", "bench", "export", "train", "sweep", "sim", "run", "config", "policy", "operator", "log", "replay", "report"]
 
 
 def build_parser() -> argparse.ArgumentParser:

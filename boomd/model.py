@@ -2,6 +2,11 @@
 
 Every other part (kinematics, MuJoCo model, limits, daemon, training) takes its geometry and
 actuator limits from a `BoomModel`; none of them describes the boom a second time.
+
+The file holds the boom's structure (joints, types, order, ranges, a_max and the nominal DH
+geometry) and, optionally, one rig's `calibration`: small DH offsets measured on the machine,
+added to the nominal values and bounded by `CALIBRATION_TOLERANCE`. A policy is trained for the
+structure (`fingerprint`); the kinematics run on the calibrated values (`geometry_fingerprint`).
 """
 
 from __future__ import annotations
@@ -20,7 +25,11 @@ from boomd.errors import ValidationError
 from boomd.yamlfile import load_yaml_file
 
 JOINT_TYPES = ("revolute", "prismatic")
-_JOINT_KEYS = {"name", "type", "theta_offset_deg", "d_offset_mm", "a_mm", "alpha_deg", "range", "a_max"}
+_DH_KEYS = ("theta_offset_deg", "d_offset_mm", "a_mm", "alpha_deg")
+_JOINT_KEYS = {"name", "type", *_DH_KEYS, "range", "a_max"}
+# The largest calibration offset a structure's policy is run with, per DH key (its unit is in the
+# key's name). Beyond it the boom is another boom: retrain or export for it.
+CALIBRATION_TOLERANCE = {"theta_offset_deg": 0.5, "d_offset_mm": 20.0, "a_mm": 20.0, "alpha_deg": 0.5}
 
 
 def default_model_path() -> Path:
@@ -42,9 +51,24 @@ class BoomModel:
     q_min: np.ndarray
     q_max: np.ndarray
     a_max: np.ndarray  # rad/s or mm/s
-    fingerprint: str
+    fingerprint: str  # of the structure (nominal geometry): what a policy file records
     source: str = ""
     parts: tuple[str, ...] = field(default=())
+    geometry_fingerprint: str = ""  # of the calibrated values the kinematics use; = fingerprint uncalibrated
+    calibration: tuple[tuple[str, str, float], ...] = ()  # (joint, DH key, offset) as given, non-zero only
+
+    @property
+    def calibrated(self) -> bool:
+        return bool(self.calibration)
+
+    def calibration_summary(self) -> str:
+        """One line: the offsets and how close the largest comes to its tolerance."""
+        if not self.calibration:
+            return "uncalibrated (nominal geometry)"
+        worst = max(self.calibration, key=lambda c: abs(c[2]) / CALIBRATION_TOLERANCE[c[1]])
+        share = abs(worst[2]) / CALIBRATION_TOLERANCE[worst[1]]
+        return (f"calibrated: {len(self.calibration)} DH offsets, the largest {worst[0]}.{worst[1]} {worst[2]:+g} "
+                f"({share:.0%} of its tolerance {CALIBRATION_TOLERANCE[worst[1]]:g})")
 
     @property
     def n_joints(self) -> int:
@@ -94,8 +118,52 @@ def rate_limits() -> tuple[float, ...]:
     return tuple(codec.rate_limit(j) for j in range(N_JOINTS))
 
 
+def _fingerprint(name: str, pivot: float, names: list[str], rows: list[tuple]) -> str:
+    """sha256 of the canonical JSON of the model's values (not of the file's formatting)."""
+    canonical = {
+        "name": name,
+        "pivot_height_mm": pivot,
+        "joints": [
+            {"name": n, "type": "prismatic" if r[0] else "revolute", "theta_offset_deg": r[1], "d_offset_mm": r[2],
+             "a_mm": r[3], "alpha_deg": r[4], "range": [r[5], r[6]], "a_max": r[7]}
+            for n, r in zip(names, rows)
+        ],
+    }
+    return hashlib.sha256(json.dumps(canonical, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
+
+
+def _parse_calibration(data, path: str, names: list[str]) -> tuple[np.ndarray, tuple]:
+    """`calibration: {joints: {NAME: {DH key: offset, …}}, note: …}` → offsets (8, 4) in the
+    DH keys' units, and the non-zero ones as (joint, key, offset). Each offset within its tolerance."""
+    v.mapping(data, path, {"joints"}, {"note"})
+    if "note" in data:
+        v.string(data["note"], f"{path}.note")
+    joints = data["joints"]
+    if not isinstance(joints, dict):
+        raise ValidationError(f"{path}.joints", f"expected a mapping of joint names, got {v.shown(joints)}")
+    offsets = np.zeros((len(names), len(_DH_KEYS)))
+    given = []
+    for jname, entry in joints.items():
+        jpath = f"{path}.joints.{v.cut(str(jname))}"
+        if jname not in names:
+            raise ValidationError(jpath, f"no joint of that name (joints: {', '.join(names)})")
+        v.mapping(entry, jpath, set(), set(_DH_KEYS))
+        for k, key in enumerate(_DH_KEYS):
+            if key not in entry:
+                continue
+            limit = CALIBRATION_TOLERANCE[key]
+            value = v.number(entry[key], f"{jpath}.{key}")
+            if abs(value) > limit:
+                raise ValidationError(f"{jpath}.{key}", f"offset {value:g} is beyond the calibration tolerance "
+                                      f"±{limit:g}: that is another boom, not a calibration of this one")
+            offsets[names.index(jname), k] = value
+            if value != 0.0:
+                given.append((jname, key, value))
+    return offsets, tuple(given)
+
+
 def parse_model(data, source: str = "boom.yaml") -> BoomModel:
-    v.mapping(data, source, {"name", "pivot_height_mm", "joints"})
+    v.mapping(data, source, {"name", "pivot_height_mm", "joints"}, {"calibration"})
     name = v.string(data["name"], f"{source}.name")
     pivot = v.number(data["pivot_height_mm"], f"{source}.pivot_height_mm", 0.0, 10000.0)
     joints = data["joints"]
@@ -135,19 +203,19 @@ def parse_model(data, source: str = "boom.yaml") -> BoomModel:
             raise ValidationError(f"{path}.a_max", f"{a_max:g} {unit} is more than the RateSetpoint of RateCommand{i + 1} "
                                   f"carries ({carried:.6g} {unit} in the DBC); the codec would clamp it")
         rows.append((jtype == "prismatic", theta, d, a, alpha, lo, hi, a_max))
+    # The structure fingerprint is this canonical hash of the nominal values, the one policy files
+    # store as `boom_fingerprint`. A file exported before the structure/calibration split stores the
+    # full-model fingerprint of the uncalibrated boom: the same hash of the same values, so it is
+    # accepted unchanged (tests/test_calibration.py checks it on the shipped policy).
+    fingerprint = _fingerprint(name, pivot, names, rows)
+    calibration: tuple = ()
+    if data.get("calibration") is not None:
+        offsets, calibration = _parse_calibration(data["calibration"], f"{source}.calibration", names)
+        rows = [(r[0], *(np.add(r[1:5], o).tolist()), *r[5:]) for r, o in zip(rows, offsets)]
+    geometry_fingerprint = _fingerprint(name, pivot, names, rows) if calibration else fingerprint
     arr = np.array(rows, dtype=float)
     prismatic = arr[:, 0].astype(bool)
     to_si = np.where(prismatic, 1.0, np.pi / 180.0)
-    canonical = {
-        "name": name,
-        "pivot_height_mm": pivot,
-        "joints": [
-            {"name": n, "type": "prismatic" if r[0] else "revolute", "theta_offset_deg": r[1], "d_offset_mm": r[2],
-             "a_mm": r[3], "alpha_deg": r[4], "range": [r[5], r[6]], "a_max": r[7]}
-            for n, r in zip(names, rows)
-        ],
-    }
-    fingerprint = hashlib.sha256(json.dumps(canonical, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
     return BoomModel(
         name=name,
         pivot_height_mm=pivot,
@@ -163,6 +231,8 @@ def parse_model(data, source: str = "boom.yaml") -> BoomModel:
         fingerprint=fingerprint,
         source=source,
         parts=tuple(parts),
+        geometry_fingerprint=geometry_fingerprint,
+        calibration=calibration,
     )
 
 

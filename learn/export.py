@@ -126,7 +126,7 @@ def write_run_policy(run_dir, layers, activation: str, layout: ObservationLayout
     run.update({
         "activation": activation,
         "observation": layout.to_dict(),
-        "boom_fingerprint": model.fingerprint,
+        "boom_fingerprint": model.fingerprint,  # the structure's (boomd.model): every calibration of it runs the policy
         "action_scale": [float(x) for x in model.a_max],
         "layer_shapes": [list(w.shape) for w, _ in checked],
         "written_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),

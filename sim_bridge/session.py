@@ -86,7 +86,10 @@ class Session:
         self.controller_spec = daemon_config.controller_spec()
         self.time_scale = scale
         self.log_dir = Path(log_dir) if log_dir is not None else Path(daemon_config.logging["dir"])
-        self.bridge = Bridge(bridge_config.with_overrides(time_scale=scale, bus=bus), faults=faults, model=self.model,
+        # The simulated boom is the bridge config's `boom:` where it names one (a rig's calibration
+        # measured against a daemon on another), else the daemon's model.
+        self.bridge = Bridge(bridge_config.with_overrides(time_scale=scale, bus=bus), faults=faults,
+                             model=None if bridge_config.boom else self.model,
                              record=True, daemon_rate_hz=daemon_config.timing["rate_hz"])
         self.process = None
         self.daemon = None

@@ -154,7 +154,8 @@ def finish(args, session, result, log_dir: Path, time_scale, rate_hz: float | No
 
     tol = session.tol_mm
     plan = session.plan
-    results, extras = hil.hole_results(session.model, plan, session.panel.visits, session.bridge.cycles, tol,
+    # True errors: the simulated boom's posture through the simulated boom's model.
+    results, extras = hil.hole_results(session.bridge.model, plan, session.panel.visits, session.bridge.cycles, tol,
                                        precision_mm=session.precision_mm)
     controller = session.controller_info
     decision_ms = _decision_ms(result.log_paths)

@@ -2,6 +2,9 @@
 # Relative paths of model/plan/controller files are taken from this file's folder;
 # logging.dir from the current working directory.
 
+version: 2             # the layout of these keys (boomd.config.CONFIG_VERSION); an older file is refused
+                       # with one message naming what changed since (boomd.config.CONFIG_CHANGES)
+
 # The CAN bus, in python-can's own arguments (`can.Bus(**bus)`; `options` passes
 # interface-specific ones). On the machine: {interface: socketcan, channel: can0}.
 bus:
