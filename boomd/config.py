@@ -63,7 +63,7 @@ CONFIG_CHANGES: dict[int, dict[str, tuple]] = {
             ("alignment.tol_mm", ("alignment.precision_collar_mm", "alignment.precision_toe_mm")),
         ),
         "added": ("version", "actuator.deadband_fraction", "output", "alignment.time_limit_s",
-                  "logging.keep_mb", "logging.keep_days"),
+                  "logging.keep_mb", "logging.keep_days", "foxglove"),  # foxglove: optional, off when absent
     },
 }
 
@@ -187,6 +187,17 @@ _TOP = {"version", "bus", "model", "plan", "controller", *_SCHEMA}
 _BUS_KEYS = {"interface", "channel"}
 _BUS_OPTIONAL = {"bitrate", "receive_own_messages", "preserve_timestamps", "fd", "options"}
 
+# Optional sections: a key left out (or the whole section) takes the packaged file's value.
+_OPTIONAL: dict[str, dict[str, tuple]] = {
+    # The Foxglove live view (boomd.live, the `live` extra): off unless asked for; loopback unless told.
+    "foxglove": {
+        "enabled": ("bool",),
+        "host": ("str",),
+        "port": ("int", 0, 65535),  # 0: any free port (its number is in the log's events)
+        "queue": ("int", 1, 100000),  # cycles waiting for the publisher thread; more are dropped
+    },
+}
+
 
 @dataclass
 class Config:
@@ -207,6 +218,7 @@ class Config:
     source: str = ""
     base_dir: Path = field(default_factory=Path.cwd)
     raw: dict = field(default_factory=dict)
+    foxglove: dict = field(default_factory=dict)
 
     @property
     def dt(self) -> float:
@@ -235,7 +247,7 @@ class Config:
 
 def parse_config(data: Any, source: str, base_dir: Path | None = None) -> Config:
     _check_version(data, source)
-    v.mapping(data, source, _TOP)
+    v.mapping(data, source, _TOP, set(_OPTIONAL))
     bus = v.mapping(data["bus"], f"{source}.bus", _BUS_KEYS, _BUS_OPTIONAL)
     import can
 
@@ -261,6 +273,9 @@ def parse_config(data: Any, source: str, base_dir: Path | None = None) -> Config
     sections = {}
     for name, schema in _SCHEMA.items():
         sections[name] = v.section(data[name], f"{source}.{name}", schema)
+    for name, schema in _OPTIONAL.items():
+        given = v.section(data.get(name) or {}, f"{source}.{name}", schema, all_required=False)
+        sections[name] = {**_packaged()[name], **given} if name in _packaged() else given
     o = sections["output"]
     if o["release_fraction"] > o["engage_fraction"]:
         raise ValidationError(f"{source}.output.release_fraction", f"{o['release_fraction']:g} is above engage_fraction "

@@ -146,11 +146,16 @@ class Daemon:
         self.on_cycle = None  # test hook: called with each cycle record
         self.on_event = None  # called with (foxglove level, text) of each event: `boomd run` prints them
         self._scene_hole: int | None = -1
+        self.live = None  # the Foxglove live view (boomd.live), opened by open() when foxglove.enabled
 
     # --- setup and teardown -----------------------------------------------------------
 
     def open(self) -> None:
         """Open the bus and the log, tell systemd READY, enter WAITING."""
+        if self.cfg.foxglove.get("enabled"):
+            from boomd.live import LiveView
+
+            self.live = LiveView.for_daemon(self)
         if self.bus is None:
             self.bus = open_bus(self.cfg.bus, self.codec.can_filters())
         if self.enable_log:
@@ -213,6 +218,8 @@ class Daemon:
             self.log.close()
         if self.bus is not None and self._own_bus:
             self.bus.shutdown()
+        if self.live is not None:
+            self.live.close()
         self.notifier.close()
 
     def request_stop(self, *_args) -> None:
@@ -402,6 +409,8 @@ class Daemon:
         record["cpu_ms"] = (time.thread_time() - c0) * 1000.0  # without time lost to other processes
         self._log_housekeeping()
         self.last_record = record
+        if self.live is not None:
+            self.live.publish(record, c.pose)  # a queue put: the live view's thread does the work
         if self.on_cycle is not None:
             self.on_cycle(record)
         return record

@@ -175,6 +175,11 @@ def stamp(ns: int) -> dict:
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
 
+def log_message(ns: int, level: int, message: str, name: str = "boomd") -> dict:
+    """foxglove.Log: one event (the log's /boomd/log, and the live view's)."""
+    return {"timestamp": stamp(ns), "level": level, "message": message, "name": name, "file": "", "line": 0}
+
+
 def frame_transforms(model, q, ns: int) -> dict:
     """foxglove.FrameTransforms for the DH chain: tunnel → boom_base → joint_1 … joint_7 →
     drill_end (m). Each link is Rz(θ)·Tz(d)·Tx(a)·Rx(α): translation (a cos θ, a sin θ, d), rotation
@@ -288,8 +293,7 @@ class McapLog:
         self.messages += 1
 
     def event(self, log_time_ns: int, level: int, message: str, name: str = "boomd") -> None:
-        self.write("/boomd/log", log_time_ns, {"timestamp": stamp(log_time_ns), "level": level, "message": message,
-                                               "name": name, "file": "", "line": 0})
+        self.write("/boomd/log", log_time_ns, log_message(log_time_ns, level, message, name))
 
     def maybe_flush(self) -> None:
         """Finish the chunk on the timer (crash safety) and rotate when the file is due."""

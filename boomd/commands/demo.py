@@ -54,6 +54,9 @@ def add_parser(sub):
                    help="also run `boomd eval` (kinematic backend) with the same plan, controller and start, and "
                         "report the HIL / kinematic ratios")
     p.add_argument("--max-wall-s", type=float, metavar="S", help="give up after S seconds of wall time (benchmarks)")
+    p.add_argument("--foxglove", nargs="?", const="", metavar="HOST:PORT",
+                   help="live view on the Foxglove WebSocket protocol (the `live` extra), on loopback port 8765 "
+                        "unless HOST:PORT says otherwise; open foxglove/boomd-layout.json in Foxglove")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(handler=run)
 
@@ -99,6 +102,8 @@ def run(args) -> int:
         config.controller = args.controller
     elif args.config is None:
         config.controller = default_controller()
+    if args.foxglove is not None:
+        _live_view(config, args.foxglove, time_scale)
     bus = parse_bus_spec(args.bus) if args.bus else None
     # On a bus that crosses processes the daemon runs as its own process (`boomd run`), exactly as
     # on the machine; python-can's virtual bus keeps everything in this one.
@@ -204,6 +209,18 @@ def finish(args, session, result, log_dir: Path, time_scale, rate_hz: float | No
         print(f"boomd demo: error: {result.bridge['time_scale_mismatch']}", file=sys.stderr)
         return 2
     return 0 if result.finished else 1
+
+
+def _live_view(config, address: str, time_scale) -> None:
+    """--foxglove: the daemon config's live view on (also in a daemon run as its own process)."""
+    from boomd.live import _sdk, parse_address
+
+    _sdk()  # the `live` extra is there, or one line saying so
+    host, port = parse_address(address)
+    config.foxglove.update(enabled=True, host=host, port=port)
+    config.raw["foxglove"] = dict(config.foxglove)
+    pace = " (lock step runs as fast as the CPU: --time-scale 1 to watch in real time)" if time_scale is None else ""
+    print(f"boomd demo: Foxglove live view on ws://{host}:{port}{pace}", file=sys.stderr, flush=True)
 
 
 def _check_controller(spec: str, config) -> None:

@@ -24,6 +24,9 @@ def add_parser(sub):
     p.add_argument("--rerun", action="store_true", help="run a controller cycle by cycle on the logged feedback and "
                    "report its divergence from the logged request and sent rates")
     p.add_argument("--controller", metavar="NAME", help="--rerun this controller (default: the logged one)")
+    p.add_argument("--foxglove", nargs="?", const="", metavar="HOST:PORT", help="play every message to a Foxglove "
+                   "client over the WebSocket protocol (the `live` extra; loopback port 8765 unless HOST:PORT says "
+                   "otherwise) once one subscribes, with the logged timing (--speed K: K times faster)")
     p.set_defaults(handler=run)
 
 
@@ -56,6 +59,12 @@ def run(args) -> int:
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(summary, fh, indent=2)
+    if args.foxglove is not None:
+        from boomd.live import parse_address, play_log
+
+        host, port = parse_address(args.foxglove)
+        n = play_log(replay.log_paths(args.logs), host, port, args.speed)
+        print(f"played {n} messages to ws://{host}:{port}")
     return 0
 
 

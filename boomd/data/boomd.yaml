@@ -82,3 +82,12 @@ logging:
 
 systemd:
   notify: true                # READY/WATCHDOG/STATUS over $NOTIFY_SOCKET when it is set
+
+# The Foxglove live view (optional; needs the `live` extra: pip install 'boomd[live]'): the cycle,
+# /tf, the scene and the events on the Foxglove WebSocket protocol, off the control cycle (a
+# queue drained by a thread, dropping when full). Open foxglove/boomd-layout.json in Foxglove.
+foxglove:
+  enabled: false
+  host: 127.0.0.1             # loopback; 0.0.0.0 shows the boom to the whole network
+  port: 8765
+  queue: 64                   # cycles waiting to be published; more are dropped (and counted)
