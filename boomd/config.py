@@ -326,3 +326,17 @@ def resolve(config: Config) -> Resolved:
     except (OSError, ValueError, KeyError) as exc:
         raise ValidationError(f"{config.source}.controller", f"cannot load {v.shown(config.controller)}: {v.cut(str(exc))}") from None
     return Resolved(config, model, plan, controller)
+
+
+def with_settings(config: Config, settings: list[str]) -> Config:
+    """The config with `SECTION.KEY=VALUE` settings applied (VALUE read as YAML) and validated again,
+    e.g. `output.deadband_compensation=false`: one run's variation without a second config file."""
+    raw = copy.deepcopy(config.raw)
+    for item in settings:
+        path, eq, value = item.partition("=")
+        section, dot, key = path.partition(".")
+        if not eq or not dot or not isinstance(raw.get(section), dict) or key not in raw[section]:
+            raise ValidationError("--set", f"expected SECTION.KEY=VALUE with a key of the config, got {v.shown(item)}")
+        raw[section][key] = yaml.safe_load(value)
+    out = parse_config(raw, f"{config.source} (with --set {' '.join(settings)})", config.base_dir)
+    return out

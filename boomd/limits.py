@@ -145,7 +145,8 @@ def keep_out_project(p: LimitParams, k: KeepOut, u, v):
     horizon = (p.dt + p.dead_time_s + p.lag_s) * p.gain
     allowed = (k.x_limit_mm - k.tip_x_mm - p.lag_s * max(float(k.jacobian_x @ v), 0.0)) / horizon
     jn = k.jacobian_x * p.rate_limit  # ∂x/∂(u / rate_limit)
-    excess = float(k.jacobian_x @ u) - max(allowed, 0.0)
+    # Past the plane already (allowed < 0: noise, gravity, a seek that began there): back toward it.
+    excess = float(k.jacobian_x @ u) - allowed
     if excess <= 0.0 or not np.any(jn):
         return u
     return u - excess * jn * p.rate_limit / float(jn @ jn)
@@ -228,16 +229,18 @@ def enforce(p: LimitParams, request, q, v, u_prev, keep_out: KeepOut | None = No
     acted[rated != request] |= RATE
     acted[slewed != rated] |= SLEW
     acted[u != slewed] |= POSITION
-    if keep_out is not None and keep_out_scale(p, keep_out, u, v) < 1.0:
-        kept = keep_out_project(p, keep_out, u, v)
+    # The bit coasts on what the valves were last told (u_prev through the lag): the measured joint
+    # velocities carry encoder noise of several mm/s at the bit, which would hold a seek still.
+    if keep_out is not None and keep_out_scale(p, keep_out, u, u_prev) < 1.0:
+        kept = keep_out_project(p, keep_out, u, u_prev)
         _, _, kept = bound(p, kept, q, v, u_prev)  # the correction within the limits again ...
-        kept = kept * keep_out_scale(p, keep_out, kept, v)  # ... and scaled where that is not enough
+        kept = kept * keep_out_scale(p, keep_out, kept, u_prev)  # ... and scaled where that is not enough
         acted[kept != u] |= KEEP_OUT
         u = kept
     if compensation is not None:
         lifted, engaged = compensate(compensation, u, engaged, p.rate_limit)
         _, _, final = bound(p, lifted, q, v, u_prev)
-        if keep_out is not None and keep_out_scale(p, keep_out, final, v) < 1.0:
+        if keep_out is not None and keep_out_scale(p, keep_out, final, u_prev) < 1.0:
             final, engaged = u, np.zeros(n, dtype=np.int64)  # the lift may not push the bit into the face
         acted[final != u] |= COMPENSATED
         u = final

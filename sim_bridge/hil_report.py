@@ -18,6 +18,8 @@ from sim_bridge.hil import RATIO_KEYS
 
 RESULTS_DIR = Path("results/hil")
 PLAN = RESULTS_DIR / "heldout-seed606-n30.yaml"
+DEFAULT_PLAN = "boomd/data/plans/face-6x6-default.yaml"
+NO_COMPENSATION = "output.deadband_compensation=false"
 IDEAL_BRIDGE = "sim_bridge/data/bridge-ideal.yaml"
 # Issue 6's targets for the HIL loop (what the runs are judged against, not a result).
 TARGETS = {"eps_current_mm": 5.0, "eps_preview_mm": 8.0, "aligned_fraction": 0.95}
@@ -30,9 +32,12 @@ class Run:
     what: str           # the row's description
     ideal: bool = False  # ideal actuators (bridge-ideal.yaml)
     kinematic: bool = False  # --compare-kinematic (and a PNG)
+    settings: tuple = ()  # daemon config changes (`boomd demo --set`), e.g. compensation off
+    plan: str = str(PLAN)
 
     def command(self) -> str:
-        parts = [f"boomd demo --plan {PLAN} --controller {self.controller}"]
+        parts = [f"boomd demo --plan {self.plan} --controller {self.controller}"]
+        parts += [f"--set {s}" for s in self.settings]
         if self.ideal:
             parts.append(f"--bridge-config {IDEAL_BRIDGE}")
         if self.kinematic:
@@ -44,12 +49,18 @@ class Run:
         return " ".join(parts)
 
 
+CANDIDATE = "policy:default"
 RUNS = (
-    Run("resolved-rate-hil", "resolved-rate", "HIL, bridge as specified", kinematic=True),
+    Run("policy-default-hil", CANDIDATE, "HIL, bridge as specified, compensation on", kinematic=True),
+    Run("policy-default-nocomp", CANDIDATE, "HIL, bridge as specified, compensation off", settings=(NO_COMPENSATION,)),
+    Run("policy-default-ideal", CANDIDATE, "HIL, ideal actuators", ideal=True),
+    Run("resolved-rate-hil", "resolved-rate", "HIL, bridge as specified, compensation on", kinematic=True),
+    Run("resolved-rate-nocomp", "resolved-rate", "HIL, bridge as specified, compensation off", settings=(NO_COMPENSATION,)),
     Run("resolved-rate-ideal", "resolved-rate", "HIL, ideal actuators", ideal=True),
-    Run("policy-default-hil", "policy:default", "HIL, bridge as specified", kinematic=True),
-    Run("policy-default-ideal", "policy:default", "HIL, ideal actuators", ideal=True),
-    Run("v1-hil", "policy:policies/alt/bptt-dh-preview-v1.npz", "HIL, bridge as specified", kinematic=True),
+    Run("ik-synchronized-hil", "ik-synchronized", "HIL, bridge as specified, compensation on"),
+    Run("ik-synchronized-nocomp", "ik-synchronized", "HIL, bridge as specified, compensation off", settings=(NO_COMPENSATION,)),
+    Run("policy-default-defaultplan", CANDIDATE, "HIL, default plan, compensation on", plan=DEFAULT_PLAN),
+    Run("resolved-rate-defaultplan", "resolved-rate", "HIL, default plan, compensation on", plan=DEFAULT_PLAN),
 )
 
 
@@ -61,15 +72,28 @@ def _g(x, digits=3):
     return "-" if x is None else f"{x:.{digits}g}"
 
 
-def _row(label, what, s, bold=False):
+def _pct(x):
+    return "-" if x is None else f"{100 * x:.1f} %"
+
+
+def _row(label, what, s, bold=False, daemon_aligned=None):
     b = "**" if bold else ""
+    reversals = s.get("sign_reversals_per_joint_mean")
     cells = [label, what, f"{b}{_pm(s, 'eps_current_mm')}{b}", f"{b}{_pm(s, 'eps_preview_mm')}{b}",
              f"{_g(s['eps_current_mm_max'])} / {_g(s['eps_preview_mm_max'])}",
-             f"{b}{100 * s['aligned_fraction']:.1f} %{b}",
+             _pct(s["aligned_fraction"]), f"{b}{_pct(s.get('precise_fraction'))}{b}", _pct(daemon_aligned),
              "-" if s["steps_to_align_mean"] is None else f"{s['steps_to_align_mean']:.1f}",
+             "-" if s.get("steps_to_precision_mean") is None else f"{s['steps_to_precision_mean']:.1f}",
              _g(s.get("steps_ratio_to_bound_mean")),
-             f"{s['moving_steps_integrated_mean']:.1f} / {s['moving_steps_hierarchical_mean']:.1f}"]
+             f"{s['moving_steps_integrated_mean']:.1f} / {s['moving_steps_hierarchical_mean']:.1f}",
+             "-" if reversals is None else f"{sum(reversals) / len(reversals):.1f}",
+             _g(s.get("face_overshoot_mm_max"))]
     return "| " + " | ".join(cells) + " |"
+
+
+def daemon_aligned_fraction(result: dict) -> float | None:
+    holes = result.get("holes") or []
+    return sum(1 for h in holes if h.get("daemon_aligned")) / len(holes) if holes else None
 
 
 def verdict(summary: dict) -> str:
@@ -129,11 +153,14 @@ def build(results_dir: Path = RESULTS_DIR) -> str:
             f"(encoder) collar and toe errors are within {tol:g} mm and the boom has settled (the packaged "
             "`alignment` settings), and goes back to SEEKING if the boom drifts out of tolerance.", "",
             "| controller | run | ε_current mm | ε_preview mm | max current / preview mm | "
-            f"aligned (≤ {tol:g} mm) | steps to align | steps / time-optimal bound | moving steps integrated / hierarchical |",
-            "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+            f"aligned (true, ≤ {tol:g} mm) | at precision (true) | ALIGNED (daemon) | steps to align | steps to precision | "
+            "steps / time-optimal bound | moving steps integrated / hierarchical | sign reversals per joint and hole | "
+            "face overshoot max mm |",
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for run, r in loaded:
         what = f"{run.what} (`{run.stem}.*`)"
-        out.append(_row(f"`{run.controller}`", what, r["summary"], bold=not run.ideal))
+        out.append(_row(f"`{run.controller}`", what, r["summary"], bold=not run.ideal,
+                        daemon_aligned=daemon_aligned_fraction(r)))
         if "kinematic" in r:
             k = r["kinematic"]
             out.append(_row(f"`{run.controller}`", f"kinematic `boomd eval` ({k['max_steps']} steps per hole)",

@@ -85,3 +85,33 @@ def test_session_warns_when_the_daemon_assumes_a_gentler_valve(tmp_path):
     lines = actuator_assumption_warnings(load_config(path), bridge)
     assert any("actuator.lag_s (0.05)" in line for line in lines)
     assert any("compensation lifts" in line for line in lines)
+
+
+def test_demo_set_changes_one_config_value_and_refuses_unknown_keys():
+    from boomd.config import with_settings
+
+    changed = with_settings(load_config(None), ["output.deadband_compensation=false", "alignment.time_limit_s=30"])
+    assert changed.output["deadband_compensation"] is False and changed.alignment["time_limit_s"] == 30
+    with pytest.raises(ValidationError, match="SECTION.KEY=VALUE"):
+        with_settings(load_config(None), ["output.nosuch=1"])
+    with pytest.raises(ValidationError, match="time_limit_s"):
+        with_settings(load_config(None), ["alignment.time_limit_s=-1"])  # validated like the file
+
+
+def test_keep_out_lets_a_seek_slide_along_the_plane_it_started_on(params=None):
+    """A seek that starts on the face plane (the last hole's collar) and a controller that pushes into
+    it: the keep-out removes the push, the sideways motion goes on (scaling the whole command froze it)."""
+    import numpy as np
+
+    from boomd.limits import KeepOut, LimitParams, enforce
+    from boomd.model import default_model
+
+    model = default_model()
+    p = LimitParams.from_model(model, 0.1)
+    q = (p.q_min + p.q_max) / 2
+    jx = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    k = KeepOut(x_limit_mm=6765.4, tip_x_mm=6765.6, jacobian_x=jx)  # 0.2 mm past (noise)
+    request = 0.2 * p.rate_limit
+    sent = enforce(p, request, q, np.zeros(8), request, keep_out=k).rates
+    assert sent[2] <= 0.0 < request[2]  # no more push (back toward the plane as fast as the slew limit allows)
+    assert np.allclose(np.delete(sent, 2), np.delete(request, 2))  # the rest goes on

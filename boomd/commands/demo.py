@@ -47,6 +47,8 @@ def add_parser(sub):
     p.add_argument("--json", metavar="OUT", help="write the summary as JSON")
     p.add_argument("--controller", help="controller spec (default: the daemon config's, policy:default when shipped)")
     p.add_argument("--config", help="daemon config YAML (default: the packaged one)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="change one daemon config value for this run (repeatable), e.g. output.deadband_compensation=false")
     p.add_argument("--bridge-config", help="bridge YAML (default: the packaged one)")
     p.add_argument("--holes", type=int, metavar="N", help="only the first N holes of the plan")
     p.add_argument("--png", metavar="FILE", help="figure path (default: LOG_DIR/demo.png)")
@@ -95,6 +97,10 @@ def run(args) -> int:
 
     time_scale = parse_time_scale(args.time_scale)
     config = load_config(args.config)
+    if args.set:
+        from boomd.config import with_settings
+
+        config = with_settings(config, args.set)
     if args.plan:
         config.plan = str(Path(args.plan).resolve())
     if args.controller:
