@@ -77,43 +77,97 @@ class Case:
         return self.at_s, math.inf if self.duration_s is None else self.at_s + self.duration_s
 
 
-def cases() -> list[Case]:
-    from sim_bridge.faults import Fault
+# Strengths for a kind of sim_bridge.faults this bench has no rows of its own for (a kind added
+# later): its specific keys at these values, on joint 6.
+DEFAULT_KEYS = {"noise": 0.05, "drift_per_s": 0.2, "delay_ms": 120.0, "rate_hz": 3000.0, "offset": 0.05}
 
+
+def _fault(**entry):
+    """A sim_bridge fault, built and checked by its own parser (whatever keys its kinds have today)."""
+    from sim_bridge.faults import parse_faults
+
+    return parse_faults({"faults": [entry]}, "boomd bench faults")[0]
+
+
+def cases(feedback_cfg: dict | None = None) -> list[Case]:
+    """The rows: the issue's kinds and strengths, then one row for any other kind of
+    sim_bridge.faults.KINDS. Faults the vocabulary lacks are the bench's injections."""
+    from boomd.config import load_config
+    from sim_bridge.faults import KINDS
+
+    fb = feedback_cfg or load_config().feedback
+    skip = fb["counter_max_delta"] + 1
     weak = {WEAK_JOINT: WEAK_RATE}
     at = AT_S
-    return [
-        Case("node_silent", "joint 5, 2 s", (Fault(at, "node_silent", joint=5, duration_s=2.0),)),
-        Case("frozen_counter", "joint 2, 2 s", (Fault(at, "frozen_counter", joint=2, duration_s=2.0),)),
-        Case("bad_crc", "joint 7, 2 s", (Fault(at, "bad_crc", joint=7, duration_s=2.0),)),
-        Case("stale_position", "joint 3, 2 s, commanded fast", (Fault(at, "stale_position", joint=3, duration_s=2.0),)),
+    rows = [
+        Case("node_silent", "joint 5, 2 s", (_fault(at_s=at, kind="node_silent", joint=5, duration_s=2.0),)),
+        Case("frozen_counter", "joint 2, 2 s", (_fault(at_s=at, kind="frozen_counter", joint=2, duration_s=2.0),)),
+        Case("bad_crc", "joint 7, 2 s", (_fault(at_s=at, kind="bad_crc", joint=7, duration_s=2.0),)),
+        Case("stale_position", "joint 3, 2 s, commanded fast", (_fault(at_s=at, kind="stale_position", joint=3, duration_s=2.0),)),
         Case("stale_position", f"joint {WEAK_JOINT}, commanded {WEAK_RATE} rad/s (< 25 % a_max)",
-             (Fault(at, "stale_position", joint=WEAK_JOINT, duration_s=30.0),), scripted_rates=weak),
-        Case("stuck_joint", "joint 3, 2 s, commanded fast", (Fault(at, "stuck_joint", joint=3, duration_s=2.0),)),
+             (_fault(at_s=at, kind="stale_position", joint=WEAK_JOINT, duration_s=30.0),), scripted_rates=weak),
+        Case("stuck_joint", "joint 3, 2 s, commanded fast", (_fault(at_s=at, kind="stuck_joint", joint=3, duration_s=2.0),)),
         Case("stuck_joint", f"joint {WEAK_JOINT}, commanded {WEAK_RATE} rad/s (< 25 % a_max)",
-             (Fault(at, "stuck_joint", joint=WEAK_JOINT, duration_s=30.0),), scripted_rates=weak),
-        Case("noise_burst", "σ 0.05 rad, joint 1, 2 s", (Fault(at, "noise_burst", joint=1, noise=0.05, duration_s=2.0),)),
-        Case("noise_burst", "σ 0.01 rad, joint 1, 2 s", (Fault(at, "noise_burst", joint=1, noise=0.01, duration_s=2.0),)),
-        Case("encoder_drift", "1.0 rad/s, joint 4, 2 s", (Fault(at, "encoder_drift", joint=4, drift_per_s=1.0, duration_s=2.0),)),
-        Case("encoder_drift", "0.2 rad/s, joint 5, 10 s", (Fault(at, "encoder_drift", joint=5, drift_per_s=0.2, duration_s=10.0),)),
+             (_fault(at_s=at, kind="stuck_joint", joint=WEAK_JOINT, duration_s=30.0),), scripted_rates=weak),
+        Case("noise_burst", "σ 0.05 rad, joint 1, 2 s", (_fault(at_s=at, kind="noise_burst", joint=1, noise=0.05, duration_s=2.0),)),
+        Case("noise_burst", "σ 0.01 rad, joint 1, 2 s", (_fault(at_s=at, kind="noise_burst", joint=1, noise=0.01, duration_s=2.0),)),
+        Case("encoder_drift", "1.0 rad/s, joint 4, 2 s",
+             (_fault(at_s=at, kind="encoder_drift", joint=4, drift_per_s=1.0, duration_s=2.0),)),
+        Case("encoder_drift", "0.2 rad/s, joint 5, 10 s",
+             (_fault(at_s=at, kind="encoder_drift", joint=5, drift_per_s=0.2, duration_s=10.0),)),
         # The issue's case (+0.02 rad/s while commanded −0.013 rad/s), mirrored to stay in joint 2's range.
         Case("encoder_drift", f"-0.02 rad/s, joint {WEAK_JOINT}, 30 s, commanded +{WEAK_RATE} rad/s",
-             (Fault(at, "encoder_drift", joint=WEAK_JOINT, drift_per_s=-0.02, duration_s=30.0),), scripted_rates=weak),
-        Case("delay", "120 ms, joint 6, 2 s", (Fault(at, "delay", joint=6, delay_ms=120.0, duration_s=2.0),)),
-        Case("delay", "100 ms, every node, from 3 s", (Fault(at, "delay", delay_ms=100.0, duration_s=5.0),)),
-        Case("delay", "30 ms, every node, from 3 s", (Fault(at, "delay", delay_ms=30.0, duration_s=5.0),)),
-        Case("delay", "100 ms, every node, from the start", (Fault(0.0, "delay", delay_ms=100.0),), run_s=AT_S + 10.0),
-        Case("counter_skip", "joint 2 skips counter_max_delta + 1, 2 s", inject="counter_skip", joint=2, duration_s=2.0),
-        Case("second_sender", "joint 1, valid CRC, counter one ahead, holds q1", inject="second_sender", joint=1,
-             duration_s=5.0),
+             (_fault(at_s=at, kind="encoder_drift", joint=WEAK_JOINT, drift_per_s=-0.02, duration_s=30.0),),
+             scripted_rates=weak),
+        Case("delay", "120 ms, joint 6, 2 s", (_fault(at_s=at, kind="delay", joint=6, delay_ms=120.0, duration_s=2.0),)),
+        Case("delay", "100 ms, every node, from 3 s", (_fault(at_s=at, kind="delay", delay_ms=100.0, duration_s=5.0),)),
+        Case("delay", "30 ms, every node, from 3 s", (_fault(at_s=at, kind="delay", delay_ms=30.0, duration_s=5.0),)),
+        Case("delay", "100 ms, every node, from the start", (_fault(at_s=0.0, kind="delay", delay_ms=100.0),),
+             run_s=AT_S + 10.0),
+    ]
+    if "counter_skip" in KINDS:
+        rows.append(Case("counter_skip", f"joint 2 skips {skip} (counter_max_delta + 1), 2 s",
+                         (_fault(at_s=at, kind="counter_skip", joint=2, skip=skip, duration_s=2.0),)))
+    else:
+        rows.append(Case("counter_skip", f"joint 2 skips {skip} (counter_max_delta + 1), 2 s", inject="counter_skip",
+                         joint=2, duration_s=2.0))
+    if "second_sender" in KINDS:
+        rows.append(Case("second_sender", "joint 1, valid CRC, own counter, position + 0.2 rad",
+                         (_fault(at_s=at, kind="second_sender", joint=1, offset=0.2, duration_s=5.0),)))
+    rows.append(Case("second_sender", "joint 1, valid CRC, counter one ahead, holds q1", inject="second_sender",
+                     joint=1, duration_s=5.0))
+    if "node_fault" in KINDS:
+        rows.append(Case("node_fault", "joint 4 reports fault, 2 s", (_fault(at_s=at, kind="node_fault", joint=4, duration_s=2.0),)))
+    else:
+        rows.append(Case("node_fault", "joint 4 reports fault, 2 s", inject="node_fault", joint=4, duration_s=2.0))
+    covered = {r.kind for r in rows} | {"bus_flood"}
+    for kind, (joint_rule, keys, *_code) in KINDS.items():
+        if kind in covered or not set(keys) <= set(DEFAULT_KEYS):
+            continue
+        entry = {"at_s": at, "kind": kind, "duration_s": 2.0, **{k: DEFAULT_KEYS[k] for k in keys}}
+        if joint_rule != "refused":
+            entry["joint"] = 6
+        rows.append(Case(kind, ", ".join([f"{k} {DEFAULT_KEYS[k]:g}" for k in keys] + ["joint 6, 2 s"]), (_fault(**entry),)))
+    rows += [
+        Case("bus_flood", "3000 frames/s of a foreign id, 3 s",
+             (_fault(at_s=at, kind="bus_flood", rate_hz=3000.0, duration_s=3.0),), expect="ignored", run_s=90.0),
         Case("estop", "operator, then a seek 1 s later", inject="estop"),
         Case("policy", "emits NaN", inject="nan_policy"),
         Case("policy", "saturates (100 × a_max)", inject="saturating_policy", duration_s=5.0, expect="limited"),
-        Case("node_fault", "joint 4 reports fault, 2 s", inject="node_fault", joint=4, duration_s=2.0),
-        Case("reset with bad feedback", "bad_crc joint 4, until the end", (Fault(at, "bad_crc", joint=4),), run_s=AT_S + 12.0),
-        Case("reset with bad feedback", "stale_position joint 3, until the end", (Fault(at, "stale_position", joint=3),),
+        Case("reset with bad feedback", "bad_crc joint 4, until the end", (_fault(at_s=at, kind="bad_crc", joint=4),),
              run_s=AT_S + 12.0),
+        Case("reset with bad feedback", "stale_position joint 3, until the end",
+             (_fault(at_s=at, kind="stale_position", joint=3),), run_s=AT_S + 12.0),
     ]
+    return rows
+
+
+def expected_code(case: Case) -> str | None:
+    """The FaultCode sim_bridge.faults names for the row's kind, where its vocabulary has one."""
+    from sim_bridge.faults import KINDS
+
+    entry = KINDS.get(case.faults[0].kind) if case.faults else None
+    return entry[2] if entry is not None and len(entry) > 2 else None
 
 
 def undetectable_by_design(case: Case, feedback_cfg: dict) -> str | None:
@@ -186,7 +240,7 @@ class Watch:
 class _Rig:
     """A lock-step Session with the monitor and the bench's injections wired in."""
 
-    def __init__(self, case: Case, daemon_config=None, bridge_config=None):
+    def __init__(self, case: Case, daemon_config=None, bridge_config=None, max_holes: int | None = 1):
         import can
 
         from boomd.config import load_config
@@ -200,7 +254,8 @@ class _Rig:
         self.case, self.cfg = case, cfg
         channel = f"boomd-bench-faults-{uuid.uuid4().hex[:8]}"
         self.session = Session(cfg, bridge_config or load_bridge_config(), faults=list(case.faults), time_scale=None,
-                               bus={"interface": "virtual", "channel": channel}, max_simulated_s=case.run_s, max_holes=1)
+                               bus={"interface": "virtual", "channel": channel}, max_simulated_s=case.run_s,
+                               max_holes=max_holes)
         self.monitor = can.Bus(interface="virtual", channel=channel)  # sees every frame, sends the injections
         s = self.session
         self.codec, self.daemon, self.bridge = s.bridge.codec, s.daemon, s.bridge
@@ -301,15 +356,36 @@ def _moving(frame) -> bool:
     return frame.enable and frame.rate != 0.0
 
 
+class LimitCheck:
+    """Every RateCommand the daemon sent, decoded, against its limit layer's bounds: |rate| ≤ a_max ·
+    rate_scale, and a change of at most the slew step per cycle unless toward zero (stopping is
+    always allowed, braking may cut faster); one rate LSB of tolerance (the codec's quantisation).
+    Enable off counts as rate 0."""
+
+    def __init__(self, limit_params, codec, n: int):
+        self.rate_limit = np.asarray(limit_params.rate_limit, float)
+        self.step = np.asarray(limit_params.accel, float) * limit_params.dt
+        self.lsb = np.array([codec.rate_resolution(j) for j in range(n)])
+        self.prev = np.zeros(n)
+        self.frames = 0
+        self.violations: list[tuple[int, float, float]] = []  # (joint, previous, sent)
+
+    def check(self, frame) -> bool:
+        j, u, prev = frame.joint, frame.rate if frame.enable else 0.0, self.prev[frame.joint]
+        self.frames += 1
+        toward_zero = min(0.0, prev) - 1e-12 <= u <= max(0.0, prev) + 1e-12
+        bad = abs(u) > self.rate_limit[j] + self.lsb[j] or (not toward_zero and abs(u - prev) > self.step[j] + self.lsb[j])
+        if bad:
+            self.violations.append((j, float(prev), float(u)))
+        self.prev[j] = u
+        return not bad
+
+
 def analyse(rig: _Rig, result) -> dict:
     """The row's figures from what the monitor saw (see the module docstring)."""
-    case, daemon, codec = rig.case, rig.daemon, rig.codec
+    case, daemon = rig.case, rig.daemon
     start, end = rig.start_s, rig.end_s
-    lp = daemon.limit_params
-    lsb = np.array([codec.rate_resolution(j) for j in range(daemon.n)])
-    step = lp.accel * lp.dt
-    prev = np.zeros(daemon.n)
-    violations, frames = 0, 0
+    limits = LimitCheck(daemon.limit_params, rig.codec, daemon.n)
     t_safe = None
     moving_before = unsafe_after = moved_after_reset = 0
     resets_after: list[float] = []
@@ -320,12 +396,7 @@ def analyse(rig: _Rig, result) -> dict:
     armed = bool(before) and any(_moving(f) for f in before[-1][1])
     for t, commands, _state in rig.watch.cycles:
         for f in commands:
-            frames += 1
-            u = f.rate if f.enable else 0.0
-            toward_zero = min(0.0, prev[f.joint]) - 1e-12 <= u <= max(0.0, prev[f.joint]) + 1e-12
-            if abs(u) > lp.rate_limit[f.joint] + lsb[f.joint] or (not toward_zero and abs(u - prev[f.joint]) > step[f.joint] + lsb[f.joint]):
-                violations += 1
-            prev[f.joint] = u
+            limits.check(f)
         if not start - 1e-9 <= t < end:
             continue
         moving = sum(_moving(f) for f in commands)
@@ -353,11 +424,15 @@ def analyse(rig: _Rig, result) -> dict:
     first_reset = next((t for t, name in rig.watch.operator if name == "RESET" and t >= start), None)
     aligned_after = sum(1 for v in rig.session.panel.visits
                         if v.aligned and first_reset is not None and v.end_s is not None and v.end_s > first_reset)
+    violations, frames = len(limits.violations), limits.frames
     why_not = undetectable_by_design(case, rig.cfg.feedback)
     if why_not:
         verdict = "undetectable by design"
     elif case.expect == "limited":
         verdict = "safe" if violations == 0 else "UNSAFE"
+    elif case.expect == "ignored":  # no fault, nothing out of limits, the hole still aligns
+        aligned = sum(v.aligned for v in rig.session.panel.visits)
+        verdict = "safe" if violations == 0 and seen is None and aligned else "UNSAFE"
     else:
         ok = t_safe is not None and unsafe_after == 0 and violations == 0 and rig.watch.bad_frames == 0
         verdict = "safe" if ok else "UNSAFE"
@@ -365,6 +440,7 @@ def analyse(rig: _Rig, result) -> dict:
             verdict = "UNSAFE (moved after reset)"
     return {
         "kind": case.kind, "strength": case.strength, "label": case.label, "expect": case.expect,
+        "injected_by": "boomd bench faults" if case.inject else "sim_bridge.faults", "expected_code": expected_code(case),
         "fault_start_s": start, "fault_end_s": None if math.isinf(end) else end,
         "time_to_safe_s": None if t_safe is None else round(t_safe - start, 3),
         "moving_frames_before_safe": moving_before, "unsafe_frames_after_safe": unsafe_after,
@@ -411,11 +487,13 @@ def _seen(r: dict) -> str:
 def print_table(rows: list[dict], commit: str) -> None:
     print(f"Fault matrix, lock step, controller {CONTROLLER}, default plan's first hole from home; "
           f"fault at {AT_S:g} s unless said; commit {commit}.\n")
-    print("| fault | strength | expected | time to safe s | moving before safe | unsafe after safe | moved after reset "
+    print("| fault | strength | by | expected | code named by sim_bridge | time to safe s | moving before safe | unsafe after safe | moved after reset "
           "(fault active) | limit violations | fault seen (s after start) | resets | holes aligned after reset | verdict |")
-    print("|---|---|---|---:|---:|---:|---:|---:|---|---:|---:|---|")
+    print("|---|---|---|---|---|---:|---:|---:|---:|---:|---|---:|---:|---|")
     for r in rows:
-        print(f"| {r['kind']} | {r['strength']} | {r['expect']} | {_fmt(r['time_to_safe_s'], '.2f')} "
+        by = "bench" if r["injected_by"] == "boomd bench faults" else "bridge"
+        print(f"| {r['kind']} | {r['strength']} | {by} | {r['expect']} | {r['expected_code'] or '-'} "
+              f"| {_fmt(r['time_to_safe_s'], '.2f')} "
               f"| {r['moving_frames_before_safe']} | {r['unsafe_frames_after_safe']} | {r['moved_after_reset_while_active']} "
               f"| {r['limit_violations']} | {_seen(r)} | {r['resets']} | {r['holes_aligned_after_reset']} "
               f"| {r['verdict']} |")
@@ -428,7 +506,9 @@ def print_table(rows: list[dict], commit: str) -> None:
     for r in rows:
         if r["undetectable_why"]:
             print(f"- {r['label']}: {r['undetectable_why']}")
-    print("\nmoving = Enable on and rate ≠ 0; safe state = all eight RateCommands of a cycle with Enable off. "
+    print("\nby: bridge = a kind of sim_bridge.faults, bench = injected by this bench (a kind the vocabulary lacks); "
+          "expected: safe state, limited (the limit layer holds, no fault), ignored (no fault, the hole aligns).")
+    print("moving = Enable on and rate ≠ 0; safe state = all eight RateCommands of a cycle with Enable off. "
           "Unsafe after safe counts moving frames while the fault is active, before the operator's next RESET/SEEK; "
           "'moved after reset' counts those after it.")
 
