@@ -116,6 +116,75 @@ def _check_version(data: Any, source: str) -> None:
                               f"`boomd config show`) and set version: {CONFIG_VERSION}")
 
 
+CONFIG_VERSION = 2  # the layout of keys this boomd reads; a file without `version:` is version 1
+
+# What each version changed, for the one message a config of an older version gets. Whoever renames,
+# adds or removes a required key adds an entry for the next version here (and raises CONFIG_VERSION
+# and the packaged file's `version:`). New keys' defaults are read from the packaged file, not here.
+#   renamed: (old key, (new key, …)): the old value now lives in the new key(s)
+#   added:   new keys or whole new sections
+CONFIG_CHANGES: dict[int, dict[str, tuple]] = {
+    2: {
+        "renamed": (
+            ("limits.valve_lag_s", ("actuator.lag_s",)),
+            ("limits.dead_time_s", ("actuator.dead_time_s", "actuator.feedback_age_s")),  # split in two
+            ("limits.gain_margin", ("actuator.gain_error",)),
+            ("alignment.tol_mm", ("alignment.precision_collar_mm", "alignment.precision_toe_mm")),
+        ),
+        "added": ("version", "actuator.deadband_fraction", "output", "alignment.time_limit_s",
+                  "logging.keep_mb", "logging.keep_days"),
+    },
+}
+
+
+def _packaged_value(dotted: str) -> str:
+    """`section.key` (or a whole section) of the packaged file, as the message shows it."""
+    node = _packaged()
+    for part in dotted.split("."):
+        node = node[part]
+    if isinstance(node, dict):
+        return "{" + ", ".join(f"{k}: {_shown_default(x)}" for k, x in node.items()) + "}"
+    return _shown_default(node)
+
+
+def _shown_default(value) -> str:
+    return str(value).lower() if isinstance(value, bool) else f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def version_changes(since: int) -> str:
+    """What changed after version `since`, up to CONFIG_VERSION, in one sentence per version."""
+    parts = []
+    for version in range(since + 1, CONFIG_VERSION + 1):
+        change = CONFIG_CHANGES[version]
+        renamed = [f"{old} → " + " + ".join(f"{new} (packaged {_packaged_value(new)})" for new in news)
+                   for old, news in change.get("renamed", ())]
+        added = [f"{key} (packaged {_packaged_value(key)})" for key in change.get("added", ())]
+        text = f"version {version} renamed " + "; ".join(renamed) if renamed else f"version {version}"
+        if added:
+            text += (" and added " if renamed else " added ") + ", ".join(added)
+        parts.append(text)
+    return ". ".join(parts)
+
+
+def _check_version(data: Any, source: str) -> None:
+    """One message for a config of another version, before any key is checked (an old file
+    would otherwise read as a list of missing and unknown keys)."""
+    if not isinstance(data, dict):
+        return
+    version = data.get("version", 1)
+    if isinstance(version, bool) or not isinstance(version, int):
+        raise ValidationError(f"{source}.version", f"expected a whole number (this boomd reads version {CONFIG_VERSION}), "
+                              f"got {v.shown(version)}")
+    if version > CONFIG_VERSION:
+        raise ValidationError(f"{source}.version", f"version {version} is newer than this boomd reads "
+                              f"({CONFIG_VERSION}); install the boomd it was written for")
+    if version < CONFIG_VERSION:
+        given = "version 1 (it has no `version:` key)" if "version" not in data else f"version {version}"
+        raise ValidationError(source, f"this config is {given}; this boomd reads version {CONFIG_VERSION}: "
+                              f"{version_changes(version)}. Move your values to the new keys (start from "
+                              f"`boomd config show`) and set version: {CONFIG_VERSION}")
+
+
 # section → key → (type, lo, hi); type is "number", "int", "bool", "str"
 _SCHEMA: dict[str, dict[str, tuple]] = {
     "limits": {
@@ -185,7 +254,7 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
 }
 _TOP = {"version", "bus", "model", "plan", "controller", *_SCHEMA}
 _BUS_KEYS = {"interface", "channel"}
-_BUS_OPTIONAL = {"bitrate", "receive_own_messages", "preserve_timestamps", "fd", "options"}
+_BUS_OPTIONAL = {"bitrate", "receive_own_messages", "preserve_timestamps", "fd", "options", "multicast_interfaces"}
 
 # Optional sections: a key left out (or the whole section) takes the packaged file's value.
 _OPTIONAL: dict[str, dict[str, tuple]] = {
@@ -264,6 +333,12 @@ def parse_config(data: Any, source: str, base_dir: Path | None = None) -> Config
             v.typed(bus[key], f"{source}.bus.{key}", ("bool",))
     if bus.get("fd"):
         raise ValidationError(f"{source}.bus.fd", "the boomd protocol is classic CAN; fd must be false")
+    if "multicast_interfaces" in bus:
+        from boomd.can.bus import MULTICAST_INTERFACES
+
+        v.string(bus["multicast_interfaces"], f"{source}.bus.multicast_interfaces", MULTICAST_INTERFACES)
+        if interface != "udp_multicast":
+            raise ValidationError(f"{source}.bus.multicast_interfaces", f"only for interface udp_multicast, not {interface}")
     if "options" in bus:
         v.bus_options(interface, bus["options"], f"{source}.bus.options", _BUS_KEYS | _BUS_OPTIONAL - {"options"})
     for key in ("model", "plan"):

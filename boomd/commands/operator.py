@@ -116,6 +116,17 @@ def _wait_status(bus, codec, timeout: float, count: int = 1, after: float = 0.0)
     return printed
 
 
+def _no_status(config, timeout: float, head: str) -> str:
+    """The timeout's message; on python-can's `virtual` bus also why: it exists inside one process,
+    so a daemon in another (`boomd run`, the systemd unit) can never be heard from here."""
+    text = f"{head} status frame from boomd on {config.bus['interface']}:{config.bus['channel']} within {timeout:g} s"
+    if config.bus["interface"] == "virtual":
+        text += (f" — {config.source}: bus.interface is virtual, python-can's in-process bus, which no other process "
+                 "shares; give this command and the daemon a bus that crosses processes (socketcan can0 or vcan0, "
+                 "or udp_multicast) in the config both read")
+    return text
+
+
 def command(args) -> int:
     config = load_config(args.config)
     codec = Codec()
@@ -133,8 +144,7 @@ def command(args) -> int:
             return 0
         # The first status after the command (one cycle later at most) shows its effect.
         if _wait_status(bus, codec, args.timeout, 1, after=time.monotonic() + 0.15) == 0:
-            raise BoomdError(f"sent {args.action}, but no status frame from boomd on "
-                             f"{config.bus['interface']}:{config.bus['channel']} within {args.timeout:g} s")
+            raise BoomdError(_no_status(config, args.timeout, f"sent {args.action}, but no"))
     finally:
         bus.shutdown()
     return 0
@@ -146,8 +156,7 @@ def status(args) -> int:
     bus = open_bus(config.bus, [{"can_id": codec.STATUS_ID, "can_mask": 0x7FE, "extended": False}])
     try:
         if _wait_status(bus, codec, args.timeout, args.count) == 0:
-            raise BoomdError(f"no status frame from boomd on {config.bus['interface']}:{config.bus['channel']} "
-                             f"within {args.timeout:g} s")
+            raise BoomdError(_no_status(config, args.timeout, "no"))
     finally:
         bus.shutdown()
     return 0
