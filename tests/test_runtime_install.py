@@ -1,6 +1,6 @@
 """The runtime-only install (scripts/install-runtime): boomd in a fresh virtual environment from
 `pip install` of a clean clone (no extras, not editable) runs its packaged default config, the
-shipped policy included, without torch, MuJoCo, gymnasium or matplotlib ever being imported, and
+shipped policy included, without torch, MuJoCo, gymnasium, matplotlib or foxglove ever being imported, and
 under the unit's MemoryDenyWriteExecute (PR_SET_MDWE, the kernel's form of it).
 
 The clone is of the committed checkout (HEAD): what CI and a rig get, without the work tree's
@@ -19,7 +19,8 @@ import yaml
 pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[1]
-HEAVY = ("torch", "mujoco", "gymnasium", "matplotlib")
+# Import names; the live view's foxglove-sdk (the `live` extra) is imported as foxglove.
+HEAVY = ("torch", "mujoco", "gymnasium", "matplotlib", "foxglove")
 
 # Runs `boomd run` in the installed environment and reports what it imported. PR_SET_MDWE (65)
 # with PR_MDWE_REFUSE_EXEC_GAIN (1): no memory may become writable and executable, as under the
@@ -58,7 +59,7 @@ def test_the_runtime_install_runs_the_default_config_without_heavy_modules(insta
     listed = subprocess.run([str(venv_python), "-m", "pip", "list", "--format=json"], capture_output=True, text=True,
                             check=True).stdout
     names = {p["name"].lower() for p in json.loads(listed)}
-    assert "boomd" in names and not names & set(HEAVY), names
+    assert "boomd" in names and not names & {*HEAVY, "foxglove-sdk"}, names
 
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "NOTIFY_SOCKET", "BOOMD_POLICY_DIR")}
     proc = subprocess.run([str(venv_python), "-I", "-c", WRAPPER, "run", "--max-cycles", "5"], cwd=tmp_path, env=env,

@@ -5,7 +5,11 @@ frames of the last 100 ms, decode, controller, limit layer, encode and send 10 f
 (MCAP with raw frames and transforms). Measured on a virtual bus, with a synchronous feeder
 playing the eight joint nodes between cycles (it is not timed), seeking the plan's holes one
 after another. Jitter = how late each cycle starts against its absolute deadline, in a real-time
-run at 10 Hz. Rows: each controller (the shipped policy when it is there), log on and off.
+run at 10 Hz. Rows: each controller (the shipped policy when it is there), log on and off, and the
+first controller with the Foxglove live view on and a client subscribed to every channel (a
+WebSocket client in its own process, as the Foxglove app is; needs the `live` extra and websockets,
+the row is left out without them). The cycles run back to back, so the live view's publisher thread
+competes with them all the time: harder than at 10 Hz, where it works in the cycle's slack.
 """
 
 from __future__ import annotations
@@ -13,7 +17,10 @@ from __future__ import annotations
 import gc
 import json
 import os
+import subprocess
+import sys
 import tempfile
+import time
 import uuid
 
 import can
@@ -27,6 +34,18 @@ from boomd.errors import BoomdError
 TARGET_P99_MS = 2.0
 CYCLES = 600  # one minute of daemon time per repetition
 JITTER_CYCLES = 50
+# A Foxglove WebSocket client in its own process: subscribes to every channel the server advertises.
+LIVE_CLIENT = """
+import json, sys
+from websockets.sync.client import connect
+with connect(sys.argv[1], subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"]) as ws:
+    for frame in ws:
+        if isinstance(frame, str) and json.loads(frame)["op"] == "advertise":
+            channels = json.loads(frame)["channels"]
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": c["id"], "channelId": c["id"]}
+                                                                      for c in channels]}))
+            print(len(channels), flush=True)
+"""
 
 
 class Feeder:
@@ -54,12 +73,14 @@ class Feeder:
                 self.bus.send(self.codec.encode_feedback(j, self.q[j], self.rate[j], NodeStatus.OK, self.counters[j].next()))
 
 
-def _rig(controller: str, log: bool, clock, log_dir: str):
+def _rig(controller: str, log: bool, clock, log_dir: str, live: bool = False):
     from boomd.daemon import Daemon
     from boomd.notify import Notifier
 
     config = load_config(None)
     config.controller = controller
+    if live:
+        config.foxglove.update(enabled=True, port=0)
     channel = f"bench-{uuid.uuid4().hex[:8]}"
     config.bus = {"interface": "virtual", "channel": channel}
     resolved = resolve(config)
@@ -91,12 +112,34 @@ class _Seeker:
             self.since = 0
 
 
-def compute_times(controller: str, log: bool, cycles: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+def live_available() -> bool:
+    try:
+        import foxglove  # noqa: F401
+        import websockets.sync.client  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _live_client(url: str) -> subprocess.Popen:
+    """The client process, once it has subscribed to every channel."""
+    proc = subprocess.Popen([sys.executable, "-c", LIVE_CLIENT, url], stdout=subprocess.PIPE, text=True)
+    if not proc.stdout.readline().strip():
+        proc.kill()
+        raise BoomdError(f"bench cycle: the Foxglove client could not subscribe on {url}")
+    time.sleep(0.3)  # the server has taken the subscriptions
+    return proc
+
+
+def compute_times(controller: str, log: bool, cycles: int, live: bool = False):
+    """Per-cycle compute, CPU and to-send times (ms), the states seen, and with `live` the live
+    view's (published, dropped) counts."""
     clock = ManualClock()
     with tempfile.TemporaryDirectory() as tmp:
-        daemon, feeder, codec, node_bus, daemon_bus, n_holes = _rig(controller, log, clock, tmp)
+        daemon, feeder, codec, node_bus, daemon_bus, n_holes = _rig(controller, log, clock, tmp, live)
         seeker = _Seeker(node_bus, codec, n_holes)
         daemon.open()
+        client = _live_client(daemon.live.url) if live else None
         out = []
         cpu = []
         sent = []
@@ -116,10 +159,15 @@ def compute_times(controller: str, log: bool, cycles: int) -> tuple[np.ndarray, 
                 gc.collect(0)
         finally:
             gc.enable()
+            view = daemon.live
             daemon.shutdown("bench")
             node_bus.shutdown()
             daemon_bus.shutdown()
-    return np.array(out), np.array(cpu), np.array(sent), states
+            if client is not None:
+                client.kill()
+                client.wait()
+    live_counts = (view.published, view.dropped) if view is not None else None
+    return np.array(out), np.array(cpu), np.array(sent), states, live_counts
 
 
 def jitter_times(controller: str, cycles: int) -> tuple[np.ndarray, int]:
@@ -160,31 +208,40 @@ def run(args) -> int:
     repeat = max(1, int(getattr(args, "repeat", 1) or 1))
     load = os.getloadavg()
     rows = []
-    for controller in _controllers():
-        for log in (True, False):
-            best = None
-            for _ in range(repeat):
-                times, cpu, sent, states = compute_times(controller, log, CYCLES)
-                p = np.percentile(times, [50, 99])
-                if best is None or p[1] < best[0][1]:
-                    best = (p, times.max(), np.percentile(cpu, [50, 99]), np.percentile(sent, 99), states)
-            (p50, p99), mx, (c50, c99), s99, states = best
-            rows.append({"controller": controller, "log": log, "cycles": CYCLES, "p50_ms": p50, "p99_ms": p99,
-                         "max_ms": mx, "cpu_p50_ms": c50, "cpu_p99_ms": c99, "send_p99_ms": s99,
-                         "seeking_share": states.get("SEEKING", 0) / CYCLES})
+    cases = [(controller, log, False) for controller in _controllers() for log in (True, False)]
+    if live_available():
+        cases.insert(1, (_controllers()[0], True, True))
+    else:
+        print("(no live-view row: it needs the `live` extra and websockets)\n")
+    for controller, log, live in cases:
+        best = None
+        for _ in range(repeat):
+            times, cpu, sent, states, live_counts = compute_times(controller, log, CYCLES, live)
+            p = np.percentile(times, [50, 99])
+            if best is None or p[1] < best[0][1]:
+                best = (p, times.max(), np.percentile(cpu, [50, 99]), np.percentile(sent, 99), states, live_counts)
+        (p50, p99), mx, (c50, c99), s99, states, live_counts = best
+        rows.append({"controller": controller, "log": log, "live": live, "cycles": CYCLES, "p50_ms": p50,
+                     "p99_ms": p99, "max_ms": mx, "cpu_p50_ms": c50, "cpu_p99_ms": c99, "send_p99_ms": s99,
+                     "seeking_share": states.get("SEEKING", 0) / CYCLES,
+                     "live_published": live_counts[0] if live_counts else None,
+                     "live_dropped": live_counts[1] if live_counts else None})
     jit, overruns = jitter_times(_controllers()[0], JITTER_CYCLES)
     jit_abs = np.abs(jit)
     print(f"cycle compute time, {CYCLES} cycles per row, best of {repeat}; load average at start "
           f"{load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} on {os.cpu_count()} CPUs\n")
-    print("| controller | log | cycles | seeking | compute p50 ms | p99 ms | max ms | CPU p50 ms | CPU p99 ms "
-          "| to send p99 ms |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("| controller | log | live view | cycles | seeking | compute p50 ms | p99 ms | max ms | CPU p50 ms "
+          "| CPU p99 ms | to send p99 ms |")
+    print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['controller']} | {'mcap' if r['log'] else 'off'} | {r['cycles']} | {r['seeking_share']:.0%} | "
-              f"{r['p50_ms']:.3f} | {r['p99_ms']:.3f} | {r['max_ms']:.3f} | {r['cpu_p50_ms']:.3f} | {r['cpu_p99_ms']:.3f} "
-              f"| {r['send_p99_ms']:.3f} |")
+        live = (f"on: {r['live_published']} sent, {r['live_dropped']} dropped" if r["live"] else "off")
+        print(f"| {r['controller']} | {'mcap' if r['log'] else 'off'} | {live} | {r['cycles']} | "
+              f"{r['seeking_share']:.0%} | {r['p50_ms']:.3f} | {r['p99_ms']:.3f} | {r['max_ms']:.3f} | "
+              f"{r['cpu_p50_ms']:.3f} | {r['cpu_p99_ms']:.3f} | {r['send_p99_ms']:.3f} |")
     print("\ncompute = wall time of the whole cycle incl. logging (perf_counter); CPU = the thread's CPU time in it "
-          "(the difference is time other processes took the core); to send = cycle start → last frame sent")
+          "(the difference is time other processes and threads took: the live view's publisher among them); "
+          "to send = cycle start → last frame sent; live view: cycles published to the subscribed client / "
+          "dropped at the full queue")
     print(f"\nschedule jitter ({_controllers()[0]}, log on, {JITTER_CYCLES} real-time cycles at 10 Hz): "
           f"p50 {np.percentile(jit_abs, 50):.3f} ms, p99 {np.percentile(jit_abs, 99):.3f} ms, "
           f"max {jit_abs.max():.3f} ms, overruns {overruns}")
