@@ -20,6 +20,7 @@ from typing import Any
 import yaml
 
 from boomd import validate as v
+from boomd.clock import CLOCKS
 from boomd.errors import BoomdError, ValidationError
 from boomd.yamlfile import load_yaml_file
 
@@ -63,7 +64,7 @@ CONFIG_CHANGES: dict[int, dict[str, tuple]] = {
             ("alignment.tol_mm", ("alignment.precision_collar_mm", "alignment.precision_toe_mm")),
         ),
         "added": ("version", "actuator.deadband_fraction", "output", "alignment.time_limit_s",
-                  "logging.keep_mb", "logging.keep_days", "foxglove"),  # foxglove: optional, off when absent
+                  "logging.keep_mb", "logging.keep_days", "foxglove", "timing.clock"),  # foxglove: optional, off when absent
     },
 }
 
@@ -163,6 +164,7 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
     "timing": {
         "rate_hz": ("number", 1.0, 100.0),
         "time_scale": ("number", 0.01, 1000.0),
+        "clock": ("str",),  # boomd.clock.CLOCKS: monotonic (the machine) | bus (the sim bridge's BusClock frames)
         "sched_fifo": ("bool",),
         "sched_priority": ("int", 1, 99),
         "status_every_cycles": ("int", 1, 100),
@@ -289,6 +291,12 @@ def parse_config(data: Any, source: str, base_dir: Path | None = None) -> Config
     t = sections["timing"]
     if t["sched_fifo"] and t["time_scale"] != 1.0:
         raise ValidationError(f"{source}.timing.time_scale", "must be 1.0 when sched_fifo is on (a real-time run)")
+    v.string(t["clock"], f"{source}.timing.clock", CLOCKS)
+    if t["clock"] == "bus" and t["time_scale"] != 1.0:
+        raise ValidationError(f"{source}.timing.time_scale", "must be 1.0 with clock: bus (the bus clock sets the pace)")
+    if t["clock"] == "bus" and t["status_every_cycles"] != 1:
+        raise ValidationError(f"{source}.timing.status_every_cycles", "must be 1 with clock: bus (the bridge advances "
+                              "once it has each cycle's status and errors frames)")
     return Config(bus=dict(bus), model=data["model"], plan=data["plan"], controller=controller,
                   source=source, base_dir=base_dir or Path.cwd(), raw=copy.deepcopy(data), **sections)
 

@@ -48,7 +48,7 @@ import numpy as np
 
 from boomd import __version__, feedback
 from boomd.can import AliveCounter, Codec, DaemonState, E2EError, FaultCode, OperatorCommand, OperatorFrame, open_bus
-from boomd.clock import ScaledClock, collector_in_slack
+from boomd.clock import BusClock, collector_in_slack, make_clock
 from boomd.config import Config, Resolved, resolve
 from boomd.errors import BoomdError
 from boomd.feedback import FeedbackParams
@@ -102,7 +102,9 @@ class Daemon:
         r = resolved or resolve(config)
         self.model, self.plan, self.controller = r.model, r.plan, r.controller
         self.codec = Codec(model=self.model)
-        self.clock = clock or ScaledClock(config.timing["time_scale"])
+        self._stop = stop if stop is not None else threading.Event()  # `boomd run` sets it from its signal handler
+        # timing.clock: the monotonic clock (scaled by time_scale), or the sim bridge's BusClock frames
+        self.clock = clock or make_clock(config.timing, config.bus, self.codec, stop=self._stop)
         self.dt = config.dt
         lim = config.limits
         margin = np.where(self.model.prismatic, lim["position_margin_mm"], np.deg2rad(lim["position_margin_deg"]))
@@ -135,7 +137,6 @@ class Daemon:
         self.enable_log = config.logging["enabled"] if enable_log is None else enable_log
         self.log_dir = Path(log_dir) if log_dir is not None else Path(config.logging["dir"])
         self.log = None
-        self._stop = stop if stop is not None else threading.Event()  # `boomd run` sets it from its signal handler
         self._last_operator: tuple | None = None
         self._last_operator_t = -math.inf
         self._events: list[tuple[int, str]] = []
@@ -632,6 +633,8 @@ class Daemon:
             signal.signal(signal.SIGTERM, self.request_stop)
             signal.signal(signal.SIGINT, self.request_stop)
         if self.bus is None or self.state == S.STARTUP:
+        if isinstance(self.clock, BusClock):
+            self._event(3, "timing.clock is bus: cycles follow the sim bridge's BusClock frames (simulation only)")
             self.open()
         self._realtime()
         try:
@@ -642,6 +645,8 @@ class Daemon:
                     if self._stop.is_set():
                         break
                     schedule.serve()
+            if isinstance(self.clock, BusClock):
+                self.clock.close()
         finally:
             self.shutdown("signal" if self._stop.is_set() else "cycle limit")
         return 0

@@ -8,6 +8,12 @@ the spacing of its command frames and refused: the nodes stop and report a fault
 
     bridge = Bridge(load_bridge_config(), bus=can.Bus(interface="virtual", channel="boomd"))
     bridge.start()          # a thread; or bridge.run() in the foreground
+
+On the bus clock (`run_on_bus_clock`, `start(clock="bus")`) there is no wall-clock schedule: the
+bridge runs one daemon period of ticks, publishes the simulated time in a BusClock frame, and
+waits until the daemon's frames of that cycle (eight rate commands, status, errors) have arrived
+before it ticks on. A daemon on `timing.clock: bus` cycles on those frames: lock step across
+processes, deterministic at whatever speed the machine allows.
 """
 
 from __future__ import annotations
@@ -15,12 +21,13 @@ from __future__ import annotations
 import gc
 import threading
 import time
+from collections.abc import Callable
 from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
-from boomd.can import Codec, NodeStatus, open_bus
+from boomd.can import AliveCounter, Codec, NodeStatus, open_bus
 from boomd.clock import ScaledClock, collector_in_slack
 from boomd.kinematics import forward
 from boomd.task import CONTROL_HZ
@@ -37,6 +44,7 @@ from sim_bridge.plant import Plant
 # max_age; later than that the schedule slips (counted) rather than burst through silence.
 CATCH_UP_TICKS = 3
 MISMATCH_WINDOW = 51  # command frames (50 gaps) the daemon's period is judged over
+CLOCK_RESEND_S = 0.5  # wall seconds without the daemon's cycle before the BusClock frame is sent again
 
 
 class TimeScaleMismatch(Exception):
@@ -86,6 +94,11 @@ class Bridge:
         self.lock = threading.Lock()  # held while a tick runs: readers of the plant take it
         self.on_event = None  # callable(t, text) for each bridge event (injected faults, comm-lost, …)
         self.after_tick: list = []  # callables(t) run after each tick (the operator panel, progress)
+        self.ticks_per_cycle = int(round(self.daemon_period_s / self.period_s))
+        self.clock_counter = AliveCounter()
+        self.clock_frames = 0  # BusClock frames sent (resends included)
+        self.cycles_awaited = 0  # daemon cycles the bus clock waited for
+        self._held: list = []  # frames read while waiting for the daemon's cycle: the next tick takes them
 
     # --- callbacks ---------------------------------------------------------------------
 
@@ -130,6 +143,9 @@ class Bridge:
             while self._fault_marks and self._fault_marks[0][0] <= t + 1e-9:
                 when, what, fault = self._fault_marks.pop(0)
                 self._event(when, f"injected fault {what}: {fault.describe()}")
+            held, self._held = self._held, []
+            for msg in held:  # read while waiting for the daemon's cycle, in arrival order
+                self.nodes.receive(msg, t)
             self.nodes.drain(t)
             if self.nodes.cycle_seen is not None:
                 self._command_cycle(t, self.nodes.cycle_seen)
@@ -194,14 +210,83 @@ class Bridge:
                                         or self.plant.n % 5000 == 0):
             gc.collect(0)
 
-    def start(self) -> "Bridge":
-        self._thread = threading.Thread(target=self._run_thread, name="sim-bridge", daemon=True)
+    # --- the bus clock -------------------------------------------------------------------
+
+    @property
+    def tick_rate_hz(self) -> int:
+        """The physics rate as a BusClock TickRate: simulated time is a whole number of its steps."""
+        rate = self.plant.config.physics_hz
+        if rate != int(rate):
+            raise ValueError(f"physics rate {rate:g} Hz is not a whole number: the bus clock counts its steps")
+        return int(rate)
+
+    def publish_time(self) -> None:
+        """The simulated time on the bus (BusClock): the plant's steps at the physics rate."""
+        self.bus.send(self.codec.encode_clock(self.plant.n, self.tick_rate_hz, self.clock_counter.next()))
+        self.clock_frames += 1
+
+    def await_cycle(self, stop: threading.Event, poll_s: float = 0.05) -> bool:
+        """Wait until the daemon's frames of the cycle at the published time have arrived: the eight
+        rate commands, then its status and errors (it sends them last). They are held for the next
+        tick, which takes them as its drain would. Sends the time again while the daemon is silent
+        (one that opened its bus clock late). False when `stop` is set first."""
+        codec = self.codec
+        commands: set[int] = set()
+        status = errors = False
+        resend_at = time.monotonic() + CLOCK_RESEND_S
+        while not (len(commands) == len(self.nodes.logic) and status and errors):
+            if stop.is_set() or self._stop.is_set():
+                return False
+            msg = self.bus.recv(poll_s)
+            if msg is None:
+                if time.monotonic() >= resend_at:
+                    self.publish_time()
+                    resend_at = time.monotonic() + CLOCK_RESEND_S
+                continue
+            self._held.append(msg)
+            kind = codec.kind(msg.arbitration_id) if not msg.is_error_frame else None
+            if kind is None:
+                continue
+            if kind[0] == "command":
+                commands.add(kind[1])
+            status = status or kind[0] == "status"
+            errors = errors or kind[0] == "errors"
+        self.cycles_awaited += 1
+        return True
+
+    def run_on_bus_clock(self, duration_s: float | None = None, stop: threading.Event | None = None,
+                         done: Callable[[], bool] | None = None) -> None:
+        """Lock step over the bus: one daemon period of ticks, the time on the bus, the daemon's cycle;
+        again until `duration_s` of simulated time, `done()` (checked between cycles), `stop` or `close()`.
+        The order of one process's lock step (sim_bridge.session), so both give the same run."""
+        stop = stop or self._stop
+        start = self.plant.t
+        self._realtime = False  # no wall clock: no time-scale check
+        try:
+            while not stop.is_set() and not self._stop.is_set():
+                if duration_s is not None and self.plant.t - start >= duration_s - 1e-9:
+                    break
+                if done is not None and done():
+                    break
+                for _ in range(self.ticks_per_cycle):
+                    self.tick()
+                self.publish_time()
+                if not self.await_cycle(stop):
+                    break
+        except BaseException as exc:  # a thread has no one else to tell
+            self.error = exc
+            raise
+
+    def start(self, clock: str = "monotonic", done: Callable[[], bool] | None = None) -> "Bridge":
+        """Run in a thread: on its scaled real-time schedule, or (`clock="bus"`) in lock step over the bus."""
+        target = self.run if clock == "monotonic" else lambda: self.run_on_bus_clock(done=done)
+        self._thread = threading.Thread(target=self._run_thread, args=(target,), name="sim-bridge", daemon=True)
         self._thread.start()
         return self
 
-    def _run_thread(self) -> None:
+    def _run_thread(self, target) -> None:
         try:
-            self.run()
+            target()
         except BaseException:
             pass
 
@@ -249,6 +334,8 @@ class Bridge:
             "max_late_ms": round(self.max_late_s * 1000, 2),
             "slipped_s": round(self.slipped_s, 3),
             "time_scale_mismatch": self.mismatch,
+            "clock_frames": self.clock_frames,
+            "cycles_awaited": self.cycles_awaited,
             "gain": [round(float(g), 4) for g in self.plant.valves.gain],
             **self.nodes.stats,
         }

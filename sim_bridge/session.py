@@ -12,6 +12,14 @@ Two ways to run them together:
   daemon cycle (`Daemon.step` on a `ManualClock`), and so on: the same frames, codec, checks,
   limits and log, deterministic and as fast as the CPU allows, whatever else the machine runs.
   Tests and the accuracy report use it.
+- **lock step on the bus clock** (`time_scale=None, clock="bus"`): the same order across the
+  bus: the bridge ticks one daemon period, publishes the simulated time in a BusClock frame and
+  waits for the daemon's frames of that cycle; the daemon (`timing.clock: bus`,
+  `boomd.clock.BusClock`) runs its cycle when the frame comes. With `daemon_process=True` the
+  daemon is `boomd run` in its own process (over socketcan:vcan0, udp_multicast), started first
+  and waited for (systemd's READY=1 on a socket of this session) so that it hears the first
+  feedback; else a thread of this process. The same frames in the same order as lock step in one
+  process, so the same run, whatever the speed of the machine.
 
 The daemon is boomd.daemon.Daemon unchanged; the bridge never reads its state (only the panel
 and the progress line read the bus, like an operator would).
@@ -19,6 +27,8 @@ and the progress line read the bus, like an operator would).
 
 from __future__ import annotations
 
+import os
+import socket
 import sys
 import time
 import uuid
@@ -61,20 +71,27 @@ class Session:
     def __init__(self, daemon_config, bridge_config: BridgeConfig, faults=None, time_scale: float | None = None,
                  bus: dict | None = None, log_dir=None, hole_indices: list[int] | None = None,
                  panel_options: dict | None = None, progress=None, max_simulated_s: float | None = None,
-                 max_holes: int | None = None, daemon_process: bool = False, max_wall_s: float | None = None):
+                 max_holes: int | None = None, daemon_process: bool = False, max_wall_s: float | None = None,
+                 clock: str = "monotonic"):
         from boomd.clock import ManualClock, ScaledClock
         from boomd.config import resolve
         from boomd.daemon import Daemon
 
         self.lockstep = time_scale is None
-        if self.lockstep and daemon_process:
-            raise ValueError("lock step needs the daemon in this process")
+        self.bus_clock = clock == "bus"
+        if self.bus_clock and not self.lockstep:
+            raise ValueError("the bus clock is lock step: no time scale")
+        if self.lockstep and daemon_process and not self.bus_clock:
+            raise ValueError("lock step across processes needs the bus clock")
         scale = 1.0 if self.lockstep else float(time_scale)
         bus = dict(bus or {"interface": "virtual", "channel": f"boomd-demo-{uuid.uuid4().hex[:8]}"})
         if "channel" not in bus:
             bus["channel"] = daemon_config.bus["channel"] if bus["interface"] == daemon_config.bus["interface"] else "boomd"
         daemon_config.bus = {k: v for k, v in daemon_config.bus.items() if k not in ("interface", "channel", "options")} | bus
         daemon_config.timing["time_scale"] = scale
+        daemon_config.timing["clock"] = clock
+        if self.bus_clock:
+            daemon_config.timing["status_every_cycles"] = 1  # each cycle ends with status and errors
         resolved = resolve(daemon_config)
         self.model, self.plan = resolved.model, resolved.plan
         self.tol_mm = ALIGN_TOL_MM  # the paper's "steps to align" metric; the daemon's ALIGNED is its precision rule
@@ -93,11 +110,12 @@ class Session:
                              record=True, daemon_rate_hz=daemon_config.timing["rate_hz"])
         self.process = None
         self.daemon = None
-        self.clock = ManualClock() if self.lockstep else ScaledClock(scale)
+        self.clock = None if self.bus_clock else ManualClock() if self.lockstep else ScaledClock(scale)
         if daemon_process:
             self.daemon_config_path = self._write_daemon_config(daemon_config)
         else:
-            self.daemon = Daemon(daemon_config, resolved, clock=self.clock, log_dir=log_dir)
+            self.daemon = Daemon(daemon_config, resolved, clock=self.clock, log_dir=log_dir)  # None: its BusClock
+            self.clock = self.daemon.clock
             self.daemon.on_cycle = self._on_cycle
         indices = hole_indices if hole_indices is not None else list(range(len(self.plan)))
         if max_holes is not None:
@@ -132,8 +150,10 @@ class Session:
             value = getattr(config, key)
             raw[key] = None if value is None else str(config.path(value).resolve())
         raw["timing"]["time_scale"] = self.time_scale
+        raw["timing"]["clock"] = config.timing["clock"]
+        raw["timing"]["status_every_cycles"] = config.timing["status_every_cycles"]
         raw["logging"]["dir"] = str(self.log_dir.resolve())
-        raw["systemd"]["notify"] = False
+        raw["systemd"]["notify"] = self.bus_clock  # READY=1 tells this session that the daemon listens
         self.log_dir.mkdir(parents=True, exist_ok=True)
         path = self.log_dir / "daemon-config.yaml"
         path.write_text(yaml.safe_dump(raw, sort_keys=False))
@@ -152,7 +172,8 @@ class Session:
         """Every daemon state change, and every fault the daemon detected (its reason text)."""
         self.records += 1
         self.last_record = record
-        t = self._now() if self.daemon is not None else record["t"] + self._time_offset
+        # In one thread the bridge's time; the daemon's own on the bus clock (the same number) or elsewhere.
+        t = self._now() if self.daemon is not None and not self.bus_clock else record["t"] + self._time_offset
         state, fault = record["state"], record["fault"]
         if state != self._state:
             self._state = state
@@ -181,7 +202,9 @@ class Session:
         self.bridge.after_tick.append(self._panel_poll)
         t0 = self._t0_wall = time.monotonic()
         try:
-            if self.lockstep:
+            if self.bus_clock and self.daemon is not None:
+                self._run_bus_clock_thread()
+            elif self.lockstep and self.daemon is not None:
                 self._run_lockstep()
             elif self.daemon is None:
                 self._run_process()
@@ -197,6 +220,8 @@ class Session:
 
     @property
     def mode(self) -> str:
+        if self.bus_clock:
+            return "lock step on the bus clock, daemon " + ("in its own process" if self.daemon is None else "in a thread")
         if self.lockstep:
             return "lock step"
         return "scaled real time, daemon in its own process" if self.daemon is None else "scaled real time, one process"
@@ -242,6 +267,41 @@ class Session:
         self.daemon.shutdown("demo finished")
         for _ in range(int(round(self.bridge.daemon_period_s / self.bridge.period_s))):
             self.bridge.tick()
+
+    def _run_bus_clock_thread(self) -> None:
+        """The daemon's own `run` (its BusClock schedule) in a thread, the bridge's bus-clock lock step
+        in this one. The truth log is left out: the two threads would write the daemon's log at once."""
+        import threading
+
+        daemon, bridge = self.daemon, self.bridge
+        daemon.open()
+        thread = threading.Thread(target=daemon.run, kwargs={"install_signals": False}, name="boomd-daemon", daemon=True)
+        thread.start()
+        stop = threading.Event()
+        if self.progress is not None:
+            bridge.after_tick.append(lambda _t: self.progress(self))
+        bridge.after_tick.append(lambda _t: stop.set() if self._limit_reached() else None)
+        try:
+            bridge.run_on_bus_clock(stop=stop, done=lambda: self.panel.finished)
+        finally:
+            daemon.request_stop()  # its clock wakes, it shuts down safely: zero rates, enable off
+            thread.join(timeout=30)
+            for _ in range(bridge.ticks_per_cycle):
+                bridge.tick()  # the nodes read its last frames
+
+    def _await_ready(self, sock, timeout_s: float = 300.0) -> None:
+        """Until the daemon process says READY=1 (systemd's notify protocol): its bus and its bus clock
+        are open, so it hears the bridge from the first feedback frame on."""
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            if self.process.poll() is not None:
+                raise RuntimeError(f"the daemon exited ({self.process.returncode}) before READY; see {self.log_dir / 'daemon.stderr'}")
+            try:
+                if b"READY=1" in sock.recv(4096).split(b"\n"):
+                    return
+            except TimeoutError:
+                continue
+        raise RuntimeError(f"the daemon was not READY within {timeout_s:g} s")
 
     def _run_realtime(self) -> None:
         """Bridge and daemon each on its own scaled clock and absolute-deadline schedule, served by
@@ -297,10 +357,24 @@ class Session:
 
         stderr = open(self.log_dir / "daemon.stderr", "w")
         self._started_wall = time.time()
+        env, ready = dict(os.environ), None
+        if self.bus_clock:  # a notify socket of this session's own (abstract namespace)
+            ready = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+            name = f"boomd-session-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+            ready.bind("\0" + name)
+            ready.settimeout(0.2)
+            env["NOTIFY_SOCKET"] = "@" + name
         self.process = subprocess.Popen([sys.executable, "-m", "boomd", "run", "--config", str(self.daemon_config_path)],
-                                        stdout=stderr, stderr=subprocess.STDOUT)
+                                        stdout=stderr, stderr=subprocess.STDOUT, env=env)
         try:
-            self.bridge.start()
+            if ready is not None:
+                try:
+                    self._await_ready(ready)
+                finally:
+                    ready.close()  # later notifications fail quietly (boomd.notify never blocks)
+                self.bridge.start(clock="bus", done=lambda: self.panel.finished)
+            else:
+                self.bridge.start()
             while not self.panel.finished and not self._limit_reached() and self.process.poll() is None:
                 time.sleep(0.05)
                 if self.progress is not None:
@@ -329,7 +403,9 @@ class Session:
             return
         seeking = next((r["t"] for r in records if r["state"] == "SEEKING"), None)
         first = self.panel.visits[0].start_s if self.panel.visits else None
-        if seeking is not None and first is not None:
+        if self.bus_clock:
+            self._time_offset = 0.0  # one clock: the daemon's times are the bridge's
+        elif seeking is not None and first is not None:
             self._time_offset = first - seeking  # both see the first SEEKING within a cycle
         for r in records:
             self._on_cycle(r)

@@ -5,6 +5,7 @@ from boomd.can.codec import (
     HOLE_NONE,
     N_JOINTS,
     AliveCounter,
+    ClockFrame,
     Codec,
     CommandFrame,
     CounterCheck,
@@ -23,7 +24,7 @@ from boomd.can.codec import (
 )
 
 __all__ = [
-    "HOLE_NONE", "N_JOINTS", "AliveCounter", "Codec", "CommandFrame", "CounterCheck", "CounterMonitor",
+    "HOLE_NONE", "N_JOINTS", "AliveCounter", "ClockFrame", "Codec", "CommandFrame", "CounterCheck", "CounterMonitor",
     "DaemonState", "E2EError", "ErrorsFrame", "FaultCode", "FeedbackFrame", "NodeStatus", "OperatorCommand",
     "OperatorFrame", "StatusFrame", "dbc_sha256", "open_bus", "packaged_dbc_path",
 ]

@@ -140,6 +140,23 @@ class OperatorFrame:
     counter: int
 
 
+@dataclass(frozen=True)
+class ClockFrame:
+    """Simulated time from the sim bridge (`BusClock`, simulation only): `ticks` physics steps at
+    `tick_rate_hz`. Whole steps, not seconds, so that a follower reads the very float the
+    simulator computes (`t`), and lock step over the bus repeats lock step in one process bit
+    for bit."""
+
+    ticks: int
+    tick_rate_hz: int
+    counter: int
+
+    @property
+    def t(self) -> float:
+        """Seconds: ticks × (1 / rate), the simulator's own formula (sim_bridge.plant.Plant.t)."""
+        return self.ticks * (1.0 / self.tick_rate_hz)
+
+
 def dbc_sha256(path: str | Path | None = None) -> str:
     return hashlib.sha256(Path(path or packaged_dbc_path()).read_bytes()).hexdigest()
 
@@ -199,6 +216,7 @@ class Codec:
             self.status_msg = get("BoomdStatus")
             self.errors_msg = get("BoomdErrors")
             self.operator_msg = get("OperatorCommand")
+            self.clock_msg = get("BusClock")
         except KeyError as exc:
             raise BoomdError(f"{self.dbc_path}: missing message {exc}") from None
         self._data_id = {m.frame_id: self._e2e_data_id(m) for m in self.db.messages}
@@ -218,6 +236,9 @@ class Codec:
         self.STATUS_ID = self.status_msg.frame_id
         self.ERRORS_ID = self.errors_msg.frame_id
         self.OPERATOR_ID = self.operator_msg.frame_id
+        self.CLOCK_ID = self.clock_msg.frame_id
+        self.clock_tick_rate_max = _Signal(self.clock_msg, "TickRate").raw_max
+        self.clock_ticks_max = _Signal(self.clock_msg, "Ticks").raw_max
         self._kind = {}
         for j, fid in enumerate(self.feedback_ids):
             self._kind[fid] = ("feedback", j)
@@ -226,6 +247,7 @@ class Codec:
         self._kind[self.STATUS_ID] = ("status", None)
         self._kind[self.ERRORS_ID] = ("errors", None)
         self._kind[self.OPERATOR_ID] = ("operator", None)
+        self._kind[self.CLOCK_ID] = ("clock", None)
         if model is not None:
             self.check_model(model)
 
@@ -362,10 +384,20 @@ class Codec:
                                          "HoleIndex": hole}, scaling=False)
         return self._protect(self.operator_msg, data)
 
+    def encode_clock(self, ticks: int, tick_rate_hz: int, counter: int) -> can.Message:
+        """The simulated time as `ticks` steps of a `tick_rate_hz` clock (BusClock, simulation only)."""
+        if not (isinstance(tick_rate_hz, int) and 1 <= tick_rate_hz <= self.clock_tick_rate_max):
+            raise BoomdError(f"BusClock: tick rate {tick_rate_hz!r} Hz is not a whole number in 1…{self.clock_tick_rate_max}")
+        if not 0 <= ticks <= self.clock_ticks_max:
+            raise BoomdError(f"BusClock: {ticks} ticks do not fit the frame (0…{self.clock_ticks_max})")
+        data = self.clock_msg.encode({"CRC": 0, "Counter": counter & 0xF, "TickRate": tick_rate_hz, "Ticks": int(ticks)},
+                                     scaling=False)
+        return self._protect(self.clock_msg, data)
+
     # --- decoding (model units out) ------------------------------------------------------
 
     def kind(self, frame_id: int):
-        """('feedback'|'command'|'status'|'errors'|'operator', joint or None), or None if foreign."""
+        """('feedback'|'command'|'status'|'errors'|'operator'|'clock', joint or None), or None if foreign."""
         return self._kind.get(frame_id)
 
     def decode(self, msg: can.Message, check: bool = True):
@@ -395,6 +427,8 @@ class Codec:
         if name == "errors":
             return ErrorsFrame(self._errors.value(int(s["CollarError"])), self._errors.value(int(s["ToeError"])),
                                int(s["Counter"]))
+        if name == "clock":
+            return ClockFrame(int(s["Ticks"]), int(s["TickRate"]), int(s["Counter"]))
         return OperatorFrame(int(s["Command"]), int(s["HoleIndex"]), int(s["Counter"]))
 
 

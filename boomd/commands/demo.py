@@ -11,7 +11,9 @@ Time: `--time-scale max` (the default) steps bridge and daemon in lock step, det
 as fast as the CPU allows; `--time-scale K` runs both on their own clocks K times faster than
 real time (the daemon's own 10 Hz schedule; overruns are counted and reported). With
 `--bus` on an interface that crosses processes (socketcan:vcan0, udp_multicast:GROUP) the daemon
-runs as its own process, `boomd run`, and the bridge and panel here.
+runs as its own process, `boomd run`, and the bridge and panel here; lock step then goes over
+the bus clock (`--clock bus`, the default there): the bridge publishes simulated time in BusClock
+frames and the daemon follows it, so the run equals the one-process lock step.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import sys
 import time
 from pathlib import Path
 
+from boomd.clock import CLOCKS
 from boomd.errors import BoomdError
 
 DEFAULT_LOG_DIR = "boomd-demo"
@@ -41,6 +44,9 @@ def add_parser(sub):
                         "the boom home by hand between holes")
     p.add_argument("--time-scale", default="max", metavar="K|max",
                    help="K: bridge and daemon on their own clocks, K× real time; max: lock step (default)")
+    p.add_argument("--clock", choices=CLOCKS, help="lock step's clock: bus = the bridge publishes simulated time "
+                   "(BusClock frames) and the daemon follows it (timing.clock: bus), the default with a --bus that "
+                   "crosses processes; monotonic = each on its own clock (with a --time-scale)")
     p.add_argument("--faults", metavar="FILE", help="fault script YAML for the bridge")
     p.add_argument("--log-dir", default=DEFAULT_LOG_DIR, help="where the MCAP log, the PNG and the JSON go "
                    "(default: %(default)s)")
@@ -114,8 +120,11 @@ def run(args) -> int:
     # On a bus that crosses processes the daemon runs as its own process (`boomd run`), exactly as
     # on the machine; python-can's virtual bus keeps everything in this one.
     daemon_process = bus is not None and bus["interface"] != "virtual"
-    if daemon_process and time_scale is None:
-        time_scale = 10.0  # lock step needs the daemon in this process
+    clock = args.clock or ("bus" if daemon_process and time_scale is None else "monotonic")
+    if clock == "bus" and time_scale is not None:
+        raise BoomdError(f"--clock bus is lock step: leave out --time-scale {args.time_scale} (or say max)")
+    if daemon_process and time_scale is None and clock == "monotonic":
+        time_scale = 10.0  # lock step on monotonic clocks needs the daemon in this process
     bridge_config = load_bridge_config(args.bridge_config)
     faults = load_faults(args.faults) if args.faults else []
     log_dir = Path(args.log_dir)
@@ -145,12 +154,12 @@ def run(args) -> int:
         raise BoomdError(f"--holes {args.holes}: expected at least 1")
     session = Session(config, bridge_config, faults=faults, time_scale=time_scale, bus=bus, log_dir=log_dir,
                       max_holes=args.holes, progress=progress, daemon_process=daemon_process,
-                      max_wall_s=args.max_wall_s)
+                      max_wall_s=args.max_wall_s, clock=clock)
     plan = session.plan
     n = len(session.hole_indices)
     if args.start == "home":
         session.panel.prepare = session.bridge.drive_home
-    mode = "lock step" if time_scale is None else f"time scale {time_scale:g}"
+    mode = ("lock step" + (" on the bus clock" if clock == "bus" else "")) if time_scale is None else f"time scale {time_scale:g}"
     print(f"boomd demo: {n} holes of {plan.name}, controller {session.controller_info['name']}, "
           f"{mode} ({session.mode}), bus {session.bridge.config.bus['interface']}:{session.bridge.config.bus.get('channel')}"
           + (f", {len(faults)} scripted faults" if faults else ""), file=sys.stderr, flush=True)

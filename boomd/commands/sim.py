@@ -1,6 +1,9 @@
 """`boomd sim`: the MuJoCo sim bridge as its own process, the boom's eight CAN nodes on any
 python-can bus (socketcan, vcan, udp_multicast, …), optionally with the operator panel seeking
-each hole of a plan. The daemon runs elsewhere with the same --time-scale.
+each hole of a plan. The daemon runs elsewhere with the same --time-scale, or, with `--clock bus`,
+on `timing.clock: bus`: the bridge then publishes simulated time (BusClock frames) and advances
+only when the daemon's frames of each cycle have arrived (start the daemon first: it should hear
+the first feedback).
 
 python-can's `virtual` bus only connects buses of one process: across processes use vcan
 (`--bus socketcan:vcan0`) or `udp_multicast`; `boomd demo` runs everything in one process.
@@ -12,6 +15,7 @@ import signal
 import sys
 import threading
 
+from boomd.clock import CLOCKS
 from boomd.errors import BoomdError
 
 
@@ -23,6 +27,8 @@ def add_parser(sub):
     p.add_argument("--config", help="bridge YAML (default: the packaged sim_bridge/data/bridge.yaml)")
     p.add_argument("--bus", metavar="INTERFACE:CHANNEL", help="python-can bus, e.g. socketcan:vcan0 (default: the config's)")
     p.add_argument("--time-scale", type=float, metavar="K", help="simulated seconds per wall second (the daemon's must match)")
+    p.add_argument("--clock", choices=CLOCKS, default="monotonic",
+                   help="monotonic: scaled real time (default); bus: lock step with a daemon on timing.clock: bus")
     p.add_argument("--faults", metavar="FILE", help="fault script YAML (sim_bridge/faults.py describes the format)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--panel", action="store_true", help="also be the operator panel: seek each hole of --plan in turn")
@@ -47,6 +53,8 @@ def run(args) -> int:
         if not 0.01 <= args.time_scale <= 1000:
             raise BoomdError(f"--time-scale {args.time_scale:g} is outside 0.01…1000")
         config = config.with_overrides(time_scale=args.time_scale)
+    if args.clock == "bus" and args.time_scale is not None:
+        raise BoomdError(f"--clock bus is lock step: leave out --time-scale {args.time_scale:g}")
     if args.duration is not None and not args.duration > 0:
         raise BoomdError(f"--duration {args.duration:g}: expected a positive number of simulated seconds")
     faults = load_faults(args.faults) if args.faults else []
@@ -76,12 +84,16 @@ def run(args) -> int:
         stop.set()
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     bridge.on_event = lambda t, text: print(f"[{t:8.2f} s] {text}", flush=True)
+    pace = "lock step on the bus clock" if args.clock == "bus" else f"time scale {config.time_scale:g}"
     print(f"boomd sim: 8 joint nodes on {config.bus.get('interface')}:{config.bus.get('channel')}, "
-          f"time scale {config.time_scale:g}, {len(faults)} scripted faults", flush=True)
+          f"{pace}, {len(faults)} scripted faults", flush=True)
     if panel is not None:
         bridge.after_tick.append(lambda t: stop.set() if panel.finished else None)
     try:
-        bridge.run(duration_s=args.duration, stop=stop)
+        if args.clock == "bus":
+            bridge.run_on_bus_clock(duration_s=args.duration, stop=stop)
+        else:
+            bridge.run(duration_s=args.duration, stop=stop)
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
