@@ -633,10 +633,10 @@ class Daemon:
             signal.signal(signal.SIGTERM, self.request_stop)
             signal.signal(signal.SIGINT, self.request_stop)
         if self.bus is None or self.state == S.STARTUP:
-        if isinstance(self.clock, BusClock):
-            self._event(3, "timing.clock is bus: cycles follow the sim bridge's BusClock frames (simulation only)")
             self.open()
         self._realtime()
+        if isinstance(self.clock, BusClock):
+            self._event(3, "timing.clock is bus: cycles follow the sim bridge's BusClock frames (simulation only)")
         try:
             with collector_in_slack():
                 schedule = CycleSchedule(self)
@@ -645,10 +645,10 @@ class Daemon:
                     if self._stop.is_set():
                         break
                     schedule.serve()
-            if isinstance(self.clock, BusClock):
-                self.clock.close()
         finally:
             self.shutdown("signal" if self._stop.is_set() else "cycle limit")
+            if isinstance(self.clock, BusClock):
+                self.clock.close()
         return 0
 
     def _cycle(self, late: float) -> bool:

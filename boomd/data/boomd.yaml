@@ -64,6 +64,7 @@ alignment:
 timing:
   rate_hz: 10.0
   time_scale: 1.0             # > 1 runs faster than real time (tests, sim bridge)
+  clock: monotonic            # the machine's clock; bus: follow the sim bridge's BusClock frames (simulation only)
   sched_fifo: false           # SCHED_FIFO when permitted (CAP_SYS_NICE)
   sched_priority: 50
   status_every_cycles: 1      # status heartbeat period
@@ -74,7 +75,6 @@ logging:
   rotate_mb: 256.0
   rotate_s: 3600.0
   keep_mb: 20000.0            # retention: the oldest logs in dir are removed past this total (0: no limit)
-  clock: monotonic            # the machine's clock; bus: follow the sim bridge's BusClock frames (simulation only)
   keep_days: 30.0             # ... and once older than this (0: no limit); checked at start and rotation
   chunk_kb: 64
   flush_interval_s: 0.5       # finish a chunk at least this often (SIGKILL loses at most this)
