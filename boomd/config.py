@@ -64,7 +64,7 @@ CONFIG_CHANGES: dict[int, dict[str, tuple]] = {
             ("alignment.tol_mm", ("alignment.precision_collar_mm", "alignment.precision_toe_mm")),
         ),
         "added": ("version", "actuator.deadband_fraction", "output", "alignment.time_limit_s",
-                  "logging.keep_mb", "logging.keep_days", "foxglove", "timing.clock"),  # foxglove: optional, off when absent
+                  "logging.keep_mb", "logging.keep_days", "foxglove", "rig_pose", "timing.clock"),  # foxglove: optional, off when absent
     },
 }
 
@@ -80,6 +80,8 @@ def _packaged_value(dotted: str) -> str:
 
 
 def _shown_default(value) -> str:
+    if value is None:
+        return "null"
     return str(value).lower() if isinstance(value, bool) else f"{value:g}" if isinstance(value, float) else str(value)
 
 
@@ -221,6 +223,7 @@ class Config:
     base_dir: Path = field(default_factory=Path.cwd)
     raw: dict = field(default_factory=dict)
     foxglove: dict = field(default_factory=dict)
+    rig_pose: Any = None  # boomd.plans.RigPose: the boom base in the tunnel's frame, for `frame: tunnel` plans
 
     @property
     def dt(self) -> float:
@@ -249,7 +252,7 @@ class Config:
 
 def parse_config(data: Any, source: str, base_dir: Path | None = None) -> Config:
     _check_version(data, source)
-    v.mapping(data, source, _TOP, set(_OPTIONAL))
+    v.mapping(data, source, _TOP, set(_OPTIONAL) | {"rig_pose"})
     bus = v.mapping(data["bus"], f"{source}.bus", _BUS_KEYS, _BUS_OPTIONAL)
     import can
 
@@ -297,8 +300,12 @@ def parse_config(data: Any, source: str, base_dir: Path | None = None) -> Config
     if t["clock"] == "bus" and t["status_every_cycles"] != 1:
         raise ValidationError(f"{source}.timing.status_every_cycles", "must be 1 with clock: bus (the bridge advances "
                               "once it has each cycle's status and errors frames)")
+    from boomd.plans import parse_rig_pose
+
+    rig_pose = parse_rig_pose(data.get("rig_pose"), f"{source}.rig_pose")  # optional: absent = null
     return Config(bus=dict(bus), model=data["model"], plan=data["plan"], controller=controller,
-                  source=source, base_dir=base_dir or Path.cwd(), raw=copy.deepcopy(data), **sections)
+                  source=source, base_dir=base_dir or Path.cwd(), raw=copy.deepcopy(data), rig_pose=rig_pose,
+                  **sections)
 
 
 def load_config(path: str | Path | None = None) -> Config:
@@ -330,7 +337,7 @@ def resolve(config: Config) -> Resolved:
     if isinstance(deadband, list) and len(deadband) != model.n_joints:
         raise ValidationError(f"{config.source}.actuator.deadband_fraction",
                               f"{len(deadband)} values for a boom of {model.n_joints} joints")
-    plan = load_plan(config.path(config.plan), model)
+    plan = load_plan(config.path(config.plan), model, config.rig_pose)
     if len(plan) == 0:
         raise ValidationError(f"{config.source}.plan", "the plan has no holes")
     try:

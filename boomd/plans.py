@@ -53,6 +53,58 @@ class Hole:
         return out
 
 
+PLAN_FRAMES = ("boom_base", "tunnel")  # a plan's `frame:`; a tunnel-frame plan needs the rig's pose
+RIG_POSE_KEYS = ("x_mm", "y_mm", "z_mm", "yaw_deg", "pitch_deg", "roll_deg")
+RIG_POSITION_LIMIT_MM = 1e7  # 10 km of tunnel from its survey origin
+
+
+@dataclass(frozen=True)
+class RigPose:
+    """Where the boom base sits in the tunnel's frame: p_tunnel = position + R · p_base with
+    R = Rz(yaw) · Ry(pitch) · Rx(roll) (the rig's heading, then its pitch and roll on the floor)."""
+
+    x_mm: float = 0.0
+    y_mm: float = 0.0
+    z_mm: float = 0.0
+    yaw_deg: float = 0.0
+    pitch_deg: float = 0.0
+    roll_deg: float = 0.0
+
+    @property
+    def position_mm(self) -> np.ndarray:
+        return np.array([self.x_mm, self.y_mm, self.z_mm])
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """Boom-base axes in tunnel coordinates (columns)."""
+        cy, sy = math.cos(math.radians(self.yaw_deg)), math.sin(math.radians(self.yaw_deg))
+        cp, sp = math.cos(math.radians(self.pitch_deg)), math.sin(math.radians(self.pitch_deg))
+        cr, sr = math.cos(math.radians(self.roll_deg)), math.sin(math.radians(self.roll_deg))
+        rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+        ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+        rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+        return rz @ ry @ rx
+
+    def to_base(self, point_tunnel_mm) -> np.ndarray:
+        return self.rotation.T @ (np.asarray(point_tunnel_mm, float) - self.position_mm)
+
+    def to_tunnel(self, point_base_mm) -> np.ndarray:
+        return self.position_mm + self.rotation @ np.asarray(point_base_mm, float)
+
+    def describe(self) -> str:
+        return ", ".join(f"{k} {getattr(self, k):g}" for k in RIG_POSE_KEYS)
+
+
+def parse_rig_pose(data, path: str) -> RigPose | None:
+    """The daemon config's `rig_pose:` (null: none; plans must then be in the boom base frame)."""
+    if data is None:
+        return None
+    v.mapping(data, path, set(RIG_POSE_KEYS))
+    limits = {"x_mm": RIG_POSITION_LIMIT_MM, "y_mm": RIG_POSITION_LIMIT_MM, "z_mm": RIG_POSITION_LIMIT_MM,
+              "yaw_deg": 180.0, "pitch_deg": 90.0, "roll_deg": 180.0}
+    return RigPose(**{k: v.number(data[k], f"{path}.{k}", -limits[k], limits[k]) for k in RIG_POSE_KEYS})
+
+
 @dataclass(frozen=True)
 class Plan:
     name: str
@@ -78,12 +130,16 @@ class Plan:
 
 # --- loading and validation -------------------------------------------------------------
 
-def parse_plan(data, source: str, model: BoomModel | None = None) -> Plan:
-    """Validate a parsed plan; every message names the hole (by id where it has one)."""
+def parse_plan(data, source: str, model: BoomModel | None = None, rig_pose: RigPose | None = None) -> Plan:
+    """Validate a parsed plan; every message names the hole (by id where it has one). A
+    `frame: tunnel` plan is moved to the boom base by `rig_pose` first, then checked the same way."""
     v.mapping(data, source, {"name", "holes"}, {"frame", "units"})
     name = v.label(data["name"], f"{source}.name", MAX_PLAN_NAME_CHARS)
-    if "frame" in data:
-        v.string(data["frame"], f"{source}.frame", ("boom_base",))
+    frame = v.string(data["frame"], f"{source}.frame", PLAN_FRAMES) if "frame" in data else "boom_base"
+    if frame == "tunnel" and rig_pose is None:
+        raise ValidationError(f"{source}.frame", "a tunnel-frame plan needs the rig's pose: set rig_pose "
+                              f"({', '.join(RIG_POSE_KEYS)}) in the daemon config")
+    moved = f" (tunnel frame, moved to the boom base by rig_pose {rig_pose.describe()})" if frame == "tunnel" else ""
     if "units" in data:
         v.string(data["units"], f"{source}.units", ("mm",))
     raw = data["holes"]
@@ -107,6 +163,8 @@ def parse_plan(data, source: str, model: BoomModel | None = None) -> Plan:
         kind = v.string(entry["kind"], f"{label}.kind", HOLE_KINDS) if "kind" in entry else None
         collar = np.array(v.vector(entry["collar_mm"], f"{label}.collar_mm", 3))
         toe = np.array(v.vector(entry["toe_mm"], f"{label}.toe_mm", 3))
+        if frame == "tunnel":
+            collar, toe = rig_pose.to_base(collar), rig_pose.to_base(toe)
         hole = Hole(hole_id, collar, toe, kind)
         length = hole.length_mm if np.any(toe != collar) else 0.0
         if not MIN_HOLE_MM <= length <= MAX_HOLE_MM:
@@ -114,7 +172,7 @@ def parse_plan(data, source: str, model: BoomModel | None = None) -> Plan:
         if model is not None:
             reason = unreachable_reason(model, hole)
             if reason:
-                raise ValidationError(label, f"outside the boom's reach: {reason}")
+                raise ValidationError(label, f"outside the boom's reach{moved}: {reason}")
         holes.append(hole)
     return Plan(name, tuple(holes), source)
 
@@ -128,9 +186,9 @@ def addressable_holes() -> int:
     return Codec().addressable_holes
 
 
-def load_plan(path: str | Path | None = None, model: BoomModel | None = None) -> Plan:
+def load_plan(path: str | Path | None = None, model: BoomModel | None = None, rig_pose: RigPose | None = None) -> Plan:
     path = Path(path) if path is not None else default_plan_path()
-    return parse_plan(load_yaml_file(path, "drill plan"), str(path), model)
+    return parse_plan(load_yaml_file(path, "drill plan"), str(path), model, rig_pose)
 
 
 def default_plan_path() -> Path:

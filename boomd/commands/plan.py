@@ -15,7 +15,8 @@ def add_parser(sub):
     psub.required = True
     c = psub.add_parser("check", help="validate a drill plan; prints holes per kind")
     c.add_argument("file")
-    c.add_argument("--model", help="boom model YAML (default: the packaged one)")
+    c.add_argument("--model", help="boom model YAML (default: the packaged one, or the --config's)")
+    c.add_argument("--config", help="daemon config: its boom model and rig_pose (a `frame: tunnel` plan needs it)")
     c.set_defaults(handler=check)
     g = psub.add_parser("generate", help="the default plan for the 6 × 6 m face (SPEC §2 rules)")
     g.add_argument("--out", help="write here instead of stdout")
@@ -38,7 +39,14 @@ def _write(text: str, out: str | None) -> None:
 
 
 def check(args) -> int:
-    plan = load_plan(args.file, load_model(args.model))
+    rig_pose, model_path = None, args.model
+    if args.config:
+        from boomd.config import load_config
+
+        config = load_config(args.config)
+        rig_pose = config.rig_pose
+        model_path = model_path or config.path(config.model)
+    plan = load_plan(args.file, load_model(model_path), rig_pose)
     print(f"ok  {summary(plan)}")
     return 0
 

@@ -15,6 +15,10 @@ bus:
 model: null            # boom model YAML; null = the packaged boomd/data/boom.yaml
 plan: null             # drill plan YAML; null = the packaged default plan
 controller: policy:default   # the shipped policy; or resolved-rate | ik-synchronized | policy:PATH
+# Where the boom base sits in the tunnel's frame (surveyed when the rig parks at a face), for plans
+# with `frame: tunnel`: {x_mm, y_mm, z_mm, yaw_deg, pitch_deg, roll_deg}, p_tunnel = position +
+# Rz(yaw) Ry(pitch) Rx(roll) p_base. null: plans must be in the boom base frame.
+rig_pose: null
 
 limits:
   rate_scale: 1.0             # fraction of each joint's a_max the daemon may command
