@@ -155,6 +155,10 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
         "stale_position_counts": ("int", 0, 1000),
         "stale_rate_fraction": ("number", 0.01, 1.0),
         "comm_lost_grace_cycles": ("int", 0, 100),
+        "bad_window_ms": ("number", 50.0, 60000.0),
+        "max_bad_in_window": ("int", 1, 100000),
+        "motion_window_ms": ("number", 100.0, 60000.0),
+        "motion_min_fraction": ("number", 0.0, 1.0),
     },
     "alignment": {
         "precision_collar_mm": ("number", 0.01, 1000.0),

@@ -2,7 +2,7 @@
 
 Each cycle is read → check → decide → write → log, as in ros2_control:
   read    drain the bus; every feedback frame is E2E-checked (CRC, alive counter) and time-stamped
-          in daemon time, the newest valid one of each joint decoded and checked for plausibility;
+          in daemon time, every valid one decoded and checked for plausibility;
           operator commands are queued;
   check   feedback freshness and node status;
   decide  operator commands applied, the controller asked (SEEKING only) and its request passed
@@ -114,7 +114,7 @@ class Daemon:
         self.seek_t = -math.inf  # when the current seek started (the precision time limit)
         self.start_tip_x_mm = -math.inf  # the bit's x when it started (the face keep-out plane)
         self._recent_q: deque = deque(maxlen=int(round(1.0 / self.dt)) + 1)  # one second of postures (stall report)
-        self.feedback_params = FeedbackParams.from_config(config.feedback, self.model, self.codec)
+        self.feedback_params = FeedbackParams.from_config(config.feedback, self.model, self.codec, config.actuator)
         self._cycle_faults: list[str] = []
         self.n = self.model.n_joints
         self.tracks = feedback.new_tracks(self.feedback_params)
@@ -259,13 +259,13 @@ class Daemon:
     # --- read ---------------------------------------------------------------------------
 
     def _read(self, now: float) -> tuple[dict, list[OperatorFrame]]:
-        """Drain the bus. Every feedback frame is E2E-checked (CRC, alive counter); the newest
-        valid frame of each joint is then decoded and checked for plausibility (`boomd.feedback`)."""
+        """Drain the bus. Every feedback frame is E2E-checked (CRC, alive counter), and every valid
+        one decoded and checked for plausibility in arrival order (`boomd.feedback`): a second
+        sender interleaved on a joint's id shows in its counters and positions."""
         rx_t: list[int] = []
         rx_id: list[int] = []
         rx_data: list[str] = []
         operator = []
-        newest: dict[int, tuple[can.Message, float]] = {}
         log_raw = self.log is not None and self.cfg.logging["raw_frames"]
         floor_t = self.t_prev_cycle if self.t_prev_cycle > -math.inf else now - self.dt
         p, tracks, drops = self.feedback_params, self.tracks, self.stats.drops
@@ -305,7 +305,8 @@ class Daemon:
                 if verdict.fault is not None:
                     self._fault(*verdict.fault)
                 if verdict.valid:
-                    newest[j] = (msg, t)
+                    for fault in feedback.check_reading(p, tracks[j], self.codec.decode(msg, check=False), t):
+                        self._fault(*fault)
             elif name == "operator":
                 try:
                     operator.append(self.codec.decode(msg))
@@ -314,9 +315,6 @@ class Daemon:
                     self._event(3, f"operator frame dropped: {exc}")
         else:
             drops["rx_backlog"] += 1  # the cap was hit: frames left for the next cycle
-        for j, (msg, t) in newest.items():
-            for fault in feedback.check_reading(p, tracks[j], self.codec.decode(msg, check=False), t):
-                self._fault(*fault)
         rx_log = {"t_us": rx_t, "id": rx_id, "dlc": [len(d) // 2 for d in rx_data], "data": rx_data}
         return rx_log, operator
 

@@ -7,19 +7,31 @@ reading or the cycle's time, and the joint's `JointTrack`, update the track and 
 Faults found here (FaultCode, with the joint):
   FEEDBACK_SILENT       no frame at all from a joint for feedback.max_age_ms
   FEEDBACK_STALE        frames arrive, but none valid for max_age_ms
-  FEEDBACK_BAD_CRC      max_bad_in_row frames in a row fail E2E (CRC, length)
+  FEEDBACK_BAD_CRC      max_bad_in_row frames in a row fail E2E (CRC, length), or
+                        max_bad_in_window bad frames of any kind within bad_window_ms
+                        (interleaved: a second sender, a flaky node)
   FEEDBACK_FROZEN_COUNTER  max_bad_in_row frames in a row repeat the alive counter
+  FEEDBACK_COUNTER_SKIP max_bad_in_row frames in a row skip more than counter_max_delta
+                        counts (such a frame is not used: lost frames, or a second sender)
   FEEDBACK_JUMP         a position jump or a speed no joint can make (jump_factor · a_max)
   FEEDBACK_OUT_OF_RANGE position outside the joint range ± range_margin
   STALE_POSITION        encoder unchanged for stale_position_ms while commanded to move
+  MOTION_DISAGREES      over motion_window_ms the joint moved while commanded still, against
+                        its command or faster than it, or did not move although commanded
+                        steadily (≥ motion_min_fraction · a_max) one way, beyond what the
+                        config's actuator: lag, dead time, feedback age, gain error and the
+                        encoder's noise allow
   NODE_FAULT / NODE_COMM_LOST   the node says so (comm-lost: while enabled, after a grace)
 Bad frames are dropped; `FrameVerdict.drop` names the counter (a key of the daemon's Stats.drops).
+Every valid frame is checked, not only the newest of a cycle: a second sender on a joint's id
+shows as counter skips or repeats, and as positions that jump between the two.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -42,6 +54,15 @@ class FeedbackParams:
     stale_position_counts: int
     stale_rate_fraction: float
     comm_lost_grace_cycles: int
+    bad_window_s: float
+    max_bad_in_window: int
+    motion_window_s: float
+    motion_min_fraction: float
+    # The actuator the motion check allows for (the config's `actuator:` section, boomd.actuator's names).
+    lag_s: float
+    dead_time_s: float
+    feedback_age_s: float
+    gain_error: float
     feedback_period_s: float  # the nodes' send period: the shortest time a jump is judged over
     range_lo: tuple[float, ...]  # joint range widened by range_margin (model units)
     range_hi: tuple[float, ...]
@@ -51,14 +72,18 @@ class FeedbackParams:
     joint_names: tuple[str, ...]
 
     @classmethod
-    def from_config(cls, feedback: dict, model, codec) -> "FeedbackParams":
-        fb = feedback
+    def from_config(cls, feedback: dict, model, codec, actuator: dict) -> "FeedbackParams":
+        fb, act = feedback, actuator
         margin = np.where(model.prismatic, fb["range_margin_mm"], np.deg2rad(fb["range_margin_deg"]))
         return cls(
             max_age_s=fb["max_age_ms"] / 1000.0, max_bad_in_row=fb["max_bad_in_row"],
             counter_max_delta=fb["counter_max_delta"], jump_factor=fb["jump_factor"], jump_counts=fb["jump_counts"],
             stale_position_s=fb["stale_position_ms"] / 1000.0, stale_position_counts=fb["stale_position_counts"],
             stale_rate_fraction=fb["stale_rate_fraction"], comm_lost_grace_cycles=fb["comm_lost_grace_cycles"],
+            bad_window_s=fb["bad_window_ms"] / 1000.0, max_bad_in_window=fb["max_bad_in_window"],
+            motion_window_s=fb["motion_window_ms"] / 1000.0, motion_min_fraction=fb["motion_min_fraction"],
+            lag_s=act["lag_s"], dead_time_s=act["dead_time_s"], feedback_age_s=act["feedback_age_s"],
+            gain_error=act["gain_error"],
             feedback_period_s=(codec.feedback_msgs[0].cycle_time or 10) / 1000.0,
             range_lo=tuple(float(x) for x in model.q_min - margin),
             range_hi=tuple(float(x) for x in model.q_max + margin),
@@ -93,6 +118,9 @@ class JointTrack:
     moving_since: float | None = None  # daemon time since which it is commanded to move
     change_ref_raw: int | None = None  # the encoder reading the stale-position check compares against
     comm_lost_cycles: int = 0
+    bad_times: deque = field(default_factory=deque)  # daemon times of the bad frames within bad_window_s
+    readings: deque = field(default_factory=deque)  # (t, position) of the valid readings the motion check needs
+    commands: deque = field(default_factory=deque)  # (t, rate sent, or None with enable off) from then on
 
 
 class FeedbackFault(NamedTuple):
@@ -113,36 +141,52 @@ class FrameVerdict(NamedTuple):
 
 
 _VALID = FrameVerdict(True, None, None)
-_VALID_AFTER_LOSS = FrameVerdict(True, "counter_jump", None)
+LAG_MEMORY = 5.0  # valve lag time constants a command is remembered for; what is older weighs e^-5 at most
+
+# A bad frame's kind → (its drop counter, the fault of max_bad_in_row of them in a row)
+_BAD = {"bad_crc": FaultCode.FEEDBACK_BAD_CRC, "bad_length": FaultCode.FEEDBACK_BAD_CRC,
+        "counter_repeated": FaultCode.FEEDBACK_FROZEN_COUNTER, "counter_jump": FaultCode.FEEDBACK_COUNTER_SKIP}
 
 
 def new_tracks(p: FeedbackParams) -> list[JointTrack]:
     return [JointTrack(CounterMonitor(p.counter_max_delta)) for _ in range(p.n_joints)]
 
 
+def _bad(p: FeedbackParams, tr: JointTrack, joint: int, t: float, drop: str, what: str) -> FrameVerdict:
+    """A frame not used: counted in a row and within the window; either count may fault."""
+    tr.bad_in_row += 1
+    times = tr.bad_times
+    times.append(t)
+    while times and times[0] <= t - p.bad_window_s:
+        times.popleft()
+    fault = None
+    if tr.bad_in_row >= p.max_bad_in_row:
+        fault = FeedbackFault(_BAD[drop], joint, f"{tr.bad_in_row} frames in a row {what}")
+    elif len(times) >= p.max_bad_in_window:
+        fault = FeedbackFault(FaultCode.FEEDBACK_BAD_CRC, joint, f"{len(times)} bad frames within "
+                              f"{p.bad_window_s * 1000:.0f} ms (the last {what}), interleaved with valid ones")
+    return FrameVerdict(False, drop, fault)
+
+
 def check_frame(p: FeedbackParams, tr: JointTrack, joint: int, t: float, counter: int | None,
                 e2e_error: str | None = None) -> FrameVerdict:
     """Every feedback frame, as it arrives at daemon time t: its alive counter, or the codec's
-    reason for failing E2E (`E2EError.reason`). Bad frames in a row fault at max_bad_in_row."""
+    reason for failing E2E (`E2EError.reason`). A frame that fails E2E, repeats the counter or
+    skips more than counter_max_delta is not used; bad frames fault at max_bad_in_row in a row
+    or max_bad_in_window within bad_window_s."""
     tr.last_any_t = t
     if e2e_error is not None:
-        tr.bad_in_row += 1
-        fault = None
-        if tr.bad_in_row >= p.max_bad_in_row:
-            fault = FeedbackFault(FaultCode.FEEDBACK_BAD_CRC, joint,
-                                  f"{tr.bad_in_row} frames in a row failed E2E ({e2e_error})")
-        return FrameVerdict(False, "bad_length" if "length" in e2e_error else "bad_crc", fault)
+        return _bad(p, tr, joint, t, "bad_length" if "length" in e2e_error else "bad_crc", f"failed E2E ({e2e_error})")
+    last = tr.counter.last
     check = tr.counter.check(counter)
     if check == CounterCheck.REPEATED:
-        tr.bad_in_row += 1
-        fault = None
-        if tr.bad_in_row >= p.max_bad_in_row:
-            fault = FeedbackFault(FaultCode.FEEDBACK_FROZEN_COUNTER, joint,
-                                  f"alive counter stuck at {counter} for {tr.bad_in_row} frames")
-        return FrameVerdict(False, "counter_repeated", fault)
+        return _bad(p, tr, joint, t, "counter_repeated", f"repeated the alive counter ({counter})")
+    if check == CounterCheck.WRONG_SEQUENCE:
+        return _bad(p, tr, joint, t, "counter_jump", f"skipped the alive counter ({last} -> {counter}, "
+                    f"at most {p.counter_max_delta})")
     tr.bad_in_row = 0
     tr.last_valid_t = t
-    return _VALID_AFTER_LOSS if check == CounterCheck.WRONG_SEQUENCE else _VALID
+    return _VALID
 
 
 def check_reading(p: FeedbackParams, tr: JointTrack, f: FeedbackFrame, t: float) -> list[FeedbackFault]:
@@ -172,7 +216,20 @@ def check_reading(p: FeedbackParams, tr: JointTrack, f: FeedbackFrame, t: float)
     tr.position, tr.velocity, tr.status = f.position, f.velocity, f.status
     tr.position_raw, tr.decoded_t = f.position_raw, t
     tr.seen = True
+    tr.readings.append((t, f.position))
+    _trim(tr.readings, t - p.motion_window_s)
     return faults
+
+
+def _memory_s(p: FeedbackParams) -> float:
+    """How long before a motion window a rate can still act on it."""
+    return p.feedback_age_s + p.dead_time_s + LAG_MEMORY * p.lag_s
+
+
+def _trim(history: deque, start: float) -> None:
+    """Drop what is older than the entry in effect at `start` (the newest one at or before it)."""
+    while len(history) > 1 and history[1][0] <= start:
+        history.popleft()
 
 
 def check_cycle(p: FeedbackParams, tracks: list[JointTrack], now: float, *, started: bool, enabled: bool,
@@ -198,6 +255,9 @@ def check_cycle(p: FeedbackParams, tracks: list[JointTrack], now: float, *, star
                 and now - tr.last_change_t >= p.stale_position_s):
             faults.append(FeedbackFault(FaultCode.STALE_POSITION, j, f"encoder unchanged for "
                                         f"{(now - tr.last_change_t) * 1000:.0f} ms while commanded to move"))
+        fault = check_motion(p, tr, j, now)
+        if fault is not None:
+            faults.append(fault)
         if enabled and tr.status == NodeStatus.COMM_LOST_STOP:
             tr.comm_lost_cycles += 1
             if enabled_cycles > grace and tr.comm_lost_cycles > grace:
@@ -207,11 +267,64 @@ def check_cycle(p: FeedbackParams, tracks: list[JointTrack], now: float, *, star
     return faults
 
 
+def check_motion(p: FeedbackParams, tr: JointTrack, j: int, now: float) -> FeedbackFault | None:
+    """Does the joint's motion over the last motion_window_s agree with the rates sent? Only
+    where every rate that can still act on the window is known (enable on: with enable off the
+    daemon does not know what moves the boom, e.g. the operator's levers).
+
+    A first-order lag keeps the flow between the extremes of the set-points it was given, so
+    over a window of w seconds the displacement lies within (1 ± gain_error) · the extreme rates
+    sent from LAG_MEMORY lags before it (plus dead time and feedback age) on, times w +
+    feedback_age, plus what older rates can still add (e^-LAG_MEMORY of them) and the encoder's
+    noise at both ends (stale_position_counts each). Rates sent steadily one way at
+    motion_min_fraction · a_max or more (above the valve deadband) must also move it at least
+    (1 - gain_error) of that, less the same allowances."""
+    readings, commands = tr.readings, tr.commands
+    if len(readings) < 2 or not commands:
+        return None
+    t1, q1 = readings[-1]
+    t0, q0 = readings[0]  # the newest reading at least one window older than t1 (`_trim`)
+    w = t1 - t0
+    if w < p.motion_window_s:
+        return None
+    memory_start = t0 - _memory_s(p)
+    _trim(commands, memory_start)
+    if commands[0][0] > memory_start:
+        return None  # not enough history yet
+    rates = [u for _, u in commands]
+    if any(u is None for u in rates):
+        return None
+    a_max, g = p.a_max[j], p.gain_error
+    older = math.exp(-LAG_MEMORY) * (1.0 + g) * a_max  # the most older rates can still add to the flow
+    noise = 2.0 * p.stale_position_counts * p.resolution[j]
+    span = w + p.feedback_age_s
+    hi = (1.0 + g) * max(0.0, max(rates)) * span + older * p.lag_s + noise
+    lo = -(1.0 + g) * max(0.0, -min(rates)) * span - older * p.lag_s - noise
+    moved = q1 - q0
+    sent = f"{p.show(j, min(rates))}/s … {p.show(j, max(rates))}/s" if min(rates) != max(rates) else f"{p.show(j, rates[0])}/s"
+    if not lo <= moved <= hi:
+        return FeedbackFault(FaultCode.MOTION_DISAGREES, j, f"moved {p.show(j, moved)} in {w * 1000:.0f} ms while "
+                             f"commanded {sent} (at most {p.show(j, lo)} … {p.show(j, hi)})")
+    slowest = min(abs(u) for u in rates)
+    sign = 1.0 if rates[0] > 0 else -1.0
+    if slowest >= p.motion_min_fraction * a_max and all(u * sign > 0 for u in rates):
+        least = ((1.0 - g) * slowest - older) * (w - p.feedback_age_s) - noise
+        if least > 0 and sign * moved < least:
+            return FeedbackFault(FaultCode.MOTION_DISAGREES, j, f"moved {p.show(j, moved)} in {w * 1000:.0f} ms while "
+                                 f"commanded {sent} (at least {p.show(j, sign * least)}): stale or stuck")
+    return None
+
+
 def note_command(p: FeedbackParams, tracks: list[JointTrack], rates, enabled: bool, now: float) -> None:
-    """The rates sent this cycle: a joint commanded at stale_rate_fraction · a_max or more is
-    moving from now on (what the stale-position check watches)."""
+    """The rates sent this cycle (what the motion check compares with); a joint commanded at
+    stale_rate_fraction · a_max or more is moving from now on (what the stale-position check
+    watches)."""
     frac = p.stale_rate_fraction
     for j, tr in enumerate(tracks):
+        rate = float(rates[j]) if enabled else None
+        if not tr.commands or tr.commands[-1][1] != rate:
+            tr.commands.append((now, rate))
+            _trim(tr.commands, now - p.motion_window_s - _memory_s(p))
         if enabled and abs(rates[j]) >= frac * p.a_max[j]:
             if tr.moving_since is None:
                 tr.moving_since = now
@@ -233,6 +346,9 @@ def healthy(p: FeedbackParams, tracks: list[JointTrack], now: float) -> tuple[bo
             return False, f"{name}: no fresh valid feedback"
         if tr.bad_in_row:
             return False, f"{name}: its last frame was bad"
+        recent_bad = sum(1 for t in tr.bad_times if t > now - p.bad_window_s)
+        if recent_bad >= p.max_bad_in_window:
+            return False, f"{name}: {recent_bad} bad frames within {p.bad_window_s * 1000:.0f} ms"
         if tr.status == NodeStatus.FAULT:
             return False, f"{name}: the node reports a fault"
         if not p.range_lo[j] <= tr.position <= p.range_hi[j]:

@@ -5,10 +5,14 @@
         kind: node_silent   # see KINDS
         joint: 5            # 1..8, for the kinds that act on one joint
         duration_s: 2.0     # omitted: until the end of the run
-        # kind-specific keys: noise (rad or mm), drift_per_s, delay_ms, rate_hz
+        # kind-specific keys: noise (rad or mm), drift_per_s, delay_ms, rate_hz, offset, skip
 
 An unknown kind or key, a missing key or a bad value is refused with its position in the file
 (`faults[2].kind`, and the line). The joint nodes ask the script what is active at each instant.
+
+KINDS is the one table of the fault vocabulary: each kind's joint rule, its keys, and the
+daemon's FaultCode that names what it finds (the DBC's value table; None where the daemon is
+right not to fault). The daemon tests inject these same kinds through these same nodes.
 """
 
 from __future__ import annotations
@@ -23,19 +27,28 @@ from boomd import validate as v
 from boomd.errors import ValidationError
 from boomd.yamlfile import load_yaml_document
 
-# kind -> (joint: "required" | "optional" | "refused", the kind-specific keys it needs)
-KINDS: dict[str, tuple[str, tuple[str, ...]]] = {
-    "node_silent": ("required", ()),  # the node sends no feedback
-    "frozen_counter": ("required", ()),  # feedback keeps coming, its alive counter stops
-    "bad_crc": ("required", ()),  # feedback with a wrong CRC
-    "stale_position": ("required", ()),  # the reading freezes (counter and CRC stay fresh)
-    "noise_burst": ("required", ("noise",)),  # Gaussian noise of this σ (rad or mm) on the position
-    "stuck_joint": ("required", ()),  # the joint does not move whatever the valve is told
-    "encoder_drift": ("required", ("drift_per_s",)),  # the reading drifts (rad/s or mm/s)
-    "delay": ("optional", ("delay_ms",)),  # feedback frames leave late (all nodes without joint)
-    "bus_flood": ("refused", ("rate_hz",)),  # frames with foreign identifiers at this rate
+# kind -> (joint: "required" | "optional" | "refused", the kind-specific keys it needs,
+#          the daemon's FaultCode for it: what it finds while the boom is driven)
+KINDS: dict[str, tuple[str, tuple[str, ...], str | None]] = {
+    "node_silent": ("required", (), "FEEDBACK_SILENT"),  # the node sends no feedback
+    "frozen_counter": ("required", (), "FEEDBACK_FROZEN_COUNTER"),  # feedback keeps coming, its alive counter stops
+    "counter_skip": ("required", ("skip",), "FEEDBACK_COUNTER_SKIP"),  # the counter advances by `skip` a frame
+    "bad_crc": ("required", (), "FEEDBACK_BAD_CRC"),  # feedback with a wrong CRC
+    "second_sender": ("required", ("offset",), "FEEDBACK_COUNTER_SKIP"),  # another node on the joint's id (valid
+    # CRC, its own counter) reading the position + offset: its counters interleave (skips or repeats)
+    "stale_position": ("required", (), "STALE_POSITION"),  # the reading freezes (counter and CRC stay fresh)
+    "noise_burst": ("required", ("noise",), "FEEDBACK_JUMP"),  # Gaussian noise of this σ (rad or mm) on the position
+    "stuck_joint": ("required", (), "MOTION_DISAGREES"),  # the joint does not move whatever the valve is told
+    "encoder_drift": ("required", ("drift_per_s",), "MOTION_DISAGREES"),  # the reading drifts (rad/s or mm/s)
+    "position_jump": ("required", ("offset",), "FEEDBACK_JUMP"),  # the reading steps by offset (rad or mm) and stays
+    "overspeed": ("required", (), "FEEDBACK_JUMP"),  # the velocity signal reads 5 · a_max
+    "out_of_range": ("required", (), "FEEDBACK_OUT_OF_RANGE"),  # the reading lies 10 % of the range past its top
+    "node_fault": ("required", (), "NODE_FAULT"),  # the node reports Fault in its status
+    "delay": ("optional", ("delay_ms",), "FEEDBACK_SILENT"),  # feedback frames leave late (all nodes without joint):
+    # seen only as the gap when it starts, and only when longer than feedback.max_age_ms
+    "bus_flood": ("refused", ("rate_hz",), None),  # frames with foreign identifiers at this rate
 }
-SPECIFIC_KEYS = ("noise", "drift_per_s", "delay_ms", "rate_hz")
+SPECIFIC_KEYS = ("noise", "drift_per_s", "delay_ms", "rate_hz", "offset", "skip")
 COMMON_KEYS = ("at_s", "kind", "joint", "duration_s")
 
 
@@ -49,6 +62,8 @@ class Fault:
     drift_per_s: float = 0.0
     delay_ms: float = 0.0
     rate_hz: float = 0.0
+    offset: float = 0.0
+    skip: int = 0
 
     @property
     def end_s(self) -> float:
@@ -130,7 +145,7 @@ def _parse_one(entry, path: str) -> Fault:
     kind = entry["kind"]
     if not isinstance(kind, str) or kind not in KINDS:
         raise ValidationError(f"{path}.kind", f"unknown kind {v.shown(kind)} (one of: {', '.join(KINDS)})")
-    joint_rule, specific = KINDS[kind]
+    joint_rule, specific, _ = KINDS[kind]
     for key in SPECIFIC_KEYS:
         if key in entry and key not in specific:
             raise ValidationError(f"{path}.{key}", f"not a key of kind {kind} (its keys: {', '.join(COMMON_KEYS[:2] + (() if joint_rule == 'refused' else ('joint',)) + ('duration_s',) + specific)})")
@@ -160,6 +175,13 @@ def _parse_one(entry, path: str) -> Fault:
         kw["delay_ms"] = v.number(entry["delay_ms"], f"{path}.delay_ms", 0.0, 10_000.0)
     if "rate_hz" in specific:
         kw["rate_hz"] = v.number(entry["rate_hz"], f"{path}.rate_hz", 0.0, 20_000.0)
+    if "offset" in specific:
+        kw["offset"] = v.number(entry["offset"], f"{path}.offset", -10_000.0, 10_000.0)
+    if "skip" in specific:
+        skip = entry["skip"]
+        if isinstance(skip, bool) or not isinstance(skip, int) or not 1 <= skip <= 15:
+            raise ValidationError(f"{path}.skip", f"expected a counter advance 1..15, got {v.shown(skip)}")
+        kw["skip"] = skip
     return Fault(**kw)
 
 
@@ -189,6 +211,15 @@ class FaultScript:
     def drift(self, j: int, t: float) -> float:
         """The reading's offset now: the drift accumulated since each active drift fault began."""
         return sum(f.drift_per_s * (t - f.at_s) for f in self._active("encoder_drift", j, t))
+
+    def offset(self, kind: str, j: int, t: float) -> float | None:
+        """The offset of the active fault of this kind on joint j (position_jump, second_sender), or None."""
+        active = self._active(kind, j, t)
+        return active[0].offset if active else None
+
+    def skip(self, j: int, t: float) -> int:
+        """How far the alive counter advances per frame (counter_skip), 1 when no skip is active."""
+        return max((f.skip for f in self._active("counter_skip", j, t)), default=1)
 
     def delay_s(self, j: int, t: float) -> float:
         return max((f.delay_ms for f in self._active("delay", j, t)), default=0.0) / 1000.0

@@ -85,6 +85,7 @@ class JointNodes:
         n = plant.model.n_joints
         self.logic = [NodeLogic(timeout_s) for _ in range(n)]
         self.counters = [AliveCounter() for _ in range(n)]
+        self.impostors = [AliveCounter() for _ in range(n)]  # second_sender: another node's own counter
         self.last_sent: list[can.Message | None] = [None] * n
         self.last_raw: list[int | None] = [None] * n  # the last encoder reading sent (counts)
         self.rng = rng or np.random.default_rng(plant.config.seed + 1)
@@ -96,6 +97,7 @@ class JointNodes:
         self.on_other = None  # callable(decoded frame) for valid frames that are not rate commands
         self.cycle_seen: float | None = None  # set when joint 1's command arrived (its send time, wall s)
         self.on_event = None  # callback(t, text)
+        self.on_command = None  # callable(CommandFrame, t) for every CRC-valid rate command (tests record them)
 
     # --- receive -------------------------------------------------------------------------
 
@@ -118,6 +120,8 @@ class JointNodes:
             if self.on_other is not None:
                 self.on_other(frame)  # e.g. the operator panel hosted on this bus connection
             return
+        if self.on_command is not None:
+            self.on_command(frame, t)
         node = self.logic[frame.joint]
         if node.on_command(frame, t):
             self.stats["commands"] += 1
@@ -183,13 +187,21 @@ class JointNodes:
                 sigma = faults.noise_sigma(j, t)
                 if sigma > 0:
                     position += float(self.rng.normal(0.0, sigma))
-                position += faults.drift(j, t)
+                position += faults.drift(j, t) + (faults.offset("position_jump", j, t) or 0.0)
+                if faults.has("out_of_range", j, t):
+                    model = self.plant.model
+                    position = float(model.q_max[j] + 0.1 * (model.q_max[j] - model.q_min[j]))
                 raw = round(position / resolution[j])
                 self.last_raw[j] = raw
+            if faults.has("overspeed", j, t):
+                velocity = 5.0 * float(self.plant.model.a_max[j])
+            status = NodeStatus.FAULT if faults.has("node_fault", j, t) else node.status
             counter = self.counters[j]
-            # frozen_counter: the counter stops, the data stays fresh.
+            # frozen_counter: the counter stops, the data stays fresh; counter_skip: it jumps.
             count = counter.value if faults.has("frozen_counter", j, t) else counter.next()
-            msg = encode(j, raw * resolution[j], velocity, node.status, count, position_raw=raw)
+            for _ in range(faults.skip(j, t) - 1):
+                count = counter.next()
+            msg = encode(j, raw * resolution[j], velocity, status, count, position_raw=raw)
             self.last_sent[j] = msg
             if faults.has("bad_crc", j, t):
                 data = bytearray(msg.data)
@@ -200,6 +212,11 @@ class JointNodes:
                 heapq.heappush(self._delayed, (t + delay, next(self._seq), msg))
             else:
                 self._send(msg)
+            other = faults.offset("second_sender", j, t)
+            if other is not None:
+                other_raw = round((q[j] + other) / resolution[j])
+                self._send(encode(j, other_raw * resolution[j], 0.0, NodeStatus.OK, self.impostors[j].next(),
+                                  position_raw=other_raw))
         while self._delayed and self._delayed[0][0] <= t + 1e-9:
             self._send(heapq.heappop(self._delayed)[2])
 

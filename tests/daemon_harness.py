@@ -1,8 +1,12 @@
-"""Shared set-up for the daemon tests: a config, a virtual bus, scripted joint nodes."""
+"""Shared set-up for the daemon tests: a config, a virtual bus, and the sim bridge's own joint
+nodes and plant (sim_bridge.nodes, sim_bridge.plant) with its fault vocabulary (sim_bridge.faults),
+on bridge-ideal.yaml's valves and encoders: set-points pass at once and exactly, readings are
+noise-free (a test asks for lag or noise where it is about them)."""
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import uuid
 from pathlib import Path
 
@@ -16,7 +20,8 @@ from boomd.config import default_config_path
 from boomd.daemon import Daemon
 from boomd.kinematics import forward
 from boomd.notify import Notifier
-from joint_nodes import JointNodes
+
+IDEAL_BRIDGE = Path(__file__).resolve().parents[1] / "sim_bridge" / "data" / "bridge-ideal.yaml"
 
 # A posture a little away from home: the test hole is where the bit is there.
 Q_NEAR = np.array([0.03, 0.02, 40.0, 0.0, -0.02, 0.0, 0.0, 30.0])
@@ -48,16 +53,83 @@ def near_plan(tmp_path: Path, model) -> Path:
     return path
 
 
+class BridgeNodes:
+    """The bridge's eight nodes over its MuJoCo plant, on a python-can bus. Stepped by hand
+    (`advance(dt)`: the bridge's ticks for dt of simulated time, commands read first) for a
+    daemon on a ManualClock, or threaded in scaled real time (`start()` / `stop()`). Faults are
+    the bridge's kinds, from now on: `inject(joint, kind, **keys)` (joint 0-based), `clear()`."""
+
+    def __init__(self, bus: can.BusABC, codec: Codec, model, q0=None, time_scale: float = 1.0,
+                 valve: dict | None = None, encoder: dict | None = None):
+        from sim_bridge.bridge import Bridge
+        from sim_bridge.config import load_bridge_config
+
+        cfg = load_bridge_config(IDEAL_BRIDGE)
+        cfg = cfg.with_overrides(start_q=np.zeros(model.n_joints) if q0 is None else np.asarray(q0, float),
+                                 time_scale=time_scale, valve=dataclasses.replace(cfg.valve, **(valve or {})),
+                                 encoder=dataclasses.replace(cfg.encoder, **(encoder or {})))
+        self.bridge = Bridge(cfg, bus=bus, model=model, codec=codec, check_time_scale=False)
+        self.plant, self.nodes, self.logic = self.bridge.plant, self.bridge.nodes, self.bridge.nodes.logic
+        self.commands: list[tuple[float, int, float, bool]] = []  # (t, joint, rate, enable) received
+        self.nodes.on_command = lambda f, t: self.commands.append((t, f.joint, f.rate, f.enable))
+
+    @property
+    def t(self) -> float:
+        return self.plant.t
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.plant.q.copy()
+
+    @property
+    def v(self) -> np.ndarray:
+        return self.plant.q_dot.copy()
+
+    def inject(self, joint: int, kind: str, **keys) -> None:
+        from sim_bridge.faults import parse_faults
+
+        entry = {"at_s": round(self.plant.t, 9), "kind": kind, "joint": joint + 1, **keys}
+        self.nodes.faults.faults += parse_faults({"faults": [entry]}, "test fault")
+
+    def clear(self, joint: int | None = None) -> None:
+        self.nodes.faults.faults = [f for f in self.nodes.faults.faults if joint is not None and f.joint != joint + 1]
+
+    def nudge(self, joint: int, delta: float) -> None:
+        """Move a joint by delta (rad or mm) between ticks, its servo with it: the boom creeps."""
+        import mujoco
+
+        boom = self.plant.boom
+        step = delta * boom.scale[joint]
+        boom.data.qpos[joint] += step
+        boom.data.act[joint] += step
+        mujoco.mj_forward(boom.mj, boom.data)
+
+    def take_commands(self) -> None:
+        self.nodes.drain(self.plant.t)
+
+    def advance(self, dt: float) -> None:
+        """Read the commands, then tick (physics, feedback) through dt seconds of simulated time."""
+        for _ in range(max(1, int(round(dt / self.bridge.period_s)))):
+            self.bridge.tick()
+
+    def start(self) -> None:
+        self.bridge.start()
+
+    def stop(self) -> None:
+        self.bridge.stop()
+
+
 class Rig:
     """A daemon stepped by hand on a ManualClock, with joint nodes on a virtual bus."""
 
-    def __init__(self, tmp_path: Path, model, q0=None, log: bool = False, notifier=None, **sections):
+    def __init__(self, tmp_path: Path, model, q0=None, log: bool = False, notifier=None, valve: dict | None = None,
+                 encoder: dict | None = None, **sections):
         self.channel = f"rig-{uuid.uuid4().hex[:8]}"
         sections.setdefault("plan", str(near_plan(tmp_path, model)))
         sections.setdefault("controller", "resolved-rate")  # whatever the packaged default is
         sections.setdefault("bus", {"interface": "virtual", "channel": self.channel})
         sections.setdefault("logging", {"dir": str(tmp_path / "logs")})
-        # These nodes' valves are ideal (tests/joint_nodes.py): calibrate the compensation to that.
+        # These nodes' valves are ideal (bridge-ideal.yaml): calibrate the compensation to that.
         sections["actuator"] = {"deadband_fraction": 0.0, **sections.get("actuator", {})}
         path = tmp_path / "boomd.yaml"
         path.write_text(yaml.safe_dump(config_dict(**sections)))
@@ -69,7 +141,7 @@ class Rig:
         self.daemon_bus = can.Bus(interface="virtual", channel=self.channel)  # as open_bus does off socketcan
         self.node_bus = can.Bus(interface="virtual", channel=self.channel)
         self.panel_bus = can.Bus(interface="virtual", channel=self.channel)
-        self.nodes = JointNodes(self.node_bus, self.codec, model, q0=q0)
+        self.nodes = BridgeNodes(self.node_bus, self.codec, model, q0=q0, valve=valve, encoder=encoder)
         self.daemon = Daemon(self.config, bus=self.daemon_bus, clock=self.clock, notifier=notifier or Notifier(enabled=False),
                              enable_log=log)
         self.dt = self.daemon.dt
@@ -86,7 +158,7 @@ class Rig:
             if nodes:
                 self.nodes.advance(self.dt)
             else:
-                self.nodes._take_commands()
+                self.nodes.take_commands()
             self.clock.advance(self.dt)
             rec = self.daemon.step()
             self.records.append(rec)
@@ -104,7 +176,7 @@ class Rig:
 
     def commands_since(self, t: float):
         """Command frames the nodes decoded at node time ≥ t: (t, joint, rate, enable)."""
-        self.nodes._take_commands()
+        self.nodes.take_commands()
         return [c for c in self.nodes.commands if c[0] >= t - 1e-9]
 
     def close(self):
@@ -124,7 +196,6 @@ def sigterm_run(tmp_path: Path, model, bus_cfg: dict, scale: float = 2.0) -> Non
 
     import pytest
 
-    from boomd.clock import ScaledClock
     from boomd.mcaplog import read_log
 
     repo = Path(__file__).resolve().parents[1]
@@ -135,14 +206,13 @@ def sigterm_run(tmp_path: Path, model, bus_cfg: dict, scale: float = 2.0) -> Non
                                               logging={"dir": str(tmp_path / "logs")})))
     codec = Codec(model=model)
     node_bus = open_bus(bus_cfg)
-    clock = ScaledClock(scale)
-    nodes = JointNodes(node_bus, codec, model)
+    nodes = BridgeNodes(node_bus, codec, model, time_scale=scale)
     env = dict(os.environ, PYTHONPATH=str(repo))
     env.pop("NOTIFY_SOCKET", None)
     proc = subprocess.Popen([sys.executable, "-m", "boomd", "run", "--config", str(cfg), "--time-scale", str(scale)],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        nodes.start(clock)
+        nodes.start()
         deadline = time.monotonic() + 30
         counter = 0
         while time.monotonic() < deadline and proc.poll() is None:

@@ -36,8 +36,10 @@ def _first_fault(result, after=0.0):
 
 
 def _assert_safe_after(session, t):
-    """Every command the nodes accepted after t: zero rate (the daemon sends enable off)."""
-    after = [c.rates for c in session.bridge.cycles if c.t > t + 0.15]
+    """Every command the nodes accepted after t, until the panel resets: zero rate (the daemon
+    sends enable off)."""
+    reset_t = t + session.panel.fault_wait_s
+    after = [c.rates for c in session.bridge.cycles if t + 0.15 < c.t < reset_t]
     assert after, "no cycles after the fault"
     assert np.all(np.array(after) == 0.0)
     assert not any(node.enabled for node in session.bridge.nodes.logic)
@@ -47,10 +49,11 @@ def _assert_safe_after(session, t):
     (Fault(AT, "node_silent", joint=5), "FEEDBACK_SILENT", 5, 0.2),
     (Fault(AT, "frozen_counter", joint=2), "FEEDBACK_FROZEN_COUNTER", 2, 0.2),
     (Fault(AT, "bad_crc", joint=7), "FEEDBACK_BAD_CRC", 7, 0.2),
-    (Fault(AT, "stale_position", joint=3), "STALE_POSITION", 3, 0.5),  # 300 ms window while commanded
+    # 300 ms window while commanded; the motion check may see it first (the joint was moving steadily)
+    (Fault(AT, "stale_position", joint=3), ("STALE_POSITION", "MOTION_DISAGREES"), 3, 0.5),
     (Fault(AT, "noise_burst", joint=1, noise=0.05), "FEEDBACK_JUMP", 1, 0.2),
     (Fault(AT, "encoder_drift", joint=4, drift_per_s=1.0), "FEEDBACK_JUMP", 4, 0.2),  # faster than any joint
-    (Fault(AT, "encoder_drift", joint=5, drift_per_s=0.2), "FEEDBACK_OUT_OF_RANGE", 5, 6.0),  # slower: out of range
+    (Fault(AT, "encoder_drift", joint=5, drift_per_s=0.2), "MOTION_DISAGREES", 5, 2.0),  # slower: against the command
     (Fault(AT, "delay", joint=6, delay_ms=120), "FEEDBACK_SILENT", 6, 0.2),  # the gap before late frames arrive
 ])
 def test_fault_kind_gives_the_spec_reaction(fault, code, joint, within_s):
@@ -58,7 +61,7 @@ def test_fault_kind_gives_the_spec_reaction(fault, code, joint, within_s):
     result = session.run()
     first = _first_fault(result)
     assert first is not None, [e.to_dict() for e in result.events]
-    assert first.fault_code == code, first.to_dict()
+    assert first.fault_code in ((code,) if isinstance(code, str) else code), first.to_dict()
     assert f"joint {joint} " in first.reason
     assert AT <= first.t <= AT + within_s + 0.1, first.to_dict()
     assert any(e.state == "FAULT" for e in result.events if e.t >= AT)
@@ -68,15 +71,16 @@ def test_fault_kind_gives_the_spec_reaction(fault, code, joint, within_s):
     assert injected and injected[0].t <= first.t
 
 
-def test_stuck_joint_is_a_stale_position():
-    """A stuck joint's encoder shows no motion while the daemon commands it. The daemon's check
-    asks for an unchanged reading, so this holds with a noise-free encoder; with the bridge's
-    ±1 count of noise the reading keeps changing and the daemon does not see it (reported)."""
-    session = _session([Fault(AT, "stuck_joint", joint=3)], AT + 1.5, noise_counts=0)
+@pytest.mark.parametrize("noise_counts", [0, 1])
+def test_a_stuck_joint_faults_with_or_without_encoder_noise(noise_counts):
+    """A stuck joint's encoder shows no motion while the daemon commands it. The stale-position
+    check asks for an unchanged reading (noise-free); the motion check compares the motion with
+    the rates sent, so it sees the stuck joint through the bridge's ±1 count of noise too."""
+    session = _session([Fault(AT, "stuck_joint", joint=3)], AT + 1.5, noise_counts=noise_counts)
     result = session.run()
     first = _first_fault(result)
-    assert first is not None and first.fault_code == "STALE_POSITION" and "joint 3 " in first.reason
-    assert AT + 0.3 <= first.t <= AT + 0.6
+    assert first is not None and first.fault_code in ("STALE_POSITION", "MOTION_DISAGREES") and "joint 3 " in first.reason
+    assert AT <= first.t <= AT + 0.6
     _assert_safe_after(session, first.t)
 
 

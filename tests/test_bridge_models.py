@@ -188,6 +188,12 @@ faults:
   - {at_s: 7.0, kind: encoder_drift, joint: 7, duration_s: 2, drift_per_s: 0.001}
   - {at_s: 8.0, kind: delay, joint: 8, duration_s: 1, delay_ms: 80}
   - {at_s: 9.0, kind: bus_flood, duration_s: 1, rate_hz: 2000}
+  - {at_s: 1.5, kind: counter_skip, joint: 1, skip: 5}
+  - {at_s: 1.5, kind: second_sender, joint: 2, offset: 0.2}
+  - {at_s: 1.5, kind: position_jump, joint: 3, offset: 50}
+  - {at_s: 1.5, kind: overspeed, joint: 4}
+  - {at_s: 1.5, kind: out_of_range, joint: 5}
+  - {at_s: 1.5, kind: node_fault, joint: 6}
 """
 
 

@@ -1,4 +1,5 @@
-"""The daemon on python-can's virtual bus with scripted joint nodes, stepped on a manual clock."""
+"""The daemon on python-can's virtual bus with the sim bridge's joint nodes (their fault kinds),
+stepped on a manual clock."""
 
 import math
 import os
@@ -15,8 +16,8 @@ import yaml
 
 from boomd.can import Codec, FaultCode, OperatorCommand
 from boomd.clock import ScaledClock
-from daemon_harness import Rig, config_dict, near_plan, sigterm_run
-from joint_nodes import JointNodes
+from daemon_harness import BridgeNodes, Rig, config_dict, near_plan, sigterm_run
+from sim_bridge.faults import KINDS
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -91,7 +92,7 @@ def test_every_state_transition(rig):
     rig.cycle()
     assert d.state.name == "IDLE"
     # IDLE → FAULT → (reset) IDLE
-    rig.nodes.inject(4, "silent")
+    rig.nodes.inject(4, "node_silent")
     rig.cycle(2)
     assert d.state.name == "FAULT" and d.fault_code == FaultCode.FEEDBACK_SILENT and d.fault_joint == 5
     rig.nodes.clear()
@@ -108,23 +109,29 @@ def test_every_state_transition(rig):
     assert len({c[1] for c in cmds}) == 8 and all(c[2] == 0.0 and not c[3] for c in cmds)
 
 
+# The bridge's kinds that fault within two cycles, with their keys; the daemon's code for each is
+# the one in sim_bridge.faults.KINDS (the one table of the vocabulary).
 FAULT_CASES = [
-    ("silent", {}, FaultCode.FEEDBACK_SILENT),
-    ("bad_crc", {}, FaultCode.FEEDBACK_BAD_CRC),
-    ("frozen_counter", {}, FaultCode.FEEDBACK_FROZEN_COUNTER),
-    ("jump", {}, FaultCode.FEEDBACK_JUMP),
-    ("overspeed", {}, FaultCode.FEEDBACK_JUMP),  # a speed no joint can reach: implausible too
-    ("out_of_range", {}, FaultCode.FEEDBACK_OUT_OF_RANGE),
-    ("node_fault", {}, FaultCode.NODE_FAULT),
+    ("node_silent", {}),
+    ("bad_crc", {}),
+    ("frozen_counter", {}),
+    ("counter_skip", {"skip": 5}),
+    ("second_sender", {"offset": 0.2}),
+    ("position_jump", {"offset": "jump"}),  # 50 mm or 0.05 rad
+    ("overspeed", {}),  # a speed no joint can reach: implausible too
+    ("out_of_range", {}),
+    ("node_fault", {}),
 ]
 
 
-@pytest.mark.parametrize("kind,args,code", FAULT_CASES, ids=[c[0] for c in FAULT_CASES])
+@pytest.mark.parametrize("kind,args", FAULT_CASES, ids=[c[0] for c in FAULT_CASES])
 @pytest.mark.parametrize("joint", [0, 2])
-def test_feedback_fault_within_two_cycles(rig, kind, args, code, joint):
+def test_feedback_fault_within_two_cycles(rig, model, kind, args, joint):
+    code = FaultCode[KINDS[kind][2]]
     seeking(rig)
     t_fault = rig.nodes.t
-    rig.nodes.inject(joint, kind, **args)
+    jump = 50.0 if model.prismatic[joint] else 0.05
+    rig.nodes.inject(joint, kind, **{k: jump if v == "jump" else v for k, v in args.items()})
     states = [rig.cycle()["state"] for _ in range(2)]
     assert "FAULT" in states, states
     d = rig.daemon
@@ -139,11 +146,11 @@ def test_feedback_fault_within_two_cycles(rig, kind, args, code, joint):
 
 def test_stale_feedback_frames_arrive_but_none_valid(tmp_path, model):
     """SPEC §7.5: the last valid frame older than max_age → FAULT, even with frames arriving."""
-    r = Rig(tmp_path, model, feedback={"max_bad_in_row": 100})
+    r = Rig(tmp_path, model, feedback={"max_bad_in_row": 100, "max_bad_in_window": 10000})
     try:
         seeking(r)
         t = r.nodes.t
-        r.nodes.inject(3, "stale")
+        r.nodes.inject(3, "bad_crc")
         states = [r.cycle()["state"] for _ in range(2)]
         assert "FAULT" in states and r.daemon.fault_code == FaultCode.FEEDBACK_STALE, r.daemon.fault_reason
         r.cycle(2)
@@ -152,17 +159,17 @@ def test_stale_feedback_frames_arrive_but_none_valid(tmp_path, model):
         r.close()
 
 
-@pytest.mark.parametrize("noise_counts, cycles", [(0, 2), (1, 3)])
-def test_stale_position_while_commanded(tmp_path, model, noise_counts, cycles):
+@pytest.mark.parametrize("kind, noise_counts, cycles", [("stale_position", 0, 2), ("stuck_joint", 1, 3)])
+def test_stale_position_while_commanded(tmp_path, model, kind, noise_counts, cycles):
     """A node that keeps sending a frozen encoder value while its joint is driven; a stuck joint
     whose encoder still flickers by ±1 count is stale all the same."""
-    r = Rig(tmp_path, model, feedback={"stale_position_ms": 100})
+    r = Rig(tmp_path, model, feedback={"stale_position_ms": 100}, encoder={"noise_counts": noise_counts})
     try:
         seeking(r, cycles=10)
         moving = [j for j in range(8) if abs(r.daemon.u_prev[j]) >= 0.25 * model.a_max[j]]
         assert moving
         j = moving[0]
-        r.nodes.inject(j, "freeze_position", noise_counts=noise_counts)
+        r.nodes.inject(j, kind)
         states = [r.cycle()["state"] for _ in range(cycles)]
         assert "FAULT" in states and r.daemon.fault_code == FaultCode.STALE_POSITION, r.daemon.fault_reason
         assert r.daemon.fault_joint == j + 1
@@ -208,8 +215,8 @@ def test_drift_out_of_tolerance_seeks_again(rig, model):
     rig.operator(OperatorCommand.SEEK, 0)
     rig.until("ALIGNED", 300)
     telescope = 2
-    for _ in range(10):  # the boom creeps 2 mm a cycle (slow enough to be plausible)
-        rig.nodes.q[telescope] = min(rig.nodes.q[telescope] + 2.0, model.q_max[telescope])
+    for _ in range(1000):  # the boom creeps 0.025 mm a cycle: within the motion check's noise allowance
+        rig.nodes.nudge(telescope, 0.025)
         rig.cycle()
         if rig.daemon.state.name != "ALIGNED":
             break
@@ -237,6 +244,10 @@ def test_reset_only_with_healthy_feedback(rig):
     rig.cycle()
     rig.operator(OperatorCommand.RESET)
     rig.cycle()
+    assert rig.daemon.state.name == "FAULT"  # its bad frames of the last bad_window_ms still count
+    rig.cycle(int(round(rig.daemon.feedback_params.bad_window_s / rig.dt)))
+    rig.operator(OperatorCommand.RESET)
+    rig.cycle()
     assert rig.daemon.state.name == "IDLE"
     # and from IDLE the boom can seek again
     rig.operator(OperatorCommand.SEEK, 1)
@@ -252,7 +263,7 @@ def test_emergency_stop_while_seeking(rig):
     assert rec["state"] == "ESTOP" and rec["limited_output"] == [0.0] * 8 and not rec["enable"]
     rig.cycle(3)
     assert_safe_since(rig, t + rig.dt)  # frames sent from the ESTOP cycle on
-    rig.nodes.inject(1, "silent")
+    rig.nodes.inject(1, "node_silent")
     rig.cycle(2)
     assert rig.daemon.state.name == "ESTOP"  # a fault does not replace the emergency stop
     rig.operator(OperatorCommand.RESET)
@@ -290,7 +301,7 @@ class NaNController:
     def reset(self, q, hole):
         pass
 
-    def command(self, q, hole, pose=None):
+    def command(self, q, hole, pose=None, previous=None):
         return np.full(8, np.nan)
 
     def describe(self):
@@ -309,7 +320,7 @@ def test_non_finite_controller_output_faults(rig):
 
 def test_comm_lost_node_while_seeking_faults(rig):
     seeking(rig)
-    rig.nodes.comm_lost[5] = True  # the node stopped itself
+    rig.nodes.logic[5].comm_lost = True  # the node stopped itself
     states = [rig.cycle()["state"] for _ in range(5)]
     assert "FAULT" in states and rig.daemon.fault_code == FaultCode.NODE_COMM_LOST
 
@@ -378,10 +389,10 @@ def test_operator_client_commands(tmp_path, model, capsys):
     daemon = Daemon(load_config(cfg), clock=clock, notifier=Notifier(enabled=False))
     codec = Codec(model=model)
     node_bus = can.Bus(interface="virtual", channel=channel)
-    nodes = JointNodes(node_bus, codec, model)
+    nodes = BridgeNodes(node_bus, codec, model, time_scale=1.0)
     daemon.open()
     thread = threading.Thread(target=daemon.run, kwargs={"install_signals": False}, daemon=True)
-    nodes.start(clock)
+    nodes.start()
     thread.start()
     try:
         end = time.monotonic() + 10
@@ -450,7 +461,7 @@ class PushController:
     def reset(self, q, hole):
         pass
 
-    def command(self, q, hole, pose=None):
+    def command(self, q, hole, pose=None, previous=None):
         self.k += 1
         sign = 1.0 if (self.k // 40) % 2 == 0 else -1.0
         return np.full(8, sign * 1e9)
@@ -465,8 +476,7 @@ def test_end_to_end_an_adversarial_controller_never_reaches_an_end_stop(tmp_path
     inside its range every time (the nodes' end stops are never touched)."""
     span = model.q_max - model.q_min
     q0 = model.q_max - 0.05 * span
-    r = Rig(tmp_path, model, q0=q0)
-    r.nodes.lag_s = 0.12
+    r = Rig(tmp_path, model, q0=q0, valve={"lag_s": 0.12})
     try:
         r.open()
         r.until("IDLE", 5)
@@ -508,7 +518,7 @@ def test_a_flood_of_foreign_frames_cannot_hold_the_cycle(rig, monkeypatch):
 
 
 def test_waits_for_every_joint(rig):
-    rig.nodes.inject(7, "silent")
+    rig.nodes.inject(7, "node_silent")
     rig.open()
     rig.cycle(5)
     assert rig.daemon.state.name == "WAITING"  # seven of eight is not enough
@@ -551,7 +561,7 @@ def test_the_controller_gets_the_cycles_pose(rig, model):
     seen = []
 
     class Recording(NaNController):
-        def command(self, q, hole, pose=None):
+        def command(self, q, hole, pose=None, previous=None):
             seen.append((np.array(q), pose))
             return np.zeros(8)
 

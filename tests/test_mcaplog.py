@@ -246,7 +246,7 @@ def test_log_command_summarises_a_run_and_a_cut_file(tmp_path, model, capsys):
     r = Rig(tmp_path, model, log=True).open()
     try:
         r.until("IDLE", 5)
-        r.nodes.inject(3, "silent")
+        r.nodes.inject(3, "node_silent")
         r.cycle(3)
         r.daemon.shutdown("test")
     finally:

@@ -20,7 +20,7 @@ def test_report_writes_the_figures_and_a_self_contained_page(tmp_path, model, ca
         r.until("IDLE", 5)
         r.operator(OperatorCommand.SEEK, 0)
         r.until("ALIGNED", 300)
-        r.nodes.inject(3, "silent")
+        r.nodes.inject(3, "node_silent")
         r.cycle(3)
         r.daemon.shutdown("test")
     finally:

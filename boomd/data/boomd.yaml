@@ -57,6 +57,12 @@ feedback:
   stale_position_counts: 3    # ... "unchanged" = within this many encoder counts (noise is ±1)
   stale_rate_fraction: 0.25   # ... "commanded to move" = |rate| ≥ this fraction of a_max
   comm_lost_grace_cycles: 3   # a node may report comm-lost this many cycles after enable
+  bad_window_ms: 1000         # bad frames of one joint (any kind, interleaved too) counted over this window:
+  max_bad_in_window: 10       # ... this many → FAULT (a second sender, a flaky node; ~100 frames a window)
+  motion_window_ms: 1000      # motion judged against the rates sent over this window, allowing for the
+                              # actuator: section's lag, dead time, feedback age and gain error and
+                              # stale_position_counts of encoder noise → FAULT when it disagrees
+  motion_min_fraction: 0.05   # ... rates steadily one way at ≥ this fraction of a_max must move the joint
 
 alignment:
   precision_collar_mm: 5.0    # ALIGNED: collar error within this ... (what resolved-rate reaches through
