@@ -120,13 +120,17 @@ def run(args) -> int:
     print("| compression | size | ratio | µs a chunk | µs a cycle (amortised) | µs the cycle that finishes a chunk |")
     print("|---|---:|---:|---:|---:|---:|")
     print(f"| none (today) | {len(blob) / 1e6:.2f} MB | 1.00 | 0 | 0 | 0 |")
+    compression = {}
     for name, fn in _compressors().items():
         out = sum(len(fn(c)) for c in chunks)
         us = _time_us(fn, chunks)
+        compression[name] = {"bytes": out, "ratio": len(blob) / out, "us_per_chunk": us}
         print(f"| {name} | {out / 1e6:.2f} MB | {len(blob) / out:.2f} | {us:.0f} | {us * len(chunks) / CYCLES:.1f} | "
               f"{us:.0f} |")
     if getattr(args, "json", None):
         with open(args.json, "w") as fh:
-            json.dump({"cycles": CYCLES, "file_bytes": size, "rows": rows}, fh, indent=2)
+            keys = ("topic", "per_cycle", "json_bytes", "json_us", "msgpack_bytes", "msgpack_us")
+            json.dump({"cycles": CYCLES, "file_bytes": size, "chunk_bytes": chunk_bytes,
+                       "topics": [dict(zip(keys, r)) for r in rows], "compression": compression}, fh, indent=2)
     return 0
 
