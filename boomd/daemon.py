@@ -55,6 +55,7 @@ from boomd.feedback import FeedbackParams
 from boomd.kinematics import forward
 from boomd.kinematics import jacobian_from_frames
 from boomd.limits import Compensation, KeepOut, LimitParams, enforce
+from boomd.mcaplog import EventThrottle
 from boomd.notify import Notifier
 from boomd.task import hole_errors
 
@@ -140,6 +141,8 @@ class Daemon:
         self._last_operator: tuple | None = None
         self._last_operator_t = -math.inf
         self._events: list[tuple[int, str]] = []
+        self._throttle = EventThrottle()
+        self._event_t = -math.inf  # the current cycle's daemon time: what the throttle counts in (no clock read)
         self._last_status_text = ""
         self._status_sent_t = -math.inf
         self.last_record: dict = {}
@@ -228,7 +231,13 @@ class Daemon:
 
     # --- state ------------------------------------------------------------------------
 
-    def _event(self, level: int, text: str) -> None:
+    def _event(self, level: int, text: str, key: str | None = None) -> None:
+        """An event for the log and `on_event`, through the throttle: repeated ones (same key,
+        by default the same text) become one count a second."""
+        for level_, text_ in self._throttle.admit(self._event_t, level, text, key):
+            self._emit(level_, text_)
+
+    def _emit(self, level: int, text: str) -> None:
         self._events.append((level, text))
         if self.on_event is not None:
             self.on_event(level, text)
@@ -262,6 +271,7 @@ class Daemon:
         """Drain the bus. Every feedback frame is E2E-checked (CRC, alive counter), and every valid
         one decoded and checked for plausibility in arrival order (`boomd.feedback`): a second
         sender interleaved on a joint's id shows in its counters and positions."""
+        self._event_t = now
         rx_t: list[int] = []
         rx_id: list[int] = []
         rx_data: list[str] = []
@@ -557,8 +567,12 @@ class Daemon:
         }
 
     def _log(self, record: dict, rx_log: dict, tx_log: list, c: Cycle) -> None:
-        """Write the cycle to the log; a log that fails stops logging and faults (the machine stays safe)."""
+        """Write the cycle to the log; a log that fails stops logging and faults (the machine stays safe).
+        First the counts of the events the throttle held back in windows that have closed."""
+        for level, text in self._throttle.due(c.now):
+            self._emit(level, text)
         if self.log is None:
+            self._events.clear()  # told to on_event already; nothing keeps them
             return
         try:
             self._write_log(c.now, record, rx_log, tx_log, c.q, c.qd, c.pose)
@@ -577,7 +591,7 @@ class Daemon:
         if self.log is None:
             return
         try:
-            self.log.maybe_flush()
+            self.log.maybe_flush(ahead_s=self.dt / self.clock.scale)
         except OSError as exc:
             print(f"boomd: error: the log failed ({exc}); logging stopped", file=sys.stderr)
             self._fault(FaultCode.LOG_ERROR, None, f"log flush failed: {exc}")

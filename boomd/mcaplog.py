@@ -2,7 +2,9 @@
 there is one, crash-safe by small chunks flushed on a timer, rotated by size or duration.
 
 The python `mcap` Writer keeps a chunk in memory until it is full; `McapLog.maybe_flush`
-finishes the chunk every `flush_interval_s`, so a SIGKILL loses at most that much. A killed
+finishes the chunk every `flush_interval_s` (at the last cycle before the interval would be
+exceeded, not the first after), so a SIGKILL loses at most that much. Repeated events are
+bounded by `EventThrottle` (a flood of bad frames is a count, not ten thousand events). A killed
 file has no summary section: `read_log` reads any file front to back (the mcap library's
 `NonSeekingReader(...).iter_messages(log_time_order=False)`, docs/logs.md) and stops at the
 last whole record, so a truncated log still reads back.
@@ -225,6 +227,62 @@ def scene_update(frames_mm: np.ndarray, ns: int, collar_mm=None, toe_mm=None) ->
     return {"deletions": [], "entities": entities}
 
 
+EVENT_BURST = 10  # events of one kind logged per window; the rest are counted
+EVENT_WINDOW_S = 1.0  # daemon seconds
+EVENT_TOTAL_BURST = 50  # events of all kinds per window (kinds that vary are a flood too); errors excepted
+
+
+class EventThrottle:
+    """Bounded events: at most EVENT_BURST of one kind (its key, by default its text) and
+    EVENT_TOTAL_BURST of all kinds per EVENT_WINDOW_S of daemon time; what is held back is
+    counted and told in one event when its window closes, e.g. "… 9,990 more in 1 s: operator
+    frame dropped: bad CRC". Errors (level 4 and up: FAULT, ESTOP) pass the total limit, never
+    their own kind's."""
+
+    def __init__(self, burst: int = EVENT_BURST, total_burst: int = EVENT_TOTAL_BURST,
+                 window_s: float = EVENT_WINDOW_S):
+        self.burst, self.total_burst, self.window_s = burst, total_burst, window_s
+        self._kinds: dict[str, list] = {}  # key → [window start, passed, held back, level, last text]
+        self._total: list = [-math.inf, 0, 0, 0, ""]  # the same for all kinds together
+        self.held_back = 0  # events held back in all (told as counts)
+
+    def admit(self, t: float, level: int, text: str, key: str | None = None) -> list[tuple[int, str]]:
+        """The events to log now for this one at daemon time t: it, the counts of windows that
+        closed, or nothing (held back)."""
+        out = self.due(t)
+        kind = self._kinds.get(key or text)
+        total = self._total
+        if t >= total[0] + self.window_s:
+            total[:] = [t, 0, 0, level, text]
+        held = kind if kind is not None and kind[1] >= self.burst else None
+        if held is None and total[1] >= self.total_burst and level < 4:
+            held = total  # no entry for its kind: a flood of texts that all differ stays one count
+        if held is not None:
+            held[2] += 1
+            held[3], held[4] = max(held[3], level), text
+            self.held_back += 1
+            return out
+        if kind is None:
+            kind = self._kinds[key or text] = [t, 0, 0, level, text]
+        kind[1] += 1
+        total[1] += 1
+        out.append((level, text))
+        return out
+
+    def due(self, t: float) -> list[tuple[int, str]]:
+        """The counts of the windows that have closed by daemon time t (call once a cycle)."""
+        out = []
+        for key in [k for k, w in self._kinds.items() if t >= w[0] + self.window_s]:
+            start, _, held, level, text = self._kinds.pop(key)
+            if held:
+                out.append((level, f"… {held:,} more in {self.window_s:g} s: {text}"))
+        total = self._total
+        if total[2] and t >= total[0] + self.window_s:
+            out.append((total[3], f"… {total[2]:,} more events in {self.window_s:g} s (the last: {total[4]})"))
+            total[2] = 0
+        return out
+
+
 class McapLog:
     """One run's log, rotated into files `<prefix>-<start>-<n>.mcap` under `directory`."""
 
@@ -295,10 +353,12 @@ class McapLog:
     def event(self, log_time_ns: int, level: int, message: str, name: str = "boomd") -> None:
         self.write("/boomd/log", log_time_ns, log_message(log_time_ns, level, message, name))
 
-    def maybe_flush(self) -> None:
-        """Finish the chunk on the timer (crash safety) and rotate when the file is due."""
+    def maybe_flush(self, ahead_s: float = 0.0) -> None:
+        """Finish the chunk on the timer (crash safety) and rotate when the file is due. Called
+        every `ahead_s` (the caller's period, wall seconds), it flushes when waiting for the next
+        call would leave data older than flush_interval_s unwritten: what a SIGKILL can lose."""
         now = time.monotonic()
-        if now - self._last_flush >= self.flush_interval_s:
+        if now + ahead_s - self._last_flush >= self.flush_interval_s:
             self._writer.flush()
             self._last_flush = now
             if self._stream.tell() >= self.rotate_bytes or now - self._opened_at >= self.rotate_s:

@@ -184,6 +184,16 @@ class Rig:
             b.shutdown()
 
 
+def udp_bus() -> dict:
+    """A python-can udp_multicast bus config (across processes) with a multicast group and port
+    of its own: python-can binds the port on all addresses, so a shared port would mix this
+    test's frames with another run's on the same host."""
+    rng = np.random.default_rng()
+    group = f"239.{rng.integers(1, 255)}.{rng.integers(1, 255)}.{rng.integers(1, 255)}"
+    return {"interface": "udp_multicast", "channel": group, "receive_own_messages": False,
+            "options": {"port": int(rng.integers(20000, 60000))}}
+
+
 def sigterm_run(tmp_path: Path, model, bus_cfg: dict, scale: float = 2.0) -> None:
     """Start `boomd run` as a subprocess on `bus_cfg`, play the joint nodes in this process,
     make it seek, SIGTERM it; assert exit 0, zero rates with enable off as each joint's last

@@ -16,7 +16,7 @@ import yaml
 
 from boomd.can import Codec, FaultCode, OperatorCommand
 from boomd.clock import ScaledClock
-from daemon_harness import BridgeNodes, Rig, config_dict, near_plan, sigterm_run
+from daemon_harness import BridgeNodes, Rig, config_dict, near_plan, sigterm_run, udp_bus
 from sim_bridge.faults import KINDS
 
 REPO = Path(__file__).resolve().parents[1]
@@ -354,20 +354,11 @@ def test_overruns_are_counted_and_skipped(tmp_path, model):
         r.close()
 
 
-def _udp_bus():
-    """A multicast group and port of its own: python-can binds the port on all addresses, so a
-    shared port would mix this test's frames with another run's on the same host."""
-    rng = np.random.default_rng()
-    group = f"239.{rng.integers(1, 255)}.{rng.integers(1, 255)}.{rng.integers(1, 255)}"
-    return {"interface": "udp_multicast", "channel": group, "receive_own_messages": False,
-            "options": {"port": int(rng.integers(20000, 60000))}}
-
-
 def test_sigterm_sends_the_safe_frames_before_exit(tmp_path, model):
     """The daemon as a subprocess (python-can udp_multicast bus across processes): seeking,
     SIGTERM → zero rates with enable off on every joint, the log closed, exit 0."""
     pytest.importorskip("msgpack")
-    sigterm_run(tmp_path, model, _udp_bus())
+    sigterm_run(tmp_path, model, udp_bus())
 
 
 def test_operator_client_commands(tmp_path, model, capsys):
