@@ -53,7 +53,8 @@ def log_gaps(paths: list[str], dt: float) -> dict:
             "largest_step_s": max((round(b["t"] - a["t"], 3) for a, b in zip(records, records[1:])), default=None)}
 
 
-def run_soak(seconds: float = SOAK_S, log_dir: Path | None = None, sample_s: float = SAMPLE_S) -> dict:
+def run_soak(seconds: float = SOAK_S, log_dir: Path | None = None, sample_s: float = SAMPLE_S,
+             rotate_mb: float = ROTATE_MB) -> dict:
     from boomd.config import load_config, resolve
     from sim_bridge.config import load_bridge_config
     from sim_bridge.session import Session
@@ -62,7 +63,7 @@ def run_soak(seconds: float = SOAK_S, log_dir: Path | None = None, sample_s: flo
     cfg.controller = "resolved-rate"
     cfg.systemd["notify"] = False
     cfg.logging["enabled"] = True
-    cfg.logging["rotate_mb"] = ROTATE_MB
+    cfg.logging["rotate_mb"] = rotate_mb
     cfg.logging["keep_mb"] = 0.0  # keep every file of the hour (retention is not under test here)
     cfg.logging["keep_days"] = 0.0
     plan_len = len(resolve(cfg).plan)
@@ -104,7 +105,7 @@ def run_soak(seconds: float = SOAK_S, log_dir: Path | None = None, sample_s: flo
             "plans_completed": sum(v.aligned or v.gave_up or v.end_s is not None for v in visits) // plan_len,
             "plan_holes": plan_len, "fault_codes": faults, "cycles": session.daemon.stats.cycles,
             "rss_growth_mb": round(samples[-1]["rss_mb"] - samples[1]["rss_mb"], 1) if len(samples) > 2 else None,
-            "rotate_mb": ROTATE_MB}
+            "rotate_mb": rotate_mb}
 
 
 def plot(r: dict, path: Path) -> None:
