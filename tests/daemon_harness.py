@@ -85,10 +85,12 @@ class BridgeNodes:
     def v(self) -> np.ndarray:
         return self.plant.q_dot.copy()
 
-    def inject(self, joint: int, kind: str, **keys) -> None:
+    def inject(self, joint: int | None, kind: str, **keys) -> None:
         from sim_bridge.faults import parse_faults
 
-        entry = {"at_s": round(self.plant.t, 9), "kind": kind, "joint": joint + 1, **keys}
+        entry = {"at_s": round(self.plant.t, 9), "kind": kind, **keys}
+        if joint is not None:
+            entry["joint"] = joint + 1
         self.nodes.faults.faults += parse_faults({"faults": [entry]}, "test fault")
 
     def clear(self, joint: int | None = None) -> None:

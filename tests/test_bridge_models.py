@@ -2,6 +2,7 @@
 
 import math
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -260,3 +261,18 @@ def test_top_level_must_be_faults(tmp_path):
     with pytest.raises(ValidationError, match=r"fault\.yaml: fault: unknown key"):
         from sim_bridge.faults import parse_faults
         parse_faults({"fault": []}, "fault.yaml")
+
+
+def test_the_docs_table_of_fault_kinds_is_sim_bridge_faults_kinds():
+    """docs/sim-bridge.md lists every kind with the daemon's code sim_bridge.faults.KINDS names,
+    and every code is one of the DBC's FaultCode table: one vocabulary."""
+    import re
+
+    from boomd.can import FaultCode
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "sim-bridge.md").read_text()
+    rows = dict(re.findall(r"^\| `(\w+)` \|.*\| (\S+)[^|]*\|$", doc, re.M))
+    assert set(rows) == set(KINDS)
+    for kind, (_, _, code) in KINDS.items():
+        assert rows[kind].rstrip(";:") == (code or "none"), kind
+        assert code is None or code in FaultCode.__members__

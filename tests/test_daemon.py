@@ -144,6 +144,38 @@ def test_feedback_fault_within_two_cycles(rig, model, kind, args, joint):
     assert_safe_since(rig, t_seen)
 
 
+def test_a_slow_drift_against_the_command_faults_well_before_30_s(rig, model):
+    """Issue 11: an encoder drift of 0.02 rad/s on joint 2 (a quarter of its a_max) while the
+    daemon seeks: once every rate that can act on the motion window is known (enable on for a
+    window plus the valve's memory), MOTION_DISAGREES; before, nothing for 30 s."""
+    seeking(rig)
+    t0 = rig.nodes.t
+    rig.nodes.inject(1, "encoder_drift", drift_per_s=0.02)
+    p = rig.daemon.feedback_params
+    for _ in range(int(30.0 / rig.dt)):
+        if rig.cycle()["state"] == "FAULT":
+            break
+    d = rig.daemon
+    assert d.fault_code == FaultCode.MOTION_DISAGREES and d.fault_joint == 2, d.fault_reason
+    assert rig.nodes.t - t0 <= p.motion_window_s + 1.0, rig.nodes.t - t0
+
+
+@pytest.mark.parametrize("delay_ms, code", [(30, None), (150, FaultCode.FEEDBACK_SILENT)])
+def test_a_feedback_delay_is_seen_only_as_the_gap_when_it_begins(rig, delay_ms, code):
+    """Frames carry no send time: a delay on every node shows only as the gap before its first
+    late frame. Longer than feedback.max_age_ms (here on the manual clock, which stamps frames
+    with the cycle that reads them: a whole cycle without frames): FEEDBACK_SILENT. Shorter,
+    nothing to see: the daemon goes on (docs/daemon.md, Faults)."""
+    assert (delay_ms > rig.config.feedback["max_age_ms"]) == (code is not None)
+    seeking(rig)
+    rig.nodes.inject(None, "delay", delay_ms=delay_ms)
+    states = [rig.cycle()["state"] for _ in range(20)]
+    if code is None:
+        assert "FAULT" not in states, rig.daemon.fault_reason
+    else:
+        assert states.index("FAULT") <= 1 and rig.daemon.fault_code == code, rig.daemon.fault_reason
+
+
 def test_stale_feedback_frames_arrive_but_none_valid(tmp_path, model):
     """SPEC §7.5: the last valid frame older than max_age → FAULT, even with frames arriving."""
     r = Rig(tmp_path, model, feedback={"max_bad_in_row": 100, "max_bad_in_window": 10000})
