@@ -64,7 +64,9 @@ CONFIG_CHANGES: dict[int, dict[str, tuple]] = {
             ("alignment.tol_mm", ("alignment.precision_collar_mm", "alignment.precision_toe_mm")),
         ),
         "added": ("version", "actuator.deadband_fraction", "output", "alignment.time_limit_s",
-                  "logging.keep_mb", "logging.keep_days", "foxglove", "rig_pose", "timing.clock"),  # foxglove: optional, off when absent
+                  "logging.keep_mb", "logging.keep_days", "foxglove", "rig_pose", "timing.clock",
+                  "feedback.bad_window_ms", "feedback.max_bad_in_window", "feedback.motion_window_ms",
+                  "feedback.motion_min_fraction"),  # foxglove: optional, off when absent
     },
 }
 
