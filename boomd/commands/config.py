@@ -22,7 +22,7 @@ def check(args) -> int:
     config = load_config(args.file)
     r = resolve(config)
     print(f"{args.file}: ok — bus {config.bus['interface']}:{config.bus['channel']}, model {r.model.name} "
-          f"({r.model.fingerprint}), plan {r.plan.name} ({len(r.plan)} holes), controller {config.controller}, "
+          f"({r.model.fingerprint}; {r.model.calibration_summary()}), plan {r.plan.name} ({len(r.plan)} holes), controller {config.controller}, "
           f"{config.timing['rate_hz']:g} Hz")
     return 0
 
