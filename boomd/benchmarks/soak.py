@@ -120,7 +120,7 @@ def plot(r: dict, path: Path) -> None:
     ax.set_xlabel("simulated time (min)")
     ax.set_ylabel("RSS (MB)")
     ax.set_title("boomd bench soak: daemon + bridge process, lock step", fontsize=9)
-    ax.set_ylim(bottom=0)
+    ax.set_ylim(0, 1.15 * max(s["rss_mb"] for s in r["samples"]))
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path)
