@@ -160,6 +160,49 @@ def test_a_slow_drift_against_the_command_faults_well_before_30_s(rig, model):
     assert rig.nodes.t - t0 <= p.motion_window_s + 1.0, rig.nodes.t - t0
 
 
+class SlowController:
+    """One joint at a steady fraction of its a_max, the others still."""
+    name = "slow"
+
+    def __init__(self, model, joint, fraction):
+        self.rates = np.zeros(model.n_joints)
+        self.rates[joint] = fraction * model.a_max[joint]
+
+    def reset(self, q, hole):
+        pass
+
+    def command(self, q, hole, pose=None, previous=None):
+        return self.rates.copy()
+
+    def describe(self):
+        return {"name": self.name}
+
+
+@pytest.mark.parametrize("kind", ["stuck_joint", "stale_position"])
+def test_a_stuck_or_stale_joint_commanded_below_the_stale_fraction_faults(tmp_path, model, kind):
+    """Issue 11: commanded below stale_rate_fraction · a_max (10 %), a stuck joint (its encoder
+    still flickering by ±1 count) or a frozen reading went unnoticed. The motion check sees it."""
+    r = Rig(tmp_path, model, encoder={"noise_counts": 1})
+    try:
+        r.open()
+        r.until("IDLE", 5)
+        j, fraction = 3, 0.1
+        assert fraction < r.config.feedback["stale_rate_fraction"]
+        r.daemon.controller = SlowController(model, j, fraction)
+        r.operator(OperatorCommand.SEEK, 1)
+        r.cycle(30)  # moving steadily at 10 %
+        assert r.daemon.state.name == "SEEKING", r.daemon.fault_reason
+        r.nodes.inject(j, kind)
+        for _ in range(50):
+            if r.cycle()["state"] == "FAULT":
+                break
+        assert r.daemon.fault_code == FaultCode.MOTION_DISAGREES and r.daemon.fault_joint == j + 1, \
+            r.daemon.fault_reason
+        assert "stale or stuck" in r.daemon.fault_reason
+    finally:
+        r.close()
+
+
 @pytest.mark.parametrize("delay_ms, code", [(30, None), (150, FaultCode.FEEDBACK_SILENT)])
 def test_a_feedback_delay_is_seen_only_as_the_gap_when_it_begins(rig, delay_ms, code):
     """Frames carry no send time: a delay on every node shows only as the gap before its first
