@@ -132,8 +132,8 @@ class FeedbackFault(NamedTuple):
 
 
 class FrameVerdict(NamedTuple):
-    """One feedback frame's E2E verdict: `valid` frames may be decoded; `drop` names the counter
-    to increment (a lost-frames counter jump is counted, yet the frame is valid)."""
+    """One feedback frame's E2E verdict: `valid` frames are decoded and used; a frame that is not
+    has `drop`, the counter to increment."""
 
     valid: bool
     drop: str | None
@@ -143,7 +143,7 @@ class FrameVerdict(NamedTuple):
 _VALID = FrameVerdict(True, None, None)
 LAG_MEMORY = 5.0  # valve lag time constants a command is remembered for; what is older weighs e^-5 at most
 
-# A bad frame's kind → (its drop counter, the fault of max_bad_in_row of them in a row)
+# A bad frame's drop counter → the fault of max_bad_in_row of them in a row
 _BAD = {"bad_crc": FaultCode.FEEDBACK_BAD_CRC, "bad_length": FaultCode.FEEDBACK_BAD_CRC,
         "counter_repeated": FaultCode.FEEDBACK_FROZEN_COUNTER, "counter_jump": FaultCode.FEEDBACK_COUNTER_SKIP}
 
