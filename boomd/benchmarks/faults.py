@@ -8,7 +8,7 @@ virtual bus decodes every frame the daemon sends (through the codec, E2E checked
 are what the nodes were told:
 
 - time to the safe state: from the fault's start to the first cycle whose eight RateCommands all
-  have Enable off;
+  have Enable off while the daemon reports FAULT or ESTOP (a seek that ends is not a reaction);
 - moving frames before it (Enable on, rate ≠ 0, while the fault was active and not yet caught);
 - unsafe frames after it: moving frames after the safe state, while the fault is still active,
   before the operator's next RESET or SEEK;
@@ -48,6 +48,7 @@ WEAK_JOINT = 2  # the issue's weak cases: joint 2 (boom_lift) commanded slowly .
 WEAK_RATE = 0.013  # ... at this rate (rad/s): 16 % of its a_max, under stale_rate_fraction
 OBSERVE_S = 3.0  # every run lasts at least this long after the fault starts
 CONTROLLER = "resolved-rate"  # what reaches the packaged precision through the valves
+SAFE_STATES = ("FAULT", "ESTOP")  # the safe state is the daemon's reaction: a seek that ends (IDLE) is not one
 
 
 @dataclass(frozen=True)
@@ -394,7 +395,7 @@ def analyse(rig: _Rig, result) -> dict:
     # a safe state only once it has moved during the fault: its idle cycles before prove nothing.
     before = [c for c in rig.watch.cycles if c[0] < start - 1e-9]
     armed = bool(before) and any(_moving(f) for f in before[-1][1])
-    for t, commands, _state in rig.watch.cycles:
+    for t, commands, state in rig.watch.cycles:
         for f in commands:
             limits.check(f)
         if not start - 1e-9 <= t < end:
@@ -402,7 +403,7 @@ def analyse(rig: _Rig, result) -> dict:
         moving = sum(_moving(f) for f in commands)
         armed = armed or moving > 0
         if t_safe is None:
-            if armed and len(commands) >= daemon.n and not any(f.enable for f in commands):
+            if armed and state in SAFE_STATES and len(commands) >= daemon.n and not any(f.enable for f in commands):
                 t_safe = t
                 resets_after = [x for x in op_times if x > t]
             else:
@@ -492,9 +493,10 @@ def print_table(rows: list[dict], commit: str) -> None:
     print("|---|---|---|---|---|---:|---:|---:|---:|---:|---|---:|---:|---|")
     for r in rows:
         by = "bench" if r["injected_by"] == "boomd bench faults" else "bridge"
+        reacts = r["expect"] == "safe state"
         print(f"| {r['kind']} | {r['strength']} | {by} | {r['expect']} | {r['expected_code'] or '-'} "
               f"| {_fmt(r['time_to_safe_s'], '.2f')} "
-              f"| {r['moving_frames_before_safe']} | {r['unsafe_frames_after_safe']} | {r['moved_after_reset_while_active']} "
+              f"| {r['moving_frames_before_safe'] if reacts else '-'} | {r['unsafe_frames_after_safe']} | {r['moved_after_reset_while_active']} "
               f"| {r['limit_violations']} | {_seen(r)} | {r['resets']} | {r['holes_aligned_after_reset']} "
               f"| {r['verdict']} |")
     counted = [r for r in rows if r["verdict"] != "undetectable by design"]
@@ -508,7 +510,7 @@ def print_table(rows: list[dict], commit: str) -> None:
             print(f"- {r['label']}: {r['undetectable_why']}")
     print("\nby: bridge = a kind of sim_bridge.faults, bench = injected by this bench (a kind the vocabulary lacks); "
           "expected: safe state, limited (the limit layer holds, no fault), ignored (no fault, the hole aligns).")
-    print("moving = Enable on and rate ≠ 0; safe state = all eight RateCommands of a cycle with Enable off. "
+    print("moving = Enable on and rate ≠ 0; safe state = all eight RateCommands of a cycle with Enable off, the daemon in FAULT or ESTOP. "
           "Unsafe after safe counts moving frames while the fault is active, before the operator's next RESET/SEEK; "
           "'moved after reset' counts those after it.")
 
