@@ -261,7 +261,6 @@ class _Rig:
         s = self.session
         self.codec, self.daemon, self.bridge = s.bridge.codec, s.daemon, s.bridge
         self.watch = Watch()
-        self._pending: list = []
         start, end = case.window()
         self.start_s, self.end_s = start, end
         if case.scripted_rates:

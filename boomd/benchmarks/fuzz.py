@@ -44,7 +44,6 @@ CLASSES = {
     "operator, valid CRC, unknown command or hole": (1, "refuse"),
     "daemon's own ids from another sender": (1, "ignore"),
 }
-CAN_ERR_BUSOFF = 0x40  # boomd.daemon's bus-off bit of an error frame's id
 
 
 class FrameFuzzer:
@@ -88,6 +87,8 @@ class FrameFuzzer:
         if name == "remote frame":
             return can.Message(arbitration_id=self.feedback_ids[j], is_remote_frame=True, dlc=8, is_extended_id=False)
         if name == "error frame":
+            from boomd.daemon import CAN_ERR_BUSOFF
+
             return can.Message(arbitration_id=self._int(0x800) & ~CAN_ERR_BUSOFF, is_error_frame=True, dlc=8,
                                data=bytes(8), is_extended_id=False)
         if name == "feedback, bad CRC":
