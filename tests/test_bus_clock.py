@@ -225,3 +225,33 @@ def test_lock_step_over_the_bus_equals_lock_step_in_one_process(tmp_path):
     for a, b in zip(one.bridge.cycles, bus.bridge.cycles, strict=True):
         assert a.t == b.t and np.array_equal(a.q, b.q) and np.array_equal(a.rates, b.rates)
     assert bus_result.bridge["cycles_awaited"] >= len(bus_records) - 1
+
+
+def test_demo_with_the_daemon_as_its_own_process_on_the_bus_clock_equals_lock_step(tmp_path):
+    """`boomd demo` over udp_multicast (processes apart, no vcan needed): `boomd run` on
+    timing.clock: bus, waited for through READY=1, gives the one-process lock step's holes."""
+    pytest.importorskip("mujoco")
+    import json
+    import subprocess
+    import sys
+
+    n = uuid.uuid4().int
+    group, port = f"239.74.{n % 250 + 1}.{(n >> 8) % 250 + 1}", 43200 + (n >> 16) % 700
+    try:
+        can.Bus(interface="udp_multicast", channel=group, port=port).shutdown()
+    except Exception as exc:  # noqa: BLE001 - no multicast on this host
+        pytest.skip(f"udp_multicast unavailable: {exc}")
+    runs = {}
+    for name, extra in (("process", ["--bus", f"udp_multicast:{group},port={port}"]), ("lockstep", [])):
+        out = tmp_path / f"{name}.json"
+        proc = subprocess.run([sys.executable, "-m", "boomd", "demo", "--controller", "resolved-rate", "--holes", "1",
+                               "--quiet", "--log-dir", str(tmp_path / name), "--json", str(out), *extra],
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        runs[name] = json.loads(out.read_text())
+    process, lockstep = runs["process"], runs["lockstep"]
+    assert process["bridge"]["mode"] == "lock step on the bus clock, daemon in its own process"
+    assert process["daemon"]["exit_status"] == 0 and process["daemon"]["cycles"] > 0
+    assert [e for e in process["events"] if e["fault_code"] != "NONE"] == []
+    keys = ("id", "current_mm", "preview_mm", "steps_to_align", "cycles", "final_q")
+    assert [{k: h[k] for k in keys} for h in process["holes"]] == [{k: h[k] for k in keys} for h in lockstep["holes"]]
