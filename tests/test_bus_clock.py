@@ -255,3 +255,45 @@ def test_demo_with_the_daemon_as_its_own_process_on_the_bus_clock_equals_lock_st
     assert [e for e in process["events"] if e["fault_code"] != "NONE"] == []
     keys = ("id", "current_mm", "preview_mm", "steps_to_align", "cycles", "final_q")
     assert [{k: h[k] for k in keys} for h in process["holes"]] == [{k: h[k] for k in keys} for h in lockstep["holes"]]
+
+
+
+def test_boomd_run_and_boomd_sim_started_by_hand_on_the_bus_clock(tmp_path):
+    """The manual set-up of docs/sim-bridge.md: `boomd run` on timing.clock: bus first, then
+    `boomd sim --clock bus --panel`, two processes over udp_multicast."""
+    pytest.importorskip("mujoco")
+    import subprocess
+    import sys
+
+    import yaml
+
+    n = uuid.uuid4().int
+    group, port = f"239.74.{n % 250 + 1}.{(n >> 8) % 250 + 1}", 43200 + (n >> 16) % 700
+    try:
+        can.Bus(interface="udp_multicast", channel=group, port=port).shutdown()
+    except Exception as exc:  # noqa: BLE001 - no multicast on this host
+        pytest.skip(f"udp_multicast unavailable: {exc}")
+    raw = load_config().raw
+    raw["bus"] = {"interface": "udp_multicast", "channel": group, "options": {"port": port}}
+    raw["controller"] = "resolved-rate"
+    raw["timing"]["clock"] = "bus"
+    raw["logging"]["enabled"] = False
+    raw["systemd"]["notify"] = False
+    config = tmp_path / "boomd.yaml"
+    config.write_text(yaml.safe_dump(raw))
+    daemon = subprocess.Popen([sys.executable, "-m", "boomd", "run", "--config", str(config)], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True)
+    sim = None
+    try:
+        for line in daemon.stderr:  # its bus and its bus clock are open once it says WAITING
+            if "WAITING on udp_multicast" in line:
+                break
+        sim = subprocess.run([sys.executable, "-m", "boomd", "sim", "--bus", f"udp_multicast:{group},port={port}",
+                              "--clock", "bus", "--panel", "--holes", "1", "--duration", "70"],
+                             capture_output=True, text=True, timeout=300)
+    finally:
+        daemon.terminate()
+        daemon.wait(timeout=30)
+    assert sim is not None and sim.returncode == 0, sim and sim.stdout + sim.stderr
+    assert "lock step on the bus clock" in sim.stdout and "hole C01: aligned" in sim.stdout, sim.stdout
+    assert daemon.returncode == 0
