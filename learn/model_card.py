@@ -53,7 +53,9 @@ def render(policy_path: Path, evals: list[tuple[str, Path]], commands: list[str]
         "  commands all eight joint rates at once, 10 times a second, from the observation; no IK at run time.",
         f"- Observation: `{meta['observation']['representation']}` with `{meta['observation']['scaling']}` scaling "
         f"({meta['observation']['dim']} numbers: the joints scaled to [−1, 1], δ_current and δ_preview in m, "
-        "and clip(100·δ), clip(1000·δ)). Action: a ∈ [−1, 1]⁸ × a_max "
+        "and clip(100·δ), clip(1000·δ)"
+        + (", and the rates sent last cycle over a_max, which the daemon supplies" if meta["observation"].get("previous_command") else "")
+        + "). Action: a ∈ [−1, 1]⁸ × a_max "
         f"({', '.join(f'{a:g} {u}/s' for a, u in zip(meta['action_scale'], meta['action_units']))}).",
         f"- Boom: `{meta['boom_name']}`, fingerprint `{meta['boom_fingerprint']}`; the runtime refuses the file for any other boom or observation layout.",
         f"- File: `{policy_path.as_posix()}` (sha256 `{sha}`, weights sha256 `{meta['weights_sha256']}`), "

@@ -20,56 +20,43 @@ print(f"Precision term: with SPEC §12's separate logs (`--precision-form separa
       "A single run each, so a direction, not a measured effect size.")
 PYEOF
 )
-# Two figures the notes compare, read from the eval JSONs (shipped vs v1, held-out plan from home, kinematic).
+# Figures the notes compare, read from the JSONs (shipped v3 vs v2 and resolved-rate; HIL from results/hil/).
 held=$($PY - <<'PYEOF'
 import json
-s = {k: json.load(open(f"policies/eval/{p}heldout-seed31415-home.json"))["summary"] for k, p in (("v2", ""), ("v1", "v1-"))}
-h = {k: json.load(open(f"policies/eval/{p}hil-default-plan-home.json"))["summary"] for k, p in (("v2", ""), ("v1", "v1-"))}
-print(f"{s['v2']['eps_current_mm']:.3g} / {s['v2']['eps_preview_mm']:.3g} mm against v1's {s['v1']['eps_current_mm']:.2g} / {s['v1']['eps_preview_mm']:.2g} mm "
-      f"on the held-out plan, with {s['v2']['moving_steps_integrated_mean']:.0f} joint-moving steps per hole against {s['v1']['moving_steps_integrated_mean']:.0f}; "
-      f"in the HIL loop on the default plan from home it aligned {100 * h['v2']['aligned_fraction']:.1f} % of the holes against v1's {100 * h['v1']['aligned_fraction']:.1f} %")
+def s(path):
+    return json.load(open(path))["summary"]
+v3, v2 = s("policies/eval/heldout-seed31415-home.json"), s("policies/eval/v2-heldout-seed31415-home.json")
+h3, rr = s("results/hil/policy-default-hil.json"), s("results/hil/resolved-rate-nokeepout-nocomp.json")
+print(f"kinematic, held-out plan from home: {v3['eps_current_mm']:.3g} / {v3['eps_preview_mm']:.3g} mm against v2's "
+      f"{v2['eps_current_mm']:.3g} / {v2['eps_preview_mm']:.3g} mm; HIL on the 30-hole held-out plan (sequential, keep-out and "
+      f"compensation on): {h3['eps_current_mm']:.3g} / {h3['eps_preview_mm']:.3g} mm, {100 * h3['aligned_fraction']:.0f} % within 10 mm, "
+      f"against resolved-rate's best setting (keep-out and compensation off) {rr['eps_current_mm']:.3g} / {rr['eps_preview_mm']:.3g} mm, "
+      f"{100 * rr['aligned_fraction']:.0f} % (results/hil/README.md)")
 PYEOF
 )
+V2=policies/alt/bptt-dh-preview-dr-st-v2.npz
 V1=policies/alt/bptt-dh-preview-v1.npz
-args=(--policy policies/bptt-dh-preview-dr-st-v2.npz --training-dir training/alt-dr-straight-through
+args=(--policy policies/bptt-dh-preview-hil-v3.npz --training-dir training/hil-v3
   --eval "default plan, from home=policies/eval/default-plan-home.json"
   --eval "held-out plan (seed 31415, 100 holes), from home=policies/eval/heldout-seed31415-home.json"
-  --eval "default plan, sequential=policies/eval/default-plan-sequential.json"
-  --eval "default plan, from home, HIL (bridge + daemon)=policies/eval/hil-default-plan-home.json")
+  --eval "held-out plan (seed 606, 30 holes), sequential, HIL (bridge + daemon, compensation and keep-out on)=results/hil/policy-default-hil.json"
+  --eval "default plan, sequential, HIL=results/hil/policy-default-defaultplan.json")
 args+=(--compare "resolved-rate (classical), held-out plan, from home=policies/eval/heldout-seed31415-home-resolved-rate.json"
-  --compare "v1 $V1, default plan, from home=policies/eval/v1-default-plan-home.json"
-  --compare "v1 $V1, held-out plan, from home=policies/eval/v1-heldout-seed31415-home.json"
-  --compare "v1 $V1, default plan, sequential=policies/eval/v1-default-plan-sequential.json"
-  --compare "v1 $V1, default plan, from home, HIL=policies/eval/v1-hil-default-plan-home.json")
-[ -f policies/eval/alt-nodr-heldout-seed31415-home.json ] && args+=(--compare "ablation policies/alt/bptt-dh-preview-nodr.npz (no randomisation), held-out plan, from home=policies/eval/alt-nodr-heldout-seed31415-home.json")
-[ -f policies/eval/alt-nodr-hil-default-plan-home.json ] && args+=(--compare "ablation policies/alt/bptt-dh-preview-nodr.npz (no randomisation), default plan, from home, HIL=policies/eval/alt-nodr-hil-default-plan-home.json")
-args+=(--bench policies/eval/bench-policy.json
-  --command "boomd train --algo bptt --seed 0 --domain-randomization --iterations 6000 --out runs/bptt-dr-s0   # v1 and the base of the shipped one; OMP_NUM_THREADS=1, nohup, background"
-  --command "boomd plan sample --seed 31415 --holes 100 --name heldout-seed31415-n100 --out policies/heldout-seed31415-n100.yaml"
-  --command "boomd export runs/bptt-dr-s0 --out policies/bptt-dh-preview-v1.npz --eval …   # v1, shipped until it moved (git mv, unchanged) to $V1"
-  --command "python -m learn.bptt --init-from runs/bptt-dr-s0/checkpoint.pt --seed 1 --domain-randomization --dr-deadband-gradient straight-through --iterations 1500 --lr 2e-4 --eval-every 250 --out runs/bptt-dr-st-s1   # the shipped one"
-  --command "boomd export runs/bptt-dr-st-s1 --out policies/bptt-dh-preview-dr-st-v2.npz"
+  --compare "resolved-rate, held-out 30, sequential, HIL, keep-out and compensation off (its best setting)=results/hil/resolved-rate-nokeepout-nocomp.json"
+  --compare "v2 $V2 (shipped before), default plan, from home=policies/eval/v2-default-plan-home.json"
+  --compare "v2 $V2, held-out plan, from home=policies/eval/v2-heldout-seed31415-home.json"
+  --compare "v2 $V2, default plan, from home, HIL (10 mm ALIGNED, before the precision rule)=policies/eval/v2-hil-default-plan-home.json"
+  --compare "v1 $V1, held-out plan, from home=policies/eval/v1-heldout-seed31415-home.json")
+args+=(--bench policies/eval/v2-bench-policy.json
+  --command "python -m learn.bptt --out runs/bptt-hil-s2 --seed 2 --iterations 5000 --lr 3e-4 --domain-randomization --dr-fraction 0.75 --compensation --previous-command --dr-deadband-gradient straight-through --precision-scale-mm 0.25 --init-from $V2 --eval-every 500   # OMP_NUM_THREADS=1, nohup, background; v2 was then at policies/"
+  --command "boomd export runs/bptt-hil-s2 --out boomd/data/policies/bptt-dh-preview-hil-v3.npz   # package data; policies/ holds a symlink"
   --command "boomd eval --controller policy:default --json policies/eval/default-plan-home.json"
-  --command "boomd eval --controller policy:default --start sequential --json policies/eval/default-plan-sequential.json"
   --command "boomd eval --plan policies/heldout-seed31415-n100.yaml --controller policy:default --json policies/eval/heldout-seed31415-home.json"
-  --command "boomd eval --plan policies/heldout-seed31415-n100.yaml --controller resolved-rate --json policies/eval/heldout-seed31415-home-resolved-rate.json"
-  --command "boomd export runs/bptt-dr-st-s1 --out policies/bptt-dh-preview-dr-st-v2.npz --eval policies/eval/default-plan-home.json --eval policies/eval/default-plan-sequential.json --eval policies/eval/heldout-seed31415-home.json   # embeds the figures; same weights"
-  --command "boomd demo --controller policy:default --start home --json policies/eval/hil-default-plan-home.json"
-  --command "boomd bench policy --json policies/eval/bench-policy.json"
-  --command "boomd eval --controller policy:$V1 --json policies/eval/v1-default-plan-home.json   # and --start sequential, --plan policies/heldout-seed31415-n100.yaml: the v1-*.json rows"
-  --command "boomd demo --controller policy:$V1 --start home --json policies/eval/v1-hil-default-plan-home.json"
-  --command "boomd train --algo bptt --seed 0 --iterations 6000 --out runs/bptt-s0   # the no-randomisation ablation"
-  --command "boomd export runs/bptt-s0 --out policies/alt/bptt-dh-preview-nodr.npz"
-  --command "boomd eval --plan policies/heldout-seed31415-n100.yaml --controller policy:policies/alt/bptt-dh-preview-nodr.npz --json policies/eval/alt-nodr-heldout-seed31415-home.json"
-  --command "boomd demo --controller policy:policies/alt/bptt-dh-preview-nodr.npz --start home --json policies/eval/alt-nodr-hil-default-plan-home.json"
-  --command "policies/make-card.sh   # this card"
-  --note "Why this one is shipped: it is v1 (runs/bptt-dr-s0, below) fine-tuned for 1500 steps (seed 1, lr 2e-4) with a straight-through gradient through the valve deadband (below it the exact gradient is zero, so a policy stuck just short of the target learns nothing). It trades kinematic precision for robustness in the HIL loop: $held. v1 converges on the ideal model but, through the valves, stalls short of the target in the deadband. Both meet the kinematic targets; the HIL comparison on the 30-hole held-out plan is in results/hil/README.md. v1 is kept as $V1 (run it with --controller policy:$V1): it is the most accurate on the ideal model."
-  --note "Training: the fine-tune's log, curve and run.json are in policies/training/alt-dr-straight-through/ (its actuator_eval_* columns are the in-training evaluation through the actuator model); the base run's (v1's) are in policies/training/. The training seed 0 of the base run and seed 1 of the fine-tune draw the training targets and start postures; the held-out plan's seed 31415 is used nowhere in training."
+  --command "results/hil/make-report.sh --rerun   # the HIL rows (results/hil/*.json)"
+  --command "policies/make-card.sh   # this card")
+args+=(--note "Why this one is shipped: it is v2 fine-tuned for the real loop: 75 % of the rollouts through the one actuator model (boomd/actuator.py, randomised over boomd.actuator.ValveRanges) and the daemon's output stage (the limit layer and the deadband compensation of the packaged config), with the previous command in the observation (the daemon supplies it), a smoothness cost (0.02 per step on ‖Δu/a_max‖²) and a face cost (the bit past the face plane before the collar is reached). $held."
+  --note "Not reached (issue 10): sub-millimetre HIL accuracy. Through the bridge's valves the loop settles millimetres from the collar; the packaged ALIGNED tolerances are 5 / 8 mm for that reason (docs/precision.md)."
+  --note "Training files: policies/training/hil-v3/ (log.csv's actuator_eval_* columns are the in-training evaluation through the nominal actuator model with the output stage, 600 steps from home, no daemon stop). v2's fine-tune and the v1 base run: policies/training/alt-dr-straight-through/ and policies/training/."
   --note "$ablation"
-  --note "Domain randomisation was on for half of the rollouts in both runs. The ablation rows above (policies/alt/bptt-dh-preview-nodr.npz: the base command without --domain-randomization, seed 0, 6000 steps; training files in policies/training/ablation-no-dr/) show what it cost or gained in kinematic and HIL accuracy; one seed each."
-  --note "The fine-tune's run.json records its command as 'bptt.py …' (shown above); it was python -m learn.bptt (fixed since)."
-  --note "The eval JSONs name the file's sha256 before the figures were embedded by the second export; their weights_sha256 is the shipped file's. v1's rows are v1's file as it is now in policies/alt/."
-  --note "Sequential starts (each hole from the last one's posture) are short moves with small time-optimal bounds; the policy's final approach into the 10 mm ball takes a similar number of steps whatever the distance, so its ratio to the bound is high there. The ≤ 1.25 target is stated from home."
-  --note "HIL: the daemon goes to ALIGNED only once its measured errors are within its alignment tolerance (boomd.yaml alignment.tol_mm) and the boom has settled, and goes back to SEEKING if it drifts out; so the HIL errors are those where the boom comes to rest, not the policy's precision on the ideal model."
-  --note "Kinematic figures assume the exact, noise-free model; the HIL rows are the sim bridge's valves, encoders and MuJoCo physics with the real daemon and its limit layer.")
+  --note "Kinematic figures assume the exact, noise-free model; the HIL rows are the sim bridge's valves, encoders and MuJoCo physics with the real daemon, its limit layer, compensation and face keep-out.")
 $PY -m learn.model_card "${args[@]}" --out policies/README.md

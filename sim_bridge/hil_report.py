@@ -50,17 +50,26 @@ class Run:
 
 
 CANDIDATE = "policy:default"
+NO_KEEP_OUT = "output.keep_out=false"
 RUNS = (
     Run("policy-default-hil", CANDIDATE, "HIL, bridge as specified, compensation on", kinematic=True),
     Run("policy-default-nocomp", CANDIDATE, "HIL, bridge as specified, compensation off", settings=(NO_COMPENSATION,)),
+    Run("policy-default-nokeepout", CANDIDATE, "HIL, bridge as specified, compensation on, keep-out off (the policy alone)",
+        settings=(NO_KEEP_OUT,)),
     Run("policy-default-ideal", CANDIDATE, "HIL, ideal actuators", ideal=True),
     Run("resolved-rate-hil", "resolved-rate", "HIL, bridge as specified, compensation on", kinematic=True),
     Run("resolved-rate-nocomp", "resolved-rate", "HIL, bridge as specified, compensation off", settings=(NO_COMPENSATION,)),
+    Run("resolved-rate-nokeepout", "resolved-rate", "HIL, bridge as specified, compensation on, keep-out off",
+        settings=(NO_KEEP_OUT,)),
+    Run("resolved-rate-nokeepout-nocomp", "resolved-rate", "HIL, bridge as specified, compensation off, keep-out off",
+        settings=(NO_KEEP_OUT, NO_COMPENSATION)),
     Run("resolved-rate-ideal", "resolved-rate", "HIL, ideal actuators", ideal=True),
     Run("ik-synchronized-hil", "ik-synchronized", "HIL, bridge as specified, compensation on"),
-    Run("ik-synchronized-nocomp", "ik-synchronized", "HIL, bridge as specified, compensation off", settings=(NO_COMPENSATION,)),
+    Run("ik-synchronized-nokeepout", "ik-synchronized", "HIL, bridge as specified, compensation on, keep-out off",
+        settings=(NO_KEEP_OUT,)),
     Run("policy-default-defaultplan", CANDIDATE, "HIL, default plan, compensation on", plan=DEFAULT_PLAN),
-    Run("resolved-rate-defaultplan", "resolved-rate", "HIL, default plan, compensation on", plan=DEFAULT_PLAN),
+    Run("resolved-rate-defaultplan", "resolved-rate", "HIL, default plan, compensation on, keep-out off",
+        plan=DEFAULT_PLAN, settings=(NO_KEEP_OUT,)),
 )
 
 

@@ -26,7 +26,8 @@ def test_default_alias_is_the_shipped_file(shipped, model):
     assert Path(shipped.policy.path).resolve() == (ROOT / "policies" / DEFAULT_POLICY_NAME).resolve()
     meta = shipped.policy.metadata
     assert meta["boom_fingerprint"] == model.fingerprint
-    assert meta["algo"] == "bptt" and meta["seed"] == 1  # the straight-through fine-tune (seed 1) of the seed-0 run
+    assert meta["algo"] == "bptt" and meta["seed"] == 2  # v3: v2 fine-tuned for the real loop (seed 2)
+    assert "--init-from" in meta["command"] and meta["control_hz"] == CONTROL_HZ
     assert shipped.layout.representation == "dh-preview" and shipped.layout.scaling == "precision"
 
 
@@ -36,8 +37,10 @@ def rollout_from_home(model, policy, plan, steps=HORIZON):
     toe = np.array([h.toe_mm for h in plan.holes])
     q = np.zeros((len(plan), model.n_joints))
     current, preview = np.empty((steps, len(plan))), np.empty((steps, len(plan)))
+    rates = np.zeros_like(q)
     for t in range(steps):
-        rates = np.clip(policy.rates(policy.layout.build(model, q, collar, toe)), -model.a_max, model.a_max)
+        obs = policy.layout.build(model, q, collar, toe, previous=rates)
+        rates = np.clip(policy.rates(obs), -model.a_max, model.a_max)
         q = model.clip(q + rates / CONTROL_HZ)
         err = hole_errors(forward(model, q), collar, toe)
         current[t], preview[t] = err.current_norm_mm, err.preview_norm_mm
@@ -51,9 +54,9 @@ def test_held_out_plan_from_home_meets_the_targets(shipped, model):
     current, preview, aligned = rollout_from_home(model, shipped.policy, plan)
     summary = {"eps_current_mm": current.mean(), "eps_preview_mm": preview.mean(),
                "aligned_fraction": np.mean([a is not None for a in aligned])}
-    assert summary["eps_current_mm"] <= 2.0, summary
-    assert summary["eps_preview_mm"] <= 3.0, summary
-    assert summary["aligned_fraction"] >= 0.98, summary
+    assert summary["eps_current_mm"] <= 0.05, summary  # issue 10: kinematic precision is not traded away
+    assert summary["eps_preview_mm"] <= 0.05, summary
+    assert summary["aligned_fraction"] == 1.0, summary
     # The rollout is the evaluator's episode: check it hole by hole on a few holes, each rolled out
     # alone (the shipped policy keeps moving near the target, so the batched matmul's different
     # summation order grows into mm-sized differences of the final error; one hole at a time is exact).
