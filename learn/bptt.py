@@ -71,6 +71,7 @@ class BpttConfig:
     window: int = 20                  # H
     horizon: int = HORIZON            # episode length in steps
     home_fraction: float = 0.5        # rollouts that restart from home; the rest from random postures
+    sequential_fraction: float = 0.0  # of the other restarts: keep the posture the last hole ended in (the demo's sequential seeks)
     hidden: list = field(default_factory=lambda: [256, 256])
     activation: str = "relu"
     representation: str = "dh-preview"
@@ -208,6 +209,9 @@ class Rollouts:
         self.collar[ti], self.toe[ti] = self.pool_collar[pick], self.pool_toe[pick]
         q = torch.as_tensor(rng.uniform(self.model.q_min, self.model.q_max, (k, self.model.n_joints)), dtype=self.q.dtype)
         q[self.home_start[ti]] = 0.0
+        if cfg.sequential_fraction > 0.0:  # start where the last episode ended: at a collar, on the face
+            keep = torch.as_tensor(rng.uniform(size=k) < cfg.sequential_fraction) & ~self.home_start[ti]
+            q[keep] = self.q[ti][keep]
         self.q[ti] = q
         self.start_x[ti] = forward(self.model, q, xp=torch).tip_mm[:, 0]
         self.t[idx] = 0
@@ -592,6 +596,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--previous-command", action="store_true", help="the observation carries the last sent rates")
     p.add_argument("--precision-scale-mm", type=float, default=d.precision_scale_mm)
     p.add_argument("--face-weight", type=float, default=d.face_weight)
+    p.add_argument("--sequential-fraction", type=float, default=d.sequential_fraction,
+                   help="of the non-home restarts, the fraction that keep the posture the last hole ended in")
     p.add_argument("--no-limit-layer", dest="limit_layer", action="store_false", help="train without boomd.limits in the loop")
     p.add_argument("--eval-every", type=int, default=d.eval_every)
     p.add_argument("--eval-targets", type=int, default=d.eval_targets)
