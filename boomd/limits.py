@@ -46,6 +46,9 @@ LIMIT_NAMES = {RATE: "rate", SLEW: "slew", POSITION: "position", NONFINITE: "non
                COMPENSATED: "compensated"}
 
 
+KEEP_OUT_TOLERANCE_MM = 0.01  # predicted travel toward the face the keep-out ignores (rounding, not rock)
+
+
 def _pos(x, xp):
     return xp.where(x > 0, x, x * 0)
 
@@ -133,23 +136,27 @@ def keep_out_scale(p: LimitParams, k: KeepOut, u, v) -> float:
     coast = p.lag_s * max(float(k.jacobian_x @ v), 0.0)
     push = (p.dt + p.dead_time_s + p.lag_s) * p.gain * float(k.jacobian_x @ u)
     room = k.x_limit_mm - k.tip_x_mm - coast
-    if push <= 0.0 or room >= push:
+    if push <= 0.0 or room >= push - KEEP_OUT_TOLERANCE_MM:
         return 1.0
     return max(room, 0.0) / push
 
 
-def keep_out_project(p: LimitParams, k: KeepOut, u, v):
+def keep_out_project(p: LimitParams, k: KeepOut, u, v, free=None):
     """The command with only its excess motion toward the face removed (the least change in units
     of a_max): sideways motion along the face goes on, so a seek that starts on the plane (the
     last hole's collar) is not frozen, as scaling the whole command would freeze it."""
     horizon = (p.dt + p.dead_time_s + p.lag_s) * p.gain
     allowed = (k.x_limit_mm - k.tip_x_mm - p.lag_s * max(float(k.jacobian_x @ v), 0.0)) / horizon
     jn = k.jacobian_x * p.rate_limit  # ∂x/∂(u / rate_limit)
+    if free is not None:
+        jn = np.where(free, jn, 0.0)  # only these joints may change
     # Past the plane already (allowed < 0: noise, gravity, a seek that began there): back toward it.
-    excess = float(k.jacobian_x @ u) - allowed
-    if excess <= 0.0 or not np.any(jn):
+    # Aim a hair inside (KEEP_OUT_TOLERANCE_MM) so that clipping to the limits rarely pushes it back out.
+    excess = float(k.jacobian_x @ u) - (allowed - KEEP_OUT_TOLERANCE_MM / horizon)
+    reach = float(jn @ jn)
+    if excess <= 0.0 or reach <= 1e-18:  # nothing to remove, or no free joint moves the bit along x
         return u
-    return u - excess * jn * p.rate_limit / float(jn @ jn)
+    return u - excess * jn * p.rate_limit / reach
 
 
 @dataclass(frozen=True)
@@ -232,8 +239,16 @@ def enforce(p: LimitParams, request, q, v, u_prev, keep_out: KeepOut | None = No
     # The bit coasts on what the valves were last told (u_prev through the lag): the measured joint
     # velocities carry encoder noise of several mm/s at the bit, which would hold a seek still.
     if keep_out is not None and keep_out_scale(p, keep_out, u, u_prev) < 1.0:
-        kept = keep_out_project(p, keep_out, u, u_prev)
-        _, _, kept = bound(p, kept, q, v, u_prev)  # the correction within the limits again ...
+        # Off the face, then back inside the limits; a joint the limits clip keeps its bound and the
+        # others take the rest of the correction (an active set: at most one pass per joint).
+        kept, free = u, np.ones(n, bool)
+        for _ in range(n + 1):
+            wanted = keep_out_project(p, keep_out, kept, u_prev, free)
+            if wanted is kept:
+                break
+            clipped = bound(p, wanted, q, v, u_prev)[2]
+            free &= clipped == wanted
+            kept = clipped
         kept = kept * keep_out_scale(p, keep_out, kept, u_prev)  # ... and scaled where that is not enough
         acted[kept != u] |= KEEP_OUT
         u = kept

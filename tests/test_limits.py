@@ -8,7 +8,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from boomd.limits import (COMPENSATED, KEEP_OUT, NONFINITE, POSITION, RATE, SLEW, Compensation, KeepOut, LimitParams,
+from boomd.limits import (COMPENSATED, KEEP_OUT, KEEP_OUT_TOLERANCE_MM, NONFINITE, POSITION, RATE, SLEW, Compensation, KeepOut, LimitParams,
                           bound, compensate, enforce, keep_out_scale)
 
 DT = 0.1
@@ -215,9 +215,10 @@ def test_keep_out_keeps_the_predicted_bit_behind_the_face(params, model, data):
     coast = params.lag_s * max(float(jx @ v), 0.0)
     predicted = k.tip_x_mm + coast + (params.dt + params.dead_time_s + params.lag_s) * params.gain * float(jx @ (s * u))
     if gap - coast >= 0:
-        assert predicted <= k.x_limit_mm + 1e-6 * max(1.0, abs(predicted))
-    else:  # already past (or coasting past): nothing more toward the face
-        assert s == 0.0 or float(jx @ u) <= 0.0
+        assert predicted <= k.x_limit_mm + KEEP_OUT_TOLERANCE_MM + 1e-9 * abs(predicted)
+    else:  # already past (or coasting past): nothing more toward the face (beyond the tolerance)
+        push = (params.dt + params.dead_time_s + params.lag_s) * params.gain * float(jx @ (s * u))
+        assert s == 0.0 or push <= KEEP_OUT_TOLERANCE_MM + 1e-9
 
 
 def test_keep_out_removes_only_the_motion_toward_the_face(params):
@@ -243,8 +244,10 @@ def test_keep_out_through_enforce_never_pushes_the_predicted_bit_past(params, mo
     gap = data.draw(st.floats(0.0, 200.0))
     k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - gap, jacobian_x=jx)
     u = enforce(params, request, q, np.zeros(n), u_prev, keep_out=k).rates
+    coast = params.lag_s * max(float(jx @ u_prev), 0.0)  # the layer's coast: on the last sent rates
     predicted = k.tip_x_mm + (params.dt + params.dead_time_s + params.lag_s) * params.gain * float(jx @ u)
-    assert predicted <= k.x_limit_mm + 1e-6 * max(1.0, abs(predicted))
+    if gap - coast >= 0:
+        assert predicted + coast <= k.x_limit_mm + KEEP_OUT_TOLERANCE_MM + 1e-9 * abs(predicted)
 
 
 def test_bound_is_the_same_in_numpy_and_torch(params, model):
@@ -257,3 +260,20 @@ def test_bound_is_the_same_in_numpy_and_torch(params, model):
         a = bound(params, req, q, v, up)[2]
         b = bound(tp, *(torch.as_tensor(x) for x in (req, q, v, up)), xp=torch)[2]
         np.testing.assert_allclose(b.numpy(), a, rtol=0, atol=1e-12)
+
+
+def test_keep_out_on_the_plane_from_rest_still_moves_sideways(params):
+    """From rest on the plane with a request that pushes into it, the slew limit clips the projected
+    command; the layer must still find a sideways move (a single projection then scaling froze here)."""
+    q = (params.q_min + params.q_max) / 2
+    rng = np.random.default_rng(9)
+    for _ in range(20):
+        jx = rng.uniform(-3000, 3000, 8)
+        request = rng.uniform(-1, 1, 8) * params.rate_limit
+        if jx @ request <= 0:
+            request = -request
+        k = KeepOut(x_limit_mm=6852.8, tip_x_mm=6852.8, jacobian_x=jx)
+        sent = enforce(params, request, q, np.zeros(8), np.zeros(8), keep_out=k).rates
+        assert np.any(sent != 0)  # it moves
+        horizon = (params.dt + params.dead_time_s + params.lag_s) * params.gain
+        assert horizon * (jx @ sent) <= 0.011  # nothing toward the face beyond the tolerance (mm)

@@ -32,13 +32,15 @@ def test_a_hole_that_cannot_reach_precision_ends_with_its_reason(tmp_path, model
     rig.open()
     try:
         rig.until("IDLE", 5)
+        seen = []
+        rig.daemon.on_event = lambda *args: seen.append(args[-1])
         rig.operator(OperatorCommand.SEEK, 0)
         rig.cycle(3)
         assert rig.daemon.state.name == "SEEKING"
         cycles = rig.until("IDLE", 60)
         assert 30 <= cycles <= 45  # the 4 s limit, at 10 Hz
-        ended = [text for _, text in rig.daemon._events if "precision not reached" in text]
-        assert ended, rig.daemon._events
+        ended = [text for text in seen if "precision not reached" in str(text)]
+        assert ended, seen
         assert "collar" in ended[-1] and "toe" in ended[-1] and "joints asked to move" in ended[-1]
         assert rig.daemon.hole_index == 0  # the panel sees which hole ended
     finally:
