@@ -63,6 +63,8 @@ from boomd.task import hole_errors
 S = DaemonState
 ENABLED_STATES = (S.SEEKING, S.ALIGNED)
 LATCHED = (S.FAULT, S.ESTOP, S.SHUTDOWN)
+# Faults that blame a joint's encoder reading; a reset needs that reading to have changed since.
+UNPROVEN_ENCODER = (FaultCode.STALE_POSITION, FaultCode.MOTION_DISAGREES)
 CAN_ERR_BUSOFF = 0x40
 MAX_FRAMES_PER_CYCLE = 2000  # a flood cannot hold the cycle in its read phase; the rest waits
 FULL_COLLECTION_WALL_S = 0.03  # wall-clock slack a full garbage collection waits for
@@ -117,6 +119,7 @@ class Daemon:
         self._recent_q: deque = deque(maxlen=int(round(1.0 / self.dt)) + 1)  # one second of postures (stall report)
         self.feedback_params = FeedbackParams.from_config(config.feedback, self.model, self.codec, config.actuator)
         self._cycle_faults: list[str] = []
+        self._suspect: dict[int, int | None] = {}  # joint → encoder reading when it was blamed
         self.n = self.model.n_joints
         self.tracks = feedback.new_tracks(self.feedback_params)
         self.cmd_counters = [AliveCounter() for _ in range(self.n)]
@@ -251,12 +254,28 @@ class Daemon:
         """Latch FAULT (the first cause is kept); ESTOP and SHUTDOWN stay as they are."""
         where = f" joint {joint + 1} ({self.model.joint_names[joint]})" if joint is not None else ""
         self._cycle_faults.append(f"{code.name}{where}: {why}")
+        if code in UNPROVEN_ENCODER and joint is not None and joint not in self._suspect:
+            self._suspect[joint] = self.tracks[joint].position_raw  # its reading now: it must change before a reset
         if self.state in LATCHED:
             return
         self.fault_code = code
         self.fault_joint = 0 if joint is None else joint + 1
         self.fault_reason = f"{code.name}{where}: {why}"
         self._set_state(S.FAULT, self.fault_reason)
+
+    def _encoders_proven(self) -> tuple[bool, str]:
+        """A joint whose encoder was blamed (stale, or motion that disagreed with the command) is
+        trusted again only once its reading has changed: a frozen encoder looks exactly like a joint
+        at rest, and a reset would let the next seek drive it blind. Move it by hand (manual mode)."""
+        counts = self.feedback_params.stale_position_counts
+        for j, ref in list(self._suspect.items()):
+            raw = self.tracks[j].position_raw
+            if ref is None or (raw is not None and abs(raw - ref) > counts):
+                del self._suspect[j]
+            else:
+                return False, (f"joint {j + 1} ({self.model.joint_names[j]}): its encoder has not changed since the "
+                               "fault; move the joint by hand to show it reads, then reset")
+        return True, ""
 
     def status_text(self) -> str:
         hole = ""
@@ -359,6 +378,8 @@ class Daemon:
             elif cmd == OperatorCommand.RESET:
                 if self.state in (S.FAULT, S.ESTOP):
                     ok, why = self.healthy(now)
+                    if ok:
+                        ok, why = self._encoders_proven()
                     if ok and not self._cycle_faults:
                         self.fault_code, self.fault_joint, self.fault_reason = FaultCode.NONE, 0, ""
                         self.hole_index = None

@@ -640,3 +640,30 @@ def test_the_controller_gets_the_cycles_pose(rig, model):
     assert seen and all(pose is not None for _, pose in seen)
     q, pose = seen[-1]
     np.testing.assert_allclose(pose.frames, forward(model, q).frames)
+
+
+def test_reset_after_a_frozen_encoder_waits_for_the_encoder_to_read(tmp_path, model):
+    """Issue 11 (found by `boomd bench faults`): a frozen encoder looks like a joint at rest, so a reset
+    with fresh, valid, in-range frames let the next seek drive that joint blind until the motion
+    check fired again. The daemon now refuses the reset until the blamed joint's reading has changed."""
+    r = Rig(tmp_path, model, feedback={"stale_position_ms": 100})
+    try:
+        seeking(r, cycles=10)
+        j = next(j for j in range(8) if abs(r.daemon.u_prev[j]) >= 0.25 * model.a_max[j])
+        r.nodes.inject(j, "stale_position")
+        r.until("FAULT", 5)
+        r.cycle(3)
+        seen = []
+        r.daemon.on_event = lambda *args: seen.append(str(args[-1]))
+        r.operator(OperatorCommand.RESET)
+        r.cycle(2)
+        assert r.daemon.state.name == "FAULT"
+        assert any("reset refused" in t and f"joint {j + 1}" in t and "encoder has not changed" in t for t in seen), seen
+        r.nodes.clear(j)  # the encoder reads again ...
+        r.nodes.nudge(j, 50 * r.daemon.feedback_params.resolution[j])  # ... and the joint is moved by hand
+        r.cycle(2)
+        r.operator(OperatorCommand.RESET)
+        r.cycle(2)
+        assert r.daemon.state.name == "IDLE", r.daemon.status_text()
+    finally:
+        r.close()
