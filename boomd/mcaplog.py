@@ -361,11 +361,13 @@ class McapLog:
         if now + ahead_s - self._last_flush >= self.flush_interval_s:
             self._writer.flush()
             self._last_flush = now
-            if self._stream.tell() >= self.rotate_bytes or now - self._opened_at >= self.rotate_s:
-                self._writer.finish()
-                self._stream.close()
-                self._open()
-                self._prune()
+        # Rotation on every call, not only after a timed flush: a run faster than real time (lock step)
+        # flushes rarely by the wall clock, and its files grew far past rotate_mb.
+        if self._stream.tell() >= self.rotate_bytes or now - self._opened_at >= self.rotate_s:
+            self._writer.finish()
+            self._stream.close()
+            self._open()
+            self._prune()
 
     def close(self) -> None:
         if self._writer is not None:
