@@ -101,13 +101,6 @@ class ValveRanges:
     gain_error: float = 0.05
     saturation_fraction: float = 1.0
 
-    @classmethod
-    def around(cls, p: ValveParams) -> "ValveRanges":
-        """Ranges that contain the nominal model with margin: what a policy for that bridge trains on."""
-        return cls(lag_s=(0.66 * p.lag_s, 1.34 * p.lag_s), dead_time_s=(0.0, 2.0 * p.dead_time_s),
-                   deadband_fraction=(0.0, p.deadband_fraction * (1.0 + p.deadband_spread) * 1.2),
-                   gain_error=p.gain_error, saturation_fraction=p.saturation_fraction)
-
 
 def draw_randomized(ranges: ValveRanges, a_max, rng: np.random.Generator, k: int) -> ValveDraw:
     a_max = np.asarray(a_max, float)
@@ -116,13 +109,6 @@ def draw_randomized(ranges: ValveRanges, a_max, rng: np.random.Generator, k: int
                      deadband=rng.uniform(*ranges.deadband_fraction, (k, j)) * a_max,
                      limit=np.broadcast_to(ranges.saturation_fraction * a_max, (k, j)).copy(),
                      lag_s=rng.uniform(*ranges.lag_s, (k, 1)), dead_time_s=rng.uniform(*ranges.dead_time_s, (k, 1)))
-
-
-def ideal_valves(a_max, batch: tuple = ()) -> ValveDraw:
-    a_max = np.asarray(a_max, float)
-    shape = batch + a_max.shape
-    return ValveDraw(gain=np.ones(shape), deadband=np.zeros(shape), limit=np.broadcast_to(a_max, shape).copy(),
-                     lag_s=np.zeros(batch + (1,)), dead_time_s=np.zeros(batch + (1,)))
 
 
 def target_flow(u, valves: ValveDraw, xp=np, straight_through: bool = False):

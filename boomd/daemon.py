@@ -109,8 +109,6 @@ class Daemon:
         # timing.clock: the monotonic clock (scaled by time_scale), or the sim bridge's BusClock frames
         self.clock = clock or make_clock(config.timing, config.bus, self.codec, stop=self._stop)
         self.dt = config.dt
-        lim = config.limits
-        margin = np.where(self.model.prismatic, lim["position_margin_mm"], np.deg2rad(lim["position_margin_deg"]))
         self.limit_params = LimitParams.from_config(config, self.model)
         self.compensation = Compensation.from_config(config, self.model)
         self.engaged = np.zeros(self.model.n_joints, dtype=np.int64)  # the compensation's hysteresis state
