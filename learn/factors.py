@@ -1,0 +1,191 @@
+"""The DSAC-T factor study (issue 14, item 1): one choice the paper leaves open at a time, at a
+fixed budget, several seeds each, against the defaults; then the table.
+
+    python -m learn.factors list                 # the jobs and which are done
+    python -m learn.factors run [--log F]        # run every pending job, one at a time
+    python -m learn.factors table [--out F]      # the table from the run directories
+    python -m learn.factors eval-protocol        # the baseline's policies under other evaluations
+
+Each job trains in its own process (`python -m learn.factors one NAME`), one torch thread, into
+runs/factors/NAME. A job is done when its run.json holds the job's whole configuration (missing
+keys read as today's defaults, so runs made before an option existed still count); any other
+directory is started again. After each job `run` re-executes itself, so a checkout of newer code
+(and newer factors) is picked up between jobs and an interruption loses at most one job.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from learn.config import TrainConfig
+
+RUNS = Path(os.environ.get("BOOMD_FACTOR_RUNS", "runs/factors"))  # the study's run directories
+BUDGET = 10_000                      # iterations per run (the issue: ≥ 10⁴)
+SEEDS = (0, 1, 2)
+BASE = {"algo": "dsac-t", "representation": "dh-preview", "iterations": BUDGET, "threads": 1}
+ENV_STEPS = BUDGET * TrainConfig().env_steps_per_iter  # the baseline's environment steps
+
+# (factor, level, overrides, what it is). Order = priority: the queue runs seed 0 of every
+# row, then seed 1, then seed 2.
+FACTORS = [
+    ("baseline", "defaults", {}, "today's defaults (precision scaling, mixed starts, 600 steps, 20 env steps and 1 gradient step per iteration, τ 0.005)"),
+    ("scaling", "paper", {"scaling": "paper"}, "the paper's observation: scaled joints and δ in metres, no clip(100·δ), clip(1000·δ)"),
+    ("start", "home", {"start": "home"}, "every training episode from home (the evaluation's start)"),
+    ("start", "random", {"start": "random"}, "every training episode from a random posture"),
+    ("horizon", "200", {"horizon": 200}, "200-step training episodes (evaluation stays 600)"),
+    ("tau", "0.02", {"tau": 0.02}, "target networks (and ω) 4× faster"),
+    ("tau", "0.001", {"tau": 0.001}, "target networks (and ω) 5× slower"),
+    ("env_steps", "5-eqgrad", {"env_steps_per_iter": 5}, "5 env steps per iteration, 10⁴ gradient steps (¼ of the data)"),
+    ("env_steps", "80-eqgrad", {"env_steps_per_iter": 80}, "80 env steps per iteration, 10⁴ gradient steps (4× the data)"),
+    ("env_steps", "80-eqenv", {"env_steps_per_iter": 80, "iterations": ENV_STEPS // 80},
+     "80 env steps per iteration at the baseline's 2×10⁵ env steps (2 500 gradient steps)"),
+]
+
+
+def job_name(factor: str, level: str, seed: int) -> str:
+    return f"{factor}-{level}-s{seed}"
+
+
+def jobs() -> list[dict]:
+    out = []
+    for seed in SEEDS:
+        for factor, level, over, what in FACTORS:
+            cfg = TrainConfig.from_dict({**BASE, **over, "seed": seed})
+            out.append({"name": job_name(factor, level, seed), "factor": factor, "level": level, "seed": seed,
+                        "what": what, "config": cfg.to_dict()})
+    return out
+
+
+def _same_config(recorded: dict, wanted: dict) -> bool:
+    """Equal configurations, keys a run recorded before they existed reading as the defaults."""
+    try:
+        return TrainConfig.from_dict(recorded).to_dict() == wanted
+    except Exception:  # noqa: BLE001 — a key this code no longer knows: not the same run
+        return False
+
+
+def finished(job: dict) -> dict | None:
+    path = RUNS / job["name"] / "run.json"
+    if not path.exists():
+        return None
+    run = json.loads(path.read_text())
+    return run if _same_config(run.get("config", {}), job["config"]) else None
+
+
+def run_one(name: str) -> None:
+    from learn.loop import train
+
+    job = next(j for j in jobs() if j["name"] == name)
+    out = RUNS / name
+    if out.exists():
+        shutil.rmtree(out)  # an unfinished or mismatching run: start it again
+    cfg = TrainConfig.from_dict(job["config"])
+    train(cfg, out, command=f"python -m learn.factors one {name}")
+
+
+def run_all(log: Path | None) -> int:
+    """Run the first pending job in a child process, then re-execute (newer code between jobs)."""
+    pending = [j for j in jobs() if not finished(j)]
+    if not pending:
+        _log(log, "all jobs finished")
+        return 0
+    job = pending[0]
+    _log(log, f"start {job['name']} ({len(pending)} pending)")
+    t0 = time.time()
+    rc = subprocess.call([sys.executable, "-m", "learn.factors", "one", job["name"]])
+    done = finished(job)
+    if rc != 0 or not done:
+        _log(log, f"FAILED {job['name']} rc={rc}; stopping")
+        return 1
+    ev = done["eval"]
+    _log(log, f"done {job['name']}: {ev['current_mm']:.1f} / {ev['preview_mm']:.1f} mm, "
+              f"train {done['wall_time_s']:.0f} s, process {time.time() - t0:.0f} s")
+    os.execv(sys.executable, [sys.executable, "-m", "learn.factors", "run"] + (["--log", str(log)] if log else []))
+    return 0
+
+
+def _log(log: Path | None, msg: str) -> None:
+    line = f"{time.strftime('%Y-%m-%d %H:%M:%S')} {msg}"
+    print(line, flush=True)
+    if log:
+        with open(log, "a") as fh:
+            fh.write(line + "\n")
+
+
+# --- the table -------------------------------------------------------------------------------
+
+def _row_stats(runs: list[dict]):
+    cur = np.array([r["eval"]["current_mm"] for r in runs])
+    prev = np.array([r["eval"]["preview_mm"] for r in runs])
+    return cur, prev
+
+
+def table() -> str:
+    by_row: dict[tuple, list] = {}
+    for job in jobs():
+        by_row.setdefault((job["factor"], job["level"], job["what"]), []).append((job, finished(job)))
+    base = [r for _, r in by_row[("baseline", "defaults", FACTORS[0][3])] if r]
+    bc, bp = _row_stats(base) if base else (np.array([np.nan]), np.array([np.nan]))
+    lines = ["| factor | level | seeds: ε_current / ε_preview (mm) | mean ε_current / ε_preview (mm) | "
+             "vs baseline | within 10 mm | iterations / env steps | train wall s per run |",
+             "|---|---|---|---|---|---|---|---|"]
+    missing = []
+    for (factor, level, what), pairs in by_row.items():
+        runs = [r for _, r in pairs if r]
+        missing += [j["name"] for j, r in pairs if not r]
+        if not runs:
+            lines.append(f"| {factor} | {level} | not run | | | | | |")
+            continue
+        c, p = _row_stats(runs)
+        seeds = ", ".join(f"s{r['seed']} {r['eval']['current_mm']:.1f} / {r['eval']['preview_mm']:.1f}" for r in runs)
+        dc = 100 * (c.mean() / bc.mean() - 1)
+        dp = 100 * (p.mean() / bp.mean() - 1)
+        vs = "—" if factor == "baseline" else f"{dc:+.0f} % / {dp:+.0f} %"
+        within = np.mean([r["eval"]["within_10mm"] for r in runs])
+        wall = np.mean([r["wall_time_s"] for r in runs])
+        lines.append(f"| {factor} | {level} | {seeds} | {c.mean():.1f} / {p.mean():.1f} | {vs} | "
+                     f"{100 * within:.0f} % | {runs[0]['iterations']} / {runs[0]['env_steps']} | {wall:.0f} |")
+    out = "\n".join(lines) + "\n"
+    if missing:
+        out += f"\nNot (yet) run: {', '.join(missing)}.\n"
+    out += "\nLevels:\n\n" + "\n".join(f"- **{f} {lv}**: {w}" for f, lv, _, w in FACTORS) + "\n"
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m learn.factors", description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("list")
+    r = sub.add_parser("run")
+    r.add_argument("--log", type=Path)
+    o = sub.add_parser("one")
+    o.add_argument("name")
+    t = sub.add_parser("table")
+    t.add_argument("--out", type=Path)
+    args = ap.parse_args(argv)
+    if args.cmd == "list":
+        for j in jobs():
+            print(("done " if finished(j) else "     ") + j["name"])
+    elif args.cmd == "run":
+        return run_all(args.log)
+    elif args.cmd == "one":
+        run_one(args.name)
+    elif args.cmd == "table":
+        text = table()
+        if args.out:
+            args.out.write_text(text)
+        print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
