@@ -29,7 +29,7 @@ class TrainConfig:
     scaling: str = "precision"
     seed: int = 0
     # --- the paper (§V) ---
-    iterations: int = 50_000          # one iteration = one critic gradient step
+    iterations: int = 50_000          # one iteration = one batched env step + grad_steps_per_iter critic steps
     hidden: list = field(default_factory=lambda: [256, 256])
     activation: str = "relu"
     lr: float = 1e-3
@@ -41,8 +41,13 @@ class TrainConfig:
     batch_size: int = 256
     env_steps_per_iter: int = 20      # = the number of batched envs; one batched step per iteration
     policy_delay: int = 2             # DSAC-T/TD3: actor, alpha and targets every `delay` critic steps
+    grad_steps_per_iter: int = 1      # gradient steps after each batched env step (the loop counts them for `delay`)
+    reward_scale: float = 1.0         # DSAC-T: the critic learns reward_scale · r (GOPS's reward_scale; DSAC-T's code ships 1)
     log_alpha_init: float = 1.0
     target_entropy: float | None = None  # None: −dim(A) = −8
+    # DSAC-T's critic loss (SPEC §4); the values DSAC-T's and GOPS's code ship
+    dsac_clip: float | None = 3.0     # ŷ within ±dsac_clip·ω of Q; None: no clipping
+    dsac_bias: float = 0.1            # the +bias in both gradient coefficients
     # TD3/DDPG exploration, in normalised action units
     explore_noise: float = 0.1
     target_noise: float = 0.2
@@ -79,7 +84,8 @@ class TrainConfig:
         v.string(self.start, f"{p}.start", STARTS)
         v.string(self.eval_start, f"{p}.eval_start", STARTS)
         v.string(self.activation, f"{p}.activation", ACTIVATIONS)
-        for name in ("iterations", "batch_size", "env_steps_per_iter", "policy_delay", "eval_every", "eval_episodes",
+        for name in ("iterations", "batch_size", "env_steps_per_iter", "policy_delay", "grad_steps_per_iter",
+                     "eval_every", "eval_episodes",
                      "final_eval_episodes", "horizon", "eval_horizon", "checkpoint_every", "log_every", "threads",
                      "replay_size"):
             v.number(getattr(self, name), f"{p}.{name}", lo=1)
@@ -89,6 +95,16 @@ class TrainConfig:
         v.number(self.gamma, f"{p}.gamma", lo=0, hi=1)
         v.number(self.tau, f"{p}.tau", lo=0, hi=1)
         v.number(self.lr, f"{p}.lr", lo=0)
+        v.number(self.reward_scale, f"{p}.reward_scale", lo=0)
+        if self.reward_scale <= 0:
+            raise ValidationError(f"{p}.reward_scale", f"expected a positive factor, got {self.reward_scale!r}")
+        if self.dsac_clip is not None:
+            v.number(self.dsac_clip, f"{p}.dsac_clip", lo=0)
+        v.number(self.dsac_bias, f"{p}.dsac_bias", lo=0)
+        if self.algo != "dsac-t":
+            for name, default in (("reward_scale", 1.0), ("dsac_clip", 3.0), ("dsac_bias", 0.1)):
+                if getattr(self, name) != default:
+                    raise ValidationError(f"{p}.{name}", f"applies to dsac-t only (algo is {self.algo!r})")
         if not isinstance(self.hidden, (list, tuple)) or not self.hidden:
             raise ValidationError(f"{p}.hidden", f"expected a list of layer widths, got {self.hidden!r}")
         for i, h in enumerate(self.hidden):

@@ -5,6 +5,7 @@ fixed budget, several seeds each, against the defaults; then the table.
     python -m learn.factors run [--log F]        # run every pending job, one at a time
     python -m learn.factors table [--out F]      # the table from the run directories
     python -m learn.factors eval-protocol        # the baseline's policies under other evaluations
+                                                 # (`run` does it itself when a baseline seed finishes)
 
 Each job trains in its own process (`python -m learn.factors one NAME`), one torch thread, into
 runs/factors/NAME. A job is done when its run.json holds the job's whole configuration (missing
@@ -48,7 +49,28 @@ FACTORS = [
     ("env_steps", "80-eqgrad", {"env_steps_per_iter": 80}, "80 env steps per iteration, 10⁴ gradient steps (4× the data)"),
     ("env_steps", "80-eqenv", {"env_steps_per_iter": 80, "iterations": ENV_STEPS // 80},
      "80 env steps per iteration at the baseline's 2×10⁵ env steps (2 500 gradient steps)"),
+    ("reward_scale", "10", {"reward_scale": 10.0}, "the critic learns 10·r"),
+    ("reward_scale", "0.2", {"reward_scale": 0.2}, "the critic learns 0.2·r (GOPS's MuJoCo DSAC-T example)"),
+    ("grad_steps", "2-eqgrad", {"grad_steps_per_iter": 2, "iterations": BUDGET // 2},
+     "2 gradient steps per 20 env steps, 10⁴ gradient steps (½ of the data)"),
+    ("grad_steps", "2-eqenv", {"grad_steps_per_iter": 2},
+     "2 gradient steps per 20 env steps at the baseline's 2×10⁵ env steps (2×10⁴ gradient steps)"),
+    ("dsac_clip", "off", {"dsac_clip": None}, "σ's target ŷ not clipped to Q ± 3ω"),
+    ("dsac_bias", "1.0", {"dsac_bias": 1.0}, "bias 1.0 instead of 0.1 in both gradient coefficients"),
 ]
+
+# The evaluation protocol: the baseline's final policies evaluated other ways (no training).
+# (name, TrainConfig overrides of the evaluation, episodes)
+PROTOCOLS = [
+    ("default: 100 held-out targets, from home, 600 steps", {}, 100),
+    ("the in-training evaluation: first 20 of those targets", {}, 20),
+    ("another 100 targets (eval seed 20000003)", {"eval_seed": 20_000_003}, 100),
+    ("from mixed starts (half random postures)", {"eval_start": "mixed"}, 100),
+    ("from random postures", {"eval_start": "random"}, 100),
+    ("300 steps", {"eval_horizon": 300}, 100),
+    ("1000 steps", {"eval_horizon": 1000}, 100),
+]
+PROTOCOL_FILE = "eval-protocol.json"
 
 
 def job_name(factor: str, level: str, seed: int) -> str:
@@ -92,8 +114,45 @@ def run_one(name: str) -> None:
     train(cfg, out, command=f"python -m learn.factors one {name}")
 
 
+def eval_protocol() -> dict:
+    """Evaluate each finished baseline run's final policy under every PROTOCOLS entry."""
+    import torch
+
+    from boomd.model import default_model
+    from boomd.task import ObservationLayout
+    from learn.algos import make_agent
+    from learn.loop import evaluate_policy
+
+    model = default_model()
+    out = {}
+    for job in jobs():
+        run = finished(job) if job["factor"] == "baseline" else None
+        if not run:
+            continue
+        cfg = TrainConfig.from_dict(job["config"])
+        state = torch.load(RUNS / job["name"] / "checkpoints" / f"iter_{cfg.iterations:07d}.pt",
+                           map_location="cpu", weights_only=False)
+        agent = make_agent(cfg.algo, ObservationLayout(cfg.representation, cfg.scaling).dim, model.n_joints, cfg)
+        agent.load_state_dict(state["agent"])
+
+        def act(obs):
+            return agent.act(torch.as_tensor(obs, dtype=torch.float32)).numpy().astype(np.float64)
+
+        out[job["name"]] = {name: evaluate_policy(act, cfg.replace(**over), model, n) for name, over, n in PROTOCOLS}
+    return out
+
+
+def _protocol_stale() -> bool:
+    path = RUNS / PROTOCOL_FILE
+    have = set(json.loads(path.read_text())) if path.exists() else set()
+    return {j["name"] for j in jobs() if j["factor"] == "baseline" and finished(j)} != have
+
+
 def run_all(log: Path | None) -> int:
     """Run the first pending job in a child process, then re-execute (newer code between jobs)."""
+    if _protocol_stale():
+        rc = subprocess.call([sys.executable, "-m", "learn.factors", "eval-protocol"])
+        _log(log, f"eval-protocol rc={rc}")
     pending = [j for j in jobs() if not finished(j)]
     if not pending:
         _log(log, "all jobs finished")
@@ -158,6 +217,22 @@ def table() -> str:
     if missing:
         out += f"\nNot (yet) run: {', '.join(missing)}.\n"
     out += "\nLevels:\n\n" + "\n".join(f"- **{f} {lv}**: {w}" for f, lv, _, w in FACTORS) + "\n"
+    path = RUNS / PROTOCOL_FILE
+    if path.exists():
+        res = json.loads(path.read_text())
+        names = sorted(res)
+        out += ("\nThe evaluation protocol (the baseline's final policies, no training; "
+                f"{', '.join(names)}):\n\n| evaluation | per seed ε_current / ε_preview (mm) | mean | within 10 mm |\n"
+                "|---|---|---|---|\n")
+        for name, _, _ in PROTOCOLS:
+            rows = [res[r][name] for r in names if name in res[r]]
+            if not rows:
+                continue
+            c = np.mean([r["current_mm"] for r in rows])
+            p = np.mean([r["preview_mm"] for r in rows])
+            w = np.mean([r["within_10mm"] for r in rows])
+            seeds = ", ".join(f"{r['current_mm']:.1f} / {r['preview_mm']:.1f}" for r in rows)
+            out += f"| {name} | {seeds} | {c:.1f} / {p:.1f} | {100 * w:.0f} % |\n"
     return out
 
 
@@ -169,6 +244,7 @@ def main(argv=None) -> int:
     r.add_argument("--log", type=Path)
     o = sub.add_parser("one")
     o.add_argument("name")
+    sub.add_parser("eval-protocol")
     t = sub.add_parser("table")
     t.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
@@ -179,6 +255,8 @@ def main(argv=None) -> int:
         return run_all(args.log)
     elif args.cmd == "one":
         run_one(args.name)
+    elif args.cmd == "eval-protocol":
+        (RUNS / PROTOCOL_FILE).write_text(json.dumps(eval_protocol(), indent=1))
     elif args.cmd == "table":
         text = table()
         if args.out:

@@ -118,15 +118,17 @@ class Trainer:
         return {k: torch.as_tensor(v, device=self.device) for k, v in b.items()}
 
     def train_iteration(self) -> dict[str, float]:
-        """One iteration: one batched env step, then one gradient step. Returns the losses."""
+        """One iteration: one batched env step, then grad_steps_per_iter gradient steps. Returns the last losses."""
         if len(self.buffer) < self.cfg.warmup:
             self.warmup()
         self._collect(random=False)
         self.iteration += 1
-        info = self.agent.update(self._batch(), self.iteration)
-        for k, val in info.items():
-            self._loss_sums[k] = self._loss_sums.get(k, 0.0) + val
-            self._loss_counts[k] = self._loss_counts.get(k, 0) + 1
+        g = self.cfg.grad_steps_per_iter
+        for k in range(g):  # the agent counts gradient steps (its policy delay)
+            info = self.agent.update(self._batch(), (self.iteration - 1) * g + k + 1)
+            for key, val in info.items():
+                self._loss_sums[key] = self._loss_sums.get(key, 0.0) + val
+                self._loss_counts[key] = self._loss_counts.get(key, 0) + 1
         return info
 
     def act_numpy(self, obs: np.ndarray) -> np.ndarray:

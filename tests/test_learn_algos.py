@@ -215,3 +215,17 @@ def test_shaped_reward_adds_a_log_precision_term():
     np.testing.assert_allclose(r_shaped - r_paper,
                                -0.02 * (np.log1p(info["current_mm"]) + np.log1p(info["preview_mm"])))
     assert shaped_reward(np.zeros(1), np.zeros(1), 0.02)[0] == 0.0
+
+
+def test_grad_steps_per_iter_runs_that_many_updates_per_env_step():
+    cfg = _boom_cfg("dsac-t", grad_steps_per_iter=3)
+    tr = Trainer(cfg, None)
+    calls = []
+    real = tr.agent.update
+    tr.agent.update = lambda b, it: (calls.append(it), real(b, it))[1]
+    tr.warmup()
+    steps0 = tr.env_steps
+    for _ in range(2):
+        tr.train_iteration()
+    assert calls == [1, 2, 3, 4, 5, 6]  # the agent sees gradient steps (its policy delay counts them)
+    assert tr.env_steps - steps0 == 2 * cfg.env_steps_per_iter and tr.iteration == 2

@@ -136,3 +136,41 @@ def test_squashed_gaussian_log_prob_and_clamp():
     np.testing.assert_allclose(det, actor.deterministic(obs).detach().numpy(), atol=1e-6)
     assert layers[-1][0].shape == (2, 16)
     assert math.isfinite(logp.sum().item())
+
+
+def test_dsac_clip_and_bias_options_change_the_critic_gradient():
+    q, sigma, y_q, y_z = _batch()
+    omega = torch.tensor(0.7, dtype=torch.float64)
+    n = len(q)
+
+    def grads(**kw):
+        qq, ss = q.clone().requires_grad_(True), sigma.clone().requires_grad_(True)
+        return [g * n for g in torch.autograd.grad(dsac_t.critic_loss(qq, ss, y_q, y_z, omega, **kw), (qq, ss))]
+
+    gq, gs = grads()
+    gq_off, gs_off = grads(clip=None)
+    torch.testing.assert_close(gq_off, gq)  # the clip acts on σ's target only
+    unclipped = -(omega**2 + 0.1) * ((q - y_z) ** 2 - sigma**2) / (sigma**3 + 0.1)
+    torch.testing.assert_close(gs_off, unclipped)
+    gq_b, gs_b = grads(bias=1.0)
+    torch.testing.assert_close(gq_b, -(omega**2 + 1.0) * (y_q - q) / (sigma**2 + 1.0))
+    assert not torch.allclose(gs_b, gs)
+
+
+def test_reward_scale_scales_the_critic_targets_reward():
+    agent, _ = _agent()
+    scaled, _ = _agent(reward_scale=10.0)
+    b = _random_batch()
+    yq, yz = agent.critic_targets(b)
+    yq10, yz10 = scaled.critic_targets(b)  # same seed: same networks and noise
+    torch.testing.assert_close(yq10 - yq, 9.0 * b["rew"])
+    torch.testing.assert_close(yz10 - yz, 9.0 * b["rew"])
+
+
+def test_dsac_only_options_are_refused_for_other_algorithms():
+    from boomd.errors import ValidationError
+
+    for key, val in (("reward_scale", 10.0), ("dsac_clip", None), ("dsac_bias", 1.0)):
+        with pytest.raises(ValidationError, match=f"{key}.*dsac-t only"):
+            TrainConfig(algo="sac", **{key: val})
+    assert TrainConfig(dsac_clip=None).dsac_clip is None

@@ -23,9 +23,9 @@ import torch
 from learn.algos.base import Agent, frozen
 from learn.networks import DistributionalCritic, SquashedGaussianActor, adam, polyak
 
-BIAS = 0.1        # the +0.1 in both gradient coefficients
+BIAS = 0.1        # the +0.1 in both gradient coefficients (config.dsac_bias's default)
 EPS_CLIP = 3.0    # clip of the sampling noise ε
-TARGET_CLIP = 3.0  # ŷ within ±3ω of Q
+TARGET_CLIP = 3.0  # ŷ within ±3ω of Q (config.dsac_clip's default)
 
 
 def targets(q1_next, s1_next, q2_next, s2_next, logp_next, rew, done, alpha, gamma, eps1, eps2):
@@ -47,13 +47,14 @@ def update_omega(omega, sigma, tau):
     return batch_mean if omega is None else (1.0 - tau) * omega + tau * batch_mean
 
 
-def critic_loss(q, sigma, y_q, y_z, omega):
-    """One critic's loss: detached coefficients times Q and σ, so the gradients are SPEC §4's."""
+def critic_loss(q, sigma, y_q, y_z, omega, clip=TARGET_CLIP, bias=BIAS):
+    """One critic's loss: detached coefficients times Q and σ, so the gradients are SPEC §4's
+    (`clip` None: ŷ = y_z unclipped)."""
     q_d, s_d = q.detach(), sigma.detach()
-    y_hat = q_d + (y_z - q_d).clamp(-TARGET_CLIP * omega, TARGET_CLIP * omega)
-    scale = omega.pow(2) + BIAS
-    coef_q = -(y_q - q_d) / (s_d.pow(2) + BIAS)
-    coef_s = -((q_d - y_hat).pow(2) - s_d.pow(2)) / (s_d.pow(3) + BIAS)
+    y_hat = y_z if clip is None else q_d + (y_z - q_d).clamp(-clip * omega, clip * omega)
+    scale = omega.pow(2) + bias
+    coef_q = -(y_q - q_d) / (s_d.pow(2) + bias)
+    coef_s = -((q_d - y_hat).pow(2) - s_d.pow(2)) / (s_d.pow(3) + bias)
     return (scale * (coef_q * q + coef_s * sigma)).mean()
 
 
@@ -86,7 +87,7 @@ class DSACT(Agent):
             q1n, s1n = self.critic1_target(b["next_obs"], a2)
             q2n, s2n = self.critic2_target(b["next_obs"], a2)
             eps = torch.randn((2,) + q1n.shape, generator=self.gen, device=q1n.device)
-            return targets(q1n, s1n, q2n, s2n, logp2, b["rew"], b["done"], self.log_alpha.exp(),
+            return targets(q1n, s1n, q2n, s2n, logp2, b["rew"] * self.cfg.reward_scale, b["done"], self.log_alpha.exp(),
                            self.cfg.gamma, eps[0], eps[1])
 
     def update(self, b, iteration):
@@ -96,7 +97,8 @@ class DSACT(Agent):
         q2, s2 = self.critic2(b["obs"], b["act"])
         self.omega1 = update_omega(self.omega1, s1, cfg.tau)
         self.omega2 = update_omega(self.omega2, s2, cfg.tau)
-        loss_q = critic_loss(q1, s1, y_q, y_z, self.omega1) + critic_loss(q2, s2, y_q, y_z, self.omega2)
+        kw = {"clip": cfg.dsac_clip, "bias": cfg.dsac_bias}
+        loss_q = critic_loss(q1, s1, y_q, y_z, self.omega1, **kw) + critic_loss(q2, s2, y_q, y_z, self.omega2, **kw)
         opt = self.optims["critic"]
         opt.zero_grad(set_to_none=True)
         loss_q.backward()
