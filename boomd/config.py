@@ -206,6 +206,17 @@ _OPTIONAL: dict[str, dict[str, tuple]] = {
         "port": ("int", 0, 65535),  # 0: any free port (its number is in the log's events)
         "queue": ("int", 1, 100000),  # cycles waiting for the publisher thread; more are dropped
     },
+    # The fine-positioning stage after the controller's approach (boomd.controllers.finish).
+    "finish": {
+        "enabled": ("bool",),
+        "enter_collar_mm": ("number", 0.1, 1000.0),
+        "enter_toe_mm": ("number", 0.1, 1000.0),
+        "gain": ("number", 0.05, 1.0),
+        "blend": ("number", 0.01, 1.0),
+        "done_collar_mm": ("number", 0.0, 100.0),
+        "done_toe_mm": ("number", 0.0, 100.0),
+        "max_rate_fraction": ("number", 0.01, 1.0),
+    },
 }
 
 
@@ -229,6 +240,7 @@ class Config:
     base_dir: Path = field(default_factory=Path.cwd)
     raw: dict = field(default_factory=dict)
     foxglove: dict = field(default_factory=dict)
+    finish: dict = field(default_factory=dict)
     rig_pose: Any = None  # boomd.plans.RigPose: the boom base in the tunnel's frame, for `frame: tunnel` plans
 
     @property
@@ -334,7 +346,7 @@ class Resolved:
 
 def resolve(config: Config) -> Resolved:
     """Load model, plan and controller; errors name the config key and the file."""
-    from boomd.controllers import make_controller
+    from boomd.controllers import finish, make_controller
     from boomd.model import load_model
     from boomd.plans import load_plan
 
@@ -348,6 +360,7 @@ def resolve(config: Config) -> Resolved:
         raise ValidationError(f"{config.source}.plan", "the plan has no holes")
     try:
         controller = make_controller(config.controller_spec(), model, control_hz=config.timing["rate_hz"])
+        controller = finish.wrap(controller, config, model)
     except BoomdError as exc:
         raise ValidationError(f"{config.source}.controller", str(exc)) from None
     except (OSError, ValueError, KeyError) as exc:

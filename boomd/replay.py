@@ -485,7 +485,7 @@ def logged_controller_spec(run: Run) -> str:
     name = meta.get("controller", {}).get("name")
     if not name:
         raise BoomdError(f"{run.files[0].path}: the log's metadata names no controller; give --controller")
-    return name
+    return name.removesuffix("+finish")  # the finish stage comes from the logged config (rerun)
 
 
 def _floats(values) -> np.ndarray:
@@ -527,7 +527,7 @@ def rerun(run: Run, controller_spec: str | None = None, top: int = 5) -> dict:
     count: step_count 1); a new seek resets the controller on that cycle's posture, as the daemon does."""
     from boomd.clock import ManualClock
     from boomd.config import Resolved
-    from boomd.controllers import make_controller
+    from boomd.controllers import finish, make_controller
     from boomd.daemon import Daemon
     from boomd.kinematics import forward
     from boomd.notify import Notifier
@@ -537,7 +537,9 @@ def rerun(run: Run, controller_spec: str | None = None, top: int = 5) -> dict:
     plan = logged_plan(run, model)
     config = logged_config(run)
     spec = controller_spec or logged_controller_spec(run)
-    controller = make_controller(spec, model)
+    controller = make_controller(spec, model, control_hz=config.timing["rate_hz"])
+    if str(run.metadata.get("controller", {}).get("name", "")).endswith("+finish"):
+        controller = finish.wrap(controller, config, model)  # the daemon ran its finish stage: so does the re-run
     daemon = Daemon(config, Resolved(config, model, plan, controller), clock=ManualClock(),
                     notifier=Notifier(enabled=False), enable_log=False)
     n = model.n_joints
@@ -571,7 +573,7 @@ def rerun(run: Run, controller_spec: str | None = None, top: int = 5) -> dict:
             try:
                 if rec["step_count"] == 1:
                     controller.reset(q, hole)
-                request = np.asarray(controller.command(q, hole, pose=forward(model, q)), dtype=float)
+                request = np.asarray(controller.command(q, hole, pose=forward(model, q), previous=u_prev), dtype=float)
             except Exception:  # noqa: BLE001 - as the daemon: a failing controller is a NaN request
                 request = np.full(n, math.nan)
         pose = forward(model, q) if np.all(np.isfinite(q)) else None

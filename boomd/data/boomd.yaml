@@ -65,11 +65,25 @@ feedback:
   motion_min_fraction: 0.05   # ... rates steadily one way at ≥ this fraction of a_max must move the joint
 
 alignment:
-  precision_collar_mm: 5.0    # ALIGNED: collar error within this ... (what resolved-rate reaches through
-  precision_toe_mm: 8.0       # ... and toe error within this ...    the valves today; the goal is sub-mm)
+  precision_collar_mm: 0.5    # ALIGNED: collar error within this ... (sub-millimetre: what the finish
+  precision_toe_mm: 0.8       # ... and toe error within this ...     stage reaches through the valves)
   hold_cycles: 5              # ... for this many cycles ...
   still_fraction: 0.05        # ... while every sent rate is below this fraction of a_max (settled)
   time_limit_s: 60.0          # a hole not at precision after this long ends (IDLE) with its residual and stalled joints
+
+# The last millimetre (boomd/controllers/finish.py): near the hole the controller hands over to a
+# fine-positioning stage that corrects with the joints whose smallest pulse through the valve
+# deadband is worth sending (telescope, feed extension, feed roll: ~0.05 mm at the bit) and leaves
+# the rest still. It predicts where the boom settles from the actuator: section and the rates sent.
+finish:
+  enabled: true
+  enter_collar_mm: 10.0       # hand over once the predicted collar error is within this ...
+  enter_toe_mm: 15.0          # ... and the toe error within this (back to the controller past 3×)
+  gain: 0.8                   # fraction of the predicted correction sent per cycle
+  blend: 0.3                  # weight of each encoder reading in the blended posture (noise vs lag)
+  done_collar_mm: 0.15        # nothing is sent while the predicted errors are within these
+  done_toe_mm: 0.25
+  max_rate_fraction: 0.2      # the stage's rates stay within this fraction of a_max
 
 timing:
   rate_hz: 10.0

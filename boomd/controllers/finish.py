@@ -1,0 +1,173 @@
+"""The last millimetre: a fine-positioning stage after any controller's approach.
+
+Through the real valves a joint cannot move less than one control period at the smallest rate
+that passes its deadband (the output stage's compensation floor): about 0.2 mrad for the boom's
+revolute joints, 1.5 mm at the bit for the swing joint. A controller that spreads its last
+correction over all eight joints (resolved-rate by a_max, a policy by what it learned) therefore
+dithers a millimetre or more around the hole. The boom is redundant: the telescope, the feed
+extension and the feed roll (its 300 mm offset turns the feed's axis sideways without turning its
+direction) move the bit by some 0.05 mm per smallest pulse. Near the hole this stage plans each
+correction with the joints whose smallest pulse is worth sending and leaves the rest still:
+
+- it predicts where the boom will settle: the measured posture (blended with the nominal actuator
+  model's displacement, so one count of encoder noise is not taken for motion) plus what the flow
+  still in the valves will add (`boomd.actuator`: lag and dead time of the daemon's `actuator:`
+  section, the commands actually sent);
+- it solves the collar and toe errors at that posture by least squares weighted by each joint's
+  motion at the bit, and drops, one at a time, the joint whose share is under half its smallest
+  pulse (that motion would be all rounding), solving again with the rest;
+- it sends each kept joint its share (at least the smallest pulse) so that the output stage's
+  compensation sends exactly that rate, and nothing once no joint's pulse would help.
+
+Approach (the inner controller) and finish switch by the predicted errors, with hysteresis.
+State: the model flow and the blended posture, both functions of the cycles since the seek began
+(the feedback and the rates sent), so a replay of the log from the seek's first cycle reproduces it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from boomd import actuator
+from boomd.controllers.base import Controller
+from boomd.ik import error_and_jacobian
+
+
+@dataclass(frozen=True)
+class FinishParams:
+    enter_collar_mm: float = 10.0  # finish once the predicted collar error is within this ...
+    enter_toe_mm: float = 15.0  # ... and the toe error within this; back to the approach past 3×
+    gain: float = 0.8  # fraction of the predicted correction sent per cycle (the valves' gain is off by ±5 %)
+    blend: float = 0.3  # weight of each new encoder reading in the blended posture
+    done_collar_mm: float = 0.15  # nothing is sent while the predicted errors are within these
+    done_toe_mm: float = 0.25
+    max_rate_fraction: float = 0.2  # the finish's rates stay within this fraction of a_max (one slew step)
+
+
+class Finisher(Controller):
+    """`inner` until the bit is near the hole, then the fine-positioning stage (module docstring)."""
+
+    def __init__(self, model, inner: Controller, params: FinishParams, *, dt: float, lag_s: float, dead_time_s: float,
+                 feedback_age_s: float, deadband, min_rate, request_for=None):
+        super().__init__(model)
+        self.inner, self.p, self.dt = inner, params, float(dt)
+        self.name = f"{inner.name}+finish"
+        n = model.n_joints
+        # The nominal valves (gain 1, calibrated deadband): what the daemon believes it commands.
+        self.valves = actuator.ValveDraw(gain=np.ones(n), deadband=np.broadcast_to(np.asarray(deadband, float), (n,)).copy(),
+                                         limit=np.asarray(model.a_max, float).copy(), lag_s=np.array([float(lag_s)]),
+                                         dead_time_s=np.array([float(dead_time_s)]))
+        self.feedback_age_s = float(feedback_age_s)
+        self.min_rate = np.broadcast_to(np.asarray(min_rate, float), (n,)).copy()  # smallest rate the output stage sends
+        self.request_for = request_for  # sent rate → the request that makes the output stage send it (None: itself)
+        self.reset(None, None)
+
+    @property
+    def policy(self):  # the daemon logs a policy's identity through the controller
+        return getattr(self.inner, "policy", None)
+
+    def describe(self) -> dict:
+        return {**self.inner.describe(), "name": self.name, "finish": "on", "finish_enter_mm":
+                f"{self.p.enter_collar_mm:g}/{self.p.enter_toe_mm:g}"}
+
+    def reset(self, q, hole) -> None:
+        if q is not None:
+            self.inner.reset(q, hole)
+        n = self.model.n_joints
+        self.flow = np.zeros(n)  # the nominal valves' flow now (joint units per s)
+        self.sent_before = np.zeros(n)  # the command before `previous` (what drove the dead time)
+        self.q_est = None if q is None else np.asarray(q, float).copy()
+        self.finishing = False
+
+    # --- the valves' state -------------------------------------------------------------------
+
+    def _advance(self, previous):
+        """Move the model over the period that `previous` (the rates sent last cycle) drove."""
+        d, self.flow = actuator.control_step(previous, self.sent_before, self.flow, self.valves, self.dt)
+        self.sent_before = previous.copy()
+        return d
+
+    def pending(self, previous):
+        """Displacement still to come if nothing more were sent: the dead time on `previous`, then
+        the lag running down."""
+        v = self.valves
+        d1, v1 = actuator.lag(self.flow, actuator.target_flow(previous, v), v.dead_time_s, v.lag_s)
+        return d1 + v1 * v.lag_s
+
+    # --- the cycle -----------------------------------------------------------------------------
+
+    def command(self, q, hole, pose=None, previous=None):
+        q = np.asarray(q, float)
+        previous = np.zeros_like(q) if previous is None else np.asarray(previous, float)
+        moved = self._advance(previous)
+        measured = q + self.flow * self.feedback_age_s  # the reading is one feedback age old
+        self.q_est = measured.copy() if self.q_est is None else self.q_est + moved + self.p.blend * (measured - self.q_est - moved)
+        settled_q = self.q_est + self.pending(previous)
+        err, jac = error_and_jacobian(self.model, settled_q[None], hole.collar_mm, hole.toe_mm, hole.length_mm)
+        err, jac = err[0], jac[0]
+        collar, toe = float(np.linalg.norm(err[:3])), float(np.linalg.norm(err[3:]))
+        p = self.p
+        if self.finishing and (collar > 3 * p.enter_collar_mm or toe > 3 * p.enter_toe_mm):
+            self.finishing = False
+        elif not self.finishing and collar <= p.enter_collar_mm and toe <= p.enter_toe_mm:
+            self.finishing = True
+        if not self.finishing:
+            return self.inner.command(q, hole, pose=pose, previous=previous)
+        if collar <= p.done_collar_mm and toe <= p.done_toe_mm:
+            return np.zeros_like(q)
+        rates = self.fine_rates(err, jac)
+        return rates if self.request_for is None else self.request_for(rates)
+
+    def fine_rates(self, err, jac) -> np.ndarray:
+        """Rates (sent) for the correction `err` (collar − tip, toe − preview) with Jacobian `jac`."""
+        n = self.model.n_joints
+        reach = np.linalg.norm(jac, axis=0)  # mm at the bit (both points) per unit of each joint
+        weight = 1.0 / np.maximum(reach, 1e-9)
+        pulse = self.min_rate * self.dt  # the smallest move each joint can make (joint units)
+        active = np.ones(n, bool)
+        step = np.zeros(n)
+        for _ in range(n):
+            step = np.zeros(n)
+            cols = jac[:, active] * weight[active]
+            step[active] = weight[active] * (np.linalg.pinv(cols, rcond=1e-6) @ err) * self.p.gain
+            share = np.abs(step) / np.maximum(pulse, 1e-12)  # a joint with no deadband: any share is worth it
+            weak = active & (share < 0.5)
+            if not weak.any():
+                break
+            active[np.flatnonzero(weak)[np.argmin(share[weak])]] = False
+            if not active.any():
+                return np.zeros(n)
+        rates = step / self.dt
+        peak = float(np.max(np.abs(rates) / (self.p.max_rate_fraction * self.model.a_max)))
+        if peak > 1.0:
+            rates = rates / peak  # a large correction: its direction kept, spread over more cycles
+        return np.where(active, np.sign(rates) * np.maximum(np.abs(rates), self.min_rate), 0.0)
+
+
+def wrap(controller: Controller, config, model) -> Controller:
+    """The daemon config's `finish:` stage around `controller` (itself when finish.enabled is false)."""
+    f = config.finish
+    if not f["enabled"]:
+        return controller
+    from boomd.limits import Compensation
+
+    a = config.actuator
+    deadband = np.asarray(a["deadband_fraction"], float) * model.a_max * config.limits["rate_scale"]
+    comp = Compensation.from_config(config, model)
+    rate_limit = np.asarray(model.a_max, float) * config.limits["rate_scale"]
+    if comp is None:
+        # Without compensation the stage lifts its own pulses past the deadband, by the same margin.
+        min_rate, request_for = deadband * (1.0 + config.output["compensation_margin"]), None
+    else:
+        slope = (rate_limit - comp.floor) / rate_limit
+        min_rate = comp.floor + comp.engage * slope  # the smallest rate the compensation sends on engaging
+
+        def request_for(rates):
+            """The request whose compensated output is `rates` (each 0 or ≥ min_rate)."""
+            mag = np.maximum((np.abs(rates) - comp.floor) / slope, comp.engage)
+            return np.where(rates != 0.0, np.sign(rates) * mag, 0.0)
+    params = FinishParams(**{k: float(f[k]) for k in FinishParams.__dataclass_fields__})
+    return Finisher(model, controller, params, dt=config.dt, lag_s=a["lag_s"], dead_time_s=a["dead_time_s"],
+                    feedback_age_s=a["feedback_age_s"], deadband=deadband, min_rate=min_rate, request_for=request_for)

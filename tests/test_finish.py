@@ -1,0 +1,148 @@
+"""The finish stage (boomd/controllers/finish.py): which joints carry the last millimetre, what it
+sends through the output stage, and what it reaches through the simulated valves."""
+
+import json
+
+import numpy as np
+import pytest
+
+from boomd import actuator
+from boomd.config import load_config, resolve, with_settings
+from boomd.controllers import make_controller
+from boomd.controllers.finish import Finisher, wrap
+from boomd.ik import error_and_jacobian
+from boomd.kinematics import forward
+from boomd.limits import Compensation, compensate
+from boomd.model import default_model
+from boomd.plans import Hole
+
+
+@pytest.fixture(scope="module")
+def model():
+    return default_model()
+
+
+@pytest.fixture(scope="module")
+def config():
+    return load_config()
+
+
+def _hole_near(model, q, offset_mm, turn_rad=0.0, length_mm=3000.0):
+    """A hole whose collar is `offset_mm` from the bit at q, its axis turned by `turn_rad` about z."""
+    pose = forward(model, q)
+    c, s = np.cos(turn_rad), np.sin(turn_rad)
+    axis = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ pose.direction
+    collar = pose.tip_mm + np.asarray(offset_mm, float)
+    return Hole("H", collar, collar + length_mm * axis)
+
+
+def _finisher(config, model):
+    f = wrap(make_controller("resolved-rate", model), config, model)
+    assert isinstance(f, Finisher)
+    return f
+
+
+def _plan(f, model, q, hole):
+    err, jac = error_and_jacobian(model, q[None], hole.collar_mm, hole.toe_mm, hole.length_mm)
+    return f.fine_rates(err[0], jac[0])
+
+
+JOINTS = ["boom_swing", "boom_lift", "boom_telescope", "boom_rotation", "feed_swing", "feed_tilt", "feed_roll",
+          "feed_extension"]
+FINE = [2, 6, 7]  # telescope, feed roll, feed extension: ~0.05 mm at the bit per smallest pulse
+
+
+def test_a_sub_millimetre_offset_is_carried_by_the_short_lever_joints_alone(config, model):
+    f = _finisher(config, model)
+    q = model.home
+    # (At home no short-lever joint moves the bit vertically: a pure vertical 0.4 mm is left as it is.)
+    for offset in ([0.0, 0.3, 0.0], [0.4, 0.0, 0.0], [0.2, -0.3, 0.05]):
+        hole = _hole_near(model, q, offset)
+        err, jac = error_and_jacobian(model, q[None], hole.collar_mm, hole.toe_mm, hole.length_mm)
+        smallest_move_mm = np.linalg.norm(jac[0], axis=0) * f.min_rate * f.dt  # at the bit, per joint
+        rates = f.fine_rates(err[0], jac[0])
+        moving = np.flatnonzero(rates)
+        assert moving.size, offset
+        # Only joints whose smallest pulse is finer than the correction move; swing and lift
+        # (~1.5 mm per pulse) stay still, and the fine joints take part.
+        assert np.all(smallest_move_mm[moving] < np.linalg.norm(offset)), (offset, dict(zip(JOINTS, rates)))
+        assert rates[0] == 0.0 and rates[1] == 0.0 and set(moving) & set(FINE)
+
+
+def test_a_direction_error_moves_the_revolute_joints_and_larger_offsets_use_them_too(config, model):
+    f = _finisher(config, model)
+    q = np.zeros(model.n_joints)
+    turned = _plan(f, model, q, _hole_near(model, q, [0.0, 0.0, 0.0], turn_rad=0.003))
+    assert np.any(turned[[0, 1, 3, 4, 5]] != 0.0)  # the toe is 9 mm off: only a joint that turns the feed helps
+    far = _plan(f, model, q, _hole_near(model, q, [0.0, 8.0, 5.0]))
+    assert np.count_nonzero(far) > len(FINE)
+
+
+def test_every_rate_it_sends_passes_the_deadband_and_stays_within_its_share_of_a_max(config, model):
+    f = _finisher(config, model)
+    rng = np.random.default_rng(3)
+    q = np.zeros(model.n_joints)
+    cap = f.p.max_rate_fraction * model.a_max
+    for _ in range(50):
+        hole = _hole_near(model, q, rng.normal(0.0, 2.0, 3), turn_rad=rng.normal(0.0, 0.001))
+        rates = _plan(f, model, q, hole)
+        moving = rates != 0.0
+        assert np.all(np.abs(rates[moving]) >= f.min_rate[moving] * (1 - 1e-12))
+        assert np.all(np.abs(rates) <= cap * (1 + 1e-12))
+        # The packaged calibration lifts past the largest deadband the bridge may draw (±25 %).
+        assert np.all(f.min_rate >= 1.25 * 0.02 * model.a_max)
+
+
+def test_through_the_compensation_the_output_stage_sends_exactly_the_planned_rates(config, model):
+    comp = Compensation.from_config(config, model)
+    assert comp is not None  # packaged: compensation on
+    f = _finisher(config, model)
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        planned = np.where(rng.random(model.n_joints) < 0.5, 0.0, rng.choice([-1, 1], model.n_joints) *
+                           f.min_rate * rng.uniform(1.0, 3.0, model.n_joints))
+        sent, _ = compensate(comp, f.request_for(planned), np.zeros(model.n_joints, np.int64), model.a_max)
+        np.testing.assert_allclose(sent, planned, rtol=1e-12, atol=1e-15)
+
+
+def test_without_compensation_the_stage_lifts_its_own_pulses(config, model):
+    off = with_settings(config, ["output.deadband_compensation=false"])
+    f = wrap(make_controller("resolved-rate", model), off, model)
+    assert f.request_for is None
+    np.testing.assert_allclose(f.min_rate, 0.02 * model.a_max * (1 + off.output["compensation_margin"]))
+
+
+def test_the_prediction_counts_the_whole_pulse_the_valves_still_carry(config, model):
+    f = _finisher(config, model)
+    pulse = f.min_rate * 2.0
+    moved = f._advance(pulse)  # one period on the pulse (after the dead time)
+    zero = np.zeros(model.n_joints)
+    total = moved + f.pending(pulse)  # the pulse still drives the next dead time, then nothing
+    # A first-order lag keeps the area: the pulse's whole displacement is rate × period.
+    np.testing.assert_allclose(total, pulse * f.dt, rtol=1e-9)
+    d, v = actuator.control_step(zero, pulse, f.flow, f.valves, f.dt)
+    assert np.all(d > 0) and np.all(np.abs(v) < np.abs(f.flow))
+
+
+def test_finish_off_leaves_the_controller_as_it_is(config, model):
+    off = with_settings(config, ["finish.enabled=false"])
+    assert not isinstance(resolve(off).controller, Finisher)
+    on = resolve(config).controller
+    assert isinstance(on, Finisher) and on.name.endswith("+finish") and on.policy is not None
+
+
+@pytest.mark.parametrize("finish", [True, False])
+def test_hil_reaches_sub_millimetre_precision_only_with_the_finish_stage(tmp_path, finish):
+    pytest.importorskip("mujoco")
+    from boomd.cli import main
+
+    out = tmp_path / "demo.json"
+    code = main(["demo", "--holes", "3", "--controller", "resolved-rate", "--set",
+                 f"finish.enabled={str(finish).lower()}", "--log-dir", str(tmp_path), "--json", str(out), "--quiet"])
+    assert code == 0
+    holes = json.loads(out.read_text())["holes"]
+    if finish:
+        assert all(h["daemon_aligned"] for h in holes)
+        assert max(h["current_mm"] for h in holes) <= 0.5 and max(h["preview_mm"] for h in holes) <= 0.8
+    else:  # the approach alone dithers a millimetre or more: no hole reaches the packaged precision
+        assert not any(h["daemon_aligned"] for h in holes)
