@@ -152,6 +152,8 @@ class Daemon:
         self.on_event = None  # called with (foxglove level, text) of each event: `boomd run` prints them
         self._scene_hole: int | None = -1
         self.live = None  # the Foxglove live view (boomd.live), opened by open() when foxglove.enabled
+        self._encoded: dict[str, bytes] = {}  # topic → this cycle's logged message (for the live view)
+        self._tf_json = None  # boomd.mcaplog.TransformsEncoder, made with the first /tf
 
     # --- setup and teardown -----------------------------------------------------------
 
@@ -297,15 +299,19 @@ class Daemon:
         floor_t = self.t_prev_cycle if self.t_prev_cycle > -math.inf else now - self.dt
         p, tracks, drops = self.feedback_params, self.tracks, self.stats.drops
         kinds = self.codec._kind
+        # Looked up once: the loop runs for every frame, ~80 a cycle.
+        recv, from_wall = self.bus.recv, self.clock.from_wall
+        check_e2e, decode_feedback = self.codec.check_e2e, self.codec.decode_feedback
+        check_frame, check_reading = feedback.check_frame, feedback.check_reading
         for _ in range(MAX_FRAMES_PER_CYCLE):
             try:
-                msg = self.bus.recv(timeout=0.0)
+                msg = recv(timeout=0.0)
             except can.CanError as exc:
                 self._fault(FaultCode.BUS_ERROR, None, f"receive failed: {exc}")
                 break
             if msg is None:
                 break
-            arrival = self.clock.from_wall(msg.timestamp)
+            arrival = from_wall(msg.timestamp)
             t = now if arrival is None else min(max(arrival, floor_t), now)
             if log_raw:
                 rx_t.append(int(t * 1e6))
@@ -324,15 +330,15 @@ class Daemon:
             name, j = kind
             if name == "feedback":
                 try:
-                    verdict = feedback.check_frame(p, tracks[j], j, t, self.codec.check_e2e(msg.arbitration_id, msg.data))
+                    verdict = check_frame(p, tracks[j], j, t, check_e2e(msg.arbitration_id, msg.data))
                 except E2EError as exc:
-                    verdict = feedback.check_frame(p, tracks[j], j, t, None, exc.reason)
+                    verdict = check_frame(p, tracks[j], j, t, None, exc.reason)
                 if verdict.drop is not None:
                     drops[verdict.drop] += 1
                 if verdict.fault is not None:
                     self._fault(*verdict.fault)
                 if verdict.valid:
-                    for fault in feedback.check_reading(p, tracks[j], self.codec.decode(msg, check=False), t):
+                    for fault in check_reading(p, tracks[j], decode_feedback(j, msg.data), t):
                         self._fault(*fault)
             elif name == "operator":
                 try:
@@ -430,6 +436,7 @@ class Daemon:
         tx_log = self._write(c)
         sent_ms = (time.perf_counter() - t0) * 1000.0  # frames in → frames out: the control latency
         record = self._record(c, jitter_s)
+        self._encoded = {}
         self._log(record, rx_log, tx_log, c)
         self.t_prev_cycle = now
         record["compute_ms"] = (time.perf_counter() - t0) * 1000.0
@@ -437,8 +444,8 @@ class Daemon:
         record["cpu_ms"] = (time.thread_time() - c0) * 1000.0  # without time lost to other processes
         self._log_housekeeping()
         self.last_record = record
-        if self.live is not None:
-            self.live.publish(record, c.pose)  # a queue put: the live view's thread does the work
+        if self.live is not None:  # a queue put: the live view's thread sends the log's bytes, or encodes
+            self.live.publish(record, c.pose, self._encoded)
         if self.on_cycle is not None:
             self.on_cycle(record)
         return record
@@ -629,16 +636,17 @@ class Daemon:
         return msg
 
     def _write_log(self, now, record, rx_log, tx_log, q, qd, pose) -> None:
-        from boomd.mcaplog import frame_transforms, scene_update
+        from boomd.mcaplog import TransformsEncoder, scene_update
 
         ns = self.clock.wall_ns(now)
         log = self.log
+        encoded = self._encoded  # what the live view sends too: the log's very bytes
         rec = dict(record)
         # This cycle's compute time is known only after logging: the record carries the last one's.
         rec["compute_ms"] = self.last_record.get("compute_ms", 0.0)
         rec["cpu_ms"] = self.last_record.get("cpu_ms", 0.0)
         rec["send_ms"] = self.last_record.get("send_ms", 0.0)
-        log.write("/boomd/cycle", ns, rec)
+        encoded["/boomd/cycle"] = log.write("/boomd/cycle", ns, rec)
         if self.cfg.logging["raw_frames"]:
             log.write("/can/rx", ns, dict(rx_log, cycle=self.stats.cycles))
             log.write("/can/tx", ns, _frames(tx_log, now, self.stats.cycles))
@@ -647,11 +655,15 @@ class Daemon:
                                                   "name": list(self.model.joint_names), "position": q.tolist(),
                                                   "velocity": qd.tolist(), "unit": self.model.units()})
             if self.cfg.logging["transforms"]:
-                log.write("/tf", ns, frame_transforms(self.model, q, ns))
+                if self._tf_json is None:
+                    self._tf_json = TransformsEncoder(self.model)
+                encoded["/tf"] = self._tf_json(q, ns)
+                log.write_encoded("/tf", ns, encoded["/tf"])
                 if self.stats.cycles % SCENE_EVERY == 1 or self.hole_index != self._scene_hole:
                     hole = self.plan.holes[self.hole_index] if self.hole_index is not None else None
                     self._scene_hole = self.hole_index
-                    log.write("/boomd/scene", ns, scene_update(pose.frames, ns, *((hole.collar_mm, hole.toe_mm) if hole else ())))
+                    encoded["/boomd/scene"] = log.write("/boomd/scene", ns, scene_update(
+                        pose.frames, ns, *((hole.collar_mm, hole.toe_mm) if hole else ())))
         for level, text in self._events:
             log.event(ns, level, text)
         self._events.clear()

@@ -301,17 +301,20 @@ def check_motion(p: FeedbackParams, tr: JointTrack, j: int, now: float) -> Feedb
     hi = (1.0 + g) * max(0.0, max(rates)) * span + older * p.lag_s + noise
     lo = -(1.0 + g) * max(0.0, -min(rates)) * span - older * p.lag_s - noise
     moved = q1 - q0
-    sent = f"{p.show(j, min(rates))}/s … {p.show(j, max(rates))}/s" if min(rates) != max(rates) else f"{p.show(j, rates[0])}/s"
+
+    def sent() -> str:  # formatted for a fault only, not for every joint every cycle
+        return (f"{p.show(j, min(rates))}/s … {p.show(j, max(rates))}/s" if min(rates) != max(rates)
+                else f"{p.show(j, rates[0])}/s")
     if not lo <= moved <= hi:
         return FeedbackFault(FaultCode.MOTION_DISAGREES, j, f"moved {p.show(j, moved)} in {w * 1000:.0f} ms while "
-                             f"commanded {sent} (at most {p.show(j, lo)} … {p.show(j, hi)})")
+                             f"commanded {sent()} (at most {p.show(j, lo)} … {p.show(j, hi)})")
     slowest = min(abs(u) for u in rates)
     sign = 1.0 if rates[0] > 0 else -1.0
     if slowest >= p.motion_min_fraction * a_max and all(u * sign > 0 for u in rates):
         least = ((1.0 - g) * slowest - older) * (w - p.feedback_age_s) - noise
         if least > 0 and sign * moved < least:
             return FeedbackFault(FaultCode.MOTION_DISAGREES, j, f"moved {p.show(j, moved)} in {w * 1000:.0f} ms while "
-                                 f"commanded {sent} (at least {p.show(j, sign * least)}): stale or stuck")
+                                 f"commanded {sent()} (at least {p.show(j, sign * least)}): stale or stuck")
     return None
 
 

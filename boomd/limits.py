@@ -111,12 +111,14 @@ class LimitParams:
         return xp.where(q <= self.q_min, down * 0, down), xp.where(q >= self.q_max, up * 0, up)
 
 
-def bound(p: LimitParams, u, q, v, u_prev, xp=np):
-    """Steps 2–4 on finite inputs: rate, slew, braking. Returns (rate-bounded, slewed, braked)."""
+def bound(p: LimitParams, u, q, v, u_prev, xp=np, band=None):
+    """Steps 2–4 on finite inputs: rate, slew, braking. Returns (rate-bounded, slewed, braked).
+    `band`: `p.braking_band(q, v, u_prev)` when the caller has it (it depends on the state, not
+    on u: `enforce` bounds up to n + 2 commands a cycle against one band)."""
     rated = xp.clip(u, -p.rate_limit, p.rate_limit)
     step = p.accel * p.dt
     slewed = xp.clip(rated, u_prev - step, u_prev + step)
-    down, up = p.braking_band(q, v, u_prev, xp)
+    down, up = p.braking_band(q, v, u_prev, xp) if band is None else band
     return rated, slewed, xp.clip(slewed, -down, up)
 
 
@@ -232,7 +234,8 @@ def enforce(p: LimitParams, request, q, v, u_prev, keep_out: KeepOut | None = No
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(np.isfinite(u_prev))):
         return LimitResult(np.zeros(n), acted | NONFINITE, True, np.zeros(n, dtype=np.int64))
 
-    rated, slewed, u = bound(p, request, q, v, u_prev)
+    band = p.braking_band(q, v, u_prev)
+    rated, slewed, u = bound(p, request, q, v, u_prev, band=band)
     acted[rated != request] |= RATE
     acted[slewed != rated] |= SLEW
     acted[u != slewed] |= POSITION
@@ -246,7 +249,7 @@ def enforce(p: LimitParams, request, q, v, u_prev, keep_out: KeepOut | None = No
             wanted = keep_out_project(p, keep_out, kept, u_prev, free)
             if wanted is kept:
                 break
-            clipped = bound(p, wanted, q, v, u_prev)[2]
+            clipped = bound(p, wanted, q, v, u_prev, band=band)[2]
             free &= clipped == wanted
             kept = clipped
         kept = kept * keep_out_scale(p, keep_out, kept, u_prev)  # ... and scaled where that is not enough
@@ -254,7 +257,7 @@ def enforce(p: LimitParams, request, q, v, u_prev, keep_out: KeepOut | None = No
         u = kept
     if compensation is not None:
         lifted, engaged = compensate(compensation, u, engaged, p.rate_limit)
-        _, _, final = bound(p, lifted, q, v, u_prev)
+        _, _, final = bound(p, lifted, q, v, u_prev, band=band)
         if keep_out is not None and keep_out_scale(p, keep_out, final, u_prev) < 1.0:
             final, engaged = u, np.zeros(n, dtype=np.int64)  # the lift may not push the bit into the face
         acted[final != u] |= COMPENSATED

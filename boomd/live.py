@@ -7,9 +7,12 @@ daemon's runtime install goes without it). The messages are the log's own: the s
 schema names and JSON (`boomd.mcaplog`), so the committed layout (foxglove/boomd-layout.json)
 opens a log file and a live view alike.
 
-Never in the control cycle's way: `LiveView.publish` only puts the finished cycle record on a
-bounded queue (dropped and counted when full); a thread builds the transforms and the scene
-from it and sends them, and skips the work while no client subscribes.
+Never in the control cycle's way: `LiveView.publish` only puts the finished cycle on a bounded
+queue (dropped and counted when full); a thread sends it, and skips the work while no client
+subscribes. With the log on, the cycle comes with the log's own encoded messages (/boomd/cycle,
+/tf, /boomd/scene), and the thread only hands those bytes to the server: encoding them again
+there held the interpreter for ~0.2 ms a cycle, time the cycle thread waited. What the log did
+not encode (it is off, or logs no transforms), the thread builds from the record.
 """
 
 from __future__ import annotations
@@ -128,6 +131,7 @@ class LiveView:
         self.dropped = 0
         self.published = 0
         self._scene_hole: object = -1
+        self._tf_json = None  # boomd.mcaplog.TransformsEncoder, made with the first /tf it builds itself
         self._switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(min(self._switch_interval, SWITCH_INTERVAL_S))
         self._thread = threading.Thread(target=self._drain, name="boomd-live", daemon=True)
@@ -161,9 +165,10 @@ class LiveView:
         except queue.Full:
             self.dropped += 1
 
-    def publish(self, record: dict, pose) -> None:
-        """The cycle's finished record and its FK (None while a joint is unknown)."""
-        self._put(("cycle", record, None if pose is None else pose.frames))
+    def publish(self, record: dict, pose, encoded: dict[str, bytes] | None = None) -> None:
+        """The cycle's finished record, its FK (None while a joint is unknown) and, by topic, the
+        messages the log encoded of it this cycle (sent as they are)."""
+        self._put(("cycle", record, None if pose is None else pose.frames, encoded or {}))
 
     def event(self, level: int, text: str) -> None:
         self._put(("event", self.clock.wall_ns(self.clock.now()), level, text))
@@ -182,7 +187,7 @@ class LiveView:
 
     def _send(self, item) -> None:
         from boomd.daemon import SCENE_EVERY
-        from boomd.mcaplog import encode_json, frame_transforms, log_message, scene_update
+        from boomd.mcaplog import TransformsEncoder, encode_json, log_message, scene_update
 
         ch = self.server.channels
         if item[0] == "event":
@@ -190,21 +195,29 @@ class LiveView:
             if ch["/boomd/log"].has_sinks():
                 self.server.send("/boomd/log", ns, encode_json(log_message(ns, level, text)))
             return
-        _, record, frames = item
+        _, record, frames, encoded = item
         ns = self.clock.wall_ns(record["t"])
         if ch["/boomd/cycle"].has_sinks():
-            self.server.send("/boomd/cycle", ns, encode_json(record))
+            self.server.send("/boomd/cycle", ns, encoded.get("/boomd/cycle") or encode_json(record))
         if frames is None:
             return
         if ch["/tf"].has_sinks():
-            self.server.send("/tf", ns, encode_json(frame_transforms(self.model, record["q"], ns)))
+            data = encoded.get("/tf")
+            if data is None:
+                if self._tf_json is None:
+                    self._tf_json = TransformsEncoder(self.model)
+                data = self._tf_json(record["q"], ns)
+            self.server.send("/tf", ns, data)
         hole = record["hole_index"]
-        if record["cycle"] % SCENE_EVERY == 1 or hole != self._scene_hole:
+        if record["cycle"] % SCENE_EVERY == 1 or hole != self._scene_hole:  # the log's rule (Daemon._write_log)
             self._scene_hole = hole
             if ch["/boomd/scene"].has_sinks():
-                target = ((np.asarray(record["target_collar_mm"]), np.asarray(record["target_toe_mm"]))
-                          if hole is not None else ())
-                self.server.send("/boomd/scene", ns, encode_json(scene_update(frames, ns, *target)))
+                data = encoded.get("/boomd/scene")
+                if data is None:
+                    target = ((np.asarray(record["target_collar_mm"]), np.asarray(record["target_toe_mm"]))
+                              if hole is not None else ())
+                    data = encode_json(scene_update(frames, ns, *target))
+                self.server.send("/boomd/scene", ns, data)
         self.published += 1
 
     def close(self) -> None:

@@ -3,7 +3,9 @@ there is one, crash-safe by small chunks flushed on a timer, rotated by size or 
 
 The python `mcap` Writer keeps a chunk in memory until it is full; `McapLog.maybe_flush`
 finishes the chunk every `flush_interval_s` (at the last cycle before the interval would be
-exceeded, not the first after), so a SIGKILL loses at most that much. Repeated events are
+exceeded, not the first after), so a SIGKILL loses at most that much, and once it holds
+`chunk_size` bytes: between cycles, where the daemon calls it, not inside the write that fills
+it (writing a 64 kB chunk out took a few tenths of a millisecond of every ~18th cycle). Repeated events are
 bounded by `EventThrottle` (a flood of bad frames is a count, not ten thousand events). A killed
 file has no summary section: `read_log` reads any file front to back (the mcap library's
 `NonSeekingReader(...).iter_messages(log_time_order=False)`, docs/logs.md) and stops at the
@@ -154,13 +156,17 @@ TOPICS = {
 }
 
 
+# json.dumps with these options builds a new encoder per call: ~7 messages a cycle share one.
+_STRICT_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+
+
 def encode_json(obj) -> bytes:
     """Strict JSON: non-finite floats become null. The fast path is the plain encoder; only a
     message that holds NaN or ±inf (rare: before the first feedback) is rebuilt."""
     try:
-        return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+        return _STRICT_JSON.encode(obj).encode()
     except ValueError:
-        return json.dumps(_finite_or_none(obj), separators=(",", ":"), allow_nan=False).encode()
+        return _STRICT_JSON.encode(_finite_or_none(obj)).encode()
 
 
 def _finite_or_none(obj):
@@ -182,19 +188,19 @@ def log_message(ns: int, level: int, message: str, name: str = "boomd") -> dict:
     return {"timestamp": stamp(ns), "level": level, "message": message, "name": name, "file": "", "line": 0}
 
 
-def frame_transforms(model, q, ns: int) -> dict:
-    """foxglove.FrameTransforms for the DH chain: tunnel → boom_base → joint_1 … joint_7 →
-    drill_end (m). Each link is Rz(θ)·Tz(d)·Tx(a)·Rx(α): translation (a cos θ, a sin θ, d), rotation
-    the quaternion product q_z(θ) ⊗ q_x(α), in closed form (cheaper than from the matrices)."""
+def _transform_rows(model, q) -> list[list[float]]:
+    """Per DH link: translation (a cos θ, a sin θ, d) and rotation q_z(θ) ⊗ q_x(α) (m)."""
     from boomd.kinematics import dh_parameters
 
     theta, d = dh_parameters(model, np.asarray(q, dtype=float))
     a = model.a_mm
     ch, sh = np.cos(theta / 2), np.sin(theta / 2)
     ca, sa = np.cos(model.alpha / 2), np.sin(model.alpha / 2)
-    rows = np.stack([a * np.cos(theta) / 1000.0, a * np.sin(theta) / 1000.0, d / 1000.0,
+    return np.stack([a * np.cos(theta) / 1000.0, a * np.sin(theta) / 1000.0, d / 1000.0,
                      ch * sa, sh * sa, sh * ca, ch * ca], 1).tolist()
-    ts = stamp(ns)
+
+
+def _transforms(model, ts, rows) -> dict:
     out = [{"timestamp": ts, "parent_frame_id": "tunnel", "child_frame_id": "boom_base",
             "translation": {"x": 0.0, "y": 0.0, "z": model.pivot_height_mm / 1000.0},
             "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}]
@@ -206,6 +212,52 @@ def frame_transforms(model, q, ns: int) -> dict:
                     "translation": {"x": tx, "y": ty, "z": tz}, "rotation": {"x": qx, "y": qy, "z": qz, "w": qw}})
         parent = child
     return {"transforms": out}
+
+
+def frame_transforms(model, q, ns: int) -> dict:
+    """foxglove.FrameTransforms for the DH chain: tunnel → boom_base → joint_1 … joint_7 →
+    drill_end (m). Each link is Rz(θ)·Tz(d)·Tx(a)·Rx(α): translation (a cos θ, a sin θ, d), rotation
+    the quaternion product q_z(θ) ⊗ q_x(α), in closed form (cheaper than from the matrices)."""
+    return _transforms(model, stamp(ns), _transform_rows(model, q))
+
+
+class _Slot:
+    """A placeholder in a message template (see `TransformsEncoder`)."""
+
+    def __init__(self, fmt: str):
+        self.fmt = fmt
+
+
+_SLOT_MARK = "<slot>"
+
+
+class TransformsEncoder:
+    """`encode_json(frame_transforms(model, q, ns))`, the same bytes, in ~60 % of the time (the
+    daemon logs /tf every cycle): the message's text is built once from `_transforms` with
+    placeholders and only the numbers are filled in each cycle (`repr` of a float is what the JSON
+    encoder writes). A posture whose numbers are not all finite takes the encoder's own path."""
+
+    def __init__(self, model):
+        self.model = model
+        n = model.n_joints
+        rows = [[_Slot("%r") for _ in range(7)] for _ in range(n)]
+        text = json.dumps(_transforms(model, {"sec": _Slot("%d"), "nsec": _Slot("%d")}, rows), separators=(",", ":"),
+                          allow_nan=False, default=lambda slot: _SLOT_MARK + slot.fmt)
+        text = text.replace("%", "%%")
+        for fmt in ("%%r", "%%d"):
+            text = text.replace(f'"{_SLOT_MARK}{fmt}"', fmt[1:])
+        if _SLOT_MARK in text:
+            raise ValueError("TransformsEncoder: a placeholder was left in the template")
+        self._template = text
+
+    def __call__(self, q, ns: int) -> bytes:
+        sec, nsec = ns // 1_000_000_000, ns % 1_000_000_000
+        args = [sec, nsec]
+        for row in _transform_rows(self.model, q):
+            args += (sec, nsec, *row)
+        if not math.isfinite(sum(args)):  # NaN and ±inf carry through a sum
+            return encode_json(frame_transforms(self.model, q, ns))
+        return (self._template % tuple(args)).encode()
 
 
 def _entity(ns: int, eid: str, points_m, color, thickness: float) -> dict:
@@ -283,6 +335,10 @@ class EventThrottle:
         return out
 
 
+CHUNK_CAP = 4  # × chunk_size: where the mcap writer finishes a chunk by itself
+MESSAGE_RECORD_BYTES = 31  # an MCAP Message record's bytes besides its data (opcode, length, fields)
+
+
 class McapLog:
     """One run's log, rotated into files `<prefix>-<start>-<n>.mcap` under `directory`."""
 
@@ -316,7 +372,9 @@ class McapLog:
         path = self.directory / f"{self.prefix}-{len(self.files):03d}.mcap"
         self.files.append(path)
         self._stream = open(path, "wb")
-        w = Writer(self._stream, chunk_size=self.chunk_size, compression=CompressionType.NONE)
+        # The writer finishes a chunk itself only past CHUNK_CAP times chunk_size (a caller that never
+        # calls maybe_flush); maybe_flush finishes it at chunk_size.
+        w = Writer(self._stream, chunk_size=CHUNK_CAP * self.chunk_size, compression=CompressionType.NONE)
         w.start(profile="", library="boomd")
         for name, data in self.metadata.items():
             w.add_metadata(name, {str(k): str(v) for k, v in data.items()})
@@ -327,6 +385,7 @@ class McapLog:
         self._register(self.topics)
         self._opened_at = time.monotonic()
         self._last_flush = time.monotonic()
+        self._chunk_bytes = 0  # message records in the open chunk
         self._seq = 0
         self._stream.flush()
 
@@ -344,23 +403,33 @@ class McapLog:
     def path(self) -> Path:
         return self.files[-1]
 
-    def write(self, topic: str, log_time_ns: int, obj: dict) -> None:
+    def write(self, topic: str, log_time_ns: int, obj: dict) -> bytes:
+        """Log `obj` as strict JSON; returns the encoded message (the live view sends the same bytes)."""
+        data = encode_json(obj)
+        self.write_encoded(topic, log_time_ns, data)
+        return data
+
+    def write_encoded(self, topic: str, log_time_ns: int, data: bytes) -> None:
+        """Log a message already encoded as the channel's JSON (e.g. by `TransformsEncoder`)."""
         self._seq += 1
         self._writer.add_message(self._channels[topic], log_time=log_time_ns, publish_time=log_time_ns,
-                                 data=encode_json(obj), sequence=self._seq)
+                                 data=data, sequence=self._seq)
+        self._chunk_bytes += len(data) + MESSAGE_RECORD_BYTES
         self.messages += 1
 
     def event(self, log_time_ns: int, level: int, message: str, name: str = "boomd") -> None:
         self.write("/boomd/log", log_time_ns, log_message(log_time_ns, level, message, name))
 
     def maybe_flush(self, ahead_s: float = 0.0) -> None:
-        """Finish the chunk on the timer (crash safety) and rotate when the file is due. Called
-        every `ahead_s` (the caller's period, wall seconds), it flushes when waiting for the next
-        call would leave data older than flush_interval_s unwritten: what a SIGKILL can lose."""
+        """Finish the chunk on the timer (crash safety) or once it holds chunk_size bytes, and rotate
+        when the file is due. Called every `ahead_s` (the caller's period, wall seconds), it flushes
+        when waiting for the next call would leave data older than flush_interval_s unwritten: what
+        a SIGKILL can lose."""
         now = time.monotonic()
-        if now + ahead_s - self._last_flush >= self.flush_interval_s:
+        if now + ahead_s - self._last_flush >= self.flush_interval_s or self._chunk_bytes >= self.chunk_size:
             self._writer.flush()
             self._last_flush = now
+            self._chunk_bytes = 0
         # Rotation on every call, not only after a timed flush: a run faster than real time (lock step)
         # flushes rarely by the wall clock, and its files grew far past rotate_mb.
         if self._stream.tell() >= self.rotate_bytes or now - self._opened_at >= self.rotate_s:

@@ -181,3 +181,43 @@ def test_a_dbc_whose_value_table_differs_is_refused(tmp_path):
     with pytest.raises(BoomdError, match=r"BoomdStatus\.State value table .* differs from DaemonState"):
         Codec(path)
     Codec(REPO / "dbc" / "boom.dbc")  # the repository's own file loads
+
+
+def test_fast_layouts_agree_with_cantools_on_every_message(codec, rng):
+    """The codec's shift-and-mask layouts (its encode and decode, for speed) give cantools' own raw
+    encoding and decoding of every message of the DBC, signed signals and random payloads included."""
+    assert all(layout is not None for layout in codec._layouts.values())  # the DBC is all little-endian integers
+    for m in codec.db.messages:
+        layout = codec._layouts[m.frame_id]
+        for _ in range(200):
+            data = rng.integers(0, 256, m.length, dtype=np.uint8).tobytes()
+            assert layout.decode(data) == m.decode(data, decode_choices=False, scaling=False), m.name
+            raw = {s.name: int(rng.integers(-(1 << (s.length - 1)), 1 << (s.length - 1)) if s.is_signed
+                               else rng.integers(0, 1 << s.length, dtype=np.uint64))
+                   for s in m.signals}
+            assert layout.encode(raw) == m.encode(raw, scaling=False, strict=False), (m.name, raw)
+
+
+def test_fast_encoding_and_decoding_are_cantools(codec, model, rng):
+    """Every encode_* and decode on the layouts gives the bytes and frames that going through cantools gives."""
+    import dataclasses
+
+    slow = Codec(model=model)
+    slow._layouts = dict.fromkeys(slow._layouts)  # no layouts: every frame through cantools
+    slow._feedback_fields = [None] * len(slow._feedback_fields)
+    for j in range(8):
+        for _ in range(20):
+            args = (j, rng.uniform(model.q_min[j], model.q_max[j]), rng.uniform(-model.a_max[j], model.a_max[j]),
+                    NodeStatus.FAULT, int(rng.integers(0, 16)))
+            msg = codec.encode_feedback(*args)
+            assert msg.data == slow.encode_feedback(*args).data
+            assert codec.decode(msg) == slow.decode(msg) == codec.decode_feedback(j, msg.data)
+            args = (j, rng.uniform(-model.a_max[j], model.a_max[j]), bool(rng.integers(0, 2)), int(rng.integers(0, 16)))
+            cmd = codec.encode_command(*args)
+            assert cmd.data == slow.encode_command(*args).data and codec.decode(cmd) == slow.decode(cmd)
+    for make in (lambda c: c.encode_status(3, 5, 2, 17, 70000, 12), lambda c: c.encode_status(2, 0, 0, None, 0, 0),
+                 lambda c: c.encode_errors(12.34, math.inf, 1), lambda c: c.encode_errors(-3.0, 1e9, 2),
+                 lambda c: c.encode_operator(OperatorCommand.SEEK, 41, 3), lambda c: c.encode_clock(123456789, 1000, 4)):
+        msg = make(codec)
+        assert msg.data == make(slow).data
+        assert dataclasses.astuple(codec.decode(msg)) == dataclasses.astuple(slow.decode(msg))

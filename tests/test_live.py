@@ -253,6 +253,39 @@ def test_publish_only_queues_and_drops_when_the_publisher_falls_behind(model, mo
     assert len(sent) == 20 - view.dropped
 
 
+def test_the_publisher_sends_the_logs_bytes_and_encodes_only_what_the_log_did_not(model):
+    """With the log on, the cycle comes with the log's encoded messages: the thread sends those
+    bytes as they are. Without them (log off) it encodes the same messages from the record."""
+    import numpy as np
+
+    from boomd.kinematics import forward
+    from boomd.mcaplog import encode_json, frame_transforms
+
+    class Subscribed:
+        def has_sinks(self):
+            return True
+
+    view = LiveView(model, None, _Clock(), LOOPBACK, 0)
+    channels, view.server.channels = view.server.channels, {t: Subscribed() for t in view.server.channels}
+    sent = []
+    view.server.send = lambda topic, ns, data: sent.append((topic, data))
+    try:
+        q = np.full(model.n_joints, 0.1)
+        record = {"t": 2.0, "cycle": 3, "q": q.tolist(), "hole_index": None, "target_collar_mm": [], "target_toe_mm": []}
+        frames = forward(model, q).frames
+        view._scene_hole = None  # the scene went out with the last one
+        view._send(("cycle", record, frames, {"/boomd/cycle": b"{\"logged\":1}", "/tf": b"{\"tf\":1}"}))
+        assert sent == [("/boomd/cycle", b"{\"logged\":1}"), ("/tf", b"{\"tf\":1}")]  # cycle 3, same hole: no scene
+        sent.clear()
+        view._send(("cycle", dict(record, cycle=6), frames, {}))
+        assert [t for t, _ in sent] == ["/boomd/cycle", "/tf", "/boomd/scene"]
+        assert sent[0][1] == encode_json(dict(record, cycle=6))
+        assert sent[1][1] == encode_json(frame_transforms(model, q, 2_000_000_000))
+    finally:
+        view.server.channels = channels
+        view.close()
+
+
 def test_the_config_section_is_optional_and_checked(tmp_path):
     import yaml
 

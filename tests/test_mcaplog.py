@@ -48,6 +48,44 @@ def test_frame_transforms_compose_to_the_forward_kinematics(model, rng):
         assert np.allclose(T[:3, :3], frames[8, :3, :3], atol=1e-9)
 
 
+def test_the_transforms_encoder_writes_what_the_json_encoder_writes(model, rng):
+    """TransformsEncoder (the daemon's /tf, filled into a template) gives encode_json's very bytes,
+    also for a posture that is not finite (null there) and for any log time."""
+    from boomd.mcaplog import TransformsEncoder, encode_json
+    from log_checks import strict_loads
+
+    encode = TransformsEncoder(model)
+    for _ in range(200):
+        q = rng.uniform(model.q_min, model.q_max)
+        ns = int(rng.integers(0, 2**62))
+        assert encode(q, ns) == encode_json(frame_transforms(model, q, ns))
+    q[3] = np.nan
+    assert encode(q, 5) == encode_json(frame_transforms(model, q, 5))
+    assert strict_loads(encode(q, 5))["transforms"][4]["translation"]["x"] is None
+
+
+def test_a_chunk_is_written_out_between_cycles_not_inside_a_write(tmp_path):
+    """Writes only fill the chunk in memory; maybe_flush (the daemon's housekeeping, after the
+    cycle) finishes it once it holds chunk_size bytes, even with the flush timer far off."""
+    from boomd.mcaplog import CHUNK_CAP
+
+    log = McapLog(tmp_path, {"x": {"a": "b"}}, chunk_size=4096, flush_interval_s=1e9)
+    start = log.path.stat().st_size
+    for i in range(100):  # ~8 kB: past chunk_size, short of where the writer would finish it itself
+        log.write("/boomd/cycle", i, {"cycle": i, "pad": "x" * 30})
+    assert 4096 < log._chunk_bytes < CHUNK_CAP * 4096
+    assert log.path.stat().st_size == start  # nothing written out by the writes
+    log.maybe_flush()
+    assert log.path.stat().st_size > start + 7000
+    for i in range(100, 110):
+        log.write("/boomd/cycle", i, {"cycle": i})
+        log.maybe_flush()  # under chunk_size: held
+    held = log.path.stat().st_size
+    log.close()
+    assert log.path.stat().st_size > held
+    assert [d["cycle"] for d in read_log(log.path).topic("/boomd/cycle")] == list(range(110))
+
+
 def test_a_run_logs_every_cycle_with_metadata(tmp_path, model):
     r = Rig(tmp_path, model, log=True).open()
     try:

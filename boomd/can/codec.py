@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 from importlib import resources
 from pathlib import Path
+from typing import NamedTuple
 
 import can
 import cantools
@@ -41,6 +42,7 @@ except ImportError:  # cantools' pure-Python implementation; tests show both agr
 from boomd.errors import BoomdError
 
 N_JOINTS = 8
+FEEDBACK_FIELDS = ("Position", "Velocity", "Status", "Counter")  # what decode_feedback reads, in its order
 HOLE_NONE = 4095  # HoleIndex value meaning "no hole selected"
 
 
@@ -98,8 +100,10 @@ class E2EError(BoomdError):
 
 # --- decoded frames (model units: rad, rad/s, mm, mm/s) -----------------------------------
 
-@dataclass(frozen=True)
-class FeedbackFrame:
+class FeedbackFrame(NamedTuple):
+    """A joint's feedback. A NamedTuple (immutable like the other frames) because the daemon
+    builds ~80 of them a cycle, and a frozen dataclass costs ~1 µs each to build, this ~0.3."""
+
     joint: int
     position: float
     velocity: float
@@ -185,6 +189,51 @@ class _Signal:
         return raw * self.scale * self.to_model
 
 
+class _Layout:
+    """A message's signals as shifts and masks of its payload read as one little-endian integer:
+    raw values in and out, no scaling, what cantools' `encode`/`decode(scaling=False)` give (a test
+    checks that they agree on every message of the DBC) for ~1 µs a frame instead of ~5-10 µs;
+    the daemon handles ~90 frames a cycle. Read from cantools' message, so the DBC stays the one
+    definition; a message with a signal this cannot express (big-endian, float, multiplexed)
+    has no layout and goes through cantools."""
+
+    def __init__(self, message):
+        if message.is_multiplexed():
+            raise ValueError(f"{message.name} is multiplexed")
+        self.length = message.length
+        self.fields: dict[str, tuple[int, int, int]] = {}  # name → (shift, mask, sign bit or 0)
+        for sig in message.signals:
+            if sig.byte_order != "little_endian" or sig.is_float:
+                raise ValueError(f"{message.name}.{sig.name} is not a little-endian integer")
+            self.fields[sig.name] = (sig.start, (1 << sig.length) - 1, 1 << (sig.length - 1) if sig.is_signed else 0)
+
+    @classmethod
+    def of(cls, message) -> "_Layout | None":
+        try:
+            return cls(message)
+        except ValueError:
+            return None
+
+    def get(self, x: int, name: str) -> int:
+        """Signal `name`'s raw value from the payload as an integer `x`."""
+        shift, mask, sign = self.fields[name]
+        v = (x >> shift) & mask
+        return v - (sign << 1) if v & sign else v
+
+    def decode(self, data) -> dict[str, int]:
+        x = int.from_bytes(data, "little")
+        return {name: self.get(x, name) for name in self.fields}
+
+    def encode(self, raw: dict[str, int]) -> bytes:
+        """The payload of raw values (two's complement where signed; a signal left out is zero)."""
+        x = 0
+        fields = self.fields
+        for name, value in raw.items():
+            shift, mask, _ = fields[name]
+            x |= (int(value) & mask) << shift
+        return x.to_bytes(self.length, "little")
+
+
 class Frame(can.Message):
     """A can.Message that copies itself cheaply. python-can's virtual bus deep-copies every frame
     for every receiver, and copy.deepcopy of the bytearray payload goes the slow, generic
@@ -239,6 +288,11 @@ class Codec:
         self.CLOCK_ID = self.clock_msg.frame_id
         self.clock_tick_rate_max = _Signal(self.clock_msg, "TickRate").raw_max
         self.clock_ticks_max = _Signal(self.clock_msg, "Ticks").raw_max
+        self._layouts = {m.frame_id: _Layout.of(m) for m in self.db.messages}
+        # (shift, mask, sign bit) of Position, Velocity, Status, Counter per joint, looked up once:
+        # decode_feedback runs ~800 times a second. None: through cantools.
+        self._feedback_fields = [None if layout is None else tuple(layout.fields[n] for n in FEEDBACK_FIELDS)
+                                 for layout in (self._layouts[fid] for fid in self.feedback_ids)]
         self._kind = {}
         for j, fid in enumerate(self.feedback_ids):
             self._kind[fid] = ("feedback", j)
@@ -340,6 +394,14 @@ class Codec:
 
     # --- encoding (model units in) -------------------------------------------------------
 
+    def _encode(self, message, raw: dict[str, int]) -> bytes:
+        """Raw values already within their signals' ranges (the callers clamp or mask them), so
+        cantools' strict check is not needed; its layout's encoding where the message has one."""
+        layout = self._layouts[message.frame_id]
+        if layout is not None:
+            return layout.encode(raw)
+        return message.encode(raw, scaling=False, strict=False)
+
     def encode_feedback(self, joint: int, position: float, velocity: float, status: int, counter: int,
                         position_raw: int | None = None) -> can.Message:
         m = self.feedback_msgs[joint]
@@ -347,33 +409,30 @@ class Codec:
         praw = p.raw(position) if position_raw is None else position_raw
         v = self._vel[joint]
         # Raw values are clamped to the signal ranges already, so cantools' strict check is skipped.
-        data = m.encode({"CRC": 0, "Counter": counter & 0xF, "Status": int(status) & 0xF,
-                         "Position": min(max(int(praw), p.raw_min), p.raw_max), "Velocity": v.raw(velocity)},
-                        scaling=False, strict=False)
+        data = self._encode(m, {"CRC": 0, "Counter": counter & 0xF, "Status": int(status) & 0xF,
+                                "Position": min(max(int(praw), p.raw_min), p.raw_max), "Velocity": v.raw(velocity)})
         return self._protect(m, data)
 
     def encode_command(self, joint: int, rate: float, enable: bool, counter: int) -> can.Message:
         """Rate in model units; quantised toward zero so the sent rate never exceeds the request."""
         m = self.command_msgs[joint]
         raw = self._rate[joint].raw(rate, toward_zero=True) if enable else 0
-        data = m.encode({"CRC": 0, "Counter": counter & 0xF, "Enable": int(bool(enable)),
-                         "RateSetpoint": raw}, scaling=False, strict=False)
+        data = self._encode(m, {"CRC": 0, "Counter": counter & 0xF, "Enable": int(bool(enable)), "RateSetpoint": raw})
         return self._protect(m, data)
 
     def encode_status(self, state: int, fault_code: int, fault_joint: int, hole_index: int | None,
                       step_count: int, counter: int) -> can.Message:
         hole = HOLE_NONE if hole_index is None or hole_index < 0 else min(int(hole_index), HOLE_NONE)
-        data = self.status_msg.encode({"CRC": 0, "Counter": counter & 0xF, "State": int(state) & 0xF,
-                                       "FaultCode": int(fault_code) & 0xFF, "FaultJoint": int(fault_joint) & 0xF,
-                                       "HoleIndex": hole, "StepCount": int(step_count) & 0xFFFF},
-                                      scaling=False, strict=False)
+        data = self._encode(self.status_msg, {"CRC": 0, "Counter": counter & 0xF, "State": int(state) & 0xF,
+                                              "FaultCode": int(fault_code) & 0xFF, "FaultJoint": int(fault_joint) & 0xF,
+                                              "HoleIndex": hole, "StepCount": int(step_count) & 0xFFFF})
         return self._protect(self.status_msg, data)
 
     def encode_errors(self, collar_error_mm: float, toe_error_mm: float, counter: int) -> can.Message:
         def raw(x):
             return self._errors.raw(x) if math.isfinite(x) else self._errors.raw_max
-        data = self.errors_msg.encode({"CRC": 0, "Counter": counter & 0xF, "CollarError": raw(collar_error_mm),
-                                       "ToeError": raw(toe_error_mm)}, scaling=False, strict=False)
+        data = self._encode(self.errors_msg, {"CRC": 0, "Counter": counter & 0xF, "CollarError": raw(collar_error_mm),
+                                              "ToeError": raw(toe_error_mm)})
         return self._protect(self.errors_msg, data)
 
     def encode_operator(self, command: int, hole_index: int | None, counter: int) -> can.Message:
@@ -400,6 +459,24 @@ class Codec:
         """('feedback'|'command'|'status'|'errors'|'operator'|'clock', joint or None), or None if foreign."""
         return self._kind.get(frame_id)
 
+    def decode_feedback(self, joint: int, data) -> FeedbackFrame:
+        """Joint `joint`'s feedback payload (8 bytes, E2E already checked: the daemon checks every
+        frame with `check_e2e` first and decodes each valid one, ~80 a cycle)."""
+        fields = self._feedback_fields[joint]
+        if fields is None:
+            s = self.feedback_msgs[joint].decode(bytes(data), decode_choices=False, scaling=False)
+            praw, vraw, status, counter = (int(s["Position"]), int(s["Velocity"]), int(s["Status"]), int(s["Counter"]))
+        else:
+            x = int.from_bytes(data, "little")
+            (ps, pm, pn), (vs, vm, vn), (ss, sm, _), (cs, cm, _) = fields
+            praw, vraw = (x >> ps) & pm, (x >> vs) & vm
+            if praw & pn:
+                praw -= pn << 1
+            if vraw & vn:
+                vraw -= vn << 1
+            status, counter = (x >> ss) & sm, (x >> cs) & cm
+        return FeedbackFrame(joint, self._pos[joint].value(praw), self._vel[joint].value(vraw), status, counter, praw)
+
     def decode(self, msg: can.Message, check: bool = True):
         """Decode a frame of the DBC; None for a foreign id; E2EError when protection fails."""
         if msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
@@ -413,12 +490,13 @@ class Codec:
         elif len(data) != 8:
             raise E2EError(msg.arbitration_id, f"length {len(data)}, expected 8")
         name, joint = kind
-        message = self.db.get_message_by_frame_id(msg.arbitration_id)
-        s = message.decode(data, decode_choices=False, scaling=False)
         if name == "feedback":
-            praw = int(s["Position"])
-            return FeedbackFrame(joint, self._pos[joint].value(praw), self._vel[joint].value(int(s["Velocity"])),
-                                 int(s["Status"]), int(s["Counter"]), praw)
+            return self.decode_feedback(joint, data)
+        layout = self._layouts[msg.arbitration_id]
+        if layout is not None:
+            s = layout.decode(data)
+        else:
+            s = self.db.get_message_by_frame_id(msg.arbitration_id).decode(data, decode_choices=False, scaling=False)
         if name == "command":
             return CommandFrame(joint, self._rate[joint].value(int(s["RateSetpoint"])), bool(s["Enable"]), int(s["Counter"]))
         if name == "status":
