@@ -5,12 +5,15 @@ transitions) and one gradient step of the agent; every `eval_every` iterations a
 deterministic evaluation on fixed held-out targets; CSV + TensorBoard logs, checkpoints
 that restore the run exactly, and at the end the run files (learn.export's contract) and a
 learning-curve PNG.
+
+A run started again in its output directory with the same configuration continues from its
+newest checkpoint (learn.rundir decides; another configuration there is refused), so an
+interrupted run loses only the iterations since that checkpoint.
 """
 
 from __future__ import annotations
 
 import csv
-import json
 import time
 from collections import deque
 from pathlib import Path
@@ -24,6 +27,8 @@ from learn.algos import make_agent
 from learn.config import TrainConfig
 from learn.envs import Batched, eval_holes, shaped_reward
 from learn.replay import ReplayBuffer
+from learn.rundir import CHECKPOINT_DIR, RESULT_NEUTRAL_KEYS, RunMismatch, checkpoint_files, checkpoint_name, \
+    check_run_dir, config_differences, finished_result
 
 CHECKPOINT_FORMAT = "boomd-train-checkpoint-1"
 EVAL_FIELDS = ["iteration", "env_steps", "wall_s", "return", "return_shaped", "current_mm", "preview_mm",
@@ -60,8 +65,10 @@ def evaluate_policy(act, cfg: TrainConfig, model, episodes: int, holes: list[Hol
 class Trainer:
     """Holds everything a run is: env, agent, replay, counters, RNGs, logs."""
 
-    def __init__(self, cfg: TrainConfig, out_dir: str | Path | None = None, tensorboard: bool = True, env=None):
+    def __init__(self, cfg: TrainConfig, out_dir: str | Path | None = None, tensorboard: bool = True, env=None,
+                 keep_checkpoints: int | None = None):
         self.cfg = cfg
+        self.keep_checkpoints = keep_checkpoints  # None: keep every checkpoint; n: only the newest n
         torch.set_num_threads(cfg.threads)
         self.model = default_model()
         # `env`: any batched env with this interface (tests use a tiny reach task)
@@ -85,6 +92,8 @@ class Trainer:
         self._tb = None
         self._want_tb = tensorboard
         self.command = None
+        self.resumed_at: list[int] = []  # the iterations this run was continued from
+        self.last_errors_mm = (float("nan"), float("nan"))
 
     # --- sampling -----------------------------------------------------------------
     def _collect(self, random: bool) -> None:
@@ -171,7 +180,7 @@ class Trainer:
                 self._record_eval(self.evaluate(cfg.final_eval_episodes if it == total else None))
                 t_last = time.perf_counter()  # evaluation time is not training time
             if self.out_dir and (it % cfg.checkpoint_every == 0 or it == total):
-                self.save_checkpoint(self.out_dir / "checkpoints" / f"iter_{it:07d}.pt")
+                self.save_checkpoint(self.out_dir / CHECKPOINT_DIR / checkpoint_name(it))
                 t_last = time.perf_counter()
             if progress and (it % cfg.log_every == 0 or it == total):
                 progress(self, rate)
@@ -186,7 +195,7 @@ class Trainer:
     # --- logs ---------------------------------------------------------------------
     def train_stats(self) -> dict:
         if not self.finished:  # no episode finished yet: the running envs' errors now
-            cur, prev = getattr(self, "last_errors_mm", (float("nan"), float("nan")))
+            cur, prev = self.last_errors_mm
             return {"train_return": float("nan"), "train_current_mm": cur, "train_preview_mm": prev}
         arr = np.array(self.finished)
         return {"train_return": float(arr[:, 0].mean()), "train_current_mm": float(arr[:, 1].mean()),
@@ -242,13 +251,15 @@ class Trainer:
                 "env_steps": self.env_steps, "wall_s": self.wall_s, "agent": self.agent.state_dict(),
                 "buffer": self.buffer.state_dict(), "env": self.env.get_state(), "obs": self.obs.copy(),
                 "warm_rng": self.warm_rng.bit_generator.state, "ep_return": self.ep_return.copy(),
-                "finished": list(self.finished), "evals": list(self.evals), "torch_rng": torch.get_rng_state()}
+                "finished": list(self.finished), "evals": list(self.evals), "torch_rng": torch.get_rng_state(),
+                "loss_sums": dict(self._loss_sums), "loss_counts": dict(self._loss_counts),
+                "last_errors_mm": self.last_errors_mm, "resumed_at": list(self.resumed_at)}
 
     def save_checkpoint(self, path: str | Path) -> Path:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp")
-        torch.save(self.state(), tmp)
+        torch.save(self.state(), tmp, pickle_protocol=4)  # protocol 2 stores numpy bytes ~1.5x larger
         tmp.replace(path)
         last = path.parent / "last.pt"
         if last != path:
@@ -257,10 +268,15 @@ class Trainer:
                 last.symlink_to(path.name)
             except OSError:
                 pass
+        if self.keep_checkpoints:  # the older ones go only once the new one is complete
+            for _, old in checkpoint_files(path.parent)[:-self.keep_checkpoints]:
+                if old != path:
+                    old.unlink(missing_ok=True)
         return path
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, out_dir: str | Path | None = None, **overrides) -> "Trainer":
+    def from_checkpoint(cls, path: str | Path, out_dir: str | Path | None = None, keep_checkpoints: int | None = None,
+                        **overrides) -> "Trainer":
         """A trainer in exactly the state the checkpoint recorded (overrides: e.g. iterations)."""
         from boomd.errors import BoomdError
 
@@ -274,7 +290,7 @@ class Trainer:
         cfg = TrainConfig.from_dict(state["config"]).replace(**overrides)
         if out_dir is None:
             out_dir = path.resolve().parent.parent if path.resolve().parent.name == "checkpoints" else None
-        tr = cls(cfg, out_dir)
+        tr = cls(cfg, out_dir, keep_checkpoints=keep_checkpoints)
         tr.agent.load_state_dict(state["agent"])
         tr.buffer.load_state_dict(state["buffer"])
         tr.env.set_state(state["env"])
@@ -285,6 +301,10 @@ class Trainer:
         tr.evals = list(state["evals"])
         tr.iteration, tr.env_steps, tr.wall_s = state["iteration"], state["env_steps"], state["wall_s"]
         torch.set_rng_state(state["torch_rng"])
+        # losses summed since the last progress row, the running errors (older checkpoints lack them)
+        tr._loss_sums, tr._loss_counts = dict(state.get("loss_sums", {})), dict(state.get("loss_counts", {}))
+        tr.last_errors_mm = tuple(state.get("last_errors_mm", tr.last_errors_mm))
+        tr.resumed_at = list(state.get("resumed_at", [])) + [tr.iteration]
         if tr.out_dir:
             for name in ("progress.csv", "eval.csv"):
                 _truncate_csv(tr.out_dir / name, tr.iteration)
@@ -303,6 +323,8 @@ class Trainer:
                 | {"eval_seed": cfg.eval_seed, "eval_start": cfg.eval_start, "eval_horizon": cfg.eval_horizon}}
         if self.command:
             meta["command"] = self.command
+        if self.resumed_at:  # wall_time_s counts the work kept, not the iterations redone after a stop
+            meta["resumed_at_iterations"] = self.resumed_at
         write_run_policy(self.out_dir, self.agent.export_layers(), self.agent.activation, self.env.layout,
                          self.model, meta)
 
@@ -315,7 +337,10 @@ def _truncate_csv(path: Path, iteration: int) -> None:
         rows = list(csv.reader(fh))
     if not rows:
         return
-    keep = [rows[0]] + [r for r in rows[1:] if r and int(float(r[0])) <= iteration]
+    # (a row cut short by a kill mid-write has fewer fields: dropped too)
+    keep = [rows[0]] + [r for r in rows[1:] if len(r) == len(rows[0]) and int(float(r[0])) <= iteration]
+    if len(keep) == len(rows):
+        return
     with path.open("w", newline="") as fh:
         csv.writer(fh).writerows(keep)
 
@@ -345,14 +370,46 @@ def plot_learning_curve(evals: list[dict], path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def train(cfg: TrainConfig, out_dir=None, resume=None, progress=None, command=None, iterations=None) -> dict:
+def train(cfg: TrainConfig, out_dir=None, resume=None, progress=None, command=None, iterations=None,
+          keep_checkpoints: int | None = None, log=None) -> dict:
     """Entry point for `boomd train` (and the sweep's workers). Returns the final evaluation
-    plus the run directory."""
+    plus the run directory.
+
+    `resume`: a checkpoint to continue exactly, with its own configuration (and `iterations`).
+    Otherwise a run of `cfg` already in `out_dir` continues from its newest checkpoint, and a
+    finished one is returned as it is; a run of another configuration there is refused
+    (learn.rundir.RunMismatch, naming the keys)."""
+    from learn.export import RUN_JSON
+
     if resume:
-        tr = Trainer.from_checkpoint(resume, out_dir, **({"iterations": iterations} if iterations else {}))
+        tr = Trainer.from_checkpoint(resume, out_dir, keep_checkpoints,
+                                     **({"iterations": iterations} if iterations else {}))
     else:
-        tr = Trainer(cfg, out_dir)
+        ckpt = check_run_dir(out_dir, cfg) if out_dir else None
+        # finished, its checkpoints gone (a committed run keeps only its run files): read back
+        done = finished_result(out_dir, cfg.iterations) if out_dir and ckpt is None else None
+        if done:
+            return done
+        if ckpt is None:
+            tr = Trainer(cfg, out_dir, keep_checkpoints=keep_checkpoints)
+            for name in ("progress.csv", "eval.csv"):  # rows of a sitting stopped before its first checkpoint
+                if out_dir:
+                    (Path(out_dir) / name).unlink(missing_ok=True)
+        else:
+            tr = Trainer.from_checkpoint(ckpt, out_dir, keep_checkpoints,
+                                         **{k: getattr(cfg, k) for k in RESULT_NEUTRAL_KEYS})
+            diffs = config_differences(tr.cfg.to_dict(), cfg.to_dict())
+            if diffs:  # config.yaml agreed; the checkpoint itself must too
+                raise RunMismatch(f"{ckpt} was written by another configuration than {out_dir}/config.yaml "
+                                  f"says ({', '.join(diffs)}); remove the run directory to train it again")
+            if log:
+                log(f"{out_dir}: continuing from {ckpt.name} (iteration {tr.iteration} of {cfg.iterations})")
     tr.command = command
-    final = tr.run(progress=progress)
+    if tr.out_dir and tr.iteration >= tr.cfg.iterations and (tr.out_dir / RUN_JSON).exists():
+        final = tr.evals[-1]  # finished before: its run files stand as they were written
+        tr.resumed_at.pop()  # loading it continued nothing
+    else:
+        final = tr.run(progress=progress)
     return {**final, "run_dir": str(tr.out_dir) if tr.out_dir else None, "wall_time_s": tr.wall_s,
-            "iterations": tr.iteration, "curve": [{k: e[k] for k in EVAL_FIELDS if k in e} for e in tr.evals]}
+            "iterations": tr.iteration, "resumed_at": list(tr.resumed_at),
+            "curve": [{k: e[k] for k in EVAL_FIELDS if k in e} for e in tr.evals]}

@@ -3,7 +3,11 @@
 (concurrent.futures) or as tasks on an existing Ray cluster, then the tables and the
 learning-curve figure with 95 % confidence bands.
 
-Finished runs (a run directory with run.json) are not run again, so a sweep can be continued.
+A sweep can be continued: a finished run is collected, not run again, and an interrupted one
+continues from its last checkpoint, but only when its recorded configuration equals the job's
+(learn.rundir; a run directory of another configuration stops the sweep before anything runs,
+naming the runs and the keys). On a Ray cluster the output directory must be one path that
+every node sees (this machine's own local cluster, or a shared file system).
 """
 
 from __future__ import annotations
@@ -50,8 +54,14 @@ def run_name(job: dict) -> str:
     return f"{job['algo']}-{job['representation']}-s{job['seed']}"
 
 
+# what results.json holds per run (besides its job and name)
+RESULT_KEYS = ("return", "current_mm", "preview_mm", "within_10mm", "wall_time_s", "iterations", "resumed_at", "curve")
+
+
 def run_job(job: dict, runs_dir: str, command: str | None = None) -> dict:
-    """Train one configuration (in a worker process or a Ray task) and return its summary."""
+    """Train one configuration (in a worker process or a Ray task), continuing its run directory
+    when it holds an interrupted run of it, and return its summary. Only the newest checkpoint
+    is kept (it carries the replay buffer: up to 144 MB for a DH run of 10⁶ transitions)."""
     import os
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -60,39 +70,50 @@ def run_job(job: dict, runs_dir: str, command: str | None = None) -> dict:
 
     cfg = TrainConfig.from_dict(job)
     out = Path(runs_dir) / run_name(job)
-    result = train(cfg, out, command=command)
-    return {"job": job, "name": run_name(job), **{k: result[k] for k in (
-        "return", "current_mm", "preview_mm", "within_10mm", "wall_time_s", "iterations", "curve")}}
+    result = train(cfg, out, command=command, keep_checkpoints=1)
+    return {"job": job, "name": run_name(job), **{k: result[k] for k in RESULT_KEYS}}
 
 
-def _finished(job: dict, runs_dir: Path) -> dict | None:
-    run_json = runs_dir / run_name(job) / "run.json"
-    curve_csv = runs_dir / run_name(job) / "eval.csv"
-    if not run_json.exists() or not curve_csv.exists():
-        return None
-    run = json.loads(run_json.read_text())
-    if run.get("config", {}).get("iterations") != job["iterations"]:
-        return None
-    import csv
+def _prior(job: dict, runs_dir: Path):
+    """What the job's run directory holds: ("finished", summary), ("partial", checkpoint), or
+    None (nothing yet). Raises learn.rundir.RunMismatch for a run of another configuration."""
+    from learn.config import TrainConfig
+    from learn.rundir import check_run_dir, finished_result
 
-    with curve_csv.open() as fh:
-        curve = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(fh)]
-    ev = run["eval"]
-    return {"job": job, "name": run_name(job), "return": ev["return"], "current_mm": ev["current_mm"],
-            "preview_mm": ev["preview_mm"], "within_10mm": ev["within_10mm"], "wall_time_s": run["wall_time_s"],
-            "iterations": run["iterations"], "curve": curve}
+    run_dir = runs_dir / run_name(job)
+    ckpt = check_run_dir(run_dir, TrainConfig.from_dict(job))
+    done = finished_result(run_dir, job["iterations"])
+    if done:
+        return "finished", {"job": job, "name": run_name(job), **{k: done[k] for k in RESULT_KEYS}}
+    return ("partial", ckpt) if ckpt else None
 
 
 def run_sweep(job_list, out_dir, workers: int = 1, ray_address: str | None = None, command=None, log=print) -> list[dict]:
     out_dir = Path(out_dir)
     runs_dir = out_dir / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
-    results, todo = [], []
+    from boomd.errors import BoomdError
+    from learn.rundir import RunMismatch
+
+    results, todo, partial, refused = [], [], [], []
     for job in job_list:
-        done = _finished(job, runs_dir)
-        (results.append(done) if done else todo.append(job))
-    if results:
-        log(f"{len(results)} runs already finished in {runs_dir}; {len(todo)} to run")
+        try:
+            prior = _prior(job, runs_dir)
+        except RunMismatch as exc:
+            refused.append(str(exc))
+            continue
+        if prior and prior[0] == "finished":
+            results.append(prior[1])
+        else:
+            todo.append(job)
+            if prior:
+                partial.append(f"{run_name(job)} ({prior[1].name})")
+    if refused:
+        raise BoomdError(f"{len(refused)} of {len(job_list)} runs in {runs_dir} were made with another "
+                         "configuration; nothing was run:\n  " + "\n  ".join(refused))
+    if results or partial:
+        log(f"{len(results)} runs already finished in {runs_dir}; {len(todo)} to run"
+            + (f", {len(partial)} of them continuing from a checkpoint: {', '.join(partial)}" if partial else ""))
     t0 = time.monotonic()
 
     def report(res):
@@ -105,15 +126,19 @@ def run_sweep(job_list, out_dir, workers: int = 1, ray_address: str | None = Non
         try:
             import ray
         except ImportError:
-            from boomd.errors import BoomdError
-
             raise BoomdError("--ray-address needs ray: pip install -e '.[ray]'") from None
-        ray.init(address=ray_address)
-        task = ray.remote(num_cpus=1)(run_job)
-        pending = [task.remote(job, str(runs_dir.resolve()), command) for job in todo]
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            report(ray.get(ready[0]))
+        try:
+            ray.init(address=ray_address)
+        except ConnectionError as exc:
+            raise BoomdError(f"--ray-address {ray_address}: no Ray cluster reached ({exc})") from None
+        try:
+            task = ray.remote(num_cpus=1)(run_job)
+            pending = [task.remote(job, str(runs_dir.resolve()), command) for job in todo]
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1)
+                report(ray.get(ready[0]))
+        finally:
+            ray.shutdown()  # disconnects this driver; the cluster stays up
     elif workers <= 1:
         for job in todo:
             report(run_job(job, str(runs_dir), command))
@@ -221,7 +246,8 @@ def plot_curves(results, path, budget_note: str) -> None:
                 ax.fill_between(it, m - h, m + h, alpha=0.2)
         axes[row, 0].set(title=title, xlabel="iteration", ylabel="eval return (paper reward)")
         axes[row, 1].set(title=title, xlabel="iteration", ylabel="final ε_current [mm]", yscale="log")
-        axes[row, 0].legend(fontsize=8)
+        if by:  # a grid of one table leaves the other row empty
+            axes[row, 0].legend(fontsize=8)
     import textwrap
 
     fig.suptitle(textwrap.fill(f"mean over seeds, 95 % confidence band (Student t). {budget_note}", 140), fontsize=8)

@@ -43,35 +43,95 @@ def test_sweep_runs_in_worker_processes_and_writes_tables_and_figure(tmp_path):
     assert json.loads((tmp_path / "results.json").read_text())[0]["name"]
 
 
-def test_ray_address_submits_each_run_as_a_ray_task(tmp_path, monkeypatch):
-    """The Ray path uses ray's own API (init, remote with one CPU, wait, get); a stand-in
-    module records the calls, since a Ray cluster is not available here."""
+def test_sweep_continues_an_interrupted_run_and_refuses_runs_of_another_configuration(tmp_path):
+    from boomd.errors import BoomdError
+    from learn.config import TrainConfig
+    from learn.loop import train
+    from learn.rundir import checkpoints
+
+    base = dict(TINY, iterations=12, checkpoint_every=4, log_every=4)
+    jobs = sweep.jobs(["table1"], [0, 1], base, algos=("td3",))
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_8(trainer, rate):
+        if trainer.iteration == 8:  # after the checkpoint at 8
+            raise Stop
+
+    stopped = tmp_path / "runs" / sweep.run_name(jobs[0])
+    with pytest.raises(Stop):
+        train(TrainConfig.from_dict(jobs[0]), stopped, progress=stop_after_8, keep_checkpoints=1)
+    assert [it for it, _ in checkpoints(stopped)] == [8]
+    seen = []
+    results = sweep.run_sweep(jobs, tmp_path, workers=1, log=seen.append)
+    assert "continuing from a checkpoint: td3-dh-preview-s0 (iter_0000008.pt)" in seen[0]
+    by = {r["name"]: r for r in results}
+    assert by["td3-dh-preview-s0"]["resumed_at"] == [8] and by["td3-dh-preview-s1"]["resumed_at"] == []
+    assert all(r["iterations"] == 12 for r in results)
+    # a sweep keeps only each run's newest checkpoint (it holds the replay buffer)
+    assert [it for it, _ in checkpoints(stopped)] == [12]
+    # the same grid with another setting into the same directory: refused before anything runs
+    other = sweep.jobs(["table1"], [0, 1], dict(base, gamma=0.9), algos=("td3",))
+    with pytest.raises(BoomdError) as err:
+        sweep.run_sweep(other, tmp_path, workers=1, log=lambda m: None)
+    msg = str(err.value)
+    assert "2 of 2 runs" in msg and "nothing was run" in msg and "gamma: 0.99 there, 0.9 requested" in msg
+    assert str(stopped) in msg
+    # keys that cannot change a result (threads, log_every, checkpoint_every) do not stop reuse
+    same = sweep.jobs(["table1"], [0, 1], dict(base, log_every=3, checkpoint_every=6, threads=2), algos=("td3",))
+    seen.clear()
+    assert len(sweep.run_sweep(same, tmp_path, workers=1, log=seen.append)) == 2
+    assert seen[0].startswith("2 runs already finished")
+
+
+@pytest.fixture
+def ray_head(tmp_path):
+    """A real local Ray cluster (two CPUs) owned by a process of its own; stopping that process
+    stops the cluster's processes (and only those)."""
+    import subprocess
     import sys
-    import types
+    import tempfile
 
-    calls = {"init": [], "num_cpus": [], "tasks": 0}
+    pytest.importorskip("ray")
+    temp = tempfile.mkdtemp(prefix="boomd-ray-")  # short: Ray's socket paths must fit in 107 bytes
+    head = subprocess.Popen(
+        [sys.executable, "-c", "import ray, sys; ctx = ray.init(num_cpus=2, include_dashboard=False, object_store_memory=10**8, "
+         f"_temp_dir={temp!r}); print(ctx.address_info['address'], flush=True); sys.stdin.read()"],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env={**__import__("os").environ,
+                                                                         "RAY_USAGE_STATS_ENABLED": "0"})
+    try:
+        address = head.stdout.readline().strip()
+        assert address, "the Ray head did not start"
+        yield address
+    finally:
+        head.stdin.close()
+        try:
+            head.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            head.terminate()
+            head.wait(timeout=30)
+        import shutil
 
-    class Ref:
-        def __init__(self, value):
-            self.value = value
+        shutil.rmtree(temp, ignore_errors=True)
 
-    def remote(num_cpus):
-        calls["num_cpus"].append(num_cpus)
 
-        def wrap(fn):
-            class Task:
-                @staticmethod
-                def remote(*args):
-                    calls["tasks"] += 1
-                    return Ref(fn(*args))
-            return Task
-        return wrap
+def test_boomd_sweep_ray_address_runs_the_grid_on_a_real_local_ray_cluster(tmp_path, ray_head, capsys):
+    """`boomd sweep --ray-address`: each run a Ray task on the cluster, results collected, tables written."""
+    from boomd.cli import main
 
-    fake = types.SimpleNamespace(init=lambda address: calls["init"].append(address), remote=remote,
-                                 wait=lambda refs, num_returns: (refs[:num_returns], refs[num_returns:]),
-                                 get=lambda ref: ref.value)
-    monkeypatch.setitem(sys.modules, "ray", fake)
-    jobs = sweep.jobs(["table1"], [0, 1], TINY, algos=("td3",))
-    results = sweep.run_sweep(jobs, tmp_path, ray_address="ray://head:10001", log=lambda m: None)
-    assert calls == {"init": ["ray://head:10001"], "num_cpus": [1], "tasks": 2}
+    out = tmp_path / "sweep"
+    argv = ["sweep", "table1", "--algos", "td3", "--seeds", "2", "--iterations", "200", "--env-steps-per-iter", "4",
+            "--warmup", "256", "--horizon", "50", "--eval-every", "100", "--eval-episodes", "2",
+            "--final-eval-episodes", "3", "--ray-address", ray_head, "--out", str(out)]
+    assert main(argv) == 0
+    results = json.loads((out / "results.json").read_text())
     assert sorted(r["name"] for r in results) == ["td3-dh-preview-s0", "td3-dh-preview-s1"]
+    for r in results:
+        assert r["iterations"] == 200 and [int(c["iteration"]) for c in r["curve"]] == [0, 100, 200]
+        assert json.loads((out / "runs" / r["name"] / "run.json").read_text())["eval"]["current_mm"] == r["current_mm"]
+    tables = (out / "tables.md").read_text()
+    row = next(line for line in tables.splitlines() if line.startswith("| td3 | 2 |"))
+    assert f"{sum(r['current_mm'] for r in results) / 2:.2f} ±" in row
+    assert (out / "learning_curves.png").stat().st_size > 10_000
+    assert f"ray {ray_head}" in capsys.readouterr().err

@@ -18,6 +18,8 @@ def add_parser(sub):
     p.add_argument("--warmup", type=int, help="random samples before training (default 10000)")
     p.add_argument("--horizon", type=int, help="training episode length (default 600)")
     p.add_argument("--eval-every", type=int, help="iterations between evaluations (default iterations/10)")
+    p.add_argument("--checkpoint-every", type=int,
+                   help="iterations between checkpoints, from which an interrupted run continues (default: eval-every)")
     p.add_argument("--eval-episodes", type=int, help="targets per periodic evaluation (default 20)")
     p.add_argument("--final-eval-episodes", type=int, help="targets in the final evaluation (default 100)")
     p.add_argument("--reward", choices=("paper", "shaped"), default="paper")
@@ -26,7 +28,9 @@ def add_parser(sub):
                    help="Table III rows (default all four)")
     p.add_argument("--workers", type=int, default=1, help="worker processes on this machine (one torch thread each)")
     p.add_argument("--ray-address", help="run the jobs on an existing Ray cluster (e.g. auto or ray://HOST:10001)")
-    p.add_argument("--out", default="results/sweep")
+    p.add_argument("--out", default="results/sweep",
+                   help="output directory (default %(default)s); its finished runs are collected and interrupted ones "
+                        "continued, if their configuration is the requested one (else the sweep refuses)")
     p.add_argument("--list", action="store_true", help="print the jobs and exit")
     p.set_defaults(handler=run)
 
@@ -44,7 +48,7 @@ def run(args) -> int:
     for key in ("env_steps_per_iter", "warmup", "horizon", "eval_episodes", "final_eval_episodes"):
         if getattr(args, key) is not None:
             base[key] = getattr(args, key)
-    base["checkpoint_every"] = args.iterations  # one checkpoint, at the end
+    base["checkpoint_every"] = args.checkpoint_every or base["eval_every"]  # only the newest is kept
     TrainConfig.from_dict(dict(base, algo="dsac-t"))  # validate once, before any worker starts
     job_list = sweep.jobs(args.tables, range(args.seeds), base, args.algos or sweep.ALGOS, args.reprs or sweep.REPRS)
     if args.list:

@@ -31,7 +31,8 @@ def add_parser(sub):
     p.add_argument("--scaling", choices=("paper", "precision"), help="observation scaling (default precision)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--iterations", type=int, help="critic gradient steps (default 50000, the paper's)")
-    p.add_argument("--out", help="run directory (default runs/ALGO-REPR-sSEED)")
+    p.add_argument("--out", help="run directory (default runs/ALGO-REPR-sSEED); a run of the same configuration "
+                                 "there continues from its newest checkpoint, one of another is refused")
     p.add_argument("--resume", metavar="CKPT", help="continue a run from a checkpoint exactly (its config is used)")
     p.add_argument("--config", metavar="YAML", help="configuration file (keys of learn.config.TrainConfig)")
     p.add_argument("--reward", choices=("paper", "shaped"), help="the paper's reward or the shaped one")
@@ -92,8 +93,9 @@ def run(args) -> int:
                    f"{st['train_preview_mm']:6.1f} mm  (eval {ev['current_mm']:.1f}/{ev['preview_mm']:.1f} mm)")
 
     module = importlib.import_module(TRAINERS[args.algo if cfg is None else cfg.algo])
+    kw = {"log": lambda m: print(m, file=sys.stderr)} if module.__name__ == "learn.loop" else {}
     result = module.train(cfg, out, resume=args.resume, progress=progress, command=command_line(),
-                          iterations=args.iterations)
+                          iterations=args.iterations, **kw)
     if bar:
         bar.close()
     print(f"run {result['run_dir']}: {result['iterations']} iterations in {result['wall_time_s']:.0f} s; "
