@@ -35,8 +35,7 @@ SEEDS = (0, 1, 2)
 BASE = {"algo": "dsac-t", "representation": "dh-preview", "iterations": BUDGET, "threads": 1}
 ENV_STEPS = BUDGET * TrainConfig().env_steps_per_iter  # the baseline's environment steps
 
-# (factor, level, overrides, what it is). Order = priority: the queue runs seed 0 of every
-# row, then seed 1, then seed 2.
+# (factor, level, overrides, what it is), in priority order (see jobs()).
 FACTORS = [
     ("baseline", "defaults", {}, "today's defaults (precision scaling, mixed starts, 600 steps, 20 env steps and 1 gradient step per iteration, τ 0.005)"),
     ("scaling", "paper", {"scaling": "paper"}, "the paper's observation: scaled joints and δ in metres, no clip(100·δ), clip(1000·δ)"),
@@ -78,12 +77,15 @@ def job_name(factor: str, level: str, seed: int) -> str:
 
 
 def jobs() -> list[dict]:
+    """Every (row, seed); the queue order: the baseline's seeds first (the noise every row is read
+    against), then seed 0 of every row, then seed 1, then seed 2."""
     out = []
-    for seed in SEEDS:
-        for factor, level, over, what in FACTORS:
-            cfg = TrainConfig.from_dict({**BASE, **over, "seed": seed})
-            out.append({"name": job_name(factor, level, seed), "factor": factor, "level": level, "seed": seed,
-                        "what": what, "config": cfg.to_dict()})
+    order = [(s, f) for s in SEEDS for f in FACTORS if f[0] == "baseline"] + \
+        [(s, f) for s in SEEDS for f in FACTORS if f[0] != "baseline"]
+    for seed, (factor, level, over, what) in order:
+        cfg = TrainConfig.from_dict({**BASE, **over, "seed": seed})
+        out.append({"name": job_name(factor, level, seed), "factor": factor, "level": level, "seed": seed,
+                    "what": what, "config": cfg.to_dict()})
     return out
 
 
