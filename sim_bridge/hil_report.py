@@ -21,8 +21,9 @@ PLAN = RESULTS_DIR / "heldout-seed606-n30.yaml"
 DEFAULT_PLAN = "boomd/data/plans/face-6x6-default.yaml"
 NO_COMPENSATION = "output.deadband_compensation=false"
 IDEAL_BRIDGE = "sim_bridge/data/bridge-ideal.yaml"
-# Issue 6's targets for the HIL loop (what the runs are judged against, not a result).
-TARGETS = {"eps_current_mm": 5.0, "eps_preview_mm": 8.0, "aligned_fraction": 0.95}
+# The precision issue's must-show for the HIL loop (what the runs are judged against, not a result).
+TARGETS = {"eps_current_mm": 0.5, "eps_preview_mm": 0.8, "worst_mm": 1.5, "daemon_aligned_fraction": 1.0,
+           "steps_ratio_to_bound_mean": 1.5, "face_overshoot_mm_max": 0.5}
 
 
 @dataclass(frozen=True)
@@ -51,25 +52,28 @@ class Run:
 
 CANDIDATE = "policy:default"
 NO_KEEP_OUT = "output.keep_out=false"
+NO_FINISH = "finish.enabled=false"
 RUNS = (
-    Run("policy-default-hil", CANDIDATE, "HIL, bridge as specified, compensation on", kinematic=True),
+    Run("policy-default-hil", CANDIDATE, "HIL, bridge as specified, packaged output stage (finish, compensation, "
+        "keep-out on)", kinematic=True),
+    Run("policy-default-nofinish", CANDIDATE, "HIL, bridge as specified, finish off (the policy's own approach)",
+        settings=(NO_FINISH,)),
     Run("policy-default-nocomp", CANDIDATE, "HIL, bridge as specified, compensation off", settings=(NO_COMPENSATION,)),
-    Run("policy-default-nokeepout", CANDIDATE, "HIL, bridge as specified, compensation on, keep-out off (the policy alone)",
+    Run("policy-default-nokeepout", CANDIDATE, "HIL, bridge as specified, keep-out off (the policy alone at the face)",
         settings=(NO_KEEP_OUT,)),
     Run("policy-default-ideal", CANDIDATE, "HIL, ideal actuators", ideal=True),
-    Run("resolved-rate-hil", "resolved-rate", "HIL, bridge as specified, compensation on", kinematic=True),
+    Run("resolved-rate-hil", "resolved-rate", "HIL, bridge as specified, packaged output stage", kinematic=True),
+    Run("resolved-rate-nofinish", "resolved-rate", "HIL, bridge as specified, finish off", settings=(NO_FINISH,)),
     Run("resolved-rate-nocomp", "resolved-rate", "HIL, bridge as specified, compensation off", settings=(NO_COMPENSATION,)),
-    Run("resolved-rate-nokeepout", "resolved-rate", "HIL, bridge as specified, compensation on, keep-out off",
-        settings=(NO_KEEP_OUT,)),
+    Run("resolved-rate-nokeepout", "resolved-rate", "HIL, bridge as specified, keep-out off", settings=(NO_KEEP_OUT,)),
     Run("resolved-rate-nokeepout-nocomp", "resolved-rate", "HIL, bridge as specified, compensation off, keep-out off",
         settings=(NO_KEEP_OUT, NO_COMPENSATION)),
     Run("resolved-rate-ideal", "resolved-rate", "HIL, ideal actuators", ideal=True),
-    Run("ik-synchronized-hil", "ik-synchronized", "HIL, bridge as specified, compensation on"),
-    Run("ik-synchronized-nokeepout", "ik-synchronized", "HIL, bridge as specified, compensation on, keep-out off",
+    Run("ik-synchronized-hil", "ik-synchronized", "HIL, bridge as specified, packaged output stage"),
+    Run("ik-synchronized-nokeepout", "ik-synchronized", "HIL, bridge as specified, keep-out off",
         settings=(NO_KEEP_OUT,)),
-    Run("policy-default-defaultplan", CANDIDATE, "HIL, default plan, compensation on", plan=DEFAULT_PLAN),
-    Run("resolved-rate-defaultplan", "resolved-rate", "HIL, default plan, compensation on, keep-out off",
-        plan=DEFAULT_PLAN, settings=(NO_KEEP_OUT,)),
+    Run("policy-default-defaultplan", CANDIDATE, "HIL, default plan, packaged output stage", plan=DEFAULT_PLAN),
+    Run("resolved-rate-defaultplan", "resolved-rate", "HIL, default plan, packaged output stage", plan=DEFAULT_PLAN),
 )
 
 
@@ -105,18 +109,51 @@ def daemon_aligned_fraction(result: dict) -> float | None:
     return sum(1 for h in holes if h.get("daemon_aligned")) / len(holes) if holes else None
 
 
-def verdict(summary: dict) -> str:
-    """Which of issue 6's targets a run meets, with its figures."""
-    misses = []
-    if summary["eps_current_mm"] > TARGETS["eps_current_mm"]:
-        misses.append("ε_current")
-    if summary["eps_preview_mm"] > TARGETS["eps_preview_mm"]:
-        misses.append("ε_preview")
-    if summary["aligned_fraction"] < TARGETS["aligned_fraction"]:
-        misses.append("aligned fraction")
-    figures = (f"{summary['eps_current_mm']:.2f} / {summary['eps_preview_mm']:.2f} mm, "
-               f"{100 * summary['aligned_fraction']:.1f} %")
-    return f"meets all three ({figures})" if not misses else f"misses {', '.join(misses)} ({figures})"
+def verdict(result: dict) -> str:
+    """Which of the precision issue's HIL targets a run meets, with its figures."""
+    s, t = result["summary"], TARGETS
+    worst = max(s["eps_current_mm_max"], s["eps_preview_mm_max"])
+    aligned = daemon_aligned_fraction(result) or 0.0
+    ratio = s.get("steps_ratio_to_bound_mean")
+    overshoot = s.get("face_overshoot_mm_max") or 0.0
+    checks = [(f"ε_current {s['eps_current_mm']:.3g} mm (≤ {t['eps_current_mm']:g})", s["eps_current_mm"] <= t["eps_current_mm"]),
+              (f"ε_preview {s['eps_preview_mm']:.3g} mm (≤ {t['eps_preview_mm']:g})", s["eps_preview_mm"] <= t["eps_preview_mm"]),
+              (f"worst {worst:.3g} mm (≤ {t['worst_mm']:g})", worst <= t["worst_mm"]),
+              (f"ALIGNED at precision {100 * aligned:.1f} % (100 %)", aligned >= t["daemon_aligned_fraction"]),
+              (f"steps / bound {_g(ratio)} (≤ {t['steps_ratio_to_bound_mean']:g})",
+               ratio is not None and ratio <= t["steps_ratio_to_bound_mean"]),
+              (f"face overshoot {overshoot:.3g} mm (≤ {t['face_overshoot_mm_max']:g})", overshoot <= t["face_overshoot_mm_max"])]
+    met = [text for text, ok in checks if ok]
+    missed = [text for text, ok in checks if not ok]
+    if not missed:
+        return "meets all six: " + "; ".join(met)
+    return "misses " + "; ".join(missed) + (" — meets " + "; ".join(met) if met else "")
+
+
+def comparison(loaded) -> list[str]:
+    """The shipped policy against resolved-rate, each with its best output-stage setting (the issue's
+    second must-show): accuracy, steps to align, moving steps within 1.1×."""
+    def best(controller):
+        rows = [(run, r) for run, r in loaded if run.controller == controller and not run.ideal and run.plan == str(PLAN)]
+        if not rows:
+            return None
+        return min(rows, key=lambda x: (-(daemon_aligned_fraction(x[1]) or 0.0),
+                                        x[1]["summary"]["eps_current_mm"] + x[1]["summary"]["eps_preview_mm"]))
+    p, rr = best(CANDIDATE), best("resolved-rate")
+    if p is None or rr is None:
+        return []
+    ps, rs = p[1]["summary"], rr[1]["summary"]
+    moving = ps["moving_steps_integrated_mean"] / rs["moving_steps_integrated_mean"]
+    rows = [("as accurate (ε_current)", ps["eps_current_mm"] <= rs["eps_current_mm"], f"{ps['eps_current_mm']:.3g} vs {rs['eps_current_mm']:.3g} mm"),
+            ("as accurate (ε_preview)", ps["eps_preview_mm"] <= rs["eps_preview_mm"], f"{ps['eps_preview_mm']:.3g} vs {rs['eps_preview_mm']:.3g} mm"),
+            ("as fast (steps to align)", ps["steps_to_align_mean"] <= rs["steps_to_align_mean"],
+             f"{ps['steps_to_align_mean']:.1f} vs {rs['steps_to_align_mean']:.1f}"),
+            ("moves no more (moving steps ≤ 1.1×)", moving <= 1.1, f"{moving:.2f}×")]
+    out = ["", f"Shipped policy (`{p[0].stem}`) against resolved-rate (`{rr[0].stem}`), each with its best "
+           "output-stage setting (most holes ALIGNED, then the smaller ε_current + ε_preview):", "",
+           "| must-show | met | figures |", "|---|---|---|"]
+    out += [f"| {what} | {'yes' if ok else '**no**'} | {figures} |" for what, ok, figures in rows]
+    return out
 
 
 def _controller_label(result: dict) -> str:
@@ -141,6 +178,9 @@ def build(results_dir: Path = RESULTS_DIR) -> str:
         raise SystemExit(f"no HIL JSON files in {results_dir}")
     first = loaded[0][1]
     tol = first["tol_mm"]
+    from boomd.config import packaged_precision_mm
+
+    precision = packaged_precision_mm()
     out = ["# HIL accuracy: the daemon through CAN on the simulated boom", "",
            "Generated by `results/hil/make-report.sh` (`python -m sim_bridge.hil_report`) from the JSON files "
            "here; edit the runs in `sim_bridge/hil_report.py`, not this page.", "",
@@ -158,9 +198,12 @@ def build(results_dir: Path = RESULTS_DIR) -> str:
             "codec (E2E checked), runs the controller at 10 Hz, passes it through the limit layer and sends the "
             "rate commands. The bridge as specified (`sim_bridge/data/bridge.yaml`) adds valve dead time, "
             "deadband, gain error, saturation and lag, encoder quantisation and noise, and gravity; "
-            f"`{IDEAL_BRIDGE}` removes the actuator effects. The daemon goes to ALIGNED only once its own "
-            f"(encoder) collar and toe errors are within {tol:g} mm and the boom has settled (the packaged "
-            "`alignment` settings), and goes back to SEEKING if the boom drifts out of tolerance.", "",
+            f"`{IDEAL_BRIDGE}` removes the actuator effects. Near the hole the finish stage "
+            "(`boomd/controllers/finish.py`, config `finish:`) takes over from the controller. The daemon goes to "
+            "ALIGNED only once its own (encoder) collar and toe errors are within the packaged precision "
+            f"({precision[0]:g} / {precision[1]:g} mm) and the boom has settled, goes back to SEEKING if the boom "
+            "drifts out of twice that, and ends a seek that has not reached precision in `alignment.time_limit_s`. "
+            f"`aligned` is the paper's {tol:g} mm metric on the true errors.", "",
             "| controller | run | ε_current mm | ε_preview mm | max current / preview mm | "
             f"aligned (true, ≤ {tol:g} mm) | at precision (true) | ALIGNED (daemon) | steps to align | steps to precision | "
             "steps / time-optimal bound | moving steps integrated / hierarchical | sign reversals per joint and hole | "
@@ -174,11 +217,13 @@ def build(results_dir: Path = RESULTS_DIR) -> str:
             k = r["kinematic"]
             out.append(_row(f"`{run.controller}`", f"kinematic `boomd eval` ({k['max_steps']} steps per hole)",
                             k["summary"]))
-    out += ["", f"Targets (issue 6): ε_current ≤ {TARGETS['eps_current_mm']:g} mm, "
-                f"ε_preview ≤ {TARGETS['eps_preview_mm']:g} mm, aligned ≥ {100 * TARGETS['aligned_fraction']:g} %.", ""]
+    t = TARGETS
+    out += ["", f"Targets (the precision issue, HIL rows): ε_current ≤ {t['eps_current_mm']:g} mm, ε_preview ≤ "
+                f"{t['eps_preview_mm']:g} mm, worst ≤ {t['worst_mm']:g} mm, the daemon ALIGNED at precision on every "
+                f"hole, steps to align ≤ {t['steps_ratio_to_bound_mean']:g}× the time-optimal bound, face overshoot ≤ "
+                f"{t['face_overshoot_mm_max']:g} mm.", ""]
     for run, r in loaded:
-        s = r["summary"]
-        line = f"- `{run.controller}`, {run.what}: {verdict(s)}"
+        line = f"- `{run.controller}`, {run.what}: {verdict(r)}"
         missed = [h["id"] for h in r["holes"] if not h["aligned"]]
         if missed:
             line += f"; true errors never aligned (≤ {tol:g} mm): {', '.join(missed)}"
@@ -186,6 +231,7 @@ def build(results_dir: Path = RESULTS_DIR) -> str:
         if timed_out:
             line += f"; the daemon never reported ALIGNED (the operator moved on): {', '.join(timed_out)}"
         out.append(line + ".")
+    out += comparison(loaded)
     with_kin = [(run, r) for run, r in loaded if "ratio_to_kinematic" in r]
     if with_kin:
         out += ["", "Ratios HIL / kinematic (`ratio_to_kinematic` in the JSON files):", "",

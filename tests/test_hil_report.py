@@ -19,9 +19,23 @@ def _result(summary, holes):
 
 
 def test_verdict_names_each_missed_target():
-    assert hil_report.verdict(_summary(4.0, 7.0, 1.0)).startswith("meets all three")
-    text = hil_report.verdict(_summary(5.5, 7.0, 0.9))
-    assert "ε_current" in text and "aligned fraction" in text and "ε_preview" not in text
+    aligned = [{"id": "T001", "aligned": True, "daemon_aligned": True}]
+    assert hil_report.verdict(_result(_summary(0.2, 0.3, 1.0), aligned)).startswith("meets all six")
+    text = hil_report.verdict(_result(_summary(0.7, 0.3, 1.0), aligned + [{"id": "T002", "daemon_aligned": False}]))
+    missed = text.split(" — meets ")[0]
+    assert "ε_current 0.7" in missed and "ALIGNED at precision 50.0 %" in missed and "worst 1.7" in missed
+    assert "ε_preview" not in missed and "steps / bound" not in missed
+
+
+def test_the_policy_is_compared_with_resolved_rate_on_each_must_show():
+    policy = hil_report.Run("p", hil_report.CANDIDATE, "p")
+    rr = hil_report.Run("r", "resolved-rate", "r")
+    holes = [{"id": "T001", "aligned": True, "daemon_aligned": True}]
+    fast, slow = _summary(0.2, 0.3, 1.0), _summary(0.1, 0.2, 1.0)
+    slow["steps_to_align_mean"] = 200.0
+    lines = "\n".join(hil_report.comparison([(policy, _result(fast, holes)), (rr, _result(slow, holes))]))
+    assert "| as fast (steps to align) | yes |" in lines and "| as accurate (ε_current) | **no** |" in lines
+    assert "| moves no more (moving steps ≤ 1.1×) | yes | 1.00× |" in lines
 
 
 def test_page_is_built_from_the_json_files(tmp_path):
@@ -31,5 +45,5 @@ def test_page_is_built_from_the_json_files(tmp_path):
     (tmp_path / f"{run.stem}.json").write_text(json.dumps(_result(_summary(3.217, 6.5, 0.5), holes)))
     page = hil_report.build(tmp_path)
     assert "3.22 ± 0.5" in page and "6.5 ± 0.25" in page and "50.0 %" in page
-    assert "misses aligned fraction" in page and "T002" in page
+    assert "misses ε_current 3.22 mm" in page and "T002" in page
     assert run.command() in page  # the commands are the run list's

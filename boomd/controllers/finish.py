@@ -19,7 +19,8 @@ correction with the joints whose smallest pulse is worth sending and leaves the 
 - it sends each kept joint its share (at least the smallest pulse) so that the output stage's
   compensation sends exactly that rate, and nothing once no joint's pulse would help.
 
-Approach (the inner controller) and finish switch by the predicted errors, with hysteresis.
+Approach (the inner controller) and finish switch by the predicted errors, with hysteresis (back to
+the approach past twice the entry radii).
 State: the model flow and the blended posture, both functions of the cycles since the seek began
 (the feedback and the rates sent), so a replay of the log from the seek's first cycle reproduces it.
 """
@@ -34,23 +35,27 @@ from boomd import actuator
 from boomd.controllers.base import Controller
 from boomd.ik import error_and_jacobian
 
+DAMPING = 0.1  # the least squares' damping, relative to the weighted Jacobian's RMS singular value
+
 
 @dataclass(frozen=True)
 class FinishParams:
-    enter_collar_mm: float = 10.0  # finish once the predicted collar error is within this ...
-    enter_toe_mm: float = 15.0  # ... and the toe error within this; back to the approach past 3×
-    gain: float = 0.8  # fraction of the predicted correction sent per cycle (the valves' gain is off by ±5 %)
-    blend: float = 0.3  # weight of each new encoder reading in the blended posture
-    done_collar_mm: float = 0.15  # nothing is sent while the predicted errors are within these
-    done_toe_mm: float = 0.25
-    max_rate_fraction: float = 0.2  # the finish's rates stay within this fraction of a_max (one slew step)
+    """The daemon config's `finish:` section (its meanings are documented in the packaged boomd.yaml)."""
+
+    enter_collar_mm: float  # finish once the predicted collar error is within this ...
+    enter_toe_mm: float  # ... and the toe error within this; back to the approach past 2×
+    gain: float  # fraction of the predicted correction sent per cycle (the valves' gain is off by ±5 %)
+    blend: float  # weight of each new encoder reading in the blended posture
+    done_collar_mm: float  # nothing is sent while the predicted errors are within these
+    done_toe_mm: float
+    max_rate_fraction: float  # the finish's rates stay within this fraction of a_max (one slew step)
 
 
 class Finisher(Controller):
     """`inner` until the bit is near the hole, then the fine-positioning stage (module docstring)."""
 
     def __init__(self, model, inner: Controller, params: FinishParams, *, dt: float, lag_s: float, dead_time_s: float,
-                 feedback_age_s: float, deadband, min_rate, request_for=None):
+                 feedback_age_s: float, deadband, min_rate, request_for=None, lower=None, upper=None):
         super().__init__(model)
         self.inner, self.p, self.dt = inner, params, float(dt)
         self.name = f"{inner.name}+finish"
@@ -62,6 +67,11 @@ class Finisher(Controller):
         self.feedback_age_s = float(feedback_age_s)
         self.min_rate = np.broadcast_to(np.asarray(min_rate, float), (n,)).copy()  # smallest rate the output stage sends
         self.request_for = request_for  # sent rate → the request that makes the output stage send it (None: itself)
+        # Where the limit layer's position braking holds a joint (range less its margin), less one
+        # cycle at the stage's top rate: a joint asked past it would not move, and the rest would wait on it.
+        step = self.p.max_rate_fraction * np.asarray(model.a_max, float) * self.dt
+        self.lower = (model.q_min if lower is None else np.asarray(lower, float)) + step
+        self.upper = (model.q_max if upper is None else np.asarray(upper, float)) - step
         self.reset(None, None)
 
     @property
@@ -80,6 +90,7 @@ class Finisher(Controller):
         self.sent_before = np.zeros(n)  # the command before `previous` (what drove the dead time)
         self.q_est = None if q is None else np.asarray(q, float).copy()
         self.finishing = False
+        self.done = False
 
     # --- the valves' state -------------------------------------------------------------------
 
@@ -109,19 +120,25 @@ class Finisher(Controller):
         err, jac = err[0], jac[0]
         collar, toe = float(np.linalg.norm(err[:3])), float(np.linalg.norm(err[3:]))
         p = self.p
-        if self.finishing and (collar > 3 * p.enter_collar_mm or toe > 3 * p.enter_toe_mm):
+        if self.finishing and (collar > 2 * p.enter_collar_mm or toe > 2 * p.enter_toe_mm):
             self.finishing = False
         elif not self.finishing and collar <= p.enter_collar_mm and toe <= p.enter_toe_mm:
-            self.finishing = True
+            self.finishing, self.done = True, False
         if not self.finishing:
             return self.inner.command(q, hole, pose=pose, previous=previous)
-        if collar <= p.done_collar_mm and toe <= p.done_toe_mm:
+        # Done within done_*; once done, it waits until the errors pass twice that (so one count of
+        # encoder noise does not restart it, and the boom settles for the daemon's hold).
+        factor = 2.0 if self.done else 1.0
+        self.done = collar <= factor * p.done_collar_mm and toe <= factor * p.done_toe_mm
+        if self.done:
             return np.zeros_like(q)
-        rates = self.fine_rates(err, jac)
+        rates = self.fine_rates(err, jac, settled_q)
         return rates if self.request_for is None else self.request_for(rates)
 
-    def fine_rates(self, err, jac) -> np.ndarray:
-        """Rates (sent) for the correction `err` (collar − tip, toe − preview) with Jacobian `jac`."""
+    def fine_rates(self, err, jac, q=None) -> np.ndarray:
+        """Rates (sent) for the correction `err` (collar − tip, toe − preview) with Jacobian `jac`,
+        from the (settled) posture q: joints whose share is under half a pulse, or that would be
+        driven into their braking band, are left still and the rest solve it."""
         n = self.model.n_joints
         reach = np.linalg.norm(jac, axis=0)  # mm at the bit (both points) per unit of each joint
         weight = 1.0 / np.maximum(reach, 1e-9)
@@ -131,7 +148,18 @@ class Finisher(Controller):
         for _ in range(n):
             step = np.zeros(n)
             cols = jac[:, active] * weight[active]
-            step[active] = weight[active] * (np.linalg.pinv(cols, rcond=1e-6) @ err) * self.p.gain
+            # Damped least squares (as resolved-rate): near a singular posture a weak direction is
+            # approached over several cycles instead of with a huge, badly linearised step.
+            jjt = cols @ cols.T
+            damping = (DAMPING ** 2) * np.trace(jjt) / jjt.shape[0] + 1e-12
+            step[active] = weight[active] * (cols.T @ np.linalg.solve(jjt + damping * np.eye(jjt.shape[0]), err)) * self.p.gain
+            if q is not None:
+                blocked = active & (((q + step > self.upper) & (step > 0)) | ((q + step < self.lower) & (step < 0)))
+                if blocked.any():
+                    active &= ~blocked
+                    if not active.any():
+                        return np.zeros(n)
+                    continue
             share = np.abs(step) / np.maximum(pulse, 1e-12)  # a joint with no deadband: any share is worth it
             weak = active & (share < 0.5)
             if not weak.any():
@@ -151,7 +179,7 @@ def wrap(controller: Controller, config, model) -> Controller:
     f = config.finish
     if not f["enabled"]:
         return controller
-    from boomd.limits import Compensation
+    from boomd.limits import Compensation, LimitParams
 
     a = config.actuator
     deadband = np.asarray(a["deadband_fraction"], float) * model.a_max * config.limits["rate_scale"]
@@ -169,5 +197,7 @@ def wrap(controller: Controller, config, model) -> Controller:
             mag = np.maximum((np.abs(rates) - comp.floor) / slope, comp.engage)
             return np.where(rates != 0.0, np.sign(rates) * mag, 0.0)
     params = FinishParams(**{k: float(f[k]) for k in FinishParams.__dataclass_fields__})
+    braking = LimitParams.from_config(config, model)  # the range less its margin, as the limit layer brakes
     return Finisher(model, controller, params, dt=config.dt, lag_s=a["lag_s"], dead_time_s=a["dead_time_s"],
-                    feedback_age_s=a["feedback_age_s"], deadband=deadband, min_rate=min_rate, request_for=request_for)
+                    feedback_age_s=a["feedback_age_s"], deadband=deadband, min_rate=min_rate, request_for=request_for,
+                    lower=braking.q_min, upper=braking.q_max)

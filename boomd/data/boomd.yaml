@@ -77,13 +77,14 @@ alignment:
 # the rest still. It predicts where the boom settles from the actuator: section and the rates sent.
 finish:
   enabled: true
-  enter_collar_mm: 10.0       # hand over once the predicted collar error is within this ...
-  enter_toe_mm: 15.0          # ... and the toe error within this (back to the controller past 3×)
+  enter_collar_mm: 20.0       # hand over once the predicted collar error is within this ...
+  enter_toe_mm: 30.0          # ... and the toe error within this (back to the controller past 2×)
   gain: 0.8                   # fraction of the predicted correction sent per cycle
-  blend: 0.3                  # weight of each encoder reading in the blended posture (noise vs lag)
-  done_collar_mm: 0.15        # nothing is sent while the predicted errors are within these
+  blend: 0.1                  # weight of each encoder reading in the blended posture (noise vs lag)
+  done_collar_mm: 0.15        # nothing is sent while the predicted errors are within these (once there,
+                              # until they pass twice these)
   done_toe_mm: 0.25
-  max_rate_fraction: 0.2      # the stage's rates stay within this fraction of a_max
+  max_rate_fraction: 0.5      # the stage's rates stay within this fraction of a_max
 
 timing:
   rate_hz: 10.0
