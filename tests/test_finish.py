@@ -146,3 +146,19 @@ def test_hil_reaches_sub_millimetre_precision_only_with_the_finish_stage(tmp_pat
         assert max(h["current_mm"] for h in holes) <= 0.5 and max(h["preview_mm"] for h in holes) <= 0.8
     else:  # the approach alone dithers a millimetre or more: no hole reaches the packaged precision
         assert not any(h["daemon_aligned"] for h in holes)
+
+
+def test_a_joint_in_its_braking_band_is_not_asked_further_out_and_the_others_take_its_share(config, model):
+    f = _finisher(config, model)
+    q = model.home.copy()
+    hole = _hole_near(model, q, [0.0, 0.3, 0.0])
+    err, jac = error_and_jacobian(model, q[None], hole.collar_mm, hole.toe_mm, hole.length_mm)
+    free = f.fine_rates(err[0], jac[0], q)
+    j = int(np.argmax(np.abs(free) / model.a_max))  # the joint carrying most of it
+    f.upper, f.lower = f.upper.copy(), f.lower.copy()
+    if free[j] > 0:  # the same posture, with joint j's braking band starting right here
+        f.upper[j] = q[j]
+    else:
+        f.lower[j] = q[j]
+    rates = f.fine_rates(err[0], jac[0], q)
+    assert rates[j] == 0.0 and np.count_nonzero(rates) > 0
