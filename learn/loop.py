@@ -378,7 +378,21 @@ def train(cfg: TrainConfig, out_dir=None, resume=None, progress=None, command=No
     `resume`: a checkpoint to continue exactly, with its own configuration (and `iterations`).
     Otherwise a run of `cfg` already in `out_dir` continues from its newest checkpoint, and a
     finished one is returned as it is; a run of another configuration there is refused
-    (learn.rundir.RunMismatch, naming the keys)."""
+    (learn.rundir.RunMismatch, naming the keys), and so is a directory another process is
+    training in (learn.rundir.RunBusy)."""
+    import contextlib
+
+    from learn.rundir import locked
+
+    target = out_dir
+    if target is None and resume:  # from_checkpoint's default: the run the checkpoint is in
+        r = Path(resume).resolve()
+        target = r.parent.parent if r.parent.name == CHECKPOINT_DIR else None
+    with locked(target) if target else contextlib.nullcontext():
+        return _train(cfg, out_dir, resume, progress, command, iterations, keep_checkpoints, log)
+
+
+def _train(cfg, out_dir, resume, progress, command, iterations, keep_checkpoints, log) -> dict:
     from learn.export import RUN_JSON
 
     if resume:

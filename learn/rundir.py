@@ -8,6 +8,7 @@ named, never silently reused, continued or overwritten.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 from pathlib import Path
@@ -22,11 +23,35 @@ RESULT_NEUTRAL_KEYS = ("threads", "log_every", "checkpoint_every")
 
 CHECKPOINT_DIR = "checkpoints"
 CONFIG_YAML = "config.yaml"
+LOCK_FILE = ".lock"
 _CKPT = re.compile(r"iter_(\d+)\.pt$")
 
 
 class RunMismatch(BoomdError):
     """A run directory holds a run of another configuration."""
+
+
+class RunBusy(BoomdError):
+    """Another process is training in this run directory."""
+
+
+@contextlib.contextmanager
+def locked(run_dir):
+    """Hold an flock on RUN/.lock while training there: a second trainer on the same directory
+    (an orphaned sweep worker, a second sitting started too early) stops at once instead of
+    interleaving writes. The kernel drops the lock when its process dies, so a kill leaves
+    none behind; the file itself is never written (a refused start changes nothing)."""
+    import fcntl
+
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with (run_dir / LOCK_FILE).open("a") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RunBusy(f"{run_dir} is being trained by another process (it holds {LOCK_FILE}); "
+                          f"wait for it or stop it, then start again") from None
+        yield
 
 
 def checkpoint_name(iteration: int) -> str:

@@ -74,6 +74,19 @@ def run_job(job: dict, runs_dir: str, command: str | None = None) -> dict:
     return {"job": job, "name": run_name(job), **{k: result[k] for k in RESULT_KEYS}}
 
 
+def _die_with_parent() -> None:
+    """In a worker process: end with the sweep that started it. A worker outliving a killed
+    sweep would go on training in its run directory, and the next sitting would find it busy
+    (learn.rundir.locked); this way it stops, and that run continues from its checkpoint."""
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG (Linux)
+    except (OSError, AttributeError):
+        pass
+
+
 def _prior(job: dict, runs_dir: Path):
     """What the job's run directory holds: ("finished", summary), ("partial", checkpoint), or
     None (nothing yet). Raises learn.rundir.RunMismatch for a run of another configuration."""
@@ -145,7 +158,8 @@ def run_sweep(job_list, out_dir, workers: int = 1, ray_address: str | None = Non
     else:
         import multiprocessing as mp
 
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                 initializer=_die_with_parent) as pool:
             futures = [pool.submit(run_job, job, str(runs_dir), command) for job in todo]
             for fut in as_completed(futures):
                 report(fut.result())

@@ -109,6 +109,16 @@ def test_another_configuration_in_the_directory_is_refused_naming_the_keys(tmp_p
     assert not (run / "checkpoints").exists()
 
 
+def test_a_directory_being_trained_in_is_refused_to_a_second_trainer(tmp_path):
+    from learn.rundir import RunBusy, locked
+
+    run = tmp_path / "run"
+    with locked(run):  # as a worker of an earlier sitting still training there would hold it
+        with pytest.raises(RunBusy, match=f"{run} is being trained by another process"):
+            train(TrainConfig.from_dict(TINY), run)
+    assert not (run / "config.yaml").exists()
+
+
 def test_config_match_counts_every_key_but_the_neutral_ones():
     req = TrainConfig.from_dict(TINY).to_dict()
     assert config_differences(dict(req), req) == {}
