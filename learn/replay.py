@@ -5,7 +5,7 @@ Its checkpoint state is the filled part, without the copy of `next_obs` that `ob
 holds: the loop adds one batch of n transitions per env step, so a transition's next
 observation is, bit for bit, the observation stored n rows later, except where an episode
 ended (the final observation, kept explicitly) and for the newest n rows. At 10⁶ DH
-transitions (26 floats per observation) that is 144 MB instead of 248 MB.
+transitions (26 floats per observation) that is 144 MB of arrays instead of 248 MB.
 """
 
 from __future__ import annotations

@@ -61,7 +61,7 @@ RESULT_KEYS = ("return", "current_mm", "preview_mm", "within_10mm", "wall_time_s
 def run_job(job: dict, runs_dir: str, command: str | None = None) -> dict:
     """Train one configuration (in a worker process or a Ray task), continuing its run directory
     when it holds an interrupted run of it, and return its summary. Only the newest checkpoint
-    is kept (it carries the replay buffer: up to 144 MB for a DH run of 10⁶ transitions)."""
+    is kept (it carries the replay buffer: 146 MB for a DH run's 10⁶ transitions, 210 MB Cartesian)."""
     import os
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
