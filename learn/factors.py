@@ -71,6 +71,10 @@ PROTOCOLS = [
 ]
 PROTOCOL_FILE = "eval-protocol.json"
 
+# Rows whose seed 0 was worse than every baseline seed: their seeds 1 and 2 run after all others
+# (the machine is shared; a 10⁴-iteration run took 100–230 s).
+LATER = {("start", "random"), ("horizon", "200"), ("tau", "0.02"), ("env_steps", "5-eqgrad")}
+
 
 def job_name(factor: str, level: str, seed: int) -> str:
     return f"{factor}-{level}-s{seed}"
@@ -78,10 +82,12 @@ def job_name(factor: str, level: str, seed: int) -> str:
 
 def jobs() -> list[dict]:
     """Every (row, seed); the queue order: the baseline's seeds first (the noise every row is read
-    against), then seed 0 of every row, then seed 1, then seed 2."""
+    against), then seed 0 of every row, then seeds 1 and 2 row by row, those of the LATER rows last."""
     out = []
-    order = [(s, f) for s in SEEDS for f in FACTORS if f[0] == "baseline"] + \
-        [(s, f) for s in SEEDS for f in FACTORS if f[0] != "baseline"]
+    rows = [f for f in FACTORS if f[0] != "baseline"]
+    order = ([(s, f) for f in FACTORS if f[0] == "baseline" for s in SEEDS] + [(SEEDS[0], f) for f in rows]
+             + [(s, f) for f in rows if (f[0], f[1]) not in LATER for s in SEEDS[1:]]
+             + [(s, f) for f in rows if (f[0], f[1]) in LATER for s in SEEDS[1:]])
     for seed, (factor, level, over, what) in order:
         cfg = TrainConfig.from_dict({**BASE, **over, "seed": seed})
         out.append({"name": job_name(factor, level, seed), "factor": factor, "level": level, "seed": seed,
