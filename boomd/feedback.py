@@ -141,6 +141,9 @@ class FrameVerdict(NamedTuple):
 
 
 _VALID = FrameVerdict(True, None, None)
+# Enum members looked up once (~0.15 µs a lookup on the class; the frame checks run ~800 times a second).
+_NODE_FAULT, _COMM_LOST_STOP = NodeStatus.FAULT, NodeStatus.COMM_LOST_STOP
+_REPEATED, _WRONG_SEQUENCE = CounterCheck.REPEATED, CounterCheck.WRONG_SEQUENCE
 LAG_MEMORY = 5.0  # valve lag time constants a command is remembered for; what is older weighs e^-5 at most
 
 # A bad frame's drop counter → the fault of max_bad_in_row of them in a row
@@ -179,9 +182,9 @@ def check_frame(p: FeedbackParams, tr: JointTrack, joint: int, t: float, counter
         return _bad(p, tr, joint, t, "bad_length" if "length" in e2e_error else "bad_crc", f"failed E2E ({e2e_error})")
     last = tr.counter.last
     check = tr.counter.check(counter)
-    if check == CounterCheck.REPEATED:
+    if check is _REPEATED:
         return _bad(p, tr, joint, t, "counter_repeated", f"repeated the alive counter ({counter})")
-    if check == CounterCheck.WRONG_SEQUENCE:
+    if check is _WRONG_SEQUENCE:
         return _bad(p, tr, joint, t, "counter_jump", f"skipped the alive counter ({last} -> {counter}, "
                     f"at most {p.counter_max_delta})")
     tr.bad_in_row = 0
@@ -193,30 +196,31 @@ def check_reading(p: FeedbackParams, tr: JointTrack, f: FeedbackFrame, t: float)
     """Plausibility of a joint's newest valid frame of the cycle (decoded, stamped t): range
     (with margin), speed, jump since the last reading, the node's fault flag. The reading is
     taken into the track whatever the verdict."""
-    j = f.joint
+    j, position, velocity, status, _, position_raw = f
     faults = []
     lo, hi = p.range_lo[j], p.range_hi[j]
-    if not lo <= f.position <= hi:
-        faults.append(FeedbackFault(FaultCode.FEEDBACK_OUT_OF_RANGE, j, f"position {p.show(j, f.position)} outside "
+    if not lo <= position <= hi:
+        faults.append(FeedbackFault(FaultCode.FEEDBACK_OUT_OF_RANGE, j, f"position {p.show(j, position)} outside "
                                     f"{p.show(j, lo)}…{p.show(j, hi)}"))
-    if abs(f.velocity) > p.jump_factor * p.a_max[j]:
-        faults.append(FeedbackFault(FaultCode.FEEDBACK_JUMP, j, f"velocity {p.show(j, f.velocity)}/s is implausible"))
+    if abs(velocity) > p.jump_factor * p.a_max[j]:
+        faults.append(FeedbackFault(FaultCode.FEEDBACK_JUMP, j, f"velocity {p.show(j, velocity)}/s is implausible"))
     if tr.position_raw is not None:
         elapsed = max(t - tr.decoded_t, p.feedback_period_s)
         allowed = p.jump_factor * p.a_max[j] * elapsed + p.jump_counts * p.resolution[j]
-        if abs(f.position - tr.position) > allowed:
-            faults.append(FeedbackFault(FaultCode.FEEDBACK_JUMP, j, f"position jumped {p.show(j, f.position - tr.position)} "
+        if abs(position - tr.position) > allowed:
+            faults.append(FeedbackFault(FaultCode.FEEDBACK_JUMP, j, f"position jumped {p.show(j, position - tr.position)} "
                                         f"in {elapsed * 1000:.0f} ms (at most {p.show(j, allowed)})"))
-    if f.status == NodeStatus.FAULT and tr.status != NodeStatus.FAULT:
+    if status == _NODE_FAULT and tr.status != _NODE_FAULT:
         faults.append(FeedbackFault(FaultCode.NODE_FAULT, j, "the node reports a fault"))
     # "Unchanged" allows for encoder noise: the reading must leave a band of a few counts.
-    if tr.change_ref_raw is None or f.position_raw is None or abs(f.position_raw - tr.change_ref_raw) > p.stale_position_counts:
+    ref = tr.change_ref_raw
+    if ref is None or position_raw is None or abs(position_raw - ref) > p.stale_position_counts:
         tr.last_change_t = t
-        tr.change_ref_raw = f.position_raw
-    tr.position, tr.velocity, tr.status = f.position, f.velocity, f.status
-    tr.position_raw, tr.decoded_t = f.position_raw, t
+        tr.change_ref_raw = position_raw
+    tr.position, tr.velocity, tr.status = position, velocity, status
+    tr.position_raw, tr.decoded_t = position_raw, t
     tr.seen = True
-    tr.readings.append((t, f.position))
+    tr.readings.append((t, position))
     _trim(tr.readings, t - p.motion_window_s)
     return faults
 
@@ -258,7 +262,7 @@ def check_cycle(p: FeedbackParams, tracks: list[JointTrack], now: float, *, star
         fault = check_motion(p, tr, j, now)
         if fault is not None:
             faults.append(fault)
-        if enabled and tr.status == NodeStatus.COMM_LOST_STOP:
+        if enabled and tr.status == _COMM_LOST_STOP:
             tr.comm_lost_cycles += 1
             if enabled_cycles > grace and tr.comm_lost_cycles > grace:
                 faults.append(FeedbackFault(FaultCode.NODE_COMM_LOST, j, "the node stopped: it reports comm-lost"))

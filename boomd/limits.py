@@ -49,6 +49,14 @@ LIMIT_NAMES = {RATE: "rate", SLEW: "slew", POSITION: "position", NONFINITE: "non
 KEEP_OUT_TOLERANCE_MM = 0.01  # predicted travel toward the face the keep-out ignores (rounding, not rock)
 
 
+# numpy's clip ufunc: what np.clip runs for float arrays with both bounds, without np.clip's Python
+# dispatch (~2.5 µs of its ~3; the limit layer clips ~10 times a cycle).
+try:
+    from numpy._core.umath import clip as _np_clip  # numpy 2
+except ImportError:  # numpy 1
+    from numpy.core.umath import clip as _np_clip
+
+
 def _pos(x, xp):
     return xp.where(x > 0, x, x * 0)
 
@@ -115,11 +123,12 @@ def bound(p: LimitParams, u, q, v, u_prev, xp=np, band=None):
     """Steps 2–4 on finite inputs: rate, slew, braking. Returns (rate-bounded, slewed, braked).
     `band`: `p.braking_band(q, v, u_prev)` when the caller has it (it depends on the state, not
     on u: `enforce` bounds up to n + 2 commands a cycle against one band)."""
-    rated = xp.clip(u, -p.rate_limit, p.rate_limit)
+    clip = _np_clip if xp is np else xp.clip
+    rated = clip(u, -p.rate_limit, p.rate_limit)
     step = p.accel * p.dt
-    slewed = xp.clip(rated, u_prev - step, u_prev + step)
+    slewed = clip(rated, u_prev - step, u_prev + step)
     down, up = p.braking_band(q, v, u_prev, xp) if band is None else band
-    return rated, slewed, xp.clip(slewed, -down, up)
+    return rated, slewed, clip(slewed, -down, up)
 
 
 @dataclass(frozen=True)
@@ -227,11 +236,11 @@ def enforce(p: LimitParams, request, q, v, u_prev, keep_out: KeepOut | None = No
     n = p.rate_limit.shape[0]
     acted = np.zeros(n, dtype=np.int64)
     engaged = np.zeros(n, dtype=np.int64) if engaged is None else np.asarray(engaged, dtype=np.int64)
-    if request.shape != (n,) or not np.all(np.isfinite(request)):
+    if request.shape != (n,) or not np.isfinite(request).all():
         bad = ~np.isfinite(request) if request.shape == (n,) else np.ones(n, bool)
         acted[bad] |= NONFINITE
         return LimitResult(np.zeros(n), acted, True, np.zeros(n, dtype=np.int64))
-    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(np.isfinite(u_prev))):
+    if not (np.isfinite(q).all() and np.isfinite(v).all() and np.isfinite(u_prev).all()):
         return LimitResult(np.zeros(n), acted | NONFINITE, True, np.zeros(n, dtype=np.int64))
 
     band = p.braking_band(q, v, u_prev)

@@ -289,10 +289,12 @@ class Codec:
         self.clock_tick_rate_max = _Signal(self.clock_msg, "TickRate").raw_max
         self.clock_ticks_max = _Signal(self.clock_msg, "Ticks").raw_max
         self._layouts = {m.frame_id: _Layout.of(m) for m in self.db.messages}
-        # (shift, mask, sign bit) of Position, Velocity, Status, Counter per joint, looked up once:
-        # decode_feedback runs ~800 times a second. None: through cantools.
+        # (shift, mask, sign bit) of Position, Velocity, Status, Counter per joint, and the scale and
+        # unit factors of position and velocity, looked up once: decode_feedback runs ~800 times a
+        # second. None: through cantools.
         self._feedback_fields = [None if layout is None else tuple(layout.fields[n] for n in FEEDBACK_FIELDS)
                                  for layout in (self._layouts[fid] for fid in self.feedback_ids)]
+        self._feedback_scales = [(pos.scale, pos.to_model, vel.scale, vel.to_model) for pos, vel in zip(self._pos, self._vel)]
         self._kind = {}
         for j, fid in enumerate(self.feedback_ids):
             self._kind[fid] = ("feedback", j)
@@ -475,7 +477,8 @@ class Codec:
             if vraw & vn:
                 vraw -= vn << 1
             status, counter = (x >> ss) & sm, (x >> cs) & cm
-        return FeedbackFrame(joint, self._pos[joint].value(praw), self._vel[joint].value(vraw), status, counter, praw)
+        p_scale, p_unit, v_scale, v_unit = self._feedback_scales[joint]  # as _Signal.value: raw · scale · unit
+        return FeedbackFrame(joint, praw * p_scale * p_unit, vraw * v_scale * v_unit, status, counter, praw)
 
     def decode(self, msg: can.Message, check: bool = True):
         """Decode a frame of the DBC; None for a foreign id; E2EError when protection fails."""
@@ -528,6 +531,12 @@ class CounterCheck(IntEnum):
     WRONG_SEQUENCE = 3
 
 
+# The members looked up once: an enum member's lookup on its class costs ~0.15 µs, and the
+# counter of every feedback frame is checked (~800 a second).
+_OK, _INITIAL, _REPEATED, _WRONG_SEQUENCE = (CounterCheck.OK, CounterCheck.INITIAL, CounterCheck.REPEATED,
+                                             CounterCheck.WRONG_SEQUENCE)
+
+
 class CounterMonitor:
     """The receiver's alive-counter check (E2E profile 2 style): each new counter must advance
     by 1…max_delta (mod 16). A repeat means a frozen sender; a larger jump, lost frames."""
@@ -539,12 +548,12 @@ class CounterMonitor:
     def check(self, counter: int) -> CounterCheck:
         if self.last is None:
             self.last = counter
-            return CounterCheck.INITIAL
+            return _INITIAL
         delta = (counter - self.last) & 0xF
         if delta == 0:
-            return CounterCheck.REPEATED
+            return _REPEATED
         self.last = counter
-        return CounterCheck.OK if delta <= self.max_delta else CounterCheck.WRONG_SEQUENCE
+        return _OK if delta <= self.max_delta else _WRONG_SEQUENCE
 
     def reset(self) -> None:
         self.last = None
