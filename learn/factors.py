@@ -73,7 +73,7 @@ PROTOCOL_FILE = "eval-protocol.json"
 
 # Rows whose seed 0 was worse than every baseline seed: their seeds 1 and 2 run after all others
 # (the machine is shared; a 10⁴-iteration run took 100–230 s).
-LATER = {("start", "random"), ("horizon", "200"), ("tau", "0.02"), ("env_steps", "5-eqgrad")}
+LATER = {("start", "random"), ("horizon", "200"), ("tau", "0.02"), ("env_steps", "5-eqgrad"), ("reward_scale", "0.2")}
 
 
 def job_name(factor: str, level: str, seed: int) -> str:
