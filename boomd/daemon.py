@@ -153,7 +153,6 @@ class Daemon:
         self._scene_hole: int | None = -1
         self.live = None  # the Foxglove live view (boomd.live), opened by open() when foxglove.enabled
         self._encoded: dict[str, bytes] = {}  # topic → this cycle's logged message (for the live view)
-        self._tf_json = None  # boomd.mcaplog.TransformsEncoder, made with the first /tf
 
     # --- setup and teardown -----------------------------------------------------------
 
@@ -636,7 +635,7 @@ class Daemon:
         return msg
 
     def _write_log(self, now, record, rx_log, tx_log, q, qd, pose) -> None:
-        from boomd.mcaplog import TransformsEncoder, scene_update
+        from boomd.mcaplog import frame_transforms, scene_update
 
         ns = self.clock.wall_ns(now)
         log = self.log
@@ -655,10 +654,7 @@ class Daemon:
                                                   "name": list(self.model.joint_names), "position": q.tolist(),
                                                   "velocity": qd.tolist(), "unit": self.model.units()})
             if self.cfg.logging["transforms"]:
-                if self._tf_json is None:
-                    self._tf_json = TransformsEncoder(self.model)
-                encoded["/tf"] = self._tf_json(q, ns)
-                log.write_encoded("/tf", ns, encoded["/tf"])
+                encoded["/tf"] = log.write("/tf", ns, frame_transforms(self.model, q, ns))
                 if self.stats.cycles % SCENE_EVERY == 1 or self.hole_index != self._scene_hole:
                     hole = self.plan.holes[self.hole_index] if self.hole_index is not None else None
                     self._scene_hole = self.hole_index

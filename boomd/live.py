@@ -10,9 +10,10 @@ opens a log file and a live view alike.
 Never in the control cycle's way: `LiveView.publish` only puts the finished cycle on a bounded
 queue (dropped and counted when full); a thread sends it, and skips the work while no client
 subscribes. With the log on, the cycle comes with the log's own encoded messages (/boomd/cycle,
-/tf, /boomd/scene), and the thread only hands those bytes to the server: encoding them again
-there held the interpreter for ~0.2 ms a cycle, time the cycle thread waited. What the log did
-not encode (it is off, or logs no transforms), the thread builds from the record.
+/tf, /boomd/scene), and the thread only hands those bytes to the server: building and encoding
+them again there held the interpreter about as long as the log's own encoding took, time the
+cycle thread waited for. What the log did not encode (it is off, or logs no transforms), the
+thread builds from the record.
 """
 
 from __future__ import annotations
@@ -131,7 +132,6 @@ class LiveView:
         self.dropped = 0
         self.published = 0
         self._scene_hole: object = -1
-        self._tf_json = None  # boomd.mcaplog.TransformsEncoder, made with the first /tf it builds itself
         self._switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(min(self._switch_interval, SWITCH_INTERVAL_S))
         self._thread = threading.Thread(target=self._drain, name="boomd-live", daemon=True)
@@ -187,7 +187,7 @@ class LiveView:
 
     def _send(self, item) -> None:
         from boomd.daemon import SCENE_EVERY
-        from boomd.mcaplog import TransformsEncoder, encode_json, log_message, scene_update
+        from boomd.mcaplog import encode_json, frame_transforms, log_message, scene_update
 
         ch = self.server.channels
         if item[0] == "event":
@@ -202,12 +202,7 @@ class LiveView:
         if frames is None:
             return
         if ch["/tf"].has_sinks():
-            data = encoded.get("/tf")
-            if data is None:
-                if self._tf_json is None:
-                    self._tf_json = TransformsEncoder(self.model)
-                data = self._tf_json(record["q"], ns)
-            self.server.send("/tf", ns, data)
+            self.server.send("/tf", ns, encoded.get("/tf") or encode_json(frame_transforms(self.model, record["q"], ns)))
         hole = record["hole_index"]
         if record["cycle"] % SCENE_EVERY == 1 or hole != self._scene_hole:  # the log's rule (Daemon._write_log)
             self._scene_hole = hole

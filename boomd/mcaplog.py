@@ -11,8 +11,8 @@ file has no summary section: `read_log` reads any file front to back (the mcap l
 `NonSeekingReader(...).iter_messages(log_time_order=False)`, docs/logs.md) and stops at the
 last whole record, so a truncated log still reads back.
 
-Every message is strict JSON (RFC 8259): a non-finite number (the posture before the first
-feedback, a NaN request) is written as null, so any JSON parser reads every message.
+Every message is strict JSON (RFC 8259, UTF-8): a non-finite number (the posture before the
+first feedback, a NaN request) is written as null, so any JSON parser reads every message.
 
 Channels
     /boomd/cycle        boomd.Cycle: one record per control cycle
@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Iterator
 
 import numpy as np
+import orjson
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader
 from mcap.records import Chunk, Message, Metadata
@@ -161,8 +162,14 @@ _STRICT_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
 
 
 def encode_json(obj) -> bytes:
-    """Strict JSON: non-finite floats become null. The fast path is the plain encoder; only a
-    message that holds NaN or ±inf (rare: before the first feedback) is rebuilt."""
+    """Strict JSON (UTF-8): non-finite floats become null. orjson writes it (~30x faster than the
+    standard encoder: a cycle's messages took ~0.12 ms, a tenth of the cycle), null for NaN and
+    ±inf by itself; what orjson does not take (a numpy scalar, a key that is not a string) goes
+    through the standard encoder, which rebuilds only a message that holds NaN or ±inf."""
+    try:
+        return orjson.dumps(obj)
+    except TypeError:
+        pass
     try:
         return _STRICT_JSON.encode(obj).encode()
     except ValueError:
@@ -188,19 +195,19 @@ def log_message(ns: int, level: int, message: str, name: str = "boomd") -> dict:
     return {"timestamp": stamp(ns), "level": level, "message": message, "name": name, "file": "", "line": 0}
 
 
-def _transform_rows(model, q) -> list[list[float]]:
-    """Per DH link: translation (a cos θ, a sin θ, d) and rotation q_z(θ) ⊗ q_x(α) (m)."""
+def frame_transforms(model, q, ns: int) -> dict:
+    """foxglove.FrameTransforms for the DH chain: tunnel → boom_base → joint_1 … joint_7 →
+    drill_end (m). Each link is Rz(θ)·Tz(d)·Tx(a)·Rx(α): translation (a cos θ, a sin θ, d), rotation
+    the quaternion product q_z(θ) ⊗ q_x(α), in closed form (cheaper than from the matrices)."""
     from boomd.kinematics import dh_parameters
 
     theta, d = dh_parameters(model, np.asarray(q, dtype=float))
     a = model.a_mm
     ch, sh = np.cos(theta / 2), np.sin(theta / 2)
     ca, sa = np.cos(model.alpha / 2), np.sin(model.alpha / 2)
-    return np.stack([a * np.cos(theta) / 1000.0, a * np.sin(theta) / 1000.0, d / 1000.0,
+    rows = np.stack([a * np.cos(theta) / 1000.0, a * np.sin(theta) / 1000.0, d / 1000.0,
                      ch * sa, sh * sa, sh * ca, ch * ca], 1).tolist()
-
-
-def _transforms(model, ts, rows) -> dict:
+    ts = stamp(ns)
     out = [{"timestamp": ts, "parent_frame_id": "tunnel", "child_frame_id": "boom_base",
             "translation": {"x": 0.0, "y": 0.0, "z": model.pivot_height_mm / 1000.0},
             "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}]
@@ -212,52 +219,6 @@ def _transforms(model, ts, rows) -> dict:
                     "translation": {"x": tx, "y": ty, "z": tz}, "rotation": {"x": qx, "y": qy, "z": qz, "w": qw}})
         parent = child
     return {"transforms": out}
-
-
-def frame_transforms(model, q, ns: int) -> dict:
-    """foxglove.FrameTransforms for the DH chain: tunnel → boom_base → joint_1 … joint_7 →
-    drill_end (m). Each link is Rz(θ)·Tz(d)·Tx(a)·Rx(α): translation (a cos θ, a sin θ, d), rotation
-    the quaternion product q_z(θ) ⊗ q_x(α), in closed form (cheaper than from the matrices)."""
-    return _transforms(model, stamp(ns), _transform_rows(model, q))
-
-
-class _Slot:
-    """A placeholder in a message template (see `TransformsEncoder`)."""
-
-    def __init__(self, fmt: str):
-        self.fmt = fmt
-
-
-_SLOT_MARK = "<slot>"
-
-
-class TransformsEncoder:
-    """`encode_json(frame_transforms(model, q, ns))`, the same bytes, in ~60 % of the time (the
-    daemon logs /tf every cycle): the message's text is built once from `_transforms` with
-    placeholders and only the numbers are filled in each cycle (`repr` of a float is what the JSON
-    encoder writes). A posture whose numbers are not all finite takes the encoder's own path."""
-
-    def __init__(self, model):
-        self.model = model
-        n = model.n_joints
-        rows = [[_Slot("%r") for _ in range(7)] for _ in range(n)]
-        text = json.dumps(_transforms(model, {"sec": _Slot("%d"), "nsec": _Slot("%d")}, rows), separators=(",", ":"),
-                          allow_nan=False, default=lambda slot: _SLOT_MARK + slot.fmt)
-        text = text.replace("%", "%%")
-        for fmt in ("%%r", "%%d"):
-            text = text.replace(f'"{_SLOT_MARK}{fmt}"', fmt[1:])
-        if _SLOT_MARK in text:
-            raise ValueError("TransformsEncoder: a placeholder was left in the template")
-        self._template = text
-
-    def __call__(self, q, ns: int) -> bytes:
-        sec, nsec = ns // 1_000_000_000, ns % 1_000_000_000
-        args = [sec, nsec]
-        for row in _transform_rows(self.model, q):
-            args += (sec, nsec, *row)
-        if not math.isfinite(sum(args)):  # NaN and ±inf carry through a sum
-            return encode_json(frame_transforms(self.model, q, ns))
-        return (self._template % tuple(args)).encode()
 
 
 def _entity(ns: int, eid: str, points_m, color, thickness: float) -> dict:
@@ -406,16 +367,12 @@ class McapLog:
     def write(self, topic: str, log_time_ns: int, obj: dict) -> bytes:
         """Log `obj` as strict JSON; returns the encoded message (the live view sends the same bytes)."""
         data = encode_json(obj)
-        self.write_encoded(topic, log_time_ns, data)
-        return data
-
-    def write_encoded(self, topic: str, log_time_ns: int, data: bytes) -> None:
-        """Log a message already encoded as the channel's JSON (e.g. by `TransformsEncoder`)."""
         self._seq += 1
         self._writer.add_message(self._channels[topic], log_time=log_time_ns, publish_time=log_time_ns,
                                  data=data, sequence=self._seq)
         self._chunk_bytes += len(data) + MESSAGE_RECORD_BYTES
         self.messages += 1
+        return data
 
     def event(self, log_time_ns: int, level: int, message: str, name: str = "boomd") -> None:
         self.write("/boomd/log", log_time_ns, log_message(log_time_ns, level, message, name))

@@ -48,22 +48,6 @@ def test_frame_transforms_compose_to_the_forward_kinematics(model, rng):
         assert np.allclose(T[:3, :3], frames[8, :3, :3], atol=1e-9)
 
 
-def test_the_transforms_encoder_writes_what_the_json_encoder_writes(model, rng):
-    """TransformsEncoder (the daemon's /tf, filled into a template) gives encode_json's very bytes,
-    also for a posture that is not finite (null there) and for any log time."""
-    from boomd.mcaplog import TransformsEncoder, encode_json
-    from log_checks import strict_loads
-
-    encode = TransformsEncoder(model)
-    for _ in range(200):
-        q = rng.uniform(model.q_min, model.q_max)
-        ns = int(rng.integers(0, 2**62))
-        assert encode(q, ns) == encode_json(frame_transforms(model, q, ns))
-    q[3] = np.nan
-    assert encode(q, 5) == encode_json(frame_transforms(model, q, 5))
-    assert strict_loads(encode(q, 5))["transforms"][4]["translation"]["x"] is None
-
-
 def test_a_chunk_is_written_out_between_cycles_not_inside_a_write(tmp_path):
     """Writes only fill the chunk in memory; maybe_flush (the daemon's housekeeping, after the
     cycle) finishes it once it holds chunk_size bytes, even with the flush timer far off."""
@@ -327,6 +311,21 @@ def test_strict_json_encoder_keeps_finite_numbers_and_nulls_the_rest():
 
     obj = {"q": [1.5, float("nan"), float("inf"), -float("inf")], "n": 3, "s": "nan", "nested": [{"x": float("nan")}]}
     assert strict_loads(encode_json(obj)) == {"q": [1.5, None, None, None], "n": 3, "s": "nan", "nested": [{"x": None}]}
+
+
+def test_strict_json_encoder_gives_the_standard_librarys_values(rng):
+    """encode_json (orjson, and the standard encoder for what orjson does not take: numpy scalars,
+    keys that are not strings) reads back to what the standard library's strict encoding of the
+    same message reads back to; text is UTF-8."""
+    from boomd.mcaplog import encode_json
+    from log_checks import strict_loads
+
+    floats = [float(x) for x in rng.standard_normal(200) * 10.0 ** rng.integers(-20, 20, 200)] + [1e-05, 1e16, -0.0]
+    msg = {"q": floats, "state": "SEEKING", "n": 2**62, "nested": {"a": [True, None, "0…4 → é"]}}
+    standard = json.dumps(msg, separators=(",", ":"), allow_nan=False)
+    assert strict_loads(encode_json(msg)) == json.loads(standard)
+    assert "0…4 → é".encode() in encode_json(msg)
+    assert strict_loads(encode_json({"x": np.float64(1.5), 3: [float("nan")]})) == {"x": 1.5, "3": [None]}
 
 
 def test_the_mcap_library_reads_a_killed_log_front_to_back(tmp_path):
