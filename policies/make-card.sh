@@ -26,12 +26,12 @@ import json
 def s(path):
     return json.load(open(path))["summary"]
 v4, v3, v2 = (s(f"policies/eval/{p}heldout-seed31415-home.json") for p in ("", "v3-", "v2-"))
-h4, rr = s("results/hil/policy-default-hil.json"), s("results/hil/resolved-rate-nokeepout-nocomp.json")
+h4, rr = s("results/hil/policy-default-hil.json"), s("results/hil/resolved-rate-hil.json")
 print(f"kinematic, held-out plan from home: {v4['eps_current_mm']:.3g} / {v4['eps_preview_mm']:.3g} mm (v3 {v3['eps_current_mm']:.3g} / "
-      f"{v3['eps_preview_mm']:.3g}, v2 {v2['eps_current_mm']:.3g} / {v2['eps_preview_mm']:.3g} mm); HIL on the 30-hole held-out plan (sequential, keep-out and "
-      f"compensation on): {h4['eps_current_mm']:.3g} / {h4['eps_preview_mm']:.3g} mm, {100 * h4['aligned_fraction']:.0f} % within 10 mm, "
-      f"against resolved-rate's best setting (keep-out and compensation off) {rr['eps_current_mm']:.3g} / {rr['eps_preview_mm']:.3g} mm, "
-      f"{100 * rr['aligned_fraction']:.0f} % (results/hil/README.md)")
+      f"{v3['eps_preview_mm']:.3g}, v2 {v2['eps_current_mm']:.3g} / {v2['eps_preview_mm']:.3g} mm); HIL on the 30-hole held-out plan (sequential, the packaged "
+      f"output stage: finish stage, compensation, keep-out): {h4['eps_current_mm']:.3g} / {h4['eps_preview_mm']:.3g} mm, {100 * h4['aligned_fraction']:.0f} % within 10 mm, "
+      f"{h4['steps_to_align_mean']:.0f} steps to align, against resolved-rate's {rr['eps_current_mm']:.3g} / {rr['eps_preview_mm']:.3g} mm, "
+      f"{100 * rr['aligned_fraction']:.0f} %, {rr['steps_to_align_mean']:.0f} steps (same output stage; results/hil/README.md)")
 PYEOF
 )
 V3=policies/alt/bptt-dh-preview-hil-v3.npz
@@ -40,10 +40,12 @@ V1=policies/alt/bptt-dh-preview-v1.npz
 args=(--policy policies/bptt-dh-preview-hil-v4.npz --training-dir training/hil-v4
   --eval "default plan, from home=policies/eval/default-plan-home.json"
   --eval "held-out plan (seed 31415, 100 holes), from home=policies/eval/heldout-seed31415-home.json"
-  --eval "held-out plan (seed 606, 30 holes), sequential, HIL (bridge + daemon, compensation and keep-out on)=results/hil/policy-default-hil.json"
+  --eval "held-out plan (seed 606, 30 holes), sequential, HIL (bridge + daemon, packaged output stage: finish, compensation, keep-out)=results/hil/policy-default-hil.json"
+  --eval "held-out plan (seed 606, 30 holes), sequential, HIL, finish stage off (the policy's own approach)=results/hil/policy-default-nofinish.json"
   --eval "default plan, sequential, HIL=results/hil/policy-default-defaultplan.json")
 args+=(--compare "resolved-rate (classical), held-out plan, from home=policies/eval/heldout-seed31415-home-resolved-rate.json"
-  --compare "resolved-rate, held-out 30, sequential, HIL, keep-out and compensation off (its best setting)=results/hil/resolved-rate-nokeepout-nocomp.json"
+  --compare "resolved-rate, held-out 30, sequential, HIL, packaged output stage=results/hil/resolved-rate-hil.json"
+  --compare "resolved-rate, held-out 30, sequential, HIL, finish stage off=results/hil/resolved-rate-nofinish.json"
   --compare "v3 $V3 (its base), default plan, from home=policies/eval/v3-default-plan-home.json"
   --compare "v3 $V3, held-out plan, from home=policies/eval/v3-heldout-seed31415-home.json"
   --compare "v2 $V2 (shipped before this session), default plan, from home=policies/eval/v2-default-plan-home.json"
@@ -60,7 +62,7 @@ args+=(--bench policies/eval/v2-bench-policy.json
   --command "results/hil/make-report.sh --rerun   # the HIL rows (results/hil/*.json)"
   --command "policies/make-card.sh   # this card")
 args+=(--note "Why this one is shipped: it is v3 fine-tuned for 3000 more steps with sequential starts (60 % of the non-home restarts begin where the last hole ended, on the face, as the demo's seeks do) and a 10× face cost; v3 is v2 fine-tuned for the real loop: 75 % of the rollouts through the one actuator model (boomd/actuator.py, randomised over boomd.actuator.ValveRanges) and the daemon's output stage (the limit layer and the deadband compensation of the packaged config), with the previous command in the observation (the daemon supplies it), a smoothness cost (0.02 per step on ‖Δu/a_max‖²) and a face cost (the bit past the face plane before the collar is reached). $held."
-  --note "Not reached (issue 10): sub-millimetre HIL accuracy. Through the bridge's valves the loop settles millimetres from the collar; the packaged ALIGNED tolerances are 5 / 8 mm for that reason (docs/precision.md)."
+  --note "The last millimetre is not the policy's: near the hole the daemon's finish stage (boomd/controllers/finish.py, config finish:) takes over from whatever controller runs and corrects with the joints whose smallest pulse through the valve deadband is worth sending. With it the HIL loop reaches sub-millimetre errors and the packaged ALIGNED tolerances are 0.5 / 0.8 mm; the rows with the finish stage off show the policy's own approach settling millimetres away. Not reached (issue 10): the policy's approach is slower than resolved-rate's in HIL (steps to align, moving steps; results/hil/README.md), and without the keep-out it carries the bit past the face plane."
   --note "Training files: policies/training/hil-v4/ (v3's in policies/training/hil-v3/; log.csv's actuator_eval_* columns are the in-training evaluation through the nominal actuator model with the output stage, 600 steps from home, no daemon stop). v2's fine-tune and the v1 base run: policies/training/alt-dr-straight-through/ and policies/training/."
   --note "$ablation"
   --note "Kinematic figures assume the exact, noise-free model; the HIL rows are the sim bridge's valves, encoders and MuJoCo physics with the real daemon, its limit layer, compensation and face keep-out.")
