@@ -97,6 +97,8 @@ class BpttConfig:
     previous_command: bool = False    # the observation carries the last sent rates (the daemon supplies them)
     smooth_weight: float = 0.02       # cost per step of ‖(u − u_prev)/a_max‖²: no jitter for the valves
     face_weight: float = 0.05         # cost per step and mm of the bit past the face plane before the collar is reached
+    distance_weight: float = 0.0      # extra cost per step and metre of ‖δc‖ + ‖δp‖ (time pressure far from the hole,
+                                      # where the precision log's pull has faded and the face cost dominates)
     # Below the deadband the valve passes nothing, so the exact gradient is zero there and a policy
     # stuck just short of the target learns nothing; "straight-through" keeps the forward model
     # exact but back-propagates as if the deadband were not there (it says: push harder).
@@ -259,7 +261,7 @@ class Trainer:
         length = _norm(axis)
         dc = _norm(pose.tip_mm - collar)
         dp = _norm(pose.preview_point_mm(length) - toe)
-        paper = 3.0 * dc / 1000.0 + 3.0 * dp / 1000.0 + 0.005 * _norm(rates)
+        paper = 3.0 * dc / 1000.0 + 3.0 * dp / 1000.0 + 0.005 * _norm(rates) + self.cfg.distance_weight * (dc + dp) / 1000.0
         s, w = self.cfg.precision_scale_mm, self.cfg.precision_weight
         if self.cfg.precision_form == "separate":
             return paper + w * (torch.log1p(dc / s) + torch.log1p(dp / s)), dc, dp
@@ -594,6 +596,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--previous-command", action="store_true", help="the observation carries the last sent rates")
     p.add_argument("--precision-scale-mm", type=float, default=d.precision_scale_mm)
     p.add_argument("--face-weight", type=float, default=d.face_weight)
+    p.add_argument("--distance-weight", type=float, default=d.distance_weight,
+                   help="extra cost per step and metre of collar + toe error (time pressure; default %(default)s)")
     p.add_argument("--sequential-fraction", type=float, default=d.sequential_fraction,
                    help="of the non-home restarts, the fraction that keep the posture the last hole ended in")
     p.add_argument("--no-limit-layer", dest="limit_layer", action="store_false", help="train without boomd.limits in the loop")
