@@ -223,7 +223,8 @@ class LimitResult:
     engaged: np.ndarray | None = None  # the compensation's hysteresis state after this cycle
 
     def acted_names(self) -> list[list[str]]:
-        return [[n for bit, n in LIMIT_NAMES.items() if int(a) & bit] for a in self.acted]
+        names = LIMIT_NAMES.items()
+        return [[n for bit, n in names if a & bit] for a in np.asarray(self.acted).tolist()]  # Python ints: cheaper
 
 
 def enforce(p: LimitParams, request, q, v, u_prev, keep_out: KeepOut | None = None,

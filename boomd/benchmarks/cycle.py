@@ -319,6 +319,12 @@ def run(args) -> int:
     basis = ("on wall time (the machine was quiet)" if quiet else
              f"on CPU time (other processes kept {other_cpus:.2f} CPUs busy: wall time is not boomd's alone)"
              if other_cpus is not None else "on CPU time (the machine's other load is unknown)")
+    live_rows = [r for r in logged if r["live"]]
+    if live_rows:  # the must-show: the first controller (the shipped policy) with the live view on
+        r = live_rows[0]
+        ok = (r["p99_ms"] if quiet else r["cpu_p99_ms"]) <= TARGET_P99_MS
+        print(f"\n{_row_name(r)} with the log: p99 {r['p99_ms']:.3f} ms wall, {r['cpu_p99_ms']:.3f} ms CPU — "
+              f"{'meets' if ok else 'MISSES'} the target of {TARGET_P99_MS:g} ms, judged {basis}")
     print(f"\nworst p99 with logging: {worst['p99_ms']:.3f} ms wall ({_row_name(worst)}), {worst_cpu['cpu_p99_ms']:.3f} ms "
           f"CPU ({_row_name(worst_cpu)}) — {verdict} the target of {TARGET_P99_MS:g} ms, judged {basis}")
     if getattr(args, "json", None):
