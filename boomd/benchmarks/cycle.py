@@ -155,14 +155,36 @@ def _own_cpu_s() -> float:
     return t.user + t.system + t.children_user + t.children_system
 
 
+def _process_cpu_s() -> dict[int, tuple[float, int, str]]:
+    """pid → (CPU seconds, nice, command line) of every process /proc shows."""
+    out = {}
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    for entry in os.listdir("/proc") if os.path.isdir("/proc") else ():
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as fh:
+                fields = fh.read().rsplit(")", 1)[1].split()
+            with open(f"/proc/{entry}/cmdline", "rb") as fh:
+                cmd = fh.read().replace(b"\0", b" ").decode(errors="replace").strip()
+        except OSError:
+            continue
+        out[int(entry)] = ((int(fields[11]) + int(fields[12])) / tick, int(fields[16]), cmd)
+    return out
+
+
 class OtherLoad:
-    """The mean number of CPUs other processes kept busy between `start` and `stop`."""
+    """The mean number of CPUs other processes kept busy between `start` and `stop` (summed over
+    the calls), and which processes those were, from the first start to the last stop."""
 
     def __init__(self):
         self.busy_s = self.own_s = self.wall_s = 0.0
         self.known = _machine_busy_s() is not None
+        self._first = None
 
     def start(self) -> None:
+        if self._first is None:
+            self._first = (_process_cpu_s(), time.monotonic())
         self._t = (_machine_busy_s() or 0.0, _own_cpu_s(), time.monotonic())
 
     def stop(self) -> None:
@@ -170,12 +192,26 @@ class OtherLoad:
         self.busy_s += (_machine_busy_s() or 0.0) - busy
         self.own_s += _own_cpu_s() - own
         self.wall_s += time.monotonic() - wall
+        self._last = (_process_cpu_s(), time.monotonic())
 
     @property
     def cpus(self) -> float | None:
         if not self.known or self.wall_s <= 0:
             return None
         return max(0.0, self.busy_s - self.own_s) / self.wall_s
+
+    def busiest(self, min_cpus: float = 0.1, width: int = 60) -> list[str]:
+        """'COMMAND (nice N): X CPUs' of the other processes that used min_cpus or more on average."""
+        if self._first is None or getattr(self, "_last", None) is None:
+            return []
+        (before, t0), (after, t1) = self._first, self._last
+        mine = {os.getpid()}
+        out = []
+        for pid, (cpu, nice, cmd) in after.items():
+            share = (cpu - before.get(pid, (0.0,))[0]) / max(t1 - t0, 1e-9)
+            if pid not in mine and share >= min_cpus and cmd:  # the live client has ended: not listed
+                out.append((share, f"{cmd[:width]} (nice {nice}): {share:.2f} CPUs"))
+        return [text for _, text in sorted(out, reverse=True)]
 
 
 def compute_times(controller: str, log: bool, cycles: int, live: bool = False, other: OtherLoad | None = None):
@@ -293,7 +329,10 @@ def run(args) -> int:
     jit_abs = np.abs(jit)
     print(f"cycle compute time, {CYCLES} cycles per row, best of {repeat} by CPU p99; load average at start "
           f"{load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} on {os.cpu_count()} CPUs; other processes kept "
-          + (f"{other_cpus:.2f} CPUs busy during the rows\n" if other_cpus is not None else "an unknown share busy\n"))
+          + (f"{other_cpus:.2f} CPUs busy during the rows" if other_cpus is not None else "an unknown share busy"))
+    for line in other.busiest():
+        print(f"  beside it: {line}")
+    print()
     print("| controller | log | live view | cycles | seeking | compute p50 ms | p99 ms | max ms | CPU p50 ms "
           "| CPU p99 ms | to send p99 ms | housekeeping p99 ms |")
     print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
@@ -332,6 +371,7 @@ def run(args) -> int:
             json.dump({"rows": rows, "jitter_ms": {"p50": float(np.percentile(jit_abs, 50)),
                                                     "p99": float(np.percentile(jit_abs, 99)), "max": float(jit_abs.max())},
                        "overruns": overruns, "loadavg": load, "other_load_cpus": other_cpus,
+                       "other_processes": other.busiest(),
                        "judged_on": "wall" if quiet else "cpu", "judged_p99_ms": judged}, fh, indent=2, default=float)
     return 0 if judged <= TARGET_P99_MS else 1
 
