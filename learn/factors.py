@@ -44,6 +44,8 @@ FACTORS = [
     ("horizon", "200", {"horizon": 200}, "200-step training episodes (evaluation stays 600)"),
     ("tau", "0.02", {"tau": 0.02}, "target networks (and ω) 4× faster"),
     ("tau", "0.001", {"tau": 0.001}, "target networks (and ω) 5× slower"),
+    ("combined", "paper-home-tau0.001", {"scaling": "paper", "start": "home", "tau": 0.001},
+     "the three rows that helped most at seed 0 together: paper scaling, home starts, τ 0.001"),
     ("env_steps", "5-eqgrad", {"env_steps_per_iter": 5}, "5 env steps per iteration, 10⁴ gradient steps (¼ of the data)"),
     ("env_steps", "80-eqgrad", {"env_steps_per_iter": 80}, "80 env steps per iteration, 10⁴ gradient steps (4× the data)"),
     ("env_steps", "80-eqenv", {"env_steps_per_iter": 80, "iterations": ENV_STEPS // 80},
@@ -82,11 +84,13 @@ def job_name(factor: str, level: str, seed: int) -> str:
 
 def jobs() -> list[dict]:
     """Every (row, seed); the queue order: the baseline's seeds first (the noise every row is read
-    against), then seed 0 of every row, then seeds 1 and 2 row by row, those of the LATER rows last."""
+    against), then seed 0 of every row, then seeds 1 and 2 row by row (the combined row all its
+    seeds in its place), those of the LATER rows last."""
     out = []
-    rows = [f for f in FACTORS if f[0] != "baseline"]
+    rows = [f for f in FACTORS if f[0] not in ("baseline", "combined")]
     order = ([(s, f) for f in FACTORS if f[0] == "baseline" for s in SEEDS] + [(SEEDS[0], f) for f in rows]
-             + [(s, f) for f in rows if (f[0], f[1]) not in LATER for s in SEEDS[1:]]
+             + [(s, f) for f in FACTORS if f[0] != "baseline" and (f[0], f[1]) not in LATER
+                for s in (SEEDS if f[0] == "combined" else SEEDS[1:])]
              + [(s, f) for f in rows if (f[0], f[1]) in LATER for s in SEEDS[1:]])
     for seed, (factor, level, over, what) in order:
         cfg = TrainConfig.from_dict({**BASE, **over, "seed": seed})
