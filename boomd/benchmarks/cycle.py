@@ -174,17 +174,16 @@ def _process_cpu_s() -> dict[int, tuple[float, int, str]]:
 
 
 class OtherLoad:
-    """The mean number of CPUs other processes kept busy between `start` and `stop` (summed over
-    the calls), and which processes those were, from the first start to the last stop."""
+    """The mean number of CPUs other processes kept busy between each `start` and `stop` (summed
+    over the calls, one per row's repetition), and which processes those were."""
 
     def __init__(self):
         self.busy_s = self.own_s = self.wall_s = 0.0
         self.known = _machine_busy_s() is not None
-        self._first = None
+        self._procs: dict[int, list] = {}  # pid → [CPU seconds within the windows, nice, command]
 
     def start(self) -> None:
-        if self._first is None:
-            self._first = (_process_cpu_s(), time.monotonic())
+        self._snap = _process_cpu_s()
         self._t = (_machine_busy_s() or 0.0, _own_cpu_s(), time.monotonic())
 
     def stop(self) -> None:
@@ -192,7 +191,9 @@ class OtherLoad:
         self.busy_s += (_machine_busy_s() or 0.0) - busy
         self.own_s += _own_cpu_s() - own
         self.wall_s += time.monotonic() - wall
-        self._last = (_process_cpu_s(), time.monotonic())
+        for pid, (cpu, nice, cmd) in _process_cpu_s().items():  # one that ended inside the window is missed
+            entry = self._procs.setdefault(pid, [0.0, nice, cmd])
+            entry[0] += cpu - self._snap.get(pid, (0.0,))[0]
 
     @property
     def cpus(self) -> float | None:
@@ -202,16 +203,11 @@ class OtherLoad:
 
     def busiest(self, min_cpus: float = 0.1, width: int = 60) -> list[str]:
         """'COMMAND (nice N): X CPUs' of the other processes that used min_cpus or more on average."""
-        if self._first is None or getattr(self, "_last", None) is None:
+        if self.wall_s <= 0:
             return []
-        (before, t0), (after, t1) = self._first, self._last
-        mine = {os.getpid()}
-        out = []
-        for pid, (cpu, nice, cmd) in after.items():
-            share = (cpu - before.get(pid, (0.0,))[0]) / max(t1 - t0, 1e-9)
-            if pid not in mine and share >= min_cpus and cmd:  # the live client has ended: not listed
-                out.append((share, f"{cmd[:width]} (nice {nice}): {share:.2f} CPUs"))
-        return [text for _, text in sorted(out, reverse=True)]
+        out = sorted(((cpu / self.wall_s, nice, cmd) for pid, (cpu, nice, cmd) in self._procs.items()
+                      if pid != os.getpid() and cmd and cpu / self.wall_s >= min_cpus), reverse=True)
+        return [f"{cmd[:width]} (nice {nice}): {share:.2f} CPUs" for share, nice, cmd in out]
 
 
 def compute_times(controller: str, log: bool, cycles: int, live: bool = False, other: OtherLoad | None = None):
