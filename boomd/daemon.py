@@ -53,7 +53,7 @@ from boomd.config import Config, Resolved, resolve
 from boomd.errors import BoomdError
 from boomd.feedback import FeedbackParams
 from boomd.kinematics import forward
-from boomd.kinematics import jacobian_from_frames
+from boomd.kinematics import tip_x_jacobian_from_frames
 from boomd.limits import Compensation, KeepOut, LimitParams, enforce
 from boomd.mcaplog import EventThrottle
 from boomd.notify import Notifier
@@ -511,9 +511,8 @@ class Daemon:
         out = self.cfg.output
         if not out["keep_out"] or pose is None or collar_error_mm <= out["keep_out_until_mm"]:
             return None
-        jac = jacobian_from_frames(self.model, pose.frames, 0.0)
         return KeepOut(x_limit_mm=max(float(hole.collar_mm[0]), start_tip_x_mm), tip_x_mm=float(pose.tip_mm[0]),
-                       jacobian_x=jac[0])
+                       jacobian_x=tip_x_jacobian_from_frames(self.model, pose.frames))
 
     def _align(self, c: Cycle) -> None:
         """SEEKING → ALIGNED once both errors are within the precision tolerances and the boom has

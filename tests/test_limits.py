@@ -277,3 +277,13 @@ def test_keep_out_on_the_plane_from_rest_still_moves_sideways(params):
         assert np.any(sent != 0)  # it moves
         horizon = (params.dt + params.dead_time_s + params.lag_s) * params.gain
         assert horizon * (jx @ sent) <= 0.011  # nothing toward the face beyond the tolerance (mm)
+
+
+def test_the_keep_outs_jacobian_row_is_the_full_jacobians_bit_for_bit(model, rng):
+    """The daemon's keep-out takes ∂x/∂q from tip_x_jacobian_from_frames (one row, for speed): the
+    very numbers of jacobian_from_frames' first row, so the keep-out decides as before."""
+    from boomd.kinematics import forward, jacobian_from_frames, tip_x_jacobian_from_frames
+
+    for q in rng.uniform(model.q_min, model.q_max, (300, model.n_joints)):
+        f = forward(model, q).frames
+        assert np.array_equal(tip_x_jacobian_from_frames(model, f), jacobian_from_frames(model, f, 0.0)[0])
