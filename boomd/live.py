@@ -204,15 +204,15 @@ class LiveView:
         if ch["/tf"].has_sinks():
             self.server.send("/tf", ns, encoded.get("/tf") or encode_json(frame_transforms(self.model, record["q"], ns)))
         hole = record["hole_index"]
-        if record["cycle"] % SCENE_EVERY == 1 or hole != self._scene_hole:  # the log's rule (Daemon._write_log)
+        if "/tf" in encoded:  # the log wrote the transforms: its scene goes when it wrote one
+            if "/boomd/scene" in encoded and ch["/boomd/scene"].has_sinks():
+                self.server.send("/boomd/scene", ns, encoded["/boomd/scene"])
+        elif record["cycle"] % SCENE_EVERY == 1 or hole != self._scene_hole:  # the log's rule (Daemon._write_log)
             self._scene_hole = hole
             if ch["/boomd/scene"].has_sinks():
-                data = encoded.get("/boomd/scene")
-                if data is None:
-                    target = ((np.asarray(record["target_collar_mm"]), np.asarray(record["target_toe_mm"]))
-                              if hole is not None else ())
-                    data = encode_json(scene_update(frames, ns, *target))
-                self.server.send("/boomd/scene", ns, data)
+                target = ((np.asarray(record["target_collar_mm"]), np.asarray(record["target_toe_mm"]))
+                          if hole is not None else ())
+                self.server.send("/boomd/scene", ns, encode_json(scene_update(frames, ns, *target)))
         self.published += 1
 
     def close(self) -> None:

@@ -273,9 +273,11 @@ def test_the_publisher_sends_the_logs_bytes_and_encodes_only_what_the_log_did_no
         q = np.full(model.n_joints, 0.1)
         record = {"t": 2.0, "cycle": 3, "q": q.tolist(), "hole_index": None, "target_collar_mm": [], "target_toe_mm": []}
         frames = forward(model, q).frames
-        view._scene_hole = None  # the scene went out with the last one
         view._send(("cycle", record, frames, {"/boomd/cycle": b"{\"logged\":1}", "/tf": b"{\"tf\":1}"}))
-        assert sent == [("/boomd/cycle", b"{\"logged\":1}"), ("/tf", b"{\"tf\":1}")]  # cycle 3, same hole: no scene
+        assert sent == [("/boomd/cycle", b"{\"logged\":1}"), ("/tf", b"{\"tf\":1}")]  # the log wrote no scene
+        sent.clear()
+        view._send(("cycle", record, frames, {"/boomd/cycle": b"1", "/tf": b"2", "/boomd/scene": b"3"}))
+        assert sent == [("/boomd/cycle", b"1"), ("/tf", b"2"), ("/boomd/scene", b"3")]
         sent.clear()
         view._send(("cycle", dict(record, cycle=6), frames, {}))
         assert [t for t, _ in sent] == ["/boomd/cycle", "/tf", "/boomd/scene"]
