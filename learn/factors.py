@@ -46,6 +46,8 @@ FACTORS = [
     ("tau", "0.001", {"tau": 0.001}, "target networks (and ω) 5× slower"),
     ("combined", "paper-home-tau0.001", {"scaling": "paper", "start": "home", "tau": 0.001},
      "the three rows that helped most at seed 0 together: paper scaling, home starts, τ 0.001"),
+    ("grad_steps", "2-eqenv", {"grad_steps_per_iter": 2},
+     "2 gradient steps per 20 env steps at the baseline's 2×10⁵ env steps (2×10⁴ gradient steps)"),
     ("env_steps", "5-eqgrad", {"env_steps_per_iter": 5}, "5 env steps per iteration, 10⁴ gradient steps (¼ of the data)"),
     ("env_steps", "80-eqgrad", {"env_steps_per_iter": 80}, "80 env steps per iteration, 10⁴ gradient steps (4× the data)"),
     ("env_steps", "80-eqenv", {"env_steps_per_iter": 80, "iterations": ENV_STEPS // 80},
@@ -54,8 +56,6 @@ FACTORS = [
     ("reward_scale", "0.2", {"reward_scale": 0.2}, "the critic learns 0.2·r (GOPS's MuJoCo DSAC-T example)"),
     ("grad_steps", "2-eqgrad", {"grad_steps_per_iter": 2, "iterations": BUDGET // 2},
      "2 gradient steps per 20 env steps, 10⁴ gradient steps (½ of the data)"),
-    ("grad_steps", "2-eqenv", {"grad_steps_per_iter": 2},
-     "2 gradient steps per 20 env steps at the baseline's 2×10⁵ env steps (2×10⁴ gradient steps)"),
     ("dsac_clip", "off", {"dsac_clip": None}, "σ's target ŷ not clipped to Q ± 3ω"),
     ("dsac_bias", "1.0", {"dsac_bias": 1.0}, "bias 1.0 instead of 0.1 in both gradient coefficients"),
 ]
@@ -229,9 +229,9 @@ def render(data: dict) -> str:
         return (done, np.array([r["eval"]["current_mm"] for r in done]),
                 np.array([r["eval"]["preview_mm"] for r in done]))
 
-    _, bc, bp = stats(rows[("baseline", "defaults")])
+    base_by_seed = {r["seed"]: r["eval"] for r in rows[("baseline", "defaults")] if "eval" in r}
     lines = ["| factor | level | per seed ε_current / ε_preview (mm) | mean ± sd ε_current | mean ± sd ε_preview | "
-             "change vs baseline (current / preview) | within 10 mm | iterations / env steps | train wall s per run |",
+             "change vs the baseline on the same seeds (current / preview) | within 10 mm | iterations / env steps | train wall s per run |",
              "|---|---|---|---|---|---|---|---|---|"]
     missing = []
     for (factor, level), recs in rows.items():
@@ -241,8 +241,10 @@ def render(data: dict) -> str:
             lines.append(f"| {factor} | {level} | not run | | | | | | |")
             continue
         seeds = ", ".join(f"s{r['seed']} {r['eval']['current_mm']:.1f} / {r['eval']['preview_mm']:.1f}" for r in done)
-        vs = "—" if factor == "baseline" or not len(bc) else \
-            f"{100 * (c.mean() / bc.mean() - 1):+.0f} % / {100 * (p.mean() / bp.mean() - 1):+.0f} %"
+        paired = [base_by_seed[r["seed"]] for r in done if r["seed"] in base_by_seed]  # the baseline on the same seeds
+        vs = "—" if factor == "baseline" or len(paired) < len(done) else (
+            f"{100 * (c.mean() / np.mean([b['current_mm'] for b in paired]) - 1):+.0f} % / "
+            f"{100 * (p.mean() / np.mean([b['preview_mm'] for b in paired]) - 1):+.0f} %")
         within = np.mean([r["eval"]["within_10mm"] for r in done])
         wall = np.mean([r["wall_time_s"] for r in done])
         lines.append(f"| {factor} | {level} | {seeds} | {_ms(c)} | {_ms(p)} | {vs} | {100 * within:.0f} % | "
