@@ -256,7 +256,8 @@ def test_aligned_only_when_settled(tmp_path, model):
     """Within tolerance is not enough: the sent rates must have settled, or the boom coasts on."""
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
-    never = Rig(tmp_path / "a", model, alignment={"still_fraction": 0.0})
+    # resolved-rate alone (its rates never reach exactly zero while seeking; the finish stage's do, once done)
+    never = Rig(tmp_path / "a", model, alignment={"still_fraction": 0.0}, finish={"enabled": False})
     try:
         never.open()
         never.until("IDLE", 5)
