@@ -135,3 +135,24 @@ def test_boomd_sweep_ray_address_runs_the_grid_on_a_real_local_ray_cluster(tmp_p
     assert f"{sum(r['current_mm'] for r in results) / 2:.2f} ±" in row
     assert (out / "learning_curves.png").stat().st_size > 10_000
     assert f"ray {ray_head}" in capsys.readouterr().err
+
+
+def test_boomd_sweep_config_sets_the_base_of_every_job(tmp_path, monkeypatch, capsys):
+    import yaml
+
+    from boomd.cli import main
+
+    seen = {}
+    monkeypatch.setattr(sweep, "run_sweep", lambda jobs, *a, **k: seen.setdefault("jobs", jobs) and [])
+    monkeypatch.setattr(sweep, "tables_markdown", lambda *a: "")
+    monkeypatch.setattr(sweep, "plot_curves", lambda *a: None)
+    cfg = tmp_path / "base.yaml"
+    cfg.write_text(yaml.safe_dump({"scaling": "paper", "tau": 0.001, "iterations": 7}))
+    (tmp_path / "o").mkdir()
+    main(["sweep", "table1", "--seeds", "1", "--iterations", "40", "--config", str(cfg), "--out", str(tmp_path / "o")])
+    assert len(seen["jobs"]) == 4
+    assert all(j["scaling"] == "paper" and j["tau"] == 0.001 and j["iterations"] == 40 for j in seen["jobs"])  # flags win
+    cfg.write_text(yaml.safe_dump({"seed": 3}))
+    capsys.readouterr()
+    assert main(["sweep", "table1", "--config", str(cfg), "--list"]) != 0
+    assert "seed come from the grid" in capsys.readouterr().err

@@ -23,6 +23,8 @@ def add_parser(sub):
     p.add_argument("--eval-episodes", type=int, help="targets per periodic evaluation (default 20)")
     p.add_argument("--final-eval-episodes", type=int, help="targets in the final evaluation (default 100)")
     p.add_argument("--reward", choices=("paper", "shaped"), default="paper")
+    p.add_argument("--config", metavar="YAML", help="base training settings (keys of learn.config.TrainConfig; the "
+                   "grid sets algo, representation and seed, the flags above override)")
     p.add_argument("--algos", nargs="+", choices=("dsac-t", "sac", "td3", "ddpg"), help="Table I rows (default all four)")
     p.add_argument("--reprs", nargs="+", choices=("dh-preview", "dh-nonpreview", "cart-preview", "cart-nonpreview"),
                    help="Table III rows (default all four)")
@@ -43,8 +45,16 @@ def run(args) -> int:
     from learn.config import TrainConfig
     from learn.export import command_line
 
-    base = {"iterations": args.iterations, "eval_every": args.eval_every or max(1, args.iterations // 10),
-            "reward": args.reward, "threads": 1}
+    base = {}
+    if args.config:
+        from boomd.yamlfile import load_yaml_file
+
+        base = dict(load_yaml_file(args.config, "training config") or {})
+        grid = sorted({"algo", "representation", "seed"} & set(base))
+        if grid:
+            raise BoomdError(f"{args.config}: {', '.join(grid)} come from the grid, not the config")
+    base |= {"iterations": args.iterations, "eval_every": args.eval_every or max(1, args.iterations // 10),
+             "reward": args.reward, "threads": 1}
     for key in ("env_steps_per_iter", "warmup", "horizon", "eval_episodes", "final_eval_episodes"):
         if getattr(args, key) is not None:
             base[key] = getattr(args, key)
