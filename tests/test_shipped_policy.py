@@ -26,7 +26,7 @@ def test_default_alias_is_the_shipped_file(shipped, model):
     assert Path(shipped.policy.path).resolve() == (ROOT / "policies" / DEFAULT_POLICY_NAME).resolve()
     meta = shipped.policy.metadata
     assert meta["boom_fingerprint"] == model.fingerprint
-    assert meta["algo"] == "bptt" and meta["seed"] == 3  # v4: v3 fine-tuned with sequential starts (seed 3)
+    assert meta["algo"] == "bptt" and meta["seed"] == 6  # v6: v5 fine-tuned with a 4× face cost (seed 6)
     assert "--init-from" in meta["command"] and meta["control_hz"] == CONTROL_HZ
     assert shipped.layout.representation == "dh-preview" and shipped.layout.scaling == "precision"
 
