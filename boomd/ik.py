@@ -67,13 +67,18 @@ def residuals(model: BoomModel, q, collar_mm, toe_mm):
     return np.linalg.norm(tip - collar_mm, axis=-1), np.linalg.norm(preview - toe_mm, axis=-1)
 
 
+def task_error(frames_of_q, collar_mm, toe_mm, length_mm):
+    """Task error (K, 6) = (collar − tip, toe − preview point) from FK frames (K, 9, 4, 4)."""
+    tip = frames_of_q[:, 8, :3, 3]
+    preview = tip + length_mm * frames_of_q[:, 8, :3, 2]
+    return np.concatenate([collar_mm - tip, toe_mm - preview], -1)
+
+
 def error_and_jacobian(model: BoomModel, q, collar_mm, toe_mm, length_mm, frames_of_q=None):
-    """Task error (K, 6) = (collar − tip, toe − preview point) and the Jacobian (K, 6, 8) of
-    (tip, preview point) w.r.t. q, from one FK pass (`frames_of_q`, when the caller ran it)."""
+    """Task error (K, 6) and the Jacobian (K, 6, 8) of (tip, preview point) w.r.t. q, from one FK
+    pass (`frames_of_q`, when the caller ran it)."""
     f = frames(model, q) if frames_of_q is None else frames_of_q
-    tip = f[:, 8, :3, 3]
-    preview = tip + length_mm * f[:, 8, :3, 2]
-    err = np.concatenate([collar_mm - tip, toe_mm - preview], -1)
+    err = task_error(f, collar_mm, toe_mm, length_mm)
     return err, jacobian_from_frames(model, f, np.full(q.shape[0], float(length_mm)))
 
 

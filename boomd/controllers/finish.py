@@ -33,7 +33,8 @@ import numpy as np
 
 from boomd import actuator
 from boomd.controllers.base import Controller
-from boomd.ik import error_and_jacobian
+from boomd.ik import task_error
+from boomd.kinematics import frames, jacobian_from_frames
 
 DAMPING = 0.1  # the least squares' damping, relative to the weighted Jacobian's RMS singular value
 
@@ -116,8 +117,8 @@ class Finisher(Controller):
         measured = q + self.flow * self.feedback_age_s  # the reading is one feedback age old
         self.q_est = measured.copy() if self.q_est is None else self.q_est + moved + self.p.blend * (measured - self.q_est - moved)
         settled_q = self.q_est + self.pending(previous)
-        err, jac = error_and_jacobian(self.model, settled_q[None], hole.collar_mm, hole.toe_mm, hole.length_mm)
-        err, jac = err[0], jac[0]
+        f = frames(self.model, settled_q[None])
+        err = task_error(f, hole.collar_mm, hole.toe_mm, hole.length_mm)[0]
         collar, toe = float(np.linalg.norm(err[:3])), float(np.linalg.norm(err[3:]))
         p = self.p
         if self.finishing and (collar > 2 * p.enter_collar_mm or toe > 2 * p.enter_toe_mm):
@@ -132,6 +133,7 @@ class Finisher(Controller):
         self.done = collar <= factor * p.done_collar_mm and toe <= factor * p.done_toe_mm
         if self.done:
             return np.zeros_like(q)
+        jac = jacobian_from_frames(self.model, f, np.array([float(hole.length_mm)]))[0]  # only when finishing
         rates = self.fine_rates(err, jac, settled_q)
         return rates if self.request_for is None else self.request_for(rates)
 
