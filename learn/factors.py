@@ -3,6 +3,7 @@ fixed budget, several seeds each, against the defaults; then the table.
 
     python -m learn.factors list                 # the jobs and which are done
     python -m learn.factors run [--log F]        # run every pending job, one at a time
+                                                 # (touch RUNS/STOP: stop after the current job)
     python -m learn.factors table [--results results/factors]   # the table from the run directories
     python -m learn.factors eval-protocol        # the baseline's policies under other evaluations
                                                  # (`run` does it itself when a baseline seed finishes)
@@ -72,6 +73,7 @@ PROTOCOLS = [
     ("1000 steps", {"eval_horizon": 1000}, 100),
 ]
 PROTOCOL_FILE = "eval-protocol.json"
+STOP_FILE = "STOP"  # `run` starts no further job while RUNS/STOP exists (the current one finishes)
 
 # Rows whose seed 0 was worse than every baseline seed: their seeds 1 and 2 run after all others
 # (the machine is shared; a 10⁴-iteration run took 100–230 s).
@@ -168,6 +170,9 @@ def run_all(log: Path | None) -> int:
     pending = [j for j in jobs() if not finished(j)]
     if not pending:
         _log(log, "all jobs finished")
+        return 0
+    if (RUNS / STOP_FILE).exists():
+        _log(log, f"{RUNS / STOP_FILE} exists: stopping with {len(pending)} jobs pending")
         return 0
     job = pending[0]
     _log(log, f"start {job['name']} ({len(pending)} pending)")

@@ -53,3 +53,12 @@ def test_jobs_are_distinct_and_the_table_compares_with_the_baseline(tmp_path, mo
     again = (tmp_path / "results" / "README.md").read_text()
     assert again.startswith("# Kept prose") and again.count(factors.BEGIN) == 1
     assert len(json.loads((tmp_path / "results" / "runs.json").read_text())["runs"]) == len(js)
+
+
+def test_run_starts_nothing_while_the_stop_file_exists(tmp_path, monkeypatch):
+    monkeypatch.setattr(factors, "RUNS", tmp_path)
+    monkeypatch.setattr(factors, "_protocol_stale", lambda: False)
+    monkeypatch.setattr(factors.subprocess, "call", lambda *a, **k: pytest.fail("a job was started"))
+    (tmp_path / factors.STOP_FILE).touch()
+    assert factors.run_all(tmp_path / "log") == 0
+    assert "stopping with" in (tmp_path / "log").read_text()
