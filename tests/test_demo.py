@@ -146,8 +146,10 @@ def test_a_pause_of_the_whole_process_is_an_overrun_not_a_feedback_fault(tmp_pat
     """The process stops for 60 ms of wall time (120 ms simulated at 2×) while seeking, as when the
     machine pauses it, just before a daemon cycle that is due ahead of the next tick. Both bridge
     and daemon were stopped: the daemon counts the overrun, with its time span, and does not take
-    the gap for silent nodes (the bridge catches up first). The stale-position window is widened:
-    this machine's own pauses must not fail the test."""
+    the gap for silent nodes (the bridge catches up first). The stale-position and motion windows
+    are widened: this machine's own pauses must not fail the test (a loaded machine's pause cost the
+    bridge a few ms of simulated time against the daemon, and a joint at full rate fell 0.02 mm short
+    of the one-second motion check's allowance)."""
     import time
 
     from boomd.config import load_config
@@ -159,6 +161,7 @@ def test_a_pause_of_the_whole_process_is_an_overrun_not_a_feedback_fault(tmp_pat
     cfg.logging["enabled"] = False
     cfg.systemd["notify"] = False
     cfg.feedback["stale_position_ms"] = 2000
+    cfg.feedback["motion_window_ms"] = 3000
     session = Session(cfg, load_bridge_config(), time_scale=2.0, max_holes=1, max_wall_s=60)
     paused = []
 
