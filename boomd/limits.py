@@ -170,6 +170,13 @@ def keep_out_project(p: LimitParams, k: KeepOut, u, v, free=None):
     return u - excess * jn * p.rate_limit / reach
 
 
+def calibrated_deadband(config, model) -> np.ndarray:
+    """Each joint's valve deadband as the daemon config's `actuator.deadband_fraction` calibrates it
+    (joint units per s; one value or one per joint)."""
+    deadband = np.asarray(config.actuator["deadband_fraction"], float) * model.a_max * config.limits["rate_scale"]
+    return np.broadcast_to(deadband, (model.n_joints,)).copy()
+
+
 @dataclass(frozen=True)
 class Compensation:
     """Per-joint inverse deadband (joint units per s): `floor` = calibrated deadband · (1 + margin);
@@ -185,8 +192,7 @@ class Compensation:
         out = config.output
         if not out["deadband_compensation"]:
             return None
-        deadband = np.asarray(config.actuator["deadband_fraction"], float) * model.a_max * config.limits["rate_scale"]
-        return cls.from_calibration(np.broadcast_to(deadband, (model.n_joints,)), out["compensation_margin"],
+        return cls.from_calibration(calibrated_deadband(config, model), out["compensation_margin"],
                                     out["engage_fraction"], out["release_fraction"])
 
     def to(self, convert) -> "Compensation":

@@ -181,12 +181,13 @@ def wrap(controller: Controller, config, model) -> Controller:
     f = config.finish
     if not f["enabled"]:
         return controller
-    from boomd.limits import Compensation, LimitParams
+    from boomd.limits import Compensation, LimitParams, calibrated_deadband
 
     a = config.actuator
-    deadband = np.asarray(a["deadband_fraction"], float) * model.a_max * config.limits["rate_scale"]
+    deadband = calibrated_deadband(config, model)
     comp = Compensation.from_config(config, model)
-    rate_limit = np.asarray(model.a_max, float) * config.limits["rate_scale"]
+    braking = LimitParams.from_config(config, model)  # the rate limit, and the range less its margin
+    rate_limit = braking.rate_limit
     if comp is None:
         # Without compensation the stage lifts its own pulses past the deadband, by the same margin.
         min_rate, request_for = deadband * (1.0 + config.output["compensation_margin"]), None
@@ -199,7 +200,6 @@ def wrap(controller: Controller, config, model) -> Controller:
             mag = np.maximum((np.abs(rates) - comp.floor) / slope, comp.engage)
             return np.where(rates != 0.0, np.sign(rates) * mag, 0.0)
     params = FinishParams(**{k: float(f[k]) for k in FinishParams.__dataclass_fields__})
-    braking = LimitParams.from_config(config, model)  # the range less its margin, as the limit layer brakes
     return Finisher(model, controller, params, dt=config.dt, lag_s=a["lag_s"], dead_time_s=a["dead_time_s"],
                     feedback_age_s=a["feedback_age_s"], deadband=deadband, min_rate=min_rate, request_for=request_for,
                     lower=braking.q_min, upper=braking.q_max)
