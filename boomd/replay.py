@@ -485,7 +485,9 @@ def logged_controller_spec(run: Run) -> str:
     name = meta.get("controller", {}).get("name")
     if not name:
         raise BoomdError(f"{run.files[0].path}: the log's metadata names no controller; give --controller")
-    return name.removesuffix("+finish")  # the finish stage comes from the logged config (rerun)
+    from boomd.controllers.finish import SUFFIX
+
+    return name.removesuffix(SUFFIX)  # the finish stage comes from the logged config (rerun)
 
 
 def _floats(values) -> np.ndarray:
@@ -538,7 +540,7 @@ def rerun(run: Run, controller_spec: str | None = None, top: int = 5) -> dict:
     config = logged_config(run)
     spec = controller_spec or logged_controller_spec(run)
     controller = make_controller(spec, model, control_hz=config.timing["rate_hz"])
-    if str(run.metadata.get("controller", {}).get("name", "")).endswith("+finish"):
+    if str(run.metadata.get("controller", {}).get("name", "")).endswith(finish.SUFFIX):
         controller = finish.wrap(controller, config, model)  # the daemon ran its finish stage: so does the re-run
     daemon = Daemon(config, Resolved(config, model, plan, controller), clock=ManualClock(),
                     notifier=Notifier(enabled=False), enable_log=False)

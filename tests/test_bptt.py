@@ -75,3 +75,17 @@ def test_domain_randomisation_covers_the_asked_fraction_of_rollouts(model, tmp_p
         assert float(roll.dr.double().mean()) == fraction
         # both kinds of start get the actuator model
         assert roll.dr[roll.home_start].any() and roll.dr[~roll.home_start].any()
+
+
+def test_distance_weight_adds_its_cost_per_metre_of_collar_and_toe_error(model, tmp_path):
+    from boomd.kinematics import forward
+
+    q = torch.zeros(2, model.n_joints, dtype=torch.float64)
+    pose = forward(model, q, xp=torch)
+    collar = pose.tip_mm + torch.tensor([[100.0, 0.0, 0.0], [0.0, 300.0, 0.0]], dtype=torch.float64)
+    toe = collar + 3000.0 * pose.direction
+    rates = torch.zeros_like(q)
+    plain, dc, dp = Trainer(tiny(), model, tmp_path / "a").step_cost(pose, collar, toe, rates)
+    pressed, _, _ = Trainer(tiny(distance_weight=30.0), model, tmp_path / "b").step_cost(pose, collar, toe, rates)
+    torch.testing.assert_close(pressed - plain, 30.0 * (dc + dp) / 1000.0)
+    assert torch.all(dc > 99.0)  # the offsets are real errors, so the term is not zero

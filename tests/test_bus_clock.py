@@ -227,6 +227,17 @@ def test_lock_step_over_the_bus_equals_lock_step_in_one_process(tmp_path):
     assert bus_result.bridge["cycles_awaited"] >= len(bus_records) - 1
 
 
+def _multicast_group() -> tuple[str, int]:
+    """A multicast group and port of this test's own (skip where the host has no multicast)."""
+    n = uuid.uuid4().int
+    group, port = f"239.74.{n % 250 + 1}.{(n >> 8) % 250 + 1}", 43200 + (n >> 16) % 700
+    try:
+        can.Bus(interface="udp_multicast", channel=group, port=port).shutdown()
+    except Exception as exc:  # noqa: BLE001 - no multicast on this host
+        pytest.skip(f"udp_multicast unavailable: {exc}")
+    return group, port
+
+
 def test_demo_with_the_daemon_as_its_own_process_on_the_bus_clock_equals_lock_step(tmp_path):
     """`boomd demo` over udp_multicast (processes apart, no vcan needed): `boomd run` on
     timing.clock: bus, waited for through READY=1, gives the one-process lock step's holes."""
@@ -235,12 +246,7 @@ def test_demo_with_the_daemon_as_its_own_process_on_the_bus_clock_equals_lock_st
     import subprocess
     import sys
 
-    n = uuid.uuid4().int
-    group, port = f"239.74.{n % 250 + 1}.{(n >> 8) % 250 + 1}", 43200 + (n >> 16) % 700
-    try:
-        can.Bus(interface="udp_multicast", channel=group, port=port).shutdown()
-    except Exception as exc:  # noqa: BLE001 - no multicast on this host
-        pytest.skip(f"udp_multicast unavailable: {exc}")
+    group, port = _multicast_group()
     runs = {}
     for name, extra in (("process", ["--bus", f"udp_multicast:{group},port={port}"]), ("lockstep", [])):
         out = tmp_path / f"{name}.json"
@@ -267,12 +273,7 @@ def test_boomd_run_and_boomd_sim_started_by_hand_on_the_bus_clock(tmp_path):
 
     import yaml
 
-    n = uuid.uuid4().int
-    group, port = f"239.74.{n % 250 + 1}.{(n >> 8) % 250 + 1}", 43200 + (n >> 16) % 700
-    try:
-        can.Bus(interface="udp_multicast", channel=group, port=port).shutdown()
-    except Exception as exc:  # noqa: BLE001 - no multicast on this host
-        pytest.skip(f"udp_multicast unavailable: {exc}")
+    group, port = _multicast_group()
     raw = load_config().raw
     raw["bus"] = {"interface": "udp_multicast", "channel": group, "options": {"port": port}}
     raw["controller"] = "resolved-rate"

@@ -36,6 +36,7 @@ from boomd.controllers.base import Controller
 from boomd.ik import task_error
 from boomd.kinematics import frames, jacobian_from_frames
 
+SUFFIX = "+finish"  # the wrapped controller's name: `resolved-rate+finish` (the log's metadata, replay)
 DAMPING = 0.1  # the least squares' damping, relative to the weighted Jacobian's RMS singular value
 
 
@@ -56,10 +57,10 @@ class Finisher(Controller):
     """`inner` until the bit is near the hole, then the fine-positioning stage (module docstring)."""
 
     def __init__(self, model, inner: Controller, params: FinishParams, *, dt: float, lag_s: float, dead_time_s: float,
-                 feedback_age_s: float, deadband, min_rate, request_for=None, lower=None, upper=None):
+                 feedback_age_s: float, deadband, min_rate, lower, upper, request_for=None):
         super().__init__(model)
         self.inner, self.p, self.dt = inner, params, float(dt)
-        self.name = f"{inner.name}+finish"
+        self.name = inner.name + SUFFIX
         n = model.n_joints
         # The nominal valves (gain 1, calibrated deadband): what the daemon believes it commands.
         self.valves = actuator.ValveDraw(gain=np.ones(n), deadband=np.broadcast_to(np.asarray(deadband, float), (n,)).copy(),
@@ -71,8 +72,8 @@ class Finisher(Controller):
         # Where the limit layer's position braking holds a joint (range less its margin), less one
         # cycle at the stage's top rate: a joint asked past it would not move, and the rest would wait on it.
         step = self.p.max_rate_fraction * np.asarray(model.a_max, float) * self.dt
-        self.lower = (model.q_min if lower is None else np.asarray(lower, float)) + step
-        self.upper = (model.q_max if upper is None else np.asarray(upper, float)) - step
+        self.lower = np.asarray(lower, float) + step
+        self.upper = np.asarray(upper, float) - step
         self.reset(None, None)
 
     @property
@@ -189,8 +190,12 @@ def wrap(controller: Controller, config, model) -> Controller:
     braking = LimitParams.from_config(config, model)  # the rate limit, and the range less its margin
     rate_limit = braking.rate_limit
     if comp is None:
-        # Without compensation the stage lifts its own pulses past the deadband, by the same margin.
-        min_rate, request_for = deadband * (1.0 + config.output["compensation_margin"]), None
+        # Without compensation the stage lifts its own pulses past the deadband to the floor the
+        # compensation would use (the same calibration and margin).
+        o = config.output
+        floor = Compensation.from_calibration(deadband, o["compensation_margin"], o["engage_fraction"],
+                                              o["release_fraction"]).floor
+        min_rate, request_for = floor, None
     else:
         slope = (rate_limit - comp.floor) / rate_limit
         min_rate = comp.floor + comp.engage * slope  # the smallest rate the compensation sends on engaging
