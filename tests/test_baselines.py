@@ -1,6 +1,7 @@
 import json
 import subprocess
 import sys
+from argparse import Namespace
 
 import numpy as np
 import pytest
@@ -177,8 +178,6 @@ def test_resolved_rate_null_space_keeps_joints_off_their_limits(model):
 
 
 def test_bench_baselines_small(monkeypatch, tmp_path, capsys, model):
-    from argparse import Namespace
-
     from boomd.benchmarks import baselines
 
     small = Plan("small", load_plan().holes[:2])
@@ -196,6 +195,38 @@ def test_bench_baselines_small(monkeypatch, tmp_path, capsys, model):
     assert data["plans"][1]["plan"] == f"held-out-seed{baselines.HELD_OUT_SEED}"
     ctl = data["plans"][0]["controllers"]
     assert ctl["ik-sequential"]["moving_steps_hierarchical_mean"] > ctl["resolved-rate"]["moving_steps_integrated_mean"]
+
+
+def test_bench_baselines_takes_a_learned_policy(monkeypatch, tmp_path, capsys):
+    """Table II's point is the learned integrated controller against the hierarchical one: a
+    policy given by --controller gets its own row under the same protocol, and its postures seed
+    the bound (so the bound stays a lower bound of every row)."""
+    from boomd.benchmarks import baselines
+    from boomd.commands import bench
+
+    small = Plan("small", load_plan().holes[:2])
+    monkeypatch.setattr(baselines, "load_plan", lambda path, model: small)
+    monkeypatch.setattr(baselines, "HELD_OUT_HOLES", 1)
+    monkeypatch.setattr(baselines, "CONTROLLERS", (("resolved-rate", 400),))
+    monkeypatch.setattr(baselines, "IK_MEDIAN_TARGET_MS", float("inf"))
+    out = tmp_path / "b.json"
+    rc = bench.run(Namespace(name="baselines", repeat=1, json=str(out), controller=["policy:default"]))
+    text = capsys.readouterr().out
+    assert rc == 0, text[-600:]
+    assert "| small | policy:default (horizon 600)" in text
+    assert "--controller policy:default" in text  # the command line that made the table says so
+    data = json.loads(out.read_text())
+    for plan in data["plans"]:
+        assert set(plan["controllers"]) == {"resolved-rate", "policy:default"}
+        assert plan["controllers"]["policy:default"]["aligned_fraction"] == 1.0
+        assert plan["controllers"]["policy:default"]["holes_beating_bound"] == 0
+
+
+def test_bench_refuses_a_controller_it_does_not_take():
+    from boomd.commands import bench
+
+    with pytest.raises(SystemExit, match="--controller is not taken by this benchmark.*baselines"):
+        bench.run(Namespace(name="kinematics", repeat=1, json=None, controller=["policy:default"]))
 
 
 @pytest.mark.parametrize("spec", ["resolved-rate", "policy:default"])

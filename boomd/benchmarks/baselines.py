@@ -9,6 +9,10 @@ hole from home:
   and steps to align as a ratio to the time-optimal bound;
 - the bound itself (within the alignment tolerance, and for exact reach), by hole kind.
 
+`--controller SPEC` (repeatable) adds controllers to the table, e.g. learned policies
+(`policy:PATH`): the paper's Table II is the learned integrated controller against the
+hierarchical one, so a policy's row belongs beside the classical ones, under the same protocol.
+
 Prints markdown; --json writes the same figures as JSON. Exit status 1 if a target is missed
 (IK residual > 0.01 mm or outside a range, median solve > 5 ms, a controller beating the bound).
 """
@@ -35,6 +39,7 @@ HELD_OUT_HOLES = 100
 IK_MEDIAN_TARGET_MS = 5.0
 # The hierarchical baseline needs the sum of its joints' moves, often past the 600-step horizon.
 CONTROLLERS = (("ik-sequential", 2000), ("ik-synchronized", HORIZON), ("resolved-rate", HORIZON))
+TAKES_CONTROLLERS = True  # `boomd bench baselines --controller policy:PATH` adds rows
 
 
 def _ik_figures(model, plan, repeat: int) -> dict:
@@ -55,11 +60,12 @@ def _ik_figures(model, plan, repeat: int) -> dict:
             "solve_ms_max": float(max(times))}
 
 
-def _plan_figures(model, plan, repeat: int, progress) -> dict:
+def _plan_figures(model, plan, repeat: int, progress, extra=()) -> dict:
     out = {"plan": plan.name, "holes": len(plan), "ik": _ik_figures(model, plan, repeat), "controllers": {}}
     progress(f"{plan.name}: IK median {out['ik']['solve_ms_median']:.2f} ms")
     runs = {}
-    for name, max_steps in CONTROLLERS:
+    controllers = list(CONTROLLERS) + [(spec, HORIZON) for spec in extra]
+    for name, max_steps in controllers:
         t0 = time.perf_counter()
         runs[name] = evaluate(model, plan, make_controller(name, model), max_steps=max_steps, progress=False)
         progress(f"{plan.name}: {name} in {time.perf_counter() - t0:.1f} s")
@@ -68,7 +74,7 @@ def _plan_figures(model, plan, repeat: int, progress) -> dict:
     within, exact, exact_s = [], [], []
     for i, hole in enumerate(plan.holes):
         within.append(bnd.cached_time_optimal(model, hole, model.home, tol_mm=ALIGN_TOL_MM))
-        finals = np.array([runs[name]["holes"][i]["final_q"] for name, _ in CONTROLLERS])
+        finals = np.array([runs[name]["holes"][i]["final_q"] for name, _ in controllers])
         t0 = time.perf_counter()
         exact.append(bnd.time_optimal_hole(model, hole, model.home, known=finals))
         exact_s.append(time.perf_counter() - t0)
@@ -86,7 +92,7 @@ def _plan_figures(model, plan, repeat: int, progress) -> dict:
         "per_hole": [{"id": h.id, "kind": h.kind, "time_optimal_steps": int(b.steps), "exact_steps": int(e.steps),
                       "limiting_joints": list(e.limiting_joints)} for h, b, e in zip(plan.holes, within, exact)],
     }
-    for name, _ in CONTROLLERS:
+    for name, _ in controllers:
         holes = runs[name]["holes"]
         s = runs[name]["summary"]
         aligned = [(h["steps_to_align"], b) for h, b in zip(holes, steps) if h["aligned"]]
@@ -166,10 +172,11 @@ def run(args) -> int:
     def progress(msg):
         print(f"[baselines] {msg}", file=sys.stderr, flush=True)
 
+    extra = list(getattr(args, "controller", None) or [])
     command = "boomd bench baselines" + (f" --repeat {args.repeat}" if args.repeat != 5 else "") + \
-              (f" --json {args.json}" if args.json else "")
+              "".join(f" --controller {c}" for c in extra) + (f" --json {args.json}" if args.json else "")
     report = {"boom_fingerprint": model.fingerprint, "command": command, "repeat": args.repeat,
-              "held_out_seed": HELD_OUT_SEED, "plans": [_plan_figures(model, p, args.repeat, progress) for p in plans]}
+              "held_out_seed": HELD_OUT_SEED, "plans": [_plan_figures(model, p, args.repeat, progress, extra) for p in plans]}
     verdicts = []
     for p in report["plans"]:
         k = p["ik"]
