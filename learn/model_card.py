@@ -15,8 +15,7 @@ import sys
 from pathlib import Path
 
 from boomd.policy import read_policy_file
-
-PAPER_DSAC = "4.291 ± 1.882 / 6.263 ± 2.588"
+from learn.sweep import PAPER_TABLE1, paper_figure
 
 
 def _fmt(x, spec=".3f"):
@@ -110,7 +109,8 @@ def render(policy_path: Path, evals: list[tuple[str, Path]], commands: list[str]
         "",
         "## Evaluation (`boomd eval --controller policy:default --json …`; HIL rows: `boomd demo … --json`)",
         "",
-        f"Paper's DSAC for comparison: ε_current / ε_preview = {PAPER_DSAC} mm (SPEC §11).",
+        f"Paper's DSAC for comparison: ε_current / ε_preview = {paper_figure(PAPER_TABLE1['dsac-t']['current_mm'], 3)} / "
+        f"{paper_figure(PAPER_TABLE1['dsac-t']['preview_mm'], 3)} mm (SPEC §11).",
         "",
         "| case | result file | plan | start | backend | holes | ε_current mm | ε_preview mm | max current / preview mm | aligned (≤ 10 mm) | steps to align | steps / time-optimal bound | moving steps integrated / hierarchical | decision ms/step |",
         "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
