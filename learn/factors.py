@@ -9,10 +9,11 @@ fixed budget, several seeds each, against the defaults; then the table.
                                                  # (`run` does it itself when a baseline seed finishes)
 
 Each job trains in its own process (`python -m learn.factors one NAME`), one torch thread, into
-runs/factors/NAME. A job is done when its run.json holds the job's whole configuration (missing
-keys read as today's defaults, so runs made before an option existed still count); any other
-directory is started again. After each job `run` re-executes itself, so a checkout of newer code
-(and newer factors) is picked up between jobs and an interruption loses at most one job.
+runs/factors/NAME. A job is done when its run.json holds the job's configuration by learn.rundir's
+rule (missing keys read as today's defaults, so runs made before an option existed still count;
+the result-neutral keys are not compared); any other directory is started again. After each job
+`run` re-executes itself, so a checkout of newer code (and newer factors) is picked up between
+jobs and an interruption loses at most one job.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from learn.config import TrainConfig
+from learn.rundir import config_differences
 
 RUNS = Path(os.environ.get("BOOMD_FACTOR_RUNS", "runs/factors"))  # the study's run directories
 BUDGET = 10_000                      # iterations per run (the issue: ≥ 10⁴)
@@ -101,20 +103,14 @@ def jobs() -> list[dict]:
     return out
 
 
-def _same_config(recorded: dict, wanted: dict) -> bool:
-    """Equal configurations, keys a run recorded before they existed reading as the defaults."""
-    try:
-        return TrainConfig.from_dict(recorded).to_dict() == wanted
-    except Exception:  # noqa: BLE001 — a key this code no longer knows: not the same run
-        return False
-
-
 def finished(job: dict) -> dict | None:
+    """The job's finished run (its run.json), or None: not run, or a run of another configuration
+    by learn.rundir's rule (the same rule a sweep or `boomd train` continues by)."""
     path = RUNS / job["name"] / "run.json"
     if not path.exists():
         return None
     run = json.loads(path.read_text())
-    return run if _same_config(run.get("config", {}), job["config"]) else None
+    return None if config_differences(run.get("config", {}), job["config"]) else run
 
 
 def run_one(name: str) -> None:

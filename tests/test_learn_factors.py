@@ -33,6 +33,16 @@ def test_finished_needs_the_whole_configuration(tmp_path, monkeypatch):
     assert factors.finished(job) is None  # a key this code does not know: not this run
 
 
+def test_finished_ignores_the_keys_rundir_calls_result_neutral(tmp_path, monkeypatch):
+    from learn.rundir import RESULT_NEUTRAL_KEYS
+
+    monkeypatch.setattr(factors, "RUNS", tmp_path)
+    job = next(j for j in factors.jobs() if j["factor"] == "baseline")
+    assert "log_every" in RESULT_NEUTRAL_KEYS
+    _write_run(tmp_path, job, {**job["config"], "log_every": job["config"]["log_every"] + 7})
+    assert factors.finished(job)  # how often it logged cannot change what it computed
+
+
 def test_jobs_are_distinct_and_the_table_compares_with_the_baseline(tmp_path, monkeypatch):
     monkeypatch.setattr(factors, "RUNS", tmp_path)
     js = factors.jobs()
