@@ -32,10 +32,12 @@ import tempfile
 import time
 from pathlib import Path
 
-from boomd.benchmarks.pauses import PauseWitness, other_cpu
+from boomd.benchmarks.pauses import PauseWitness, attribute_overruns, other_cpu, overrun_table
+from boomd.config import packaged_rate_hz
 
 TARGET_WALL_S = 180.0
 TIME_SCALE = 20.0
+DAEMON_PERIOD_S = 1.0 / (packaged_rate_hz() * TIME_SCALE)  # one daemon period of wall time at TIME_SCALE
 MULTICAST_GROUP = "239.74.163.20"
 MULTICAST_PORT = 43190  # not python-can's default: Linux hands every group on a port to every socket on it
 
@@ -80,20 +82,6 @@ def damon_state() -> str | None:
     return f"kernel DAMON on ({'; '.join(parts) or 'details unreadable'})"
 
 
-def _attribute(result: dict, pauses) -> dict:
-    spans = result["daemon"].get("overrun_spans_monotonic_s") or []
-    during = sum(n for a, b, n in spans if pauses.overlapping(a, b))
-    total = sum(n for _, _, n in spans)
-    long_pauses = pauses.longer_than(0.1 / TIME_SCALE)  # one daemon period
-    starts = [a for a, _ in long_pauses]
-    gaps = sorted(b - a for a, b in zip(starts, starts[1:]))
-    return {"overruns_in_machine_pauses": during, "overruns_outside_pauses": total - during,
-            "pauses_over_period": len(long_pauses),
-            "pause_interval_median_ms": 1000 * gaps[len(gaps) // 2] if gaps else None,
-            "longest_pause_ms": 1000 * max((b - a for a, b in pauses.spans), default=0.0),
-            "paused_fraction": pauses.paused_fraction}
-
-
 def run(args) -> int:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     rows = []
@@ -133,7 +121,8 @@ def run(args) -> int:
                 "fault_kinds": sorted({e["fault_code"] for e in faults}),
                 "eps_current_mm": s.get("eps_current_mm"), "eps_preview_mm": s.get("eps_preview_mm"),
                 "aligned_fraction": s.get("aligned_fraction"),
-                **(_attribute(r, witness.result) if witness is not None else {}),
+                **(attribute_overruns(r["daemon"].get("overrun_spans_monotonic_s") or [], witness.result, DAEMON_PERIOD_S)
+                   if witness is not None else {}),
             })
     print("| case | load avg | holes | done | wall s | simulated s | sim/wall | daemon overruns | bridge slips "
           "| slipped s | fault events | scale refused | ε_current mm | ε_preview mm | aligned |")
@@ -148,15 +137,7 @@ def run(args) -> int:
               f"| {f(100 * r['aligned_fraction'] if r['aligned_fraction'] is not None else None, '.1f')} % |")
     witnessed = [r for r in rows if "overruns_in_machine_pauses" in r]
     if witnessed:
-        print("\n| case | daemon overruns | during machine pauses | outside them | machine pauses > 5 ms | longest ms "
-              "| time paused | median ms between pauses > 5 ms |")
-        print("|---|---:|---:|---:|---:|---:|---:|---:|")
-        for r in witnessed:
-            print(f"| {r['case']} | {r['overruns']} | {r['overruns_in_machine_pauses']} | {r['overruns_outside_pauses']} "
-                  f"| {r['pauses_over_period']} | {r['longest_pause_ms']:.1f} | {100 * r['paused_fraction']:.2f} % "
-                  f"| {'-' if r['pause_interval_median_ms'] is None else format(r['pause_interval_median_ms'], '.0f')} |")
-        print("\nmachine pauses: gaps of more than 2 ms in a bare loop on the other CPU (boomd.benchmarks.pauses); "
-              "> 5 ms is one daemon period at 20×.")
+        print("\n" + overrun_table(witnessed, DAEMON_PERIOD_S, f"at {TIME_SCALE:g}×"))
         damon = damon_state()
         if damon:
             print(f"this machine: {damon}")

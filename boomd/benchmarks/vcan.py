@@ -30,11 +30,12 @@ import sys
 import time
 from pathlib import Path
 
-from boomd.benchmarks.pauses import PauseWitness, other_cpu
+from boomd.benchmarks.pauses import PauseWitness, attribute_overruns, other_cpu, overrun_table
+from boomd.config import packaged_rate_hz
 from boomd.errors import BoomdError
 
 REPO = Path(__file__).resolve().parents[2]
-PERIOD_S = 0.1  # a daemon period at time scale 1: a longer pause is an overrun whatever the software does
+PERIOD_S = 1.0 / packaged_rate_hz()  # a daemon period at time scale 1: a longer pause is an overrun anyway
 
 
 def _where(channel: str) -> str:
@@ -88,14 +89,10 @@ def overrun_spans(log_paths: list[str]) -> list[tuple[float, float, int]]:
 
 
 def _attribute(spans, pauses, wall_minus_monotonic_s: float) -> dict:
+    """The daemon's overruns (spans on the guest's wall clock) against the witness's pauses (this
+    machine's monotonic clock); a 10 ms margin for matching the two clocks."""
     shifted = [(a - wall_minus_monotonic_s, b - wall_minus_monotonic_s, n) for a, b, n in spans]
-    during = sum(n for a, b, n in shifted if pauses.overlapping(a, b, margin_s=0.01))
-    total = sum(n for _, _, n in shifted)
-    return {"overruns_in_machine_pauses": during, "overruns_outside_pauses": total - during,
-            "pauses_over_period": len(pauses.longer_than(PERIOD_S)),
-            "pauses_over_10ms": len(pauses.longer_than(0.01)),
-            "longest_pause_ms": 1000 * max((b - a for a, b in pauses.spans), default=0.0),
-            "paused_fraction": pauses.paused_fraction}
+    return attribute_overruns(shifted, pauses, PERIOD_S, margin_s=0.01)
 
 
 def run(args) -> int:
@@ -153,16 +150,8 @@ def run(args) -> int:
               f"| {', '.join(r['fault_kinds']) or 'none'} | {f(r['eps_current_mm'], '.3f')} | {f(r['eps_preview_mm'], '.3f')} |")
     witnessed = [r for r in rows if "overruns_in_machine_pauses" in r]
     if witnessed:
-        print("\n| case | daemon overruns | during machine pauses | outside them | machine pauses > 100 ms "
-              "| pauses > 10 ms | longest ms | time paused |")
-        print("|---|---:|---:|---:|---:|---:|---:|---:|")
-        for r in witnessed:
-            print(f"| {r['case']} | {r['overruns']} | {r['overruns_in_machine_pauses']} | {r['overruns_outside_pauses']} "
-                  f"| {r['pauses_over_period']} | {r['pauses_over_10ms']} | {r['longest_pause_ms']:.1f} "
-                  f"| {100 * r['paused_fraction']:.2f} % |")
-        print("\nmachine pauses: gaps of more than 2 ms in a bare loop on another CPU of this machine "
-              "(boomd.benchmarks.pauses); > 100 ms is one daemon period at time scale 1. Overruns from the daemon's "
-              "MCAP log, matched in wall-clock time.")
+        print("\n" + overrun_table(witnessed, PERIOD_S, "at time scale 1")
+              + " Overruns from the daemon's MCAP log, matched in wall-clock time.")
     print(f"\nwall s: the demo's own (inside the guest where it ran in UML); the daemon in its own process "
           f"(`boomd run`), the bridge and the panel in `boomd demo`, over socketcan:{channel}.")
     if args.json:
