@@ -15,6 +15,8 @@ import numpy as np
 from boomd import validate as v
 from boomd.actuator import ENCODER_SCHEMA, VALVE_SCHEMA, EncoderParams, ValveParams
 from boomd.errors import ValidationError
+from boomd.limits import Compensation
+from boomd.model import load_model
 from boomd.yamlfile import load_yaml_file
 
 
@@ -124,9 +126,11 @@ def parse_bus_spec(spec: str) -> dict:
     return out
 
 
-def actuator_assumption_warnings(daemon_config, bridge: BridgeConfig) -> list[str]:
+def actuator_assumption_warnings(daemon_config, bridge: BridgeConfig, model=None) -> list[str]:
     """Where the daemon's config assumes a gentler valve than the bridge simulates: its braking
-    would stop a joint late, or its compensation fall short of the deadband. One line each."""
+    would stop a joint late, or its compensation fall short of the deadband. One line each.
+    `model`: the daemon's boom (loaded from the config's `model` when not given); the
+    compensation's lift is the daemon's own (boomd.limits.Compensation) as a fraction of a_max."""
     a, v, out = daemon_config.actuator, bridge.valve, []
     for key, bridge_value in (("lag_s", v.lag_s), ("dead_time_s", v.dead_time_s), ("gain_error", v.gain_error),
                               ("feedback_age_s", bridge.encoder.period_s)):
@@ -134,9 +138,11 @@ def actuator_assumption_warnings(daemon_config, bridge: BridgeConfig) -> list[st
             where = "encoder.period_s" if key == "feedback_age_s" else f"valve.{key}"
             out.append(f"the daemon's actuator.{key} ({a[key]:g}) assumes less than the bridge's {where} "
                        f"({bridge_value:g}): its braking may stop a joint late")
-    o = daemon_config.output
-    if o["deadband_compensation"]:
-        lifted = np.min(np.asarray(a["deadband_fraction"], float)) * (1.0 + o["compensation_margin"])
+    if model is None:
+        model = load_model(daemon_config.path(daemon_config.model))
+    compensation = Compensation.from_config(daemon_config, model)
+    if compensation is not None:
+        lifted = float(np.min(compensation.floor / np.asarray(model.a_max, float)))
         worst = v.deadband_fraction * (1.0 + v.deadband_spread)
         if lifted < worst - 1e-12:
             out.append(f"the daemon's compensation lifts to {lifted:.4g} of a_max but the bridge's deadband reaches "

@@ -89,6 +89,28 @@ def test_session_warns_when_the_daemon_assumes_a_gentler_valve(tmp_path):
     assert any("compensation lifts" in line for line in lines)
 
 
+def test_the_warning_reads_the_lift_the_daemons_compensation_applies(tmp_path):
+    """The lifted fraction is Compensation.from_config's floor over a_max, so whatever the daemon's
+    calibration folds in (here limits.rate_scale) the warning sees too."""
+    pytest.importorskip("mujoco")
+    from boomd.limits import Compensation
+    from boomd.model import load_model
+    from sim_bridge.config import actuator_assumption_warnings, load_bridge_config
+
+    bridge = load_bridge_config(None)
+    path = tmp_path / "boomd.yaml"
+    path.write_text(yaml.safe_dump(config_dict(limits={"rate_scale": 0.9})))
+    config = load_config(path)
+    model = load_model(config.path(config.model))
+    lifted = min(Compensation.from_config(config, model).floor / model.a_max)
+    worst = bridge.valve.deadband_fraction * (1 + bridge.valve.deadband_spread)
+    assert lifted < worst < config.actuator["deadband_fraction"] * (1 + config.output["compensation_margin"])
+    lines = actuator_assumption_warnings(config, bridge, model)
+    stall = [line for line in lines if "small commands may stall" in line]
+    assert len(stall) == 1 and f"lifts to {lifted:.4g} of a_max" in stall[0] and f"reaches {worst:.4g}" in stall[0]
+    assert actuator_assumption_warnings(config, bridge) == lines  # the model loaded from the config
+
+
 def test_demo_set_changes_one_config_value_and_refuses_unknown_keys():
     from boomd.config import with_settings
 
