@@ -216,6 +216,7 @@ _OPTIONAL: dict[str, dict[str, tuple]] = {
         "done_collar_mm": ("number", 0.0, 100.0),
         "done_toe_mm": ("number", 0.0, 100.0),
         "max_rate_fraction": ("number", 0.01, 1.0),
+        "coarse_above_mm": ("number", 0.0, 1000.0),
     },
 }
 

@@ -124,6 +124,48 @@ def test_the_prediction_counts_the_whole_pulse_the_valves_still_carry(config, mo
     assert np.all(d > 0) and np.all(np.abs(v) < np.abs(f.flow))
 
 
+def test_the_prediction_counts_the_slew_limited_ramp_down(config, model):
+    """At full rate the sent rates cannot fall to zero in one cycle (the limit layer's slew limit):
+    the predicted travel is the nominal valves driven by the ramp the limit layer would send,
+    a quarter metre at the bit more than the valves' lag alone says."""
+    from boomd.limits import LimitParams
+
+    f = _finisher(config, model)
+    full = np.asarray(model.a_max, float) * 0.9
+    for _ in range(10):  # the valves at speed
+        f._advance(full)
+    predicted = f.pending(full)
+    # The same ramp, cycle by cycle, through the nominal valves: commands fall by accel·dt a cycle.
+    step = LimitParams.from_config(config, model).accel * config.dt
+    flow, before, travel = f.flow.copy(), full.copy(), np.zeros(model.n_joints)
+    for _ in range(100):
+        after = np.maximum(before - step, 0.0)
+        d, flow = actuator.control_step(after, before, flow, f.valves, f.dt)
+        travel, before = travel + d, after
+    np.testing.assert_allclose(predicted, travel + flow * f.valves.lag_s[0], rtol=1e-9)
+    no_ramp = Finisher.__new__(Finisher)
+    no_ramp.__dict__.update(f.__dict__, slew_per_cycle=None)
+    assert np.all(predicted > no_ramp.pending(full) + 0.5 * full * f.dt)  # ≥ half a cycle more, every joint
+
+
+def test_a_centimetre_is_shared_by_speed_and_the_last_millimetre_by_fineness(config, model):
+    """Above coarse_above_mm the correction is spread by a_max (the coarse joints move too and it is
+    done in fewer cycles); within it the short-lever joints carry it (the test above)."""
+    f = _finisher(config, model)
+    q = np.zeros(model.n_joints)
+    hole = _hole_near(model, q, [0.0, 8.0, 5.0])
+    err, jac = error_and_jacobian(model, q[None], hole.collar_mm, hole.toe_mm, hole.length_mm)
+    assert max(np.linalg.norm(err[0][:3]), np.linalg.norm(err[0][3:])) > f.p.coarse_above_mm
+    by_speed = f.fine_rates(err[0], jac[0])
+    fineness_only = Finisher.__new__(Finisher)
+    fineness_only.__dict__.update(f.__dict__)
+    fineness_only.p = type(f.p)(**{**f.p.__dict__, "coarse_above_mm": float("inf")})
+    by_fineness = fineness_only.fine_rates(err[0], jac[0])
+    bit_speed = lambda rates: np.linalg.norm(jac[0] @ rates)  # noqa: E731 - mm/s at the collar and toe
+    assert bit_speed(by_speed) > 1.5 * bit_speed(by_fineness)
+    assert by_speed[0] != 0.0 or by_speed[1] != 0.0  # swing or lift takes part
+
+
 def test_finish_off_leaves_the_controller_as_it_is(config, model):
     off = with_settings(config, ["finish.enabled=false"])
     assert not isinstance(resolve(off).controller, Finisher)

@@ -10,11 +10,16 @@ direction) move the bit by some 0.05 mm per smallest pulse. Near the hole this s
 correction with the joints whose smallest pulse is worth sending and leaves the rest still:
 
 - it predicts where the boom will settle: the measured posture (blended with the nominal actuator
-  model's displacement, so one count of encoder noise is not taken for motion) plus what the flow
-  still in the valves will add (`boomd.actuator`: lag and dead time of the daemon's `actuator:`
-  section, the commands actually sent);
-- it solves the collar and toe errors at that posture by least squares weighted by each joint's
-  motion at the bit, and drops, one at a time, the joint whose share is under half its smallest
+  model's displacement, so one count of encoder noise is not taken for motion) plus what the boom
+  will still travel if the commands fell to zero now: the limit layer's slew limit ramps the sent
+  rates down (a_max / ramp_time a second), the valves carry the flow on through their dead time
+  and lag (`boomd.actuator`, the daemon's `actuator:` section, the commands actually sent). Without
+  the ramp a handover at speed is planned from a point the boom then overshoots, and the first
+  corrections push the wrong way;
+- it solves the collar and toe errors at that posture by least squares, weighted, while the error
+  is larger than a few of the coarse joints' pulses (`coarse_above_mm`), by each joint's speed
+  (a_max, as resolved-rate: the fine joints alone would take many cycles over a centimetre), and
+  below that by each joint's motion at the bit; it drops, one at a time, the joint whose share is under half its smallest
   pulse (that motion would be all rounding), solving again with the rest;
 - it sends each kept joint its share (at least the smallest pulse) so that the output stage's
   compensation sends exactly that rate, and nothing once no joint's pulse would help.
@@ -50,14 +55,15 @@ class FinishParams:
     blend: float  # weight of each new encoder reading in the blended posture
     done_collar_mm: float  # nothing is sent while the predicted errors are within these
     done_toe_mm: float
-    max_rate_fraction: float  # the finish's rates stay within this fraction of a_max (one slew step)
+    max_rate_fraction: float  # the finish's rates stay within this fraction of a_max
+    coarse_above_mm: float  # above this predicted error the correction is shared by speed, within it by fineness
 
 
 class Finisher(Controller):
     """`inner` until the bit is near the hole, then the fine-positioning stage (module docstring)."""
 
     def __init__(self, model, inner: Controller, params: FinishParams, *, dt: float, lag_s: float, dead_time_s: float,
-                 feedback_age_s: float, deadband, min_rate, lower, upper, request_for=None):
+                 feedback_age_s: float, deadband, min_rate, lower, upper, slew_per_cycle=None, request_for=None):
         super().__init__(model)
         self.inner, self.p, self.dt = inner, params, float(dt)
         self.name = inner.name + SUFFIX
@@ -69,6 +75,8 @@ class Finisher(Controller):
         self.feedback_age_s = float(feedback_age_s)
         self.min_rate = np.broadcast_to(np.asarray(min_rate, float), (n,)).copy()  # smallest rate the output stage sends
         self.request_for = request_for  # sent rate → the request that makes the output stage send it (None: itself)
+        # The most a sent rate may fall in one cycle (the limit layer's slew limit); None: at once.
+        self.slew_per_cycle = None if slew_per_cycle is None else np.broadcast_to(np.asarray(slew_per_cycle, float), (n,)).copy()
         # Where the limit layer's position braking holds a joint (range less its margin), less one
         # cycle at the stage's top rate: a joint asked past it would not move, and the rest would wait on it.
         step = self.p.max_rate_fraction * np.asarray(model.a_max, float) * self.dt
@@ -103,11 +111,19 @@ class Finisher(Controller):
         return d
 
     def pending(self, previous):
-        """Displacement still to come if nothing more were sent: the dead time on `previous`, then
-        the lag running down."""
+        """Displacement still to come if the commands fell to zero now: the sent rates ramp down at
+        the slew limit (each ramp cycle's set-point after the last one's dead time), then the lag
+        runs down (a first-order lag travels flow · τ past a zero input)."""
         v = self.valves
-        d1, v1 = actuator.lag(self.flow, actuator.target_flow(previous, v), v.dead_time_s, v.lag_s)
-        return d1 + v1 * v.lag_s
+        if self.slew_per_cycle is None:
+            d1, v1 = actuator.lag(self.flow, actuator.target_flow(previous, v), v.dead_time_s, v.lag_s)
+            return d1 + v1 * v.lag_s
+        total, flow, before = np.zeros_like(self.flow), self.flow, np.asarray(previous, float)
+        while np.any(before != 0.0):
+            nxt = np.sign(before) * np.maximum(np.abs(before) - self.slew_per_cycle, 0.0)
+            d, flow = actuator.control_step(nxt, before, flow, v, self.dt)
+            total, before = total + d, nxt
+        return total + flow * v.lag_s
 
     # --- the cycle -----------------------------------------------------------------------------
 
@@ -144,7 +160,10 @@ class Finisher(Controller):
         driven into their braking band, are left still and the rest solve it."""
         n = self.model.n_joints
         reach = np.linalg.norm(jac, axis=0)  # mm at the bit (both points) per unit of each joint
-        weight = 1.0 / np.maximum(reach, 1e-9)
+        if max(np.linalg.norm(err[:3]), np.linalg.norm(err[3:])) > self.p.coarse_above_mm:
+            weight = np.asarray(self.model.a_max, float)  # by speed: the fine joints alone are slow at this size
+        else:
+            weight = 1.0 / np.maximum(reach, 1e-9)  # by fineness: the joints with the smallest pulse at the bit
         pulse = self.min_rate * self.dt  # the smallest move each joint can make (joint units)
         active = np.ones(n, bool)
         step = np.zeros(n)
@@ -207,4 +226,4 @@ def wrap(controller: Controller, config, model) -> Controller:
     params = FinishParams(**{k: float(f[k]) for k in FinishParams.__dataclass_fields__})
     return Finisher(model, controller, params, dt=config.dt, lag_s=a["lag_s"], dead_time_s=a["dead_time_s"],
                     feedback_age_s=a["feedback_age_s"], deadband=deadband, min_rate=min_rate, request_for=request_for,
-                    lower=braking.q_min, upper=braking.q_max)
+                    lower=braking.q_min, upper=braking.q_max, slew_per_cycle=braking.accel * config.dt)

@@ -85,6 +85,9 @@ finish:
                               # until they pass twice these)
   done_toe_mm: 0.25
   max_rate_fraction: 0.5      # the stage's rates stay within this fraction of a_max
+  coarse_above_mm: 3.0        # while the predicted collar or toe error is above this the correction is
+                              # shared by speed (each joint's a_max, as resolved-rate shares it); within
+                              # it by fineness (each joint's motion at the bit): two swing pulses at the bit
 
 timing:
   rate_hz: 10.0
