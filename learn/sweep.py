@@ -199,14 +199,15 @@ def tables_markdown(results, budget_note: str) -> str:
     t1 = _group([r for r in results if r["job"]["representation"] == "dh-preview"], lambda r: r["job"]["algo"])
     if t1:
         lines += ["### Table I — algorithms (DH + preview)", "",
-                  "| algorithm | seeds | final return | ε_current [mm] | ε_preview [mm] | both ≤ 10 mm | paper return | paper ε_current | paper ε_preview |",
-                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+                  "| algorithm | seeds | final return | ε_current [mm] | ε_preview [mm] | both ≤ 10 mm | paper return | paper ε_current | paper ε_preview | per seed ε_current / ε_preview [mm] | train wall s per run |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|"]
         for a in [a for a in ALGOS if a in t1]:
             rs = t1[a]
             p = PAPER_TABLE1[a]
             lines.append(f"| {a} | {len(rs)} | {_ms([r['return'] for r in rs])} | {_ms([r['current_mm'] for r in rs])} | "
                          f"{_ms([r['preview_mm'] for r in rs])} | {100 * np.mean([r['within_10mm'] for r in rs]):.0f} % | "
-                         f"{paper_figure(p['return'], 1)} | {paper_figure(p['current_mm'], 2)} | {paper_figure(p['preview_mm'], 2)} |")
+                         f"{paper_figure(p['return'], 1)} | {paper_figure(p['current_mm'], 2)} | {paper_figure(p['preview_mm'], 2)} | "
+                         f"{_per_seed(rs)} | {np.mean([r['wall_time_s'] for r in rs]):.0f} |")
         lines.append("")
     if all(a in t1 for a in ALGOS):
         by_ret = sorted(ALGOS, key=lambda a: -np.mean([r["return"] for r in t1[a]]))
@@ -215,26 +216,67 @@ def tables_markdown(results, budget_note: str) -> str:
                   f"the paper: dsac-t > sac > td3 > ddpg).",
                   f"Ranking by ε_current: {' < '.join(by_cur)} (DSAC-T is #{by_cur.index('dsac-t') + 1} of 4).", ""]
     t3 = _group([r for r in results if r["job"]["algo"] == "dsac-t"], lambda r: r["job"]["representation"])
-    if all(rep in t3 for rep in REPRS):
+    if len(t3) > 1 or (t3 and not t1):
         lines += ["### Table III — state representations (DSAC-T)", "",
-                  "| representation | seeds | final return | ε_current [mm] | ε_preview [mm] | both ≤ 10 mm |",
-                  "|---|---:|---:|---:|---:|---:|"]
-        for rep in REPRS:
+                  "| representation | seeds | final return | ε_current [mm] | ε_preview [mm] | both ≤ 10 mm | per seed ε_current / ε_preview [mm] | train wall s per run |",
+                  "|---|---:|---:|---:|---:|---:|---|---:|"]
+        for rep in [rep for rep in REPRS if rep in t3]:
             rs = t3[rep]
             lines.append(f"| {rep} | {len(rs)} | {_ms([r['return'] for r in rs])} | {_ms([r['current_mm'] for r in rs])} | "
-                         f"{_ms([r['preview_mm'] for r in rs])} | {100 * np.mean([r['within_10mm'] for r in rs]):.0f} % |")
-        mean = {rep: (np.mean([r["current_mm"] for r in t3[rep]]), np.mean([r["preview_mm"] for r in t3[rep]])) for rep in REPRS}
+                         f"{_ms([r['preview_mm'] for r in rs])} | {100 * np.mean([r['within_10mm'] for r in rs]):.0f} % | "
+                         f"{_per_seed(rs)} | {np.mean([r['wall_time_s'] for r in rs]):.0f} |")
+        mean = {rep: (np.mean([r["current_mm"] for r in rs]), np.mean([r["preview_mm"] for r in rs])) for rep, rs in t3.items()}
         pairs = {"preview vs non-preview (DH)": ("dh-preview", "dh-nonpreview"),
                  "DH vs Cartesian (preview)": ("dh-preview", "cart-preview")}
-        lines += ["", "| ablation | Δ ε_current (here) | Δ ε_preview (here) | paper Δ ε_current | paper Δ ε_preview |",
-                  "|---|---:|---:|---:|---:|"]
-        for name, (a, b) in pairs.items():
-            dc, dp = _reduction(mean[a][0], mean[b][0]), _reduction(mean[a][1], mean[b][1])
-            pc, pp = PAPER_ABLATION[name]
-            lines.append(f"| {name} | {dc:+.1f} % | {dp:+.1f} % | {pc:+.1f} % | {pp:+.1f} % |")
+        done = {name: ab for name, ab in pairs.items() if ab[0] in mean and ab[1] in mean}
+        if done:
+            lines += ["", "| ablation | Δ ε_current (here) | Δ ε_preview (here) | paper Δ ε_current | paper Δ ε_preview | direction (current / preview) |",
+                      "|---|---:|---:|---:|---:|---|"]
+            for name, (a, b) in done.items():
+                dc, dp = _reduction(mean[a][0], mean[b][0]), _reduction(mean[a][1], mean[b][1])
+                pc, pp = PAPER_ABLATION[name]
+                same = lambda here, paper: "reproduced" if (here < 0) == (paper < 0) else "reversed"  # noqa: E731
+                lines.append(f"| {name} | {dc:+.1f} % | {dp:+.1f} % | {pc:+.1f} % | {pp:+.1f} % | "
+                             f"{same(dc, pc)} / {same(dp, pp)} |")
+            lines.append("")
+            lines.append("Negative: the paper's choice (preview, DH) has the smaller error.")
         lines.append("")
-        lines.append("Negative: the paper's choice (preview, DH) has the smaller error.")
+    if results:
+        wall = [r["wall_time_s"] for r in results]
+        lines += [f"Wall time: {len(wall)} runs, {np.mean(wall):.0f} s per run on average (training and its "
+                  f"evaluations, one torch thread each), {sum(wall) / 3600:.2f} h in all.", ""]
     return "\n".join(lines) + "\n"
+
+
+def _per_seed(rs) -> str:
+    """Each seed's final figures, in seed order: what the mean and spread are made of."""
+    return ", ".join(f"s{r['job']['seed']}: {r['current_mm']:.1f} / {r['preview_mm']:.1f}"
+                     for r in sorted(rs, key=lambda r: r["job"]["seed"]))
+
+
+def collect(job_list, out_dir) -> tuple[list[dict], list[str]]:
+    """The finished runs of a grid, running nothing: (their summaries, the names still missing).
+    A grid that spans sittings gets its tables so far; a run of another configuration is refused
+    as in run_sweep."""
+    from boomd.errors import BoomdError
+    from learn.rundir import RunMismatch
+
+    runs_dir = Path(out_dir) / "runs"
+    results, missing, refused = [], [], []
+    for job in job_list:
+        try:
+            prior = _prior(job, runs_dir) if runs_dir.is_dir() else None
+        except RunMismatch as exc:
+            refused.append(str(exc))
+            continue
+        if prior and prior[0] == "finished":
+            results.append(prior[1])
+        else:
+            missing.append(run_name(job))
+    if refused:
+        raise BoomdError(f"{len(refused)} of {len(job_list)} runs in {runs_dir} were made with another "
+                         "configuration:\n  " + "\n  ".join(refused))
+    return results, missing
 
 
 def _band(curves: list[list[dict]], key: str):

@@ -156,3 +156,28 @@ def test_boomd_sweep_config_sets_the_base_of_every_job(tmp_path, monkeypatch, ca
     capsys.readouterr()
     assert main(["sweep", "table1", "--config", str(cfg), "--list"]) != 0
     assert "seed come from the grid" in capsys.readouterr().err
+
+
+def test_boomd_sweep_collect_writes_the_tables_so_far_and_runs_nothing(tmp_path, capsys):
+    """A grid spanning sittings: --collect tables the finished runs (each seed's figures, wall
+    time) and names the missing ones, without training them."""
+    import yaml
+
+    from boomd.cli import main
+
+    base = {k: v for k, v in TINY.items() if k not in ("iterations", "eval_every", "checkpoint_every")}
+    cfg = tmp_path / "base.yaml"
+    cfg.write_text(yaml.safe_dump(base))
+    flags = ["--seeds", "2", "--iterations", "6", "--eval-every", "3", "--checkpoint-every", "6", "--config", str(cfg),
+             "--out", str(tmp_path)]
+    jobs = sweep.jobs(["table1"], range(2), dict(TINY, reward="paper", threads=1))
+    done = [j for j in jobs if j["algo"] == "dsac-t"]
+    sweep.run_sweep(done, tmp_path, workers=1, log=lambda m: None)
+    assert main(["sweep", "table1", "--collect", *flags]) == 0
+    text = (tmp_path / "tables.md").read_text()
+    assert "PARTIAL: 2 of 8 runs finished" in text and "sac-dh-preview-s0" in text
+    row = next(line for line in text.splitlines() if line.startswith("| dsac-t |"))
+    for r in json.loads((tmp_path / "results.json").read_text()):
+        assert f"s{r['job']['seed']}: {r['current_mm']:.1f} / {r['preview_mm']:.1f}" in row
+    assert "Wall time: 2 runs" in text
+    assert not (tmp_path / "runs" / "sac-dh-preview-s0").exists()  # nothing was trained

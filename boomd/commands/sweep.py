@@ -3,6 +3,7 @@ a Ray cluster (`--ray-address`); writes tables.md, results.json and learning_cur
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -34,6 +35,9 @@ def add_parser(sub):
                    help="output directory (default %(default)s); its finished runs are collected and interrupted ones "
                         "continued, if their configuration is the requested one (else the sweep refuses)")
     p.add_argument("--list", action="store_true", help="print the jobs and exit")
+    p.add_argument("--collect", action="store_true",
+                   help="run nothing: write the tables and the figure from the runs already finished in --out "
+                        "(a grid that spans sittings: the tables so far, with the missing runs named)")
     p.set_defaults(handler=run)
 
 
@@ -77,11 +81,21 @@ def run(args) -> int:
             f"{cfg.horizon}, reward {cfg.reward}; evaluation: {cfg.final_eval_episodes} held-out targets from "
             f"{cfg.eval_start}, {cfg.eval_horizon} steps. "
             + (f"REDUCED from the paper's {full.iterations} × {full.env_steps_per_iter}." if reduced else "The paper's budget."))
-    print(f"{len(job_list)} runs → {args.out} ({'ray ' + args.ray_address if args.ray_address else f'{args.workers} workers'})",
-          file=sys.stderr)
-    results = sweep.run_sweep(job_list, args.out, args.workers, args.ray_address, command_line(),
-                              log=lambda m: print(m, file=sys.stderr, flush=True))
     out = Path(args.out)
+    if args.collect:
+        results, missing = sweep.collect(job_list, out)
+        if not results:
+            raise BoomdError(f"{out}: none of the {len(job_list)} runs has finished yet")
+        if missing:
+            note += (f" PARTIAL: {len(results)} of {len(job_list)} runs finished; not yet run or still running: "
+                     f"{', '.join(missing)}.")
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+    else:
+        print(f"{len(job_list)} runs → {args.out} ({'ray ' + args.ray_address if args.ray_address else f'{args.workers} workers'})",
+              file=sys.stderr)
+        results = sweep.run_sweep(job_list, args.out, args.workers, args.ray_address, command_line(),
+                                  log=lambda m: print(m, file=sys.stderr, flush=True))
     text = sweep.tables_markdown(results, note)
     (out / "tables.md").write_text(f"Command: `{command_line()}`\n\n" + text)
     sweep.plot_curves(results, out / "learning_curves.png", note)
