@@ -101,6 +101,11 @@ class LimitParams:
         return replace(self, rate_limit=convert(self.rate_limit), accel=convert(self.accel),
                        q_min=convert(self.q_min), q_max=convert(self.q_max))
 
+    @property
+    def slew_step(self):
+        """The most a sent rate may change in one cycle (per joint): accel · dt."""
+        return self.accel * self.dt
+
     def stopping_distance(self, u, v, u_prev):
         """Upper bound of the travel in the direction of u (≥ 0 arrays) before the joint stops."""
         return self.gain * (self.lag_s * v + self.dead_time_s * u_prev + self.dt * u + u * u / (2.0 * self.accel))
@@ -125,7 +130,7 @@ def bound(p: LimitParams, u, q, v, u_prev, xp=np, band=None):
     on u: `enforce` bounds up to n + 2 commands a cycle against one band)."""
     clip = _np_clip if xp is np else xp.clip
     rated = clip(u, -p.rate_limit, p.rate_limit)
-    step = p.accel * p.dt
+    step = p.slew_step
     slewed = clip(rated, u_prev - step, u_prev + step)
     down, up = p.braking_band(q, v, u_prev, xp) if band is None else band
     return rated, slewed, clip(slewed, -down, up)
@@ -219,6 +224,30 @@ def compensate(c: Compensation, u, engaged, rate_limit, xp=np, straight_through:
     if straight_through:
         out = out.detach() + (u - u.detach()) * slope
     return out, new.detach()
+
+
+def ramp_down(p: LimitParams, compensation: "Compensation | None", u_prev, max_cycles: int = 100) -> np.ndarray:
+    """What the output stage sends, cycle after cycle, if every request from now on is zero: the
+    slew limit ramps the rates down, the compensation lifts each step of a joint still engaged (it
+    was moving: engaged in its direction), and the final bound keeps the slew limit (as `bound`,
+    whose braking only cuts a rate further and is left out). Rows (K, n), the last one zero (none
+    when u_prev is zero). Where the boom would really stop is this ramp through the valves (the
+    finish stage's prediction); it runs every cycle, so the steps are written out with the clip ufunc."""
+    u = np.asarray(u_prev, float)
+    step = p.slew_step
+    engaged = np.sign(u).astype(np.int64)
+    rows = []
+    for _ in range(max_cycles):
+        if not u.any():
+            break
+        low, high = u - step, u + step
+        sent = _np_clip(0.0, low, high)  # the zero request, slew-limited
+        if compensation is not None:
+            lifted, engaged = compensate(compensation, sent, engaged, p.rate_limit)
+            sent = _np_clip(_np_clip(lifted, -p.rate_limit, p.rate_limit), low, high)
+        rows.append(sent)
+        u = sent
+    return np.array(rows, float).reshape(-1, u.shape[-1])
 
 
 @dataclass(frozen=True)

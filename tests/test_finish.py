@@ -124,28 +124,32 @@ def test_the_prediction_counts_the_whole_pulse_the_valves_still_carry(config, mo
     assert np.all(d > 0) and np.all(np.abs(v) < np.abs(f.flow))
 
 
-def test_the_prediction_counts_the_slew_limited_ramp_down(config, model):
-    """At full rate the sent rates cannot fall to zero in one cycle (the limit layer's slew limit):
-    the predicted travel is the nominal valves driven by the ramp the limit layer would send,
-    a quarter metre at the bit more than the valves' lag alone says."""
-    from boomd.limits import LimitParams
+def test_the_prediction_counts_the_output_stages_ramp_down(config, model):
+    """At speed the sent rates cannot fall to zero in one cycle: the predicted travel is what the
+    daemon's own limit layer (`enforce`, slew limit and compensation lift) sends for zero requests,
+    through the nominal valves — centimetres at the bit more than the valves' lag alone."""
+    from boomd.kinematics import jacobian
+    from boomd.limits import LimitParams, enforce
 
     f = _finisher(config, model)
     full = np.asarray(model.a_max, float) * 0.9
     for _ in range(10):  # the valves at speed
         f._advance(full)
     predicted = f.pending(full)
-    # The same ramp, cycle by cycle, through the nominal valves: commands fall by accel·dt a cycle.
-    step = LimitParams.from_config(config, model).accel * config.dt
-    flow, before, travel = f.flow.copy(), full.copy(), np.zeros(model.n_joints)
-    for _ in range(100):
-        after = np.maximum(before - step, 0.0)
-        d, flow = actuator.control_step(after, before, flow, f.valves, f.dt)
-        travel, before = travel + d, after
-    np.testing.assert_allclose(predicted, travel + flow * f.valves.lag_s[0], rtol=1e-9)
-    no_ramp = Finisher.__new__(Finisher)
-    no_ramp.__dict__.update(f.__dict__, slew_per_cycle=None)
-    assert np.all(predicted > no_ramp.pending(full) + 0.5 * full * f.dt)  # ≥ half a cycle more, every joint
+    # The reference: the limit layer cycle by cycle (mid-range posture: no braking), the valves stepped.
+    params, comp = LimitParams.from_config(config, model), Compensation.from_config(config, model)
+    q = 0.5 * (model.q_min + model.q_max)
+    flow, sent, engaged, travel = f.flow.copy(), full.copy(), np.sign(full).astype(np.int64), np.zeros(model.n_joints)
+    for _ in range(50):
+        res = enforce(params, np.zeros(model.n_joints), q, flow, sent, compensation=comp, engaged=engaged)
+        d, flow = actuator.control_step(res.rates, sent, flow, f.valves, f.dt)
+        travel, sent, engaged = travel + d, res.rates, res.engaged
+    travel = travel + flow * f.valves.lag_s[0]
+    np.testing.assert_allclose(predicted, travel, rtol=1e-9)
+    lag_only = f.valves.lag_s[0] * f.flow + f.valves.dead_time_s[0] * actuator.target_flow(full, f.valves)
+    jac = np.asarray(jacobian(model, model.home, 3000.0)).reshape(6, model.n_joints)
+    extra_mm = np.linalg.norm(jac[:3] @ (predicted - lag_only))
+    assert extra_mm > 100.0  # what a lag-only prediction would miss at the collar, at 0.9 a_max
 
 
 def test_a_centimetre_is_shared_by_speed_and_the_last_millimetre_by_fineness(config, model):

@@ -11,16 +11,17 @@ correction with the joints whose smallest pulse is worth sending and leaves the 
 
 - it predicts where the boom will settle: the measured posture (blended with the nominal actuator
   model's displacement, so one count of encoder noise is not taken for motion) plus what the boom
-  will still travel if the commands fell to zero now: the limit layer's slew limit ramps the sent
-  rates down (a_max / ramp_time a second), the valves carry the flow on through their dead time
-  and lag (`boomd.actuator`, the daemon's `actuator:` section, the commands actually sent). Without
-  the ramp a handover at speed is planned from a point the boom then overshoots, and the first
+  will still travel if the commands fell to zero now: the output stage ramps the sent rates down
+  (the slew limit, a_max / ramp_time a second, each step lifted by the deadband compensation:
+  `boomd.limits.ramp_down`), the valves carry the flow on through their dead time and lag
+  (`boomd.actuator`, the daemon's `actuator:` section, the commands actually sent). Without the
+  ramp a handover at speed is planned from a point the boom then overshoots, and the first
   corrections push the wrong way;
 - it solves the collar and toe errors at that posture by least squares, weighted, while the error
   is larger than a few of the coarse joints' pulses (`coarse_above_mm`), by each joint's speed
   (a_max, as resolved-rate: the fine joints alone would take many cycles over a centimetre), and
-  below that by each joint's motion at the bit; it drops, one at a time, the joint whose share is under half its smallest
-  pulse (that motion would be all rounding), solving again with the rest;
+  below that by each joint's motion at the bit; it drops, one at a time, the joint whose share is
+  under half its smallest pulse (that motion would be all rounding), solving again with the rest;
 - it sends each kept joint its share (at least the smallest pulse) so that the output stage's
   compensation sends exactly that rate, and nothing once no joint's pulse would help.
 
@@ -40,6 +41,7 @@ from boomd import actuator
 from boomd.controllers.base import Controller
 from boomd.ik import task_error
 from boomd.kinematics import frames, jacobian_from_frames
+from boomd.limits import ramp_down
 
 SUFFIX = "+finish"  # the wrapped controller's name: `resolved-rate+finish` (the log's metadata, replay)
 DAMPING = 0.1  # the least squares' damping, relative to the weighted Jacobian's RMS singular value
@@ -63,7 +65,7 @@ class Finisher(Controller):
     """`inner` until the bit is near the hole, then the fine-positioning stage (module docstring)."""
 
     def __init__(self, model, inner: Controller, params: FinishParams, *, dt: float, lag_s: float, dead_time_s: float,
-                 feedback_age_s: float, deadband, min_rate, lower, upper, slew_per_cycle=None, request_for=None):
+                 feedback_age_s: float, deadband, min_rate, lower, upper, output_stage, request_for=None):
         super().__init__(model)
         self.inner, self.p, self.dt = inner, params, float(dt)
         self.name = inner.name + SUFFIX
@@ -75,8 +77,9 @@ class Finisher(Controller):
         self.feedback_age_s = float(feedback_age_s)
         self.min_rate = np.broadcast_to(np.asarray(min_rate, float), (n,)).copy()  # smallest rate the output stage sends
         self.request_for = request_for  # sent rate → the request that makes the output stage send it (None: itself)
-        # The most a sent rate may fall in one cycle (the limit layer's slew limit); None: at once.
-        self.slew_per_cycle = None if slew_per_cycle is None else np.broadcast_to(np.asarray(slew_per_cycle, float), (n,)).copy()
+        # (LimitParams, Compensation | None): the daemon's output stage, whose ramp-down a stop from
+        # here really sends (boomd.limits.ramp_down).
+        self.output_stage = output_stage
         # Where the limit layer's position braking holds a joint (range less its margin), less one
         # cycle at the stage's top rate: a joint asked past it would not move, and the rest would wait on it.
         step = self.p.max_rate_fraction * np.asarray(model.a_max, float) * self.dt
@@ -111,19 +114,14 @@ class Finisher(Controller):
         return d
 
     def pending(self, previous):
-        """Displacement still to come if the commands fell to zero now: the sent rates ramp down at
-        the slew limit (each ramp cycle's set-point after the last one's dead time), then the lag
-        runs down (a first-order lag travels flow · τ past a zero input)."""
+        """Displacement still to come if the requests fell to zero now: the output stage ramps the
+        sent rates down (`boomd.limits.ramp_down`: slew limit, compensation lift), each ramp step
+        arriving after the valves' dead time. A first-order lag travels τ·v₀ + ∫input dt past any
+        input, so the sum needs no simulation: τ·flow + dead time on `previous` + dt per ramp step."""
         v = self.valves
-        if self.slew_per_cycle is None:
-            d1, v1 = actuator.lag(self.flow, actuator.target_flow(previous, v), v.dead_time_s, v.lag_s)
-            return d1 + v1 * v.lag_s
-        total, flow, before = np.zeros_like(self.flow), self.flow, np.asarray(previous, float)
-        while np.any(before != 0.0):
-            nxt = np.sign(before) * np.maximum(np.abs(before) - self.slew_per_cycle, 0.0)
-            d, flow = actuator.control_step(nxt, before, flow, v, self.dt)
-            total, before = total + d, nxt
-        return total + flow * v.lag_s
+        ramp = ramp_down(*self.output_stage, previous)
+        carried = v.dead_time_s * actuator.target_flow(previous, v) + self.dt * actuator.target_flow(ramp, v).sum(0)
+        return v.lag_s * self.flow + carried
 
     # --- the cycle -----------------------------------------------------------------------------
 
@@ -226,4 +224,4 @@ def wrap(controller: Controller, config, model) -> Controller:
     params = FinishParams(**{k: float(f[k]) for k in FinishParams.__dataclass_fields__})
     return Finisher(model, controller, params, dt=config.dt, lag_s=a["lag_s"], dead_time_s=a["dead_time_s"],
                     feedback_age_s=a["feedback_age_s"], deadband=deadband, min_rate=min_rate, request_for=request_for,
-                    lower=braking.q_min, upper=braking.q_max, slew_per_cycle=braking.accel * config.dt)
+                    lower=braking.q_min, upper=braking.q_max, output_stage=(braking, comp))
