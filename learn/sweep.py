@@ -171,7 +171,7 @@ def run_sweep(job_list, out_dir, workers: int = 1, ray_address: str | None = Non
             futures = [pool.submit(run_job, job, str(runs_dir), command) for job in todo]
             for fut in as_completed(futures):
                 report(fut.result())
-    (out_dir / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+    write_results(results, out_dir)
     return results
 
 
@@ -243,8 +243,9 @@ def tables_markdown(results, budget_note: str) -> str:
         lines.append("")
     if results:
         wall = [r["wall_time_s"] for r in results]
+        threads = sorted({r["job"].get("threads") for r in results}, key=str)
         lines += [f"Wall time: {len(wall)} runs, {np.mean(wall):.0f} s per run on average (training and its "
-                  f"evaluations, one torch thread each), {sum(wall) / 3600:.2f} h in all.", ""]
+                  f"evaluations; torch threads per run: {', '.join(map(str, threads))}), {sum(wall) / 3600:.2f} h in all.", ""]
     return "\n".join(lines) + "\n"
 
 
@@ -276,7 +277,14 @@ def collect(job_list, out_dir) -> tuple[list[dict], list[str]]:
     if refused:
         raise BoomdError(f"{len(refused)} of {len(job_list)} runs in {runs_dir} were made with another "
                          "configuration:\n  " + "\n  ".join(refused))
+    if results:
+        write_results(results, out_dir)
     return results, missing
+
+
+def write_results(results, out_dir) -> None:
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    (Path(out_dir) / "results.json").write_text(json.dumps(results, indent=1) + "\n")
 
 
 def _band(curves: list[list[dict]], key: str):

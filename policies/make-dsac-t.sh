@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The paper's learner through the whole pipeline (issue 14, item 4): the best finished DSAC-T run
 # (DH + preview, the paper's reward, 5e4 iterations) of the Table I grid is exported, evaluated
-# kinematically, and run through the HIL demo; Table II and the model card then carry its rows.
+# kinematically, and run through the HIL demo; Table II (`boomd bench baselines --controller …`) and
+# the model card (policies/make-card.sh) then carry its rows.
 #   policies/make-dsac-t.sh [GRID_DIR]     (default runs/table1-5e4, made by `boomd sweep table1 table3 --seeds 5`)
 # "Best" = the lowest final ε_current on the run's own 100 held-out targets (run.json, from the
 # training command); no figure is typed here.
@@ -10,7 +11,8 @@ cd "$(dirname "$0")/.."
 GRID=${1:-runs/table1-5e4}
 PY=.venv/bin/python
 export OMP_NUM_THREADS=1 PATH="$PWD/.venv/bin:$PATH"
-OUT=policies/alt/dsac-t-dh-preview-5e4.npz
+# The file's path is the HIL run list's (sim_bridge/hil_report.py DSAC_T): one place.
+OUT=$($PY -c 'from sim_bridge.hil_report import DSAC_T; print(DSAC_T.removeprefix("policy:"))')
 best=$($PY - "$GRID/runs" <<'PYEOF'
 import json, sys
 from pathlib import Path
@@ -37,8 +39,11 @@ boomd eval --plan policies/heldout-seed31415-n100.yaml --controller "policy:$OUT
   --json policies/eval/dsac-t-heldout-seed31415-home.json > /dev/null
 boomd eval --controller "policy:$OUT" --quiet --json policies/eval/dsac-t-default-plan-home.json > /dev/null
 # Its HIL rows (the runs are listed in sim_bridge/hil_report.py), then the page.
-$PY -m sim_bridge.hil_report --commands | grep -F -- "policy:$OUT" | while IFS= read -r cmd; do
+cmds=$($PY -m sim_bridge.hil_report --commands | grep -F -- "policy:$OUT" || true)
+[ -n "$cmds" ] || { echo "no HIL runs for $OUT in sim_bridge/hil_report.py" >&2; exit 1; }
+while IFS= read -r cmd; do
   echo "+ $cmd" >&2
-  bash -c "$cmd"
-done
+  bash -c "$cmd" < /dev/null
+done <<< "$cmds"
 $PY -m sim_bridge.hil_report --out results/hil/README.md
+echo "next: Table II (the boomd bench baselines command in docs/results.md) and the model card (policies/make-card.sh)" >&2

@@ -51,6 +51,8 @@ class Run:
 
 
 CANDIDATE = "policy:default"
+# The paper's learner (DSAC-T, DH + preview, 5e4 iterations), exported by policies/make-dsac-t.sh.
+DSAC_T = "policy:policies/alt/dsac-t-dh-preview-5e4.npz"
 NO_KEEP_OUT = "output.keep_out=false"
 NO_FINISH = "finish.enabled=false"
 RUNS = (
@@ -72,6 +74,10 @@ RUNS = (
     Run("ik-synchronized-hil", "ik-synchronized", "HIL, bridge as specified, packaged output stage"),
     Run("ik-synchronized-nokeepout", "ik-synchronized", "HIL, bridge as specified, keep-out off",
         settings=(NO_KEEP_OUT,)),
+    Run("dsac-t-hil", DSAC_T, "HIL, bridge as specified, packaged output stage: the paper's learner "
+        "(DSAC-T, 5e4 iterations, the best Table I seed)", kinematic=True),
+    Run("dsac-t-nofinish", DSAC_T, "HIL, bridge as specified, finish off (DSAC-T's own approach)",
+        settings=(NO_FINISH,)),
     Run("policy-default-defaultplan", CANDIDATE, "HIL, default plan, packaged output stage", plan=DEFAULT_PLAN),
     Run("resolved-rate-defaultplan", "resolved-rate", "HIL, default plan, packaged output stage", plan=DEFAULT_PLAN),
 )

@@ -209,6 +209,10 @@ def test_bench_baselines_takes_a_learned_policy(monkeypatch, tmp_path, capsys):
     monkeypatch.setattr(baselines, "HELD_OUT_HOLES", 1)
     monkeypatch.setattr(baselines, "CONTROLLERS", (("resolved-rate", 400),))
     monkeypatch.setattr(baselines, "IK_MEDIAN_TARGET_MS", float("inf"))
+    seeded = []
+    exact = baselines.bnd.time_optimal_hole
+    monkeypatch.setattr(baselines.bnd, "time_optimal_hole",
+                        lambda model, hole, q, known=None, **kw: seeded.append(len(known)) or exact(model, hole, q, known=known, **kw))
     out = tmp_path / "b.json"
     rc = bench.run(Namespace(name="baselines", repeat=1, json=str(out), controller=["policy:default"]))
     text = capsys.readouterr().out
@@ -220,6 +224,7 @@ def test_bench_baselines_takes_a_learned_policy(monkeypatch, tmp_path, capsys):
         assert set(plan["controllers"]) == {"resolved-rate", "policy:default"}
         assert plan["controllers"]["policy:default"]["aligned_fraction"] == 1.0
         assert plan["controllers"]["policy:default"]["holes_beating_bound"] == 0
+    assert seeded and set(seeded) == {2}  # the bound is seeded with both controllers' final postures
 
 
 def test_bench_refuses_a_controller_it_does_not_take():

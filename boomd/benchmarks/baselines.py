@@ -173,6 +173,11 @@ def run(args) -> int:
         print(f"[baselines] {msg}", file=sys.stderr, flush=True)
 
     extra = list(getattr(args, "controller", None) or [])
+    repeated = sorted({c for c in extra if extra.count(c) > 1 or c in dict(CONTROLLERS)})
+    if repeated:
+        raise SystemExit(f"boomd bench baselines: --controller {repeated[0]} is already a row of the table")
+    for spec in extra:  # a bad policy path fails now, not after the IK timing
+        make_controller(spec, model)
     command = "boomd bench baselines" + (f" --repeat {args.repeat}" if args.repeat != 5 else "") + \
               "".join(f" --controller {c}" for c in extra) + (f" --json {args.json}" if args.json else "")
     report = {"boom_fingerprint": model.fingerprint, "command": command, "repeat": args.repeat,

@@ -3,7 +3,6 @@ a Ray cluster (`--ray-address`); writes tables.md, results.json and learning_cur
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -69,10 +68,6 @@ def run(args) -> int:
         for job in job_list:
             print(sweep.run_name(job))
         return 0
-    try:
-        import torch  # noqa: F401
-    except ImportError:
-        raise BoomdError("the sweep needs torch: install the learn extra (pip install -e '.[learn]')") from None
     full = TrainConfig()
     cfg = TrainConfig.from_dict(dict(base, algo="dsac-t"))
     reduced = (cfg.iterations, cfg.env_steps_per_iter) != (full.iterations, full.env_steps_per_iter)
@@ -89,9 +84,11 @@ def run(args) -> int:
         if missing:
             note += (f" PARTIAL: {len(results)} of {len(job_list)} runs finished; not yet run or still running: "
                      f"{', '.join(missing)}.")
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
     else:
+        try:
+            import torch  # noqa: F401
+        except ImportError:
+            raise BoomdError("the sweep needs torch: install the learn extra (pip install -e '.[learn]')") from None
         print(f"{len(job_list)} runs → {args.out} ({'ray ' + args.ray_address if args.ray_address else f'{args.workers} workers'})",
               file=sys.stderr)
         results = sweep.run_sweep(job_list, args.out, args.workers, args.ray_address, command_line(),
