@@ -114,24 +114,8 @@ def run_sweep(job_list, out_dir, workers: int = 1, ray_address: str | None = Non
     runs_dir = out_dir / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
     from boomd.errors import BoomdError
-    from learn.rundir import RunMismatch
 
-    results, todo, partial, refused = [], [], [], []
-    for job in job_list:
-        try:
-            prior = _prior(job, runs_dir)
-        except RunMismatch as exc:
-            refused.append(str(exc))
-            continue
-        if prior and prior[0] == "finished":
-            results.append(prior[1])
-        else:
-            todo.append(job)
-            if prior:
-                partial.append(f"{run_name(job)} ({prior[1].name})")
-    if refused:
-        raise BoomdError(f"{len(refused)} of {len(job_list)} runs in {runs_dir} were made with another "
-                         "configuration; nothing was run:\n  " + "\n  ".join(refused))
+    results, todo, partial = _survey(job_list, runs_dir, "nothing was run")
     if results or partial:
         log(f"{len(results)} runs already finished in {runs_dir}; {len(todo)} to run"
             + (f", {len(partial)} of them continuing from a checkpoint: {', '.join(partial)}" if partial else ""))
@@ -259,27 +243,39 @@ def collect(job_list, out_dir) -> tuple[list[dict], list[str]]:
     """The finished runs of a grid, running nothing: (their summaries, the names still missing).
     A grid that spans sittings gets its tables so far; a run of another configuration is refused
     as in run_sweep."""
+    runs_dir = Path(out_dir) / "runs"
+    if not runs_dir.is_dir():
+        return [], [run_name(job) for job in job_list]
+    results, todo, _ = _survey(job_list, runs_dir, "nothing was collected")
+    if results:
+        write_results(results, out_dir)
+    return results, [run_name(job) for job in todo]
+
+
+def _survey(job_list, runs_dir: Path, refusal: str) -> tuple[list[dict], list[dict], list[str]]:
+    """What a grid's run directories hold: (the finished runs' summaries, the jobs still to run,
+    the interrupted ones among them with their checkpoints); refuses, before anything runs, run
+    directories of another configuration, naming them and the keys."""
     from boomd.errors import BoomdError
     from learn.rundir import RunMismatch
 
-    runs_dir = Path(out_dir) / "runs"
-    results, missing, refused = [], [], []
+    results, todo, partial, refused = [], [], [], []
     for job in job_list:
         try:
-            prior = _prior(job, runs_dir) if runs_dir.is_dir() else None
+            prior = _prior(job, runs_dir)
         except RunMismatch as exc:
             refused.append(str(exc))
             continue
         if prior and prior[0] == "finished":
             results.append(prior[1])
         else:
-            missing.append(run_name(job))
+            todo.append(job)
+            if prior:
+                partial.append(f"{run_name(job)} ({prior[1].name})")
     if refused:
         raise BoomdError(f"{len(refused)} of {len(job_list)} runs in {runs_dir} were made with another "
-                         "configuration:\n  " + "\n  ".join(refused))
-    if results:
-        write_results(results, out_dir)
-    return results, missing
+                         f"configuration; {refusal}:\n  " + "\n  ".join(refused))
+    return results, todo, partial
 
 
 def write_results(results, out_dir) -> None:
