@@ -226,28 +226,26 @@ def compensate(c: Compensation, u, engaged, rate_limit, xp=np, straight_through:
     return out, new.detach()
 
 
-def ramp_down(p: LimitParams, compensation: "Compensation | None", u_prev, max_cycles: int = 100) -> np.ndarray:
+def ramp_down(p: LimitParams, compensation: "Compensation | None", u_prev) -> np.ndarray:
     """What the output stage sends, cycle after cycle, if every request from now on is zero: the
-    slew limit ramps the rates down, the compensation lifts each step of a joint still engaged (it
-    was moving: engaged in its direction), and the final bound keeps the slew limit (as `bound`,
-    whose braking only cuts a rate further and is left out). Rows (K, n), the last one zero (none
-    when u_prev is zero). Where the boom would really stop is this ramp through the valves (the
-    finish stage's prediction); it runs every cycle, so the steps are written out with the clip ufunc."""
+    slew limit ramps the rates down by accel·dt a cycle and the compensation lifts each step of a
+    joint still engaged (it was moving: engaged in its direction); braking only cuts a rate further
+    and is left out. Rows (K, n), the last one zero (none when u_prev is zero).
+
+    The daemon slews each step from the last *lifted* rate, so its lift carries on into the next
+    steps; here each step's lift is taken on the bare ramp, which leaves out about half the lift's
+    extra travel (~4 % of the ramp's at full rate) and costs a few array operations instead of a
+    loop of them: this runs every cycle (`boomd bench cycle`). Where the boom would really stop is
+    this ramp through the valves (the finish stage's prediction)."""
     u = np.asarray(u_prev, float)
     step = p.slew_step
-    engaged = np.sign(u).astype(np.int64)
-    rows = []
-    for _ in range(max_cycles):
-        if not u.any():
-            break
-        low, high = u - step, u + step
-        sent = _np_clip(0.0, low, high)  # the zero request, slew-limited
-        if compensation is not None:
-            lifted, engaged = compensate(compensation, sent, engaged, p.rate_limit)
-            sent = _np_clip(_np_clip(lifted, -p.rate_limit, p.rate_limit), low, high)
-        rows.append(sent)
-        u = sent
-    return np.array(rows, float).reshape(-1, u.shape[-1])
+    cycles = int(np.ceil(np.max(np.abs(u) / step) - 1e-12)) if u.any() else 0
+    k = np.arange(1, cycles + 1, dtype=float)[:, None]
+    slewed = np.sign(u) * np.maximum(np.abs(u) - k * step, 0.0)
+    if compensation is None or cycles == 0:
+        return slewed
+    lifted, _ = compensate(compensation, slewed, np.broadcast_to(np.sign(u).astype(np.int64), slewed.shape), p.rate_limit)
+    return np.where(lifted != 0.0, lifted, slewed)  # a released step keeps the bare slew (the final bound's floor)
 
 
 @dataclass(frozen=True)

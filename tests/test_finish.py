@@ -127,7 +127,7 @@ def test_the_prediction_counts_the_whole_pulse_the_valves_still_carry(config, mo
 def test_the_prediction_counts_the_output_stages_ramp_down(config, model):
     """At speed the sent rates cannot fall to zero in one cycle: the predicted travel is what the
     daemon's own limit layer (`enforce`, slew limit and compensation lift) sends for zero requests,
-    through the nominal valves — centimetres at the bit more than the valves' lag alone."""
+    through the nominal valves — more than 0.1 m at the collar beyond the valves' lag alone."""
     from boomd.kinematics import jacobian
     from boomd.limits import LimitParams, enforce
 
@@ -145,7 +145,12 @@ def test_the_prediction_counts_the_output_stages_ramp_down(config, model):
         d, flow = actuator.control_step(res.rates, sent, flow, f.valves, f.dt)
         travel, sent, engaged = travel + d, res.rates, res.engaged
     travel = travel + flow * f.valves.lag_s[0]
-    np.testing.assert_allclose(predicted, travel, rtol=1e-9)
+    # The prediction takes each step's lift on the bare ramp (limits.ramp_down): within 3 % of the
+    # daemon's travel, and nearer to it than the bare slew ramp without the compensation.
+    np.testing.assert_allclose(predicted, travel, rtol=0.03)
+    bare = Finisher.__new__(Finisher)
+    bare.__dict__.update(f.__dict__, output_stage=(params, None))
+    assert np.all(np.abs(predicted - travel) < 0.7 * np.abs(bare.pending(full) - travel))
     lag_only = f.valves.lag_s[0] * f.flow + f.valves.dead_time_s[0] * actuator.target_flow(full, f.valves)
     jac = np.asarray(jacobian(model, model.home, 3000.0)).reshape(6, model.n_joints)
     extra_mm = np.linalg.norm(jac[:3] @ (predicted - lag_only))
