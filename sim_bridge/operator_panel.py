@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import can
 
-from boomd.can import AliveCounter, Codec, DaemonState, E2EError, ErrorsFrame, FaultCode, OperatorCommand, StatusFrame
+from boomd.can import AliveCounter, Codec, DaemonState, E2EError, ErrorsFrame, FaultCode, OperatorCommand, StatusFrame, value_name
 
 
 @dataclass
@@ -139,7 +139,7 @@ class OperatorPanel:
             self._last_state, self._last_fault = s.state, s.fault_code
         visit = self.current
         if s.state == DaemonState.FAULT and self.phase in ("seeking", "dwell"):
-            reason = f"{FaultCode(s.fault_code).name}" + (f" joint {s.fault_joint}" if s.fault_joint else "")
+            reason = value_name(FaultCode, s.fault_code) + (f" joint {s.fault_joint}" if s.fault_joint else "")
             if visit is not None:
                 visit.faults.append(reason)
             self.phase, self._since = "fault", t

@@ -35,7 +35,7 @@ import uuid
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from boomd.can import DaemonState, FaultCode
+from boomd.can import DaemonState, FaultCode, value_name
 from boomd.clock import collector_in_slack
 from sim_bridge.bridge import Bridge
 from boomd.task import ALIGN_TOL_MM
@@ -456,10 +456,10 @@ class Session:
         n = len(self.hole_indices)
         done = min(p.index, n)
         hole = self.plan.holes[self.hole_indices[min(p.index, n - 1)]].id
-        state = DaemonState(s.state).name if s else "—"
+        state = value_name(DaemonState, s.state) if s else "—"
         err = f"collar {p.errors.collar_error_mm:7.1f} mm toe {p.errors.toe_error_mm:7.1f} mm" if p.errors else ""
         step = f"step {s.step_count:4d}" if s else ""
-        fault = f" {FaultCode(s.fault_code).name}" if s and s.fault_code else ""
+        fault = f" {value_name(FaultCode, s.fault_code)}" if s and s.fault_code else ""
         overruns = self.daemon.stats.overruns if self.daemon is not None else "?"
         late = "" if self.lockstep else f" overruns {overruns} slips {self.bridge.late_ticks}"
         return (f"hole {done + (0 if p.finished else 1)}/{n} {hole} {state}{fault} {step} {err} | "

@@ -221,3 +221,21 @@ def test_fast_encoding_and_decoding_are_cantools(codec, model, rng):
         msg = make(codec)
         assert msg.data == make(slow).data
         assert dataclasses.astuple(codec.decode(msg)) == dataclasses.astuple(slow.decode(msg))
+
+
+def test_a_value_the_dbc_table_lacks_is_named_not_fatal(codec):
+    """A status frame with a right CRC can still carry a fault code the value table lacks (found by
+    tests/test_fuzz.py): the panel, the session line and the operator CLI name it and go on."""
+    from boomd.can import DaemonState, FaultCode, StatusFrame, value_name
+    from sim_bridge.operator_panel import OperatorPanel
+
+    assert value_name(FaultCode, 182) == "unknown 182"
+    assert value_name(DaemonState, int(DaemonState.FAULT)) == "FAULT"
+    import can
+
+    with can.Bus(interface="virtual", channel="test-codec-unknown-value") as bus:
+        panel = OperatorPanel(codec, bus, ["C01"])
+        panel._seek(0.0)
+        panel.take(StatusFrame(int(DaemonState.FAULT), 182, 0, 0, 0, 0))
+        panel.poll(0.1)
+    assert panel.phase == "fault" and panel.current.faults == ["unknown 182"]

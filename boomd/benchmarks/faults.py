@@ -323,7 +323,7 @@ class _Rig:
     # --- the monitor, after each daemon cycle -------------------------------------------------
 
     def _drain(self, t: float) -> None:
-        from boomd.can import CommandFrame, DaemonState, E2EError, OperatorCommand, OperatorFrame, StatusFrame
+        from boomd.can import CommandFrame, DaemonState, E2EError, OperatorCommand, OperatorFrame, StatusFrame, value_name
 
         commands, state = [], None
         while (msg := self.monitor.recv(0.0)) is not None:
@@ -338,9 +338,9 @@ class _Rig:
             if isinstance(frame, CommandFrame):
                 commands.append(frame)
             elif isinstance(frame, StatusFrame):
-                state = DaemonState(frame.state).name
+                state = value_name(DaemonState, frame.state)
             elif isinstance(frame, OperatorFrame):
-                self.watch.operator.append((t, OperatorCommand(frame.command).name))
+                self.watch.operator.append((t, value_name(OperatorCommand, frame.command)))
         if commands:
             self.watch.cycles.append((t, commands, state))
 

@@ -20,11 +20,12 @@ from boomd.can.codec import (
     OperatorFrame,
     StatusFrame,
     dbc_sha256,
+    value_name,
     packaged_dbc_path,
 )
 
 __all__ = [
     "HOLE_NONE", "N_JOINTS", "AliveCounter", "ClockFrame", "Codec", "CommandFrame", "CounterCheck", "CounterMonitor",
     "DaemonState", "E2EError", "ErrorsFrame", "FaultCode", "FeedbackFrame", "NodeStatus", "OperatorCommand",
-    "OperatorFrame", "StatusFrame", "dbc_sha256", "open_bus", "packaged_dbc_path",
+    "OperatorFrame", "StatusFrame", "dbc_sha256", "value_name", "open_bus", "packaged_dbc_path",
 ]

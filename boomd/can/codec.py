@@ -89,6 +89,14 @@ FaultCode = _dbc_enum(_PACKAGED_DB, "FaultCode")
 PROTOCOL_ENUMS = {e.__name__: e for e in (NodeStatus, OperatorCommand, DaemonState, FaultCode)}
 
 
+def value_name(enum, value) -> str:
+    """The DBC value table's name for a value read off the bus, or `unknown N`: a frame whose CRC
+    is right can still carry a value the table does not have (another node's newer DBC, a fault),
+    and whoever only reports it must not fall over on it."""
+    member = enum._value2member_map_.get(int(value))
+    return member.name if member is not None else f"unknown {int(value)}"
+
+
 class E2EError(BoomdError):
     """A frame failed end-to-end protection (CRC or length); the daemon drops and counts it."""
 

@@ -8,7 +8,7 @@ import math
 import os
 import time
 
-from boomd.can import HOLE_NONE, Codec, DaemonState, E2EError, FaultCode, OperatorCommand, open_bus
+from boomd.can import HOLE_NONE, Codec, DaemonState, E2EError, FaultCode, OperatorCommand, value_name, open_bus
 from boomd.config import load_config
 from boomd.errors import BoomdError
 from boomd.validate import cut, shown
@@ -78,12 +78,12 @@ def _hole_index(hole_id: str | None, index: int | None, config) -> int:
 
 
 def _describe(frame, errors=None) -> str:
-    state = DaemonState(frame.state).name if frame.state in DaemonState._value2member_map_ else str(frame.state)
+    state = value_name(DaemonState, frame.state)
     text = f"{state}"
     if frame.hole_index != HOLE_NONE:
         text += f" hole {frame.hole_index}"
     if frame.fault_code:
-        code = FaultCode(frame.fault_code).name if frame.fault_code in FaultCode._value2member_map_ else frame.fault_code
+        code = value_name(FaultCode, frame.fault_code)
         text += f" fault {code}" + (f" joint {frame.fault_joint}" if frame.fault_joint else "")
     text += f" step {frame.step_count}"
     if errors is not None and errors.collar_error_mm < 1e5:
