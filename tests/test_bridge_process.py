@@ -95,8 +95,11 @@ def test_operator_panel_mode_seeks_holes_with_a_daemon_process(multicast, tmp_pa
     plan = tmp_path / "near-home.yaml"
     plan.write_text(NEAR_HOME)
     bridge_yaml = tmp_path / "bridge.yaml"
-    bridge_yaml.write_text(yaml.safe_dump({"time_scale": 2.0, "bus": bus_config}))
-    config = _daemon_config(tmp_path, bus_config, 2.0, plan)
+    # Real time: two processes on their own clocks see this machine's pauses (up to ~160 ms) as
+    # clock slips; at 2x each slip doubled in simulated time, and once a slip made the daemon's
+    # motion check see a joint "not moving" (MOTION_DISAGREES) and the hole time out.
+    bridge_yaml.write_text(yaml.safe_dump({"time_scale": 1.0, "bus": bus_config}))
+    config = _daemon_config(tmp_path, bus_config, 1.0, plan)
     daemon = subprocess.Popen([sys.executable, "-m", "boomd", "run", "--config", str(config)],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
