@@ -219,9 +219,8 @@ def tables_markdown(results, budget_note: str) -> str:
             for name, (a, b) in done.items():
                 dc, dp = _reduction(mean[a][0], mean[b][0]), _reduction(mean[a][1], mean[b][1])
                 pc, pp = PAPER_ABLATION[name]
-                same = lambda here, paper: "reproduced" if (here < 0) == (paper < 0) else "reversed"  # noqa: E731
                 lines.append(f"| {name} | {dc:+.1f} % | {dp:+.1f} % | {pc:+.1f} % | {pp:+.1f} % | "
-                             f"{same(dc, pc)} / {same(dp, pp)} |")
+                             f"{_direction(dc, pc)} / {_direction(dp, pp)} |")
             lines.append("")
             lines.append("Negative: the paper's choice (preview, DH) has the smaller error.")
         lines.append("")
@@ -231,6 +230,11 @@ def tables_markdown(results, budget_note: str) -> str:
         lines += [f"Wall time: {len(wall)} runs, {np.mean(wall):.0f} s per run on average (training and its "
                   f"evaluations; torch threads per run: {', '.join(map(str, threads))}), {sum(wall) / 3600:.2f} h in all.", ""]
     return "\n".join(lines) + "\n"
+
+
+def _direction(here: float, paper: float) -> str:
+    """Whether an ablation's change has the paper's sign."""
+    return "reproduced" if (here < 0) == (paper < 0) else "reversed"
 
 
 def _per_seed(rs) -> str:

@@ -8,7 +8,7 @@ import math
 import os
 import time
 
-from boomd.can import HOLE_NONE, Codec, DaemonState, E2EError, FaultCode, OperatorCommand, value_name, open_bus
+from boomd.can import HOLE_NONE, Codec, DaemonState, E2EError, FaultCode, OperatorCommand, open_bus, value_name
 from boomd.config import load_config
 from boomd.errors import BoomdError
 from boomd.validate import cut, shown
