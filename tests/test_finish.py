@@ -213,3 +213,61 @@ def test_a_joint_in_its_braking_band_is_not_asked_further_out_and_the_others_tak
         f.lower[j] = q[j]
     rates = f.fine_rates(err[0], jac[0], q)
     assert rates[j] == 0.0 and np.count_nonzero(rates) > 0
+
+
+# Where resolved-rate's approach left the boom on a hole straight ahead of home (logged in a scaled
+# real-time HIL run that then timed out): the collar ~0.95 mm and the toe ~1.1 mm too low, x and y
+# within a tenth. No joint's own share of that is worth half a pulse (the lift's and the feed tilt's
+# pulses are 1.5-2 mm at the bit), so the shares alone send nothing, for good.
+STALLED_Q = np.array([0.0, 0.000192, 145.95, 0.00003, 0.0, -0.000144, -0.000035, 154.05])
+STRAIGHT_AHEAD = Hole("N1", np.array([6800.0, 0.0, 300.0]), np.array([9800.0, 0.0, 300.0]))
+
+
+def _within(config, err):
+    a = config.alignment
+    return np.linalg.norm(err[:3]) <= a["precision_collar_mm"] and np.linalg.norm(err[3:]) <= a["precision_toe_mm"]
+
+
+def test_where_no_share_is_worth_a_pulse_a_combination_of_whole_pulses_reaches_the_tolerance(config, model):
+    f = _finisher(config, model)
+    hole, q = STRAIGHT_AHEAD, STALLED_Q
+    err, jac = error_and_jacobian(model, q[None], hole.collar_mm, hole.toe_mm, hole.length_mm)
+    err, jac = err[0], jac[0]
+    assert not _within(config, err) and abs(err[2]) > 0.8  # a vertical millimetre
+    rates = f.fine_rates(err, jac, q)
+    moving = np.flatnonzero(rates)
+    assert moving.size >= 2  # more than one joint: pulses against each other
+    assert np.allclose(np.abs(rates[moving]), f.min_rate[moving])  # whole smallest pulses
+    assert _within(config, err - jac @ (rates * f.dt))  # what they leave is within the ALIGNED rule
+    # Already within the tolerances: nothing (no pulse hunting in the encoders' noise).
+    assert not np.any(f.pulse_combination(err - jac @ (rates * f.dt), jac, q))
+    # A pulse into a braking band is not chosen.
+    f.upper, f.lower = f.upper.copy(), f.lower.copy()
+    for j in moving:
+        if rates[j] > 0:
+            f.upper[j] = q[j]
+        else:
+            f.lower[j] = q[j]
+    blocked = f.pulse_combination(err, jac, q)
+    assert not np.any(np.sign(blocked[moving]) == np.sign(rates[moving]))
+
+
+def test_hil_from_the_stalled_posture_the_boom_reaches_precision(tmp_path):
+    """Lock step through the simulated valves, from where the boom used to stall for good."""
+    pytest.importorskip("mujoco")
+    import dataclasses
+
+    from sim_bridge.config import load_bridge_config
+    from sim_bridge.session import Session
+
+    cfg = load_config()
+    plan_path = tmp_path / "ahead.yaml"
+    plan_path.write_text("name: ahead\nholes:\n  - {id: N1, collar_mm: [6800.0, 0.0, 300.0], toe_mm: [9800.0, 0.0, 300.0]}\n")
+    cfg.plan, cfg.controller = str(plan_path), "resolved-rate"
+    cfg.logging["enabled"] = False
+    cfg.systemd["notify"] = False
+    bridge = dataclasses.replace(load_bridge_config(), start_q=tuple(STALLED_Q))
+    session = Session(cfg, bridge, time_scale=None, max_simulated_s=30)
+    session.run()
+    visit = session.panel.visits[0]
+    assert visit.aligned and visit.steps is not None

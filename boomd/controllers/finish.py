@@ -23,7 +23,15 @@ correction with the joints whose smallest pulse is worth sending and leaves the 
   below that by each joint's motion at the bit; it drops, one at a time, the joint whose share is
   under half its smallest pulse (that motion would be all rounding), solving again with the rest;
 - it sends each kept joint its share (at least the smallest pulse) so that the output stage's
-  compensation sends exactly that rate, and nothing once no joint's pulse would help.
+  compensation sends exactly that rate;
+- when no joint's share is worth a pulse on its own but the boom is still outside the daemon's
+  precision tolerances (`alignment.precision_*`), it chooses whole pulses instead: of every
+  combination of at most one smallest pulse per joint (either way), the one that leaves the least
+  error, measured against those tolerances. Two coarse joints pulsed against each other make a
+  move finer than either (near home a vertical millimetre: the lift one way, the feed tilt the
+  other), which rounding each share on its own misses; without it the boom stalled a millimetre
+  out, for good;
+- nothing once no pulse, and no combination of pulses, would help.
 
 Approach (the inner controller) and finish switch by the predicted errors, with hysteresis (back to
 the approach past twice the entry radii).
@@ -33,6 +41,7 @@ State: the model flow and the blended posture, both functions of the cycles sinc
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,7 +74,7 @@ class Finisher(Controller):
     """`inner` until the bit is near the hole, then the fine-positioning stage (module docstring)."""
 
     def __init__(self, model, inner: Controller, params: FinishParams, *, dt: float, lag_s: float, dead_time_s: float,
-                 feedback_age_s: float, deadband, min_rate, lower, upper, output_stage, request_for=None):
+                 feedback_age_s: float, deadband, min_rate, lower, upper, output_stage, accept_mm, request_for=None):
         super().__init__(model)
         self.inner, self.p, self.dt = inner, params, float(dt)
         self.name = inner.name + SUFFIX
@@ -85,6 +94,11 @@ class Finisher(Controller):
         step = self.p.max_rate_fraction * np.asarray(model.a_max, float) * self.dt
         self.lower = np.asarray(lower, float) + step
         self.upper = np.asarray(upper, float) - step
+        # (collar, toe) mm: the daemon's ALIGNED tolerances, against which whole-pulse combinations are
+        # judged; every combination of -1, 0 or +1 smallest pulse per joint, the still one first.
+        self.accept_mm = (float(accept_mm[0]), float(accept_mm[1]))
+        self._combinations = np.array(sorted(itertools.product((-1.0, 0.0, 1.0), repeat=n),
+                                             key=lambda c: sum(map(abs, c))))
         self.reset(None, None)
 
     @property
@@ -178,7 +192,7 @@ class Finisher(Controller):
                 if blocked.any():
                     active &= ~blocked
                     if not active.any():
-                        return np.zeros(n)
+                        break
                     continue
             share = np.abs(step) / np.maximum(pulse, 1e-12)  # a joint with no deadband: any share is worth it
             weak = active & (share < 0.5)
@@ -186,12 +200,42 @@ class Finisher(Controller):
                 break
             active[np.flatnonzero(weak)[np.argmin(share[weak])]] = False
             if not active.any():
-                return np.zeros(n)
+                break
+        if not active.any():
+            return self.pulse_combination(err, jac, q)
         rates = step / self.dt
         peak = float(np.max(np.abs(rates) / (self.p.max_rate_fraction * self.model.a_max)))
         if peak > 1.0:
             rates = rates / peak  # a large correction: its direction kept, spread over more cycles
         return np.where(active, np.sign(rates) * np.maximum(np.abs(rates), self.min_rate), 0.0)
+
+    def pulse_combination(self, err, jac, q=None) -> np.ndarray:
+        """Rates (sent) of the whole-pulse combination that leaves the least error, judged against the
+        daemon's precision tolerances (the larger of collar/tolerance and toe/tolerance); nothing when
+        the boom is within them already or no combination is a quarter better than standing still."""
+        n = self.model.n_joints
+        tol_sq = np.square(self.accept_mm)
+
+        def badness_sq(residual):  # (k, 6) → (k,): the ALIGNED rule's margin, squared (1 at the tolerance)
+            collar = np.einsum("ij,ij->i", residual[:, :3], residual[:, :3]) / tol_sq[0]
+            toe = np.einsum("ij,ij->i", residual[:, 3:], residual[:, 3:]) / tol_sq[1]
+            return np.maximum(collar, toe)
+
+        err = np.asarray(err, float)
+        now = float(badness_sq(err[None])[0])
+        if now <= 1.0:
+            return np.zeros(n)
+        pulse = self.min_rate * self.dt
+        combos = self._combinations
+        cost = badness_sq(err[None] - combos @ (jac * pulse).T)
+        if q is not None:  # a pulse into a joint's braking band would not move it
+            no_up, no_down = q + pulse > self.upper, q - pulse < self.lower
+            if no_up.any() or no_down.any():
+                cost[np.any((combos[:, no_up] > 0), axis=1) | np.any((combos[:, no_down] < 0), axis=1)] = np.inf
+        best = int(np.argmin(cost))  # the first of equals: the fewest joints moving
+        if not cost[best] < 0.75 ** 2 * now:
+            return np.zeros(n)
+        return combos[best] * self.min_rate
 
 
 def wrap(controller: Controller, config, model) -> Controller:
@@ -224,4 +268,5 @@ def wrap(controller: Controller, config, model) -> Controller:
     params = FinishParams(**{k: float(f[k]) for k in FinishParams.__dataclass_fields__})
     return Finisher(model, controller, params, dt=config.dt, lag_s=a["lag_s"], dead_time_s=a["dead_time_s"],
                     feedback_age_s=a["feedback_age_s"], deadband=deadband, min_rate=min_rate, request_for=request_for,
-                    lower=braking.q_min, upper=braking.q_max, output_stage=(braking, comp))
+                    lower=braking.q_min, upper=braking.q_max, output_stage=(braking, comp),
+                    accept_mm=(config.alignment["precision_collar_mm"], config.alignment["precision_toe_mm"]))
