@@ -14,8 +14,8 @@ import json
 import sys
 from pathlib import Path
 
+from boomd import paper
 from boomd.policy import read_policy_file
-from learn.sweep import PAPER_TABLE1, paper_figure
 
 
 def _fmt(x, spec=".3f"):
@@ -109,8 +109,8 @@ def render(policy_path: Path, evals: list[tuple[str, Path]], commands: list[str]
         "",
         "## Evaluation (`boomd eval --controller policy:default --json …`; HIL rows: `boomd demo … --json`)",
         "",
-        f"Paper's DSAC for comparison: ε_current / ε_preview = {paper_figure(PAPER_TABLE1['dsac-t']['current_mm'], 3)} / "
-        f"{paper_figure(PAPER_TABLE1['dsac-t']['preview_mm'], 3)} mm (SPEC §11).",
+        f"Paper's DSAC for comparison: ε_current / ε_preview = {paper.figure(paper.TABLE1['dsac-t']['current_mm'], 3)} / "
+        f"{paper.figure(paper.TABLE1['dsac-t']['preview_mm'], 3)} mm (SPEC §11).",
         "",
         "| case | result file | plan | start | backend | holes | ε_current mm | ε_preview mm | max current / preview mm | aligned (≤ 10 mm) | steps to align | steps / time-optimal bound | moving steps integrated / hierarchical | decision ms/step |",
         "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
@@ -123,7 +123,7 @@ def render(policy_path: Path, evals: list[tuple[str, Path]], commands: list[str]
         lines += ["", f"Decision time (`boomd bench policy --json {bench.as_posix()}`; {b['policy']}):", "",
                   "| case | ms per decision |", "|---|---:|"]
         lines += [f"| {r['case']} | {r['ms']:.4f} |" for r in b["rows"]]
-        lines += ["", f"Target ≤ {b['target_ms']} ms per step for one observation; the paper's policy took 0.318 ms."]
+        lines += ["", f"Target ≤ {b['target_ms']} ms per step for one observation; the paper's policy took {paper.DECISION_MS} ms."]
     lines += ["", "Made by:", "", "```sh"] + commands + ["```", ""]
     if notes:
         lines += ["## Notes and limits", ""] + [f"- {n}" for n in notes] + [""]

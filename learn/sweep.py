@@ -20,27 +20,15 @@ from pathlib import Path
 
 import numpy as np
 
+from boomd import paper
+
 ALGOS = ("dsac-t", "sac", "td3", "ddpg")
 REPRS = ("dh-preview", "dh-nonpreview", "cart-preview", "cart-nonpreview")
 TABLES = ("table1", "table3")
 
-# The paper's figures (Yan et al., Table I and the Table III ablation; SPEC §11), the one copy in
-# code: Table I as (mean, spread) over five seeds, errors in mm, as the paper prints them; the
-# ablation as the % change of (ε_current, ε_preview) the paper reports.
-PAPER_TABLE1 = {
-    "dsac-t": {"return": (-130.237, 22.083), "current_mm": (4.291, 1.882), "preview_mm": (6.263, 2.588)},
-    "sac": {"return": (-328.303, 88.394), "current_mm": (31.530, 14.999), "preview_mm": (33.948, 12.892)},
-    "td3": {"return": (-885.038, 149.365), "current_mm": (33.774, 17.127), "preview_mm": (40.557, 12.399)},
-    "ddpg": {"return": (-1057.722, 372.203), "current_mm": (35.937, 18.997), "preview_mm": (54.441, 18.330)},
-}
-PAPER_ABLATION = {"preview vs non-preview (DH)": (-22.0, -69.7), "DH vs Cartesian (preview)": (-53.1, -58.8)}
+# The paper's figures, from their one copy (boomd/paper.py).
+PAPER_TABLE1, PAPER_ABLATION, paper_figure = paper.TABLE1, paper.ABLATION, paper.figure
 T95 = {2: 12.706, 3: 4.303, 4: 3.182, 5: 2.776, 6: 2.571, 7: 2.447, 8: 2.365, 9: 2.306, 10: 2.262}
-
-
-def paper_figure(mean_spread: tuple[float, float], decimals: int) -> str:
-    """A paper figure as "mean ± spread" at `decimals` places, with a typographic minus."""
-    mean, spread = mean_spread
-    return f"{mean:.{decimals}f} ± {spread:.{decimals}f}".replace("-", "−")
 
 
 def jobs(tables, seeds, base: dict, algos=ALGOS, reprs=REPRS) -> list[dict]:

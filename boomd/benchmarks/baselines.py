@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 from boomd import bound as bnd
-from boomd import ik
+from boomd import ik, paper
 from boomd.controllers import make_controller
 from boomd.evaluate import evaluate
 from boomd.model import default_model
@@ -143,7 +143,8 @@ def _markdown(report: dict) -> str:
                          f"{c['holes_beating_bound']} | {c['decision_ms_per_step']:.3f} |")
         b = p["bound"]
         lines.append(f"| {p['plan']} | **time-optimal bound** | | | | {b['steps_mean']:.1f} | | | 1 | | |")
-    lines += ["", "Paper (DSAC vs hierarchical): 299.6 vs 1708.2 steps. \"beats bound\": holes where steps to "
+    lines += ["", f"Paper (DSAC vs hierarchical): {paper.TABLE2_STEPS['integrated'][0]} vs "
+              f"{paper.TABLE2_STEPS['hierarchical'][0]} steps. \"beats bound\": holes where steps to "
               "align < bound − 1 (must be 0).", ""]
     lines += ["## The bound", "",
               f"| plan | within {ALIGN_TOL_MM:g} mm: mean | max (hole) | exact reach: mean | exact solve median (ms) | "

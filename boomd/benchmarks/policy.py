@@ -1,4 +1,4 @@
-"""Decision time of the numpy policy runtime for one observation (target ≤ 0.05 ms; paper 0.318 ms).
+"""Decision time of the numpy policy runtime for one observation (target ≤ 0.05 ms; the paper's in boomd.paper).
 
 Rows: the network alone (`Policy.act` on a ready observation) — the figure the target is about —
 and the whole control-cycle computation of `policy:…` (FK + observation + network). Uses the
@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from boomd import paper
 from boomd.model import default_model
 from boomd.plans import sample_holes
 from boomd.policy import DEFAULT_POLICY_NAME, Policy, PolicyController, resolve_policy_path
@@ -66,7 +67,7 @@ def run(args) -> int:
     single = rows[0][1]
     verdict = "meets" if single <= TARGET_MS else "MISSES"
     print(f"\ndecision time {single:.4f} ms per step for one observation — {verdict} the target of ≤ {TARGET_MS} ms "
-          f"(paper: 0.318 ms)")
+          f"(paper: {paper.DECISION_MS} ms)")
     if getattr(args, "json", None):
         with open(args.json, "w") as fh:
             json.dump({"policy": which, "rows": [{"case": n, "ms": ms} for n, ms in rows], "target_ms": TARGET_MS}, fh, indent=2)
