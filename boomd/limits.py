@@ -177,8 +177,10 @@ def keep_out_project(p: LimitParams, k: KeepOut, u, v, free=None):
 
 def calibrated_deadband(config, model) -> np.ndarray:
     """Each joint's valve deadband as the daemon config's `actuator.deadband_fraction` calibrates it
-    (joint units per s; one value or one per joint)."""
-    deadband = np.asarray(config.actuator["deadband_fraction"], float) * model.a_max * config.limits["rate_scale"]
+    (joint units per s; one value or one per joint). A fraction of the valve's full flow, a_max: it
+    is the valve's, so `limits.rate_scale` (how fast the daemon may go) leaves it as it is; scaled
+    with it, a commissioning run at half speed lifted small commands only half-way past it."""
+    deadband = np.asarray(config.actuator["deadband_fraction"], float) * model.a_max
     return np.broadcast_to(deadband, (model.n_joints,)).copy()
 
 

@@ -90,21 +90,33 @@ def test_session_warns_when_the_daemon_assumes_a_gentler_valve(tmp_path):
 
 
 def test_the_warning_reads_the_lift_the_daemons_compensation_applies(tmp_path):
-    """The lifted fraction is Compensation.from_config's floor over a_max, so whatever the daemon's
-    calibration folds in (here limits.rate_scale) the warning sees too."""
+    """The lifted fraction is Compensation.from_config's floor over a_max (here a calibration under
+    the bridge's worst deadband); limits.rate_scale, a speed limit, does not shrink it: the
+    deadband is the valve's."""
     pytest.importorskip("mujoco")
     from boomd.limits import Compensation
     from boomd.model import load_model
     from sim_bridge.config import actuator_assumption_warnings, load_bridge_config
 
     bridge = load_bridge_config(None)
-    path = tmp_path / "boomd.yaml"
-    path.write_text(yaml.safe_dump(config_dict(limits={"rate_scale": 0.9})))
-    config = load_config(path)
-    model = load_model(config.path(config.model))
-    lifted = min(Compensation.from_config(config, model).floor / model.a_max)
     worst = bridge.valve.deadband_fraction * (1 + bridge.valve.deadband_spread)
-    assert lifted < worst < config.actuator["deadband_fraction"] * (1 + config.output["compensation_margin"])
+
+    def lift(path):
+        config = load_config(path)
+        model = load_model(config.path(config.model))
+        return config, model, min(Compensation.from_config(config, model).floor / model.a_max)
+
+    packaged = tmp_path / "packaged.yaml"
+    packaged.write_text(yaml.safe_dump(config_dict()))
+    slow = tmp_path / "slow.yaml"
+    slow.write_text(yaml.safe_dump(config_dict(limits={"rate_scale": 0.5})))
+    assert lift(slow)[2] == pytest.approx(lift(packaged)[2]) and lift(slow)[2] >= worst
+    assert not [line for line in actuator_assumption_warnings(lift(slow)[0], bridge, lift(slow)[1]) if "small commands may stall" in line]
+
+    low = tmp_path / "low.yaml"
+    low.write_text(yaml.safe_dump(config_dict(actuator={"deadband_fraction": 0.018})))
+    config, model, lifted = lift(low)
+    assert lifted == pytest.approx(0.018 * (1 + config.output["compensation_margin"])) and lifted < worst
     lines = actuator_assumption_warnings(config, bridge, model)
     stall = [line for line in lines if "small commands may stall" in line]
     assert len(stall) == 1 and f"lifts to {lifted:.4g} of a_max" in stall[0] and f"reaches {worst:.4g}" in stall[0]
