@@ -88,6 +88,9 @@ finish:
   coarse_above_mm: 3.0        # while the predicted collar or toe error is above this the correction is
                               # shared by speed (each joint's a_max, as resolved-rate shares it); within
                               # it by fineness (each joint's motion at the bit): two swing pulses at the bit
+  # Where no joint's share is worth a pulse yet the boom is outside alignment.precision_*, the stage
+  # sends the combination of whole smallest pulses (-1/0/+1 per joint) that leaves the least error
+  # against those tolerances (docs/precision.md).
 
 timing:
   rate_hz: 10.0
