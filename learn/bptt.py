@@ -97,6 +97,11 @@ class BpttConfig:
     previous_command: bool = False    # the observation carries the last sent rates (the daemon supplies them)
     smooth_weight: float = 0.02       # cost per step of ‖(u − u_prev)/a_max‖²: no jitter for the valves
     face_weight: float = 0.05         # cost per step and mm of the bit past the face plane before the collar is reached
+    # cost per step and joint of how deep it is into the last range_margin of its range (0 outside, 1 at
+    # the end): a joint parked at a limit is lost to the daemon's finish stage (it never pushes a joint
+    # into its braking band), and a parked telescope or feed extension leaves no axial correction
+    range_weight: float = 0.0
+    range_margin: float = 0.05        # fraction of each joint's range, at each end
     distance_weight: float = 0.0      # extra cost per step and metre of ‖δc‖ + ‖δp‖ (time pressure far from the hole,
                                       # where the precision log's pull has faded and the face cost dominates)
     # Below the deadband the valve passes nothing, so the exact gradient is zero there and a policy
@@ -270,12 +275,19 @@ class Trainer:
         # far off (the separate form's trap here: toe exact, collar stalled ~0.2–0.5 m away).
         return paper + 2.0 * w * torch.log1p((dc + dp) / (2.0 * s)), dc, dp
 
-    def extra_cost(self, pose: Pose, dc, u, prev_u, collar, start_x):
-        """Smoothness (no jitter) and the face keep-out (no rock before the collar), per rollout."""
+    def extra_cost(self, pose: Pose, dc, u, prev_u, collar, start_x, q=None):
+        """Smoothness (no jitter), the face keep-out (no rock before the collar) and, with q, the joints'
+        range ends (none parked at a limit), per rollout."""
         jerk = (((u - prev_u) / self.roll.a_max) ** 2).sum(-1)
         plane = torch.maximum(collar[:, 0], start_x)
         past = torch.relu(pose.tip_mm[:, 0] - plane) * (dc.detach() > ALIGN_TOL_MM)
-        return self.cfg.smooth_weight * jerk + self.cfg.face_weight * past
+        cost = self.cfg.smooth_weight * jerk + self.cfg.face_weight * past
+        if q is not None and self.cfg.range_weight > 0.0:
+            r = self.roll
+            band = self.cfg.range_margin * (r.q_max - r.q_min)
+            depth = torch.relu(1.0 - torch.minimum(q - r.q_min, r.q_max - q) / band)
+            cost = cost + self.cfg.range_weight * depth.sum(-1)
+        return cost
 
     def output_stage(self, u, q, flow, prev_u, engaged, through):
         """The daemon's output stage on the rollouts: the limit layer for all, the deadband compensation
@@ -324,7 +336,7 @@ class Trainer:
             q = torch.maximum(torch.minimum(q + step, q_max), q_min)
             pose = forward(model, q, xp=torch)
             cost, dc, dp = self.step_cost(pose, collar, toe, u)
-            cost = cost + self.extra_cost(pose, dc, u, prev_u, collar, r.start_x)
+            cost = cost + self.extra_cost(pose, dc, u, prev_u, collar, r.start_x, q)
             prev_u = u
             total = total + cost
         total = total + cfg.terminal_weight * cost
@@ -596,6 +608,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--previous-command", action="store_true", help="the observation carries the last sent rates")
     p.add_argument("--precision-scale-mm", type=float, default=d.precision_scale_mm)
     p.add_argument("--face-weight", type=float, default=d.face_weight)
+    p.add_argument("--range-weight", type=float, default=d.range_weight,
+                   help="cost per step and joint deep in its range's last --range-margin (no joint parked at a limit; default %(default)s)")
+    p.add_argument("--range-margin", type=float, default=d.range_margin)
     p.add_argument("--distance-weight", type=float, default=d.distance_weight,
                    help="extra cost per step and metre of collar + toe error (time pressure; default %(default)s)")
     p.add_argument("--sequential-fraction", type=float, default=d.sequential_fraction,

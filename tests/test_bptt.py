@@ -89,3 +89,27 @@ def test_distance_weight_adds_its_cost_per_metre_of_collar_and_toe_error(model, 
     pressed, _, _ = Trainer(tiny(distance_weight=30.0), model, tmp_path / "b").step_cost(pose, collar, toe, rates)
     torch.testing.assert_close(pressed - plain, 30.0 * (dc + dp) / 1000.0)
     assert torch.all(dc > 99.0)  # the offsets are real errors, so the term is not zero
+
+
+def test_range_weight_costs_a_joint_parked_at_its_limit_and_nothing_mid_range(model, tmp_path):
+    """A joint in the last range_margin of its range costs range_weight × its depth there (1 at the
+    end); away from the ends nothing (a parked telescope leaves the finish stage no axial correction)."""
+    from boomd.kinematics import forward
+
+    trainer = Trainer(tiny(range_weight=0.2, range_margin=0.05), model, tmp_path / "a")
+    plain = Trainer(tiny(), model, tmp_path / "b")
+    lo, hi = torch.tensor(model.q_min, dtype=torch.float64), torch.tensor(model.q_max, dtype=torch.float64)
+    mid = (lo + hi) / 2
+    parked = mid.clone()
+    parked[2] = lo[2]  # the telescope at its lower end
+    halfway = mid.clone()
+    halfway[7] = hi[7] - 0.025 * (hi[7] - lo[7])  # the feed extension half-way into the last 5 %
+    q = torch.stack([mid, parked, halfway])
+    pose = forward(model, q, xp=torch)
+    collar = pose.tip_mm + 100.0
+    u = prev = torch.zeros_like(q)
+    start_x = pose.tip_mm[:, 0]
+    args = (pose, torch.full((3,), 100.0, dtype=torch.float64), u, prev, collar, start_x)
+    extra = trainer.extra_cost(*args, q) - plain.extra_cost(*args, q)
+    torch.testing.assert_close(extra, torch.tensor([0.0, 0.2, 0.1], dtype=torch.float64))
+    torch.testing.assert_close(trainer.extra_cost(*args), plain.extra_cost(*args))  # without q: not counted
