@@ -26,8 +26,6 @@ ALGOS = ("dsac-t", "sac", "td3", "ddpg")
 REPRS = ("dh-preview", "dh-nonpreview", "cart-preview", "cart-nonpreview")
 TABLES = ("table1", "table3")
 
-# The paper's figures, from their one copy (boomd/paper.py).
-PAPER_TABLE1, PAPER_ABLATION, paper_figure = paper.TABLE1, paper.ABLATION, paper.figure
 T95 = {2: 12.706, 3: 4.303, 4: 3.182, 5: 2.776, 6: 2.571, 7: 2.447, 8: 2.365, 9: 2.306, 10: 2.262}
 
 
@@ -175,10 +173,10 @@ def tables_markdown(results, budget_note: str) -> str:
                   "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|"]
         for a in [a for a in ALGOS if a in t1]:
             rs = t1[a]
-            p = PAPER_TABLE1[a]
+            p = paper.TABLE1[a]
             lines.append(f"| {a} | {len(rs)} | {_ms([r['return'] for r in rs])} | {_ms([r['current_mm'] for r in rs])} | "
                          f"{_ms([r['preview_mm'] for r in rs])} | {100 * np.mean([r['within_10mm'] for r in rs]):.0f} % | "
-                         f"{paper_figure(p['return'], 1)} | {paper_figure(p['current_mm'], 2)} | {paper_figure(p['preview_mm'], 2)} | "
+                         f"{paper.figure(p['return'], 1)} | {paper.figure(p['current_mm'], 2)} | {paper.figure(p['preview_mm'], 2)} | "
                          f"{_per_seed(rs)} | {np.mean([r['wall_time_s'] for r in rs]):.0f} |")
         lines.append("")
     if all(a in t1 for a in ALGOS):
@@ -206,7 +204,7 @@ def tables_markdown(results, budget_note: str) -> str:
                       "|---|---:|---:|---:|---:|---|"]
             for name, (a, b) in done.items():
                 dc, dp = _reduction(mean[a][0], mean[b][0]), _reduction(mean[a][1], mean[b][1])
-                pc, pp = PAPER_ABLATION[name]
+                pc, pp = paper.ABLATION[name]
                 lines.append(f"| {name} | {dc:+.1f} % | {dp:+.1f} % | {pc:+.1f} % | {pp:+.1f} % | "
                              f"{_direction(dc, pc)} / {_direction(dp, pp)} |")
             lines.append("")

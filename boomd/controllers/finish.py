@@ -85,6 +85,7 @@ class Finisher(Controller):
                                          dead_time_s=np.array([float(dead_time_s)]))
         self.feedback_age_s = float(feedback_age_s)
         self.min_rate = np.broadcast_to(np.asarray(min_rate, float), (n,)).copy()  # smallest rate the output stage sends
+        self.pulse = self.min_rate * self.dt  # the smallest move each joint can make (joint units)
         self.request_for = request_for  # sent rate → the request that makes the output stage send it (None: itself)
         # (LimitParams, Compensation | None): the daemon's output stage, whose ramp-down a stop from
         # here really sends (boomd.limits.ramp_down).
@@ -166,6 +167,10 @@ class Finisher(Controller):
         rates = self.fine_rates(err, jac, settled_q)
         return rates if self.request_for is None else self.request_for(rates)
 
+    def _into_band(self, q, step) -> np.ndarray:
+        """Per joint: the move `step` from q ends in the braking band, moving further into it."""
+        return ((q + step > self.upper) & (step > 0)) | ((q + step < self.lower) & (step < 0))
+
     def fine_rates(self, err, jac, q=None) -> np.ndarray:
         """Rates (sent) for the correction `err` (collar − tip, toe − preview) with Jacobian `jac`,
         from the (settled) posture q: joints whose share is under half a pulse, or that would be
@@ -176,7 +181,7 @@ class Finisher(Controller):
             weight = np.asarray(self.model.a_max, float)  # by speed: the fine joints alone are slow at this size
         else:
             weight = 1.0 / np.maximum(reach, 1e-9)  # by fineness: the joints with the smallest pulse at the bit
-        pulse = self.min_rate * self.dt  # the smallest move each joint can make (joint units)
+        pulse = self.pulse
         active = np.ones(n, bool)
         step = np.zeros(n)
         for _ in range(n):
@@ -188,7 +193,7 @@ class Finisher(Controller):
             damping = (DAMPING ** 2) * np.trace(jjt) / jjt.shape[0] + 1e-12
             step[active] = weight[active] * (cols.T @ np.linalg.solve(jjt + damping * np.eye(jjt.shape[0]), err)) * self.p.gain
             if q is not None:
-                blocked = active & (((q + step > self.upper) & (step > 0)) | ((q + step < self.lower) & (step < 0)))
+                blocked = active & self._into_band(q, step)
                 if blocked.any():
                     active &= ~blocked
                     if not active.any():
@@ -225,11 +230,10 @@ class Finisher(Controller):
         now = float(badness_sq(err[None])[0])
         if now <= 1.0:
             return np.zeros(n)
-        pulse = self.min_rate * self.dt
         combos = self._combinations
-        cost = badness_sq(err[None] - combos @ (jac * pulse).T)
+        cost = badness_sq(err[None] - combos @ (jac * self.pulse).T)
         if q is not None:  # a pulse into a joint's braking band would not move it
-            no_up, no_down = q + pulse > self.upper, q - pulse < self.lower
+            no_up, no_down = self._into_band(q, self.pulse), self._into_band(q, -self.pulse)
             if no_up.any() or no_down.any():
                 cost[np.any((combos[:, no_up] > 0), axis=1) | np.any((combos[:, no_down] < 0), axis=1)] = np.inf
         best = int(np.argmin(cost))  # the first of equals: the fewest joints moving
