@@ -95,13 +95,16 @@ def _prior(job: dict, runs_dir: Path):
     return ("partial", ckpt) if ckpt else None
 
 
-def run_sweep(job_list, out_dir, workers: int = 1, ray_address: str | None = None, command=None, log=print) -> list[dict]:
+def run_sweep(job_list, out_dir, workers: int = 1, ray_address: str | None = None, command=None, log=print,
+              reuse=()) -> list[dict]:
+    """`reuse`: finished summaries from an earlier results.json (`load_reuse`), taken for the jobs
+    they were made with and not run again."""
     out_dir = Path(out_dir)
     runs_dir = out_dir / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
     from boomd.errors import BoomdError
 
-    results, todo, partial = _survey(job_list, runs_dir, "nothing was run")
+    results, todo, partial = _survey(job_list, runs_dir, "nothing was run", reuse)
     if results or partial:
         log(f"{len(results)} runs already finished in {runs_dir}; {len(todo)} to run"
             + (f", {len(partial)} of them continuing from a checkpoint: {', '.join(partial)}" if partial else ""))
@@ -229,29 +232,60 @@ def _per_seed(rs) -> str:
                      for r in sorted(rs, key=lambda r: r["job"]["seed"]))
 
 
-def collect(job_list, out_dir) -> tuple[list[dict], list[str]]:
+def collect(job_list, out_dir, reuse=()) -> tuple[list[dict], list[str]]:
     """The finished runs of a grid, running nothing: (their summaries, the names still missing).
     A grid that spans sittings gets its tables so far; a run of another configuration is refused
     as in run_sweep."""
     runs_dir = Path(out_dir) / "runs"
-    if not runs_dir.is_dir():
-        return [], [run_name(job) for job in job_list]
-    results, todo, _ = _survey(job_list, runs_dir, "nothing was collected")
+    results, todo, _ = _survey(job_list, runs_dir, "nothing was collected", reuse)
     if results:
         write_results(results, out_dir)
     return results, [run_name(job) for job in todo]
 
 
-def _survey(job_list, runs_dir: Path, refusal: str) -> tuple[list[dict], list[dict], list[str]]:
-    """What a grid's run directories hold: (the finished runs' summaries, the jobs still to run,
-    the interrupted ones among them with their checkpoints); refuses, before anything runs, run
-    directories of another configuration, naming them and the keys."""
+def load_reuse(path) -> list[dict]:
+    """The finished runs recorded in a results.json (this module's own format), to be taken instead
+    of run again: the run directories are scratch (git-ignored, one machine's), the committed
+    results.json is what a grid that spans machines still has of its finished runs."""
+    from boomd.errors import BoomdError
+
+    try:
+        rows = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise BoomdError(f"{path}: not a readable results.json ({exc})") from None
+    if not isinstance(rows, list) or not all(isinstance(r, dict) and {"job", "name", *RESULT_KEYS} <= set(r) for r in rows):
+        raise BoomdError(f"{path}: not a sweep's results.json (a list of runs with job, name, {', '.join(RESULT_KEYS)})")
+    return rows
+
+
+def _reused(job: dict, reuse) -> dict | None:
+    """The reused summary of this job, if one was made with exactly its configuration; a summary
+    of the same name made otherwise is refused (learn.rundir.RunMismatch), as a run directory is."""
+    from learn.rundir import RunMismatch
+
+    for row in reuse:
+        if row["name"] == run_name(job):
+            if row["job"] != job:
+                keys = sorted(k for k in set(row["job"]) | set(job) if row["job"].get(k) != job.get(k))
+                raise RunMismatch(f"{run_name(job)} (reused results: {', '.join(keys)} differ)")
+            return {"job": job, "name": row["name"], **{k: row[k] for k in RESULT_KEYS}}
+    return None
+
+
+def _survey(job_list, runs_dir: Path, refusal: str, reuse=()) -> tuple[list[dict], list[dict], list[str]]:
+    """What a grid's run directories (and the reused summaries) hold: (the finished runs'
+    summaries, the jobs still to run, the interrupted ones among them with their checkpoints);
+    refuses, before anything runs, runs of another configuration, naming them and the keys."""
     from boomd.errors import BoomdError
     from learn.rundir import RunMismatch
 
     results, todo, partial, refused = [], [], [], []
     for job in job_list:
         try:
+            kept = _reused(job, reuse)
+            if kept:
+                results.append(kept)
+                continue
             prior = _prior(job, runs_dir)
         except RunMismatch as exc:
             refused.append(str(exc))

@@ -181,3 +181,44 @@ def test_boomd_sweep_collect_writes_the_tables_so_far_and_runs_nothing(tmp_path,
         assert f"s{r['job']['seed']}: {r['current_mm']:.1f} / {r['preview_mm']:.1f}" in row
     assert "Wall time: 2 runs" in text
     assert not (tmp_path / "runs" / "sac-dh-preview-s0").exists()  # nothing was trained
+
+
+def test_boomd_sweep_reuse_takes_committed_results_for_their_own_jobs_only(tmp_path, capsys):
+    """A grid whose run directories are gone (another machine): --reuse takes the finished runs of
+    a results.json for exactly the jobs they were made with; the rest are run, and a summary made
+    with another configuration is refused before anything trains."""
+    import yaml
+
+    from boomd.cli import main
+
+    base = {k: v for k, v in TINY.items() if k not in ("iterations", "eval_every", "checkpoint_every")}
+    cfg = tmp_path / "base.yaml"
+    cfg.write_text(yaml.safe_dump(base))
+    flags = ["--seeds", "1", "--iterations", "6", "--eval-every", "3", "--checkpoint-every", "6", "--config", str(cfg)]
+    first = tmp_path / "first"
+    jobs = sweep.jobs(["table1"], range(1), dict(TINY, reward="paper", threads=1), algos=("dsac-t", "td3"))
+    done = sweep.run_sweep(jobs, first, workers=1, log=lambda m: None)
+    committed = tmp_path / "committed.json"
+    committed.write_text((first / "results.json").read_text())
+    # a new grid directory: DSAC-T and TD3 are reused, SAC and DDPG are trained
+    second = tmp_path / "second"
+    assert main(["sweep", "table1", *flags, "--out", str(second), "--reuse", str(committed)]) == 0
+    assert "2 runs already finished" in capsys.readouterr().err
+    assert sorted(p.name for p in (second / "runs").iterdir()) == ["ddpg-dh-preview-s0", "sac-dh-preview-s0"]
+    rows = {r["name"]: r for r in json.loads((second / "results.json").read_text())}
+    assert len(rows) == 4
+    for r in done:
+        assert rows[r["name"]]["current_mm"] == r["current_mm"] and rows[r["name"]]["curve"] == r["curve"]
+    # reused rows count in --collect too; one made with another configuration is refused
+    assert main(["sweep", "table1", "--collect", *flags, "--out", str(tmp_path / "empty"), "--reuse", str(committed)]) == 0
+    assert "PARTIAL: 2 of 4 runs finished" in (tmp_path / "empty" / "tables.md").read_text()
+    other = json.loads(committed.read_text())
+    other[0]["job"]["gamma"] = 0.5
+    committed.write_text(json.dumps(other))
+    capsys.readouterr()
+    assert main(["sweep", "table1", *flags, "--out", str(tmp_path / "third"), "--reuse", str(committed)]) != 0
+    assert "dsac-t-dh-preview-s0 (reused results: gamma differ)" in capsys.readouterr().err
+    assert not any((tmp_path / "third" / "runs").iterdir())  # nothing was trained
+    (tmp_path / "bad.json").write_text("{}")
+    assert main(["sweep", "table1", *flags, "--out", str(tmp_path / "fourth"), "--reuse", str(tmp_path / "bad.json")]) != 0
+    assert "bad.json: not a sweep's results.json" in capsys.readouterr().err

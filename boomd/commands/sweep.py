@@ -33,6 +33,10 @@ def add_parser(sub):
     p.add_argument("--out", default="results/sweep",
                    help="output directory (default %(default)s); its finished runs are collected and interrupted ones "
                         "continued, if their configuration is the requested one (else the sweep refuses)")
+    p.add_argument("--reuse", metavar="RESULTS_JSON",
+                   help="finished runs from an earlier results.json (e.g. the committed results/paper-budget one), "
+                        "taken for the jobs they were made with and not run again; one of another configuration "
+                        "is refused (the run directories are one machine's scratch, results.json travels)")
     p.add_argument("--list", action="store_true", help="print the jobs and exit")
     p.add_argument("--collect", action="store_true",
                    help="run nothing: write the tables and the figure from the runs already finished in --out "
@@ -77,8 +81,9 @@ def run(args) -> int:
             f"{cfg.eval_start}, {cfg.eval_horizon} steps. "
             + (f"REDUCED from the paper's {full.iterations} × {full.env_steps_per_iter}." if reduced else "The paper's budget."))
     out = Path(args.out)
+    reuse = sweep.load_reuse(args.reuse) if args.reuse else ()
     if args.collect:
-        results, missing = sweep.collect(job_list, out)
+        results, missing = sweep.collect(job_list, out, reuse)
         if not results:
             raise BoomdError(f"{out}: none of the {len(job_list)} runs has finished yet")
         if missing:
@@ -92,7 +97,7 @@ def run(args) -> int:
         print(f"{len(job_list)} runs → {args.out} ({'ray ' + args.ray_address if args.ray_address else f'{args.workers} workers'})",
               file=sys.stderr)
         results = sweep.run_sweep(job_list, args.out, args.workers, args.ray_address, command_line(),
-                                  log=lambda m: print(m, file=sys.stderr, flush=True))
+                                  log=lambda m: print(m, file=sys.stderr, flush=True), reuse=reuse)
     text = sweep.tables_markdown(results, note)
     (out / "tables.md").write_text(f"Command: `{command_line()}`\n\n" + text)
     sweep.plot_curves(results, out / "learning_curves.png", note)
