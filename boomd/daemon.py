@@ -57,7 +57,7 @@ from boomd.kinematics import tip_x_jacobian_from_frames
 from boomd.limits import Compensation, KeepOut, LimitParams, enforce
 from boomd.mcaplog import EventThrottle
 from boomd.notify import Notifier
-from boomd.task import hole_errors
+from boomd.task import face_plane_x_mm, hole_errors
 
 
 S = DaemonState
@@ -511,7 +511,7 @@ class Daemon:
         out = self.cfg.output
         if not out["keep_out"] or pose is None or collar_error_mm <= out["keep_out_until_mm"]:
             return None
-        return KeepOut(x_limit_mm=max(float(hole.collar_mm[0]), start_tip_x_mm), tip_x_mm=float(pose.tip_mm[0]),
+        return KeepOut(x_limit_mm=float(face_plane_x_mm(float(hole.collar_mm[0]), start_tip_x_mm)), tip_x_mm=float(pose.tip_mm[0]),
                        jacobian_x=tip_x_jacobian_from_frames(self.model, pose.frames))
 
     def _align(self, c: Cycle) -> None:

@@ -27,7 +27,8 @@ import numpy as np
 from boomd.controllers.base import Controller, register
 from boomd.errors import BoomdError, ValidationError
 from boomd.model import BoomModel
-from boomd.task import CONTROL_HZ, ObservationLayout
+from boomd.kinematics import forward
+from boomd.task import CONTROL_HZ, ObservationLayout, face_plane_x_mm
 from boomd.validate import cut, shown
 
 FORMAT = "boomd-policy/1"
@@ -274,10 +275,19 @@ class PolicyController(Controller):
         self.policy = load_policy(resolve_policy_path(self.spec), model, layout, control_hz)
         self.layout = self.policy.layout
         self.name = f"policy:{self.spec}"
+        self.face_x_mm: float | None = None
+        self._face_hole = None
+
+    def reset(self, q, hole) -> None:
+        """The seek's face plane, from where it began (for a policy that sees its gap to the face)."""
+        self.face_x_mm = float(face_plane_x_mm(float(hole.collar_mm[0]), float(forward(self.model, np.asarray(q, float)).tip_mm[0])))
+        self._face_hole = hole
 
     def command(self, q, hole, pose=None, previous=None):
+        if self.layout.face_gap and self._face_hole is not hole:  # commanded without reset() for this hole: it starts here
+            self.reset(q, hole)
         obs = self.layout.build(self.model, np.asarray(q, dtype=float), hole.collar_mm, hole.toe_mm, pose=pose,
-                                previous=previous)
+                                previous=previous, face_x_mm=self.face_x_mm)
         return self.policy.rates(obs)
 
     def describe(self) -> dict:

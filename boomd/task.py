@@ -75,6 +75,10 @@ class ObservationLayout:
     # The rate command sent last cycle, over a_max: with valve lag and dead time the boom still acts
     # on it, so a policy that sees it can tell a joint about to move from one held by the deadband.
     previous_command: bool = False
+    # How far the bit is behind the face plane (face_plane_x_mm), in m and clip(100·gap): the plane
+    # depends on where the seek began, which nothing else in the observation tells; a policy that
+    # must stay behind it has to see it (the runtime knows it: the plan's collar, the seek's start).
+    face_gap: bool = False
 
     def __post_init__(self):
         if self.representation not in REPRESENTATIONS:
@@ -94,7 +98,7 @@ class ObservationLayout:
     def dim(self) -> int:
         joints = 8 if self.joints == "dh" else 24
         task = 6 * (1 + len(PRECISION_GAINS)) if self.scaling == "precision" else 6
-        return joints + task + (8 if self.previous_command else 0)
+        return joints + task + (8 if self.previous_command else 0) + (2 if self.face_gap else 0)
 
     def names(self) -> list[str]:
         if self.joints == "dh":
@@ -109,22 +113,27 @@ class ObservationLayout:
                 out += [f"clip{gain:g}_{n}" for n in base]
         if self.previous_command:
             out += [f"u{j + 1}_prev_scaled" for j in range(8)]
+        if self.face_gap:
+            out += ["face_gap_m", "clip100_face_gap"]
         return out
 
     def to_dict(self) -> dict:
         return {"representation": self.representation, "scaling": self.scaling, "previous_command": self.previous_command,
-                "dim": self.dim, "names": self.names()}
+                "face_gap": self.face_gap, "dim": self.dim, "names": self.names()}
 
     @classmethod
     def from_dict(cls, data: dict) -> "ObservationLayout":
-        layout = cls(data["representation"], data["scaling"], bool(data.get("previous_command", False)))
+        layout = cls(data["representation"], data["scaling"], bool(data.get("previous_command", False)),
+                     bool(data.get("face_gap", False)))
         if "dim" in data and int(data["dim"]) != layout.dim:
             raise ValidationError("observation.dim", f"{data['dim']} does not match {layout.dim} for {layout.representation}/{layout.scaling}")
         return layout
 
-    def build(self, model: BoomModel, q, collar_mm, toe_mm, xp=np, pose: Pose | None = None, previous=None):
+    def build(self, model: BoomModel, q, collar_mm, toe_mm, xp=np, pose: Pose | None = None, previous=None,
+              face_x_mm=None):
         """Observation (..., dim) for postures q and targets; float64 numpy (or xp tensors). `previous`:
-        the last sent rates (joint units), for a layout with `previous_command` (zero when not given)."""
+        the last sent rates (joint units), for a layout with `previous_command` (zero when not given);
+        `face_x_mm`: the seek's face plane (face_plane_x_mm), for a layout with `face_gap`."""
         pose = pose if pose is not None else forward(model, q, xp)
         err = hole_errors(pose, collar_mm, toe_mm, xp)
         if self.joints == "dh":
@@ -141,6 +150,12 @@ class ObservationLayout:
         if self.previous_command:
             a_max = _c(model.a_max, q, xp)
             parts.append(q * 0.0 if previous is None else previous / a_max)
+        if self.face_gap:
+            if face_x_mm is None:
+                raise ValueError("this observation layout has face_gap: build() needs the seek's face plane (face_x_mm)")
+            gap = (face_x_mm - pose.tip_mm[..., 0]) / 1000.0
+            parts.append(xp.stack([gap, xp.clip(100.0 * gap, -1.0, 1.0)], -1) if xp is not np
+                         else np.stack([gap, np.clip(100.0 * gap, -1.0, 1.0)], -1))
         return _cat(parts, xp)
 
 
@@ -221,6 +236,12 @@ def sign_reversals(rates, a_max) -> np.ndarray:
     return counts
 
 
+def face_plane_x_mm(collar_x_mm, start_tip_x_mm, xp=np):
+    """The face plane a seek must keep the bit behind until the collar is reached: x = the collar's x,
+    or the bit's x when the seek began if it began past that (it starts at the last hole, on the face)."""
+    return np.maximum(collar_x_mm, start_tip_x_mm) if xp is np else xp.maximum(collar_x_mm, start_tip_x_mm)
+
+
 def face_overshoot_mm(tip_x_mm, current_norm_mm, collar_x_mm: float, start_tip_x_mm: float,
                       reached_mm: float = ALIGN_TOL_MM) -> float:
     """How far the bit went past the face plane x = collar x (beyond where it already was when the
@@ -230,7 +251,7 @@ def face_overshoot_mm(tip_x_mm, current_norm_mm, collar_x_mm: float, start_tip_x
     before = tip_x_mm[: reached[0]] if reached.size else tip_x_mm
     if before.size == 0:
         return 0.0
-    return float(max(0.0, before.max() - max(collar_x_mm, start_tip_x_mm)))
+    return float(max(0.0, before.max() - face_plane_x_mm(collar_x_mm, start_tip_x_mm)))
 
 
 def episode_metrics(current_norm_mm, preview_norm_mm, rates, a_max, tol_mm: float = ALIGN_TOL_MM,

@@ -54,7 +54,7 @@ from boomd.kinematics import Pose, forward
 from boomd.model import BoomModel, load_model
 from boomd.plans import sample_holes
 from boomd.progress import Progress
-from boomd.task import ALIGN_TOL_MM, CONTROL_HZ, HORIZON, ObservationLayout
+from boomd.task import ALIGN_TOL_MM, CONTROL_HZ, HORIZON, ObservationLayout, face_plane_x_mm
 from learn.export import command_line, cpu_name, source_revision, write_run_policy
 
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
@@ -95,6 +95,7 @@ class BpttConfig:
     limit_layer: bool = True          # every command through boomd.limits.bound (rate, slew, braking) as on the machine
     compensation: bool = False        # the randomised rollouts also through the packaged daemon's deadband compensation
     previous_command: bool = False    # the observation carries the last sent rates (the daemon supplies them)
+    face_observation: bool = False    # the observation carries the bit's gap to the seek's face plane (task.ObservationLayout.face_gap)
     smooth_weight: float = 0.02       # cost per step of ‖(u − u_prev)/a_max‖²: no jitter for the valves
     face_weight: float = 0.05         # cost per step and mm of the bit past the face plane before the collar is reached
     # cost per step and joint of how deep it is into the last range_margin of its range (0 outside, 1 at
@@ -236,7 +237,7 @@ class Trainer:
         self.cfg, self.model, self.out = cfg, model, out
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
-        self.layout = ObservationLayout(cfg.representation, cfg.scaling, cfg.previous_command)
+        self.layout = ObservationLayout(cfg.representation, cfg.scaling, cfg.previous_command, cfg.face_observation)
         self.actor = Actor(self.layout.dim, model.n_joints, cfg.hidden, cfg.activation)
         self.opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
         final = cfg.lr * cfg.lr_final_fraction
@@ -279,7 +280,7 @@ class Trainer:
         """Smoothness (no jitter), the face keep-out (no rock before the collar) and, with q, the joints'
         range ends (none parked at a limit), per rollout."""
         jerk = (((u - prev_u) / self.roll.a_max) ** 2).sum(-1)
-        plane = torch.maximum(collar[:, 0], start_x)
+        plane = face_plane_x_mm(collar[:, 0], start_x, xp=torch)
         past = torch.relu(pose.tip_mm[:, 0] - plane) * (dc.detach() > ALIGN_TOL_MM)
         cost = self.cfg.smooth_weight * jerk + self.cfg.face_weight * past
         if q is not None and self.cfg.range_weight > 0.0:
@@ -312,16 +313,17 @@ class Trainer:
         total = q.new_zeros(q.shape[0])
         pose = forward(model, q, xp=torch)
         cost = dc = dp = total
+        face = face_plane_x_mm(collar[:, 0], r.start_x, xp=torch)
         for _ in range(cfg.window):
             q_seen = q.detach()
             if noisy:  # encoder counts with ±n counts of noise, on the randomised rollouts only
                 n = cfg.noise_counts
                 counts = torch.round(q_seen / r.resolution) + torch.randint(-n, n + 1, q_seen.shape, dtype=q.dtype)
                 q_seen = torch.where(dr[:, None], counts * r.resolution, q_seen)
-                obs = self.layout.build(model, q_seen, collar, toe, xp=torch, previous=prev_u.detach())
+                obs = self.layout.build(model, q_seen, collar, toe, xp=torch, previous=prev_u.detach(), face_x_mm=face)
             else:
                 obs = self.layout.build(model, q_seen, collar, toe, xp=torch, pose=Pose(pose.frames.detach()),
-                                        previous=prev_u.detach())
+                                        previous=prev_u.detach(), face_x_mm=face)
             u = self.actor(obs.float()).double() * a_max
             u, engaged = self.output_stage(u, q, flow, prev_u, engaged, dr)
             step = u * self.dt
@@ -375,6 +377,7 @@ class Trainer:
         n = collar.shape[0]
         q = torch.zeros(n, self.model.n_joints, dtype=torch.float64)
         r = self.roll
+        face = face_plane_x_mm(collar[:, 0], forward(self.model, q, xp=torch).tip_mm[:, 0], xp=torch)
         if through_valves:
             g = torch.Generator().manual_seed(12345)
             drawn = actuator.draw_valves(ValveParams(), self.model.a_max, np.random.default_rng(12345), batch=(n,))
@@ -392,7 +395,7 @@ class Trainer:
             if through_valves:
                 counts = torch.round(q / r.resolution) + torch.randint(-1, 2, q.shape, generator=g, dtype=q.dtype)
                 seen = counts * r.resolution
-            obs = self.layout.build(self.model, seen, collar, toe, xp=torch, previous=last_u)
+            obs = self.layout.build(self.model, seen, collar, toe, xp=torch, previous=last_u, face_x_mm=face)
             u = self.actor(obs.float()).double() * r.a_max
             u, engaged = self.output_stage(u, q, flow if through_valves else last_u, last_u, engaged,
                                            torch.full((n,), through_valves))
@@ -606,6 +609,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--smooth-weight", type=float, default=d.smooth_weight)
     p.add_argument("--compensation", action="store_true", help="randomised rollouts through the daemon's deadband compensation")
     p.add_argument("--previous-command", action="store_true", help="the observation carries the last sent rates")
+    p.add_argument("--face-observation", action="store_true",
+                   help="the observation carries the bit's gap to the seek's face plane (the plan's collar, the seek's start)")
     p.add_argument("--precision-scale-mm", type=float, default=d.precision_scale_mm)
     p.add_argument("--face-weight", type=float, default=d.face_weight)
     p.add_argument("--range-weight", type=float, default=d.range_weight,

@@ -1,5 +1,6 @@
 """The model-based trainer (learn/bptt.py): it learns, its actuator model behaves, it resumes exactly."""
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -113,3 +114,31 @@ def test_range_weight_costs_a_joint_parked_at_its_limit_and_nothing_mid_range(mo
     extra = trainer.extra_cost(*args, q) - plain.extra_cost(*args, q)
     torch.testing.assert_close(extra, torch.tensor([0.0, 0.2, 0.1], dtype=torch.float64))
     torch.testing.assert_close(trainer.extra_cost(*args), plain.extra_cost(*args))  # without q: not counted
+
+
+def test_face_observation_shows_the_rollouts_their_own_face_plane_and_v6_weights_carry_over(model, tmp_path):
+    """With --face-observation the trainer's observation ends with the gap to each rollout's own face
+    plane (its collar's x or where its episode began, whichever is further), as the runtime builds it;
+    a policy file without those inputs initialises the new columns at zero (its behaviour unchanged)."""
+    from boomd.kinematics import forward
+    from boomd.policy import PolicyController
+    from boomd.task import face_plane_x_mm
+    from learn.bptt import train_bptt
+
+    cfg = tiny(face_observation=True, previous_command=True, iterations=1, rollouts=8, window=2)
+    trainer = Trainer(cfg, model, tmp_path / "t")
+    assert trainer.layout.face_gap and trainer.layout.dim == trainer.actor.net[0].in_features
+    r = trainer.roll
+    plane = face_plane_x_mm(r.collar[:, 0], r.start_x, xp=torch)
+    obs = trainer.layout.build(model, r.q, r.collar, r.toe, xp=torch, previous=r.prev_u, face_x_mm=plane)
+    torch.testing.assert_close(obs[:, -2], (plane - forward(model, r.q, xp=torch).tip_mm[:, 0]) / 1000.0)
+    # fine-tuning the shipped policy (no face inputs) with them: the first layer's new columns start at 0
+    shipped_cfg = dataclasses.replace(cfg, iterations=0, hidden=[256, 256])
+    meta = train_bptt(shipped_cfg, tmp_path / "ft", model, progress=False,
+                      init_from=PolicyController(model).policy.path)
+    layers = np.load(tmp_path / "ft" / RUN_LAYERS)
+    shipped = PolicyController(model).policy.layers
+    assert layers["W0"].shape[1] == shipped[0][0].shape[1] + 2 and not layers["W0"][:, -2:].any()
+    np.testing.assert_allclose(layers["W0"][:, :-2], shipped[0][0], rtol=1e-6)
+    assert meta["config"]["face_observation"] is True
+    assert json.loads((tmp_path / "ft" / RUN_JSON).read_text())["observation"]["face_gap"] is True

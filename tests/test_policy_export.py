@@ -177,3 +177,51 @@ def test_export_and_eval_cli_run_the_file(exported, tmp_path, model):
 def test_missing_policy_file_is_a_clear_error(model, tmp_path):
     with pytest.raises(BoomdError, match="not found"):
         make_controller(f"policy:{tmp_path / 'absent.npz'}", model)
+
+
+def test_face_gap_observation_is_the_bits_gap_to_the_seeks_face_plane(tmp_path, model):
+    """A layout with face_gap sees how far the bit is behind the seek's face plane (the collar's x,
+    or the bit's x at the seek's start if that is further): numpy and torch alike, round-tripped
+    through the policy file, and the controller takes the plane from where each seek began."""
+    from boomd.kinematics import forward
+    from boomd.plans import Hole
+    from boomd.task import face_plane_x_mm
+
+    layout = ObservationLayout("dh-preview", "precision", previous_command=True, face_gap=True)
+    assert layout.dim == LAYOUT.dim + 8 + 2 and layout.names()[-2:] == ["face_gap_m", "clip100_face_gap"]
+    assert ObservationLayout.from_dict(layout.to_dict()) == layout
+    rng = np.random.default_rng(4)
+    q = rng.uniform(model.q_min, model.q_max, (5, model.n_joints))
+    tip_x = forward(model, q).tip_mm[:, 0]
+    plane = tip_x + np.array([-2000.0, -3.0, 0.0, 4.0, 1500.0])  # past, just past, on, behind, far behind
+    collar, toe = np.tile([6800.0, 0.0, 0.0], (5, 1)), np.tile([9800.0, 0.0, 0.0], (5, 1))
+    obs = layout.build(model, q, collar, toe, face_x_mm=plane)
+    np.testing.assert_allclose(obs[:, -2], (plane - tip_x) / 1000.0, atol=1e-9)
+    np.testing.assert_allclose(obs[:, -1], [-1.0, -0.3, 0.0, 0.4, 1.0], atol=1e-9)
+    t = lambda a: torch.as_tensor(a, dtype=torch.float64)  # noqa: E731
+    np.testing.assert_allclose(layout.build(model, t(q), t(collar), t(toe), xp=torch, face_x_mm=t(plane)).numpy(), obs,
+                               atol=1e-9)
+    with pytest.raises(ValueError, match="face_x_mm"):
+        layout.build(model, q, collar, toe)
+    assert face_plane_x_mm(6500.0, 6700.0) == 6700.0 and face_plane_x_mm(6800.0, 6700.0) == 6800.0
+
+    torch.manual_seed(1)
+    actor = Actor(layout.dim, model.n_joints, [32], "relu")
+    write_run_policy(tmp_path / "run", actor.export_layers(), "relu", layout, model, _run_meta())
+    export_run(tmp_path / "run", tmp_path / "face.npz", model, onnx=False)
+    controller = make_controller(f"policy:{tmp_path / 'face.npz'}", model)
+    assert controller.layout == layout
+    hole = Hole("H1", np.array([6000.0, 300.0, 500.0]), np.array([9000.0, 300.0, 500.0]))
+    start = np.array(model.home, float)
+    controller.reset(start, hole)
+    start_x = float(forward(model, start).tip_mm[0])
+    assert controller.face_x_mm == max(6000.0, start_x)
+    q_now = start + 0.01
+    expected = actor(torch.as_tensor(layout.build(model, q_now, hole.collar_mm, hole.toe_mm, previous=np.zeros(8),
+                                                  face_x_mm=controller.face_x_mm), dtype=torch.float32))
+    np.testing.assert_allclose(controller.command(q_now, hole, previous=np.zeros(8)), expected.detach().numpy() * model.a_max,
+                               rtol=1e-4, atol=1e-6)
+    # a seek that begins past the collar's plane (the last hole was deeper): the plane is where it began
+    deep = Hole("H2", np.array([start_x - 500.0, 0.0, 0.0]), np.array([start_x + 2500.0, 0.0, 0.0]))
+    controller.command(start, deep)  # commanded without reset(): this seek starts here
+    assert controller.face_x_mm == pytest.approx(start_x)

@@ -53,7 +53,7 @@ def run(args) -> int:
         which = f"random 2×256 (no {DEFAULT_POLICY_NAME}: {exc})"
     hole = sample_holes(np.random.default_rng(0), 1)[0]
     q = np.zeros(model.n_joints)
-    obs = policy.layout.build(model, q, hole.collar_mm, hole.toe_mm)
+    obs = policy.layout.build(model, q, hole.collar_mm, hole.toe_mm, face_x_mm=hole.collar_mm[0])
     rows = [("network only: Policy.act(obs), one observation", _best_ms_per_call(lambda: policy.act(obs), 200, repeat))]
     batch = np.repeat(obs[None], 256, 0)
     rows.append(("network only, batch of 256 (per observation)", _best_ms_per_call(lambda: policy.act(batch), 5, repeat) / 256))
