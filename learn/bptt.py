@@ -103,6 +103,10 @@ class BpttConfig:
     # into its braking band), and a parked telescope or feed extension leaves no axial correction
     range_weight: float = 0.0
     range_margin: float = 0.05        # fraction of each joint's range, at each end
+    # cost per step and joint of the *requested* rate (over a_max) toward the nearer range end, times the
+    # depth as above: the depth cost alone has no gradient once a joint is parked (the clamp and the limit
+    # layer's braking cut it), so a policy that keeps pushing a joint into its end never learns to let go
+    range_push_weight: float = 0.0
     distance_weight: float = 0.0      # extra cost per step and metre of ‖δc‖ + ‖δp‖ (time pressure far from the hole,
                                       # where the precision log's pull has faded and the face cost dominates)
     # Below the deadband the valve passes nothing, so the exact gradient is zero there and a policy
@@ -276,9 +280,9 @@ class Trainer:
         # far off (the separate form's trap here: toe exact, collar stalled ~0.2–0.5 m away).
         return paper + 2.0 * w * torch.log1p((dc + dp) / (2.0 * s)), dc, dp
 
-    def extra_cost(self, pose: Pose, dc, u, prev_u, collar, start_x, q=None):
+    def extra_cost(self, pose: Pose, dc, u, prev_u, collar, start_x, q=None, request=None):
         """Smoothness (no jitter), the face keep-out (no rock before the collar) and, with q, the joints'
-        range ends (none parked at a limit), per rollout."""
+        range ends (none parked at a limit; with the policy's `request`, none pushed into one), per rollout."""
         jerk = (((u - prev_u) / self.roll.a_max) ** 2).sum(-1)
         plane = face_plane_x_mm(collar[:, 0], start_x, xp=torch)
         past = torch.relu(pose.tip_mm[:, 0] - plane) * (dc.detach() > ALIGN_TOL_MM)
@@ -288,6 +292,13 @@ class Trainer:
             band = self.cfg.range_margin * (r.q_max - r.q_min)
             depth = torch.relu(1.0 - torch.minimum(q - r.q_min, r.q_max - q) / band)
             cost = cost + self.cfg.range_weight * depth.sum(-1)
+        if q is not None and request is not None and self.cfg.range_push_weight > 0.0:
+            r = self.roll
+            band = self.cfg.range_margin * (r.q_max - r.q_min)
+            low, high = q - r.q_min, r.q_max - q
+            depth = torch.relu(1.0 - torch.minimum(low, high) / band).detach()
+            toward = torch.where(low < high, -request, request) / r.a_max
+            cost = cost + self.cfg.range_push_weight * (depth * torch.relu(toward)).sum(-1)
         return cost
 
     def output_stage(self, u, q, flow, prev_u, engaged, through):
@@ -324,8 +335,8 @@ class Trainer:
             else:
                 obs = self.layout.build(model, q_seen, collar, toe, xp=torch, pose=Pose(pose.frames.detach()),
                                         previous=prev_u.detach(), face_x_mm=face)
-            u = self.actor(obs.float()).double() * a_max
-            u, engaged = self.output_stage(u, q, flow, prev_u, engaged, dr)
+            request = self.actor(obs.float()).double() * a_max
+            u, engaged = self.output_stage(request, q, flow, prev_u, engaged, dr)
             step = u * self.dt
             if cfg.domain_randomization:
                 valves = actuator.ValveDraw(gain=gain, deadband=deadband, limit=a_max, lag_s=lag, dead_time_s=dead)
@@ -338,7 +349,7 @@ class Trainer:
             q = torch.maximum(torch.minimum(q + step, q_max), q_min)
             pose = forward(model, q, xp=torch)
             cost, dc, dp = self.step_cost(pose, collar, toe, u)
-            cost = cost + self.extra_cost(pose, dc, u, prev_u, collar, r.start_x, q)
+            cost = cost + self.extra_cost(pose, dc, u, prev_u, collar, r.start_x, q, request)
             prev_u = u
             total = total + cost
         total = total + cfg.terminal_weight * cost
@@ -616,6 +627,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--range-weight", type=float, default=d.range_weight,
                    help="cost per step and joint deep in its range's last --range-margin (no joint parked at a limit; default %(default)s)")
     p.add_argument("--range-margin", type=float, default=d.range_margin)
+    p.add_argument("--range-push-weight", type=float, default=d.range_push_weight,
+                   help="cost per step of the requested rate toward a range end, in the range margin (default 0)")
     p.add_argument("--distance-weight", type=float, default=d.distance_weight,
                    help="extra cost per step and metre of collar + toe error (time pressure; default %(default)s)")
     p.add_argument("--sequential-fraction", type=float, default=d.sequential_fraction,

@@ -142,3 +142,31 @@ def test_face_observation_shows_the_rollouts_their_own_face_plane_and_v6_weights
     np.testing.assert_allclose(layers["W0"][:, :-2], shipped[0][0], rtol=1e-6)
     assert meta["config"]["face_observation"] is True
     assert json.loads((tmp_path / "ft" / RUN_JSON).read_text())["observation"]["face_gap"] is True
+
+
+def test_range_push_weight_costs_a_request_into_the_nearer_range_end_with_a_gradient_when_parked(model, tmp_path):
+    """A parked joint gets no gradient from the depth cost (the clamp and the braking cut it), so the
+    request toward its end costs depth × request/a_max: a push out of the end, or mid-range, costs
+    nothing, and the cost reaches the request's gradient even at the clamp."""
+    from boomd.kinematics import forward
+
+    trainer = Trainer(tiny(range_push_weight=0.5, range_margin=0.05), model, tmp_path / "a")
+    plain = Trainer(tiny(), model, tmp_path / "b")
+    lo, hi = torch.tensor(model.q_min, dtype=torch.float64), torch.tensor(model.q_max, dtype=torch.float64)
+    a_max = torch.tensor(model.a_max, dtype=torch.float64)
+    mid = (lo + hi) / 2
+    parked = mid.clone()
+    parked[6] = lo[6]  # the roll at its lower end
+    q = torch.stack([mid, parked, parked])
+    request = torch.zeros_like(q)
+    request[0, 6] = -a_max[6]     # mid-range: free
+    request[1, 6] = -a_max[6]     # into the end at full rate: 0.5 × 1 × 1
+    request[2, 6] = 0.5 * a_max[6]  # out of it: free
+    request.requires_grad_(True)
+    pose = forward(model, q, xp=torch)
+    args = (pose, torch.full((3,), 100.0, dtype=torch.float64), torch.zeros_like(q), torch.zeros_like(q),
+            pose.tip_mm + 100.0, pose.tip_mm[:, 0])
+    extra = trainer.extra_cost(*args, q, request) - plain.extra_cost(*args, q, request)
+    torch.testing.assert_close(extra.detach(), torch.tensor([0.0, 0.5, 0.0], dtype=torch.float64))
+    extra.sum().backward()
+    assert request.grad[1, 6] < 0.0 and request.grad[0].abs().sum() == 0.0  # d cost / d request: push less
