@@ -52,7 +52,7 @@ from boomd.errors import BoomdError
 from boomd.limits import Compensation, LimitParams, bound, compensate
 from boomd.kinematics import Pose, forward
 from boomd.model import BoomModel, load_model
-from boomd.plans import sample_holes
+from boomd.plans import FACE_DISTANCE_MM, sample_holes
 from boomd.progress import Progress
 from boomd.task import ALIGN_TOL_MM, CONTROL_HZ, HORIZON, ObservationLayout, face_plane_x_mm
 from learn.export import command_line, cpu_name, source_revision, write_run_policy
@@ -82,6 +82,10 @@ class BpttConfig:
     precision_form: str = "joint"     # "joint": 2w·ln(1 + (‖δc‖+‖δp‖)/2s); "separate": w·[ln(1+‖δc‖/s) + ln(1+‖δp‖/s)]
     terminal_weight: float = 30.0     # extra multiple of the per-step cost at each window's end
     target_pool: int = 20000
+    # of the pool, drawn with the face at the near end of its distances (the first 5 %): holes at the
+    # short end of the reach, where the telescope and the feed extension must sit at their lower ends
+    # (inside the limit layer's braking margin, which the kinematic clamp alone does not show)
+    short_reach_fraction: float = 0.0
     # --- domain randomisation (the bridge's actuator model, SPEC §9) ---
     domain_randomization: bool = False
     dr_fraction: float = 0.5          # fraction of rollouts with the actuator model (the rest: ideal kinematics)
@@ -179,7 +183,9 @@ class Rollouts:
         self.ranges = ValveRanges(lag_s=tuple(cfg.lag_s), dead_time_s=tuple(cfg.dead_time_s), gain_error=cfg.gain_error,
                                   deadband_fraction=tuple(cfg.deadband_fraction))
         n = cfg.rollouts
-        holes = sample_holes(rng, cfg.target_pool)
+        short = int(round(cfg.short_reach_fraction * cfg.target_pool))
+        lo, hi = FACE_DISTANCE_MM
+        holes = sample_holes(rng, cfg.target_pool - short) + sample_holes(rng, short, face_distance_mm=(lo, lo + 0.05 * (hi - lo)))
         self.pool_collar = torch.tensor(np.array([h.collar_mm for h in holes]), dtype=dtype)
         self.pool_toe = torch.tensor(np.array([h.toe_mm for h in holes]), dtype=dtype)
         self.q_min = torch.tensor(model.q_min, dtype=dtype)
@@ -627,6 +633,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--range-weight", type=float, default=d.range_weight,
                    help="cost per step and joint deep in its range's last --range-margin (no joint parked at a limit; default %(default)s)")
     p.add_argument("--range-margin", type=float, default=d.range_margin)
+    p.add_argument("--short-reach-fraction", type=float, default=d.short_reach_fraction,
+                   help="of the training targets, drawn with the face at the near 5 %% of its distances (default 0)")
     p.add_argument("--range-push-weight", type=float, default=d.range_push_weight,
                    help="cost per step of the requested rate toward a range end, in the range margin (default 0)")
     p.add_argument("--distance-weight", type=float, default=d.distance_weight,

@@ -170,3 +170,19 @@ def test_range_push_weight_costs_a_request_into_the_nearer_range_end_with_a_grad
     torch.testing.assert_close(extra.detach(), torch.tensor([0.0, 0.5, 0.0], dtype=torch.float64))
     extra.sum().backward()
     assert request.grad[1, 6] < 0.0 and request.grad[0].abs().sum() == 0.0  # d cost / d request: push less
+
+
+def test_short_reach_fraction_draws_that_part_of_the_pool_at_the_near_face(model):
+    """--short-reach-fraction: that share of the training targets has its face within the nearest 5 % of
+    the face distances (the telescope and feed extension at their lower ends); 0 leaves the pool as it was."""
+    from boomd.plans import FACE_DISTANCE_MM, sample_holes
+    from learn.bptt import Rollouts
+
+    lo, hi = FACE_DISTANCE_MM
+    plain = Rollouts(model, tiny(rollouts=4), np.random.default_rng(3))
+    expected = sample_holes(np.random.default_rng(3), 200)
+    np.testing.assert_array_equal(plain.pool_collar.numpy(), np.array([h.collar_mm for h in expected]))
+    short = Rollouts(model, tiny(rollouts=4, short_reach_fraction=0.25), np.random.default_rng(3))
+    near = short.pool_collar[-50:, 0].numpy()
+    assert near.min() >= lo - 1e-9 and near.max() <= lo + 0.05 * (hi - lo) + 1e-9
+    assert (plain.pool_collar[:, 0].numpy() <= lo + 0.05 * (hi - lo)).mean() < 0.15
