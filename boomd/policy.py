@@ -279,8 +279,12 @@ class PolicyController(Controller):
         self._face_hole = None
 
     def reset(self, q, hole) -> None:
-        """The seek's face plane, from where it began (for a policy that sees its gap to the face)."""
-        self.face_x_mm = float(face_plane_x_mm(float(hole.collar_mm[0]), float(forward(self.model, np.asarray(q, float)).tip_mm[0])))
+        """The seek's face plane, from where it began (for a policy that sees its gap to the face); a
+        start posture not known (no feedback yet) leaves the collar's plane."""
+        collar_x = float(hole.collar_mm[0])
+        q = np.asarray(q, float)
+        start_x = float(forward(self.model, q).tip_mm[0]) if np.all(np.isfinite(q)) else collar_x
+        self.face_x_mm = float(face_plane_x_mm(collar_x, start_x))
         self._face_hole = hole
 
     def command(self, q, hole, pose=None, previous=None):

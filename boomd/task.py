@@ -154,8 +154,7 @@ class ObservationLayout:
             if face_x_mm is None:
                 raise ValueError("this observation layout has face_gap: build() needs the seek's face plane (face_x_mm)")
             gap = (face_x_mm - pose.tip_mm[..., 0]) / 1000.0
-            parts.append(xp.stack([gap, xp.clip(100.0 * gap, -1.0, 1.0)], -1) if xp is not np
-                         else np.stack([gap, np.clip(100.0 * gap, -1.0, 1.0)], -1))
+            parts.append(xp.stack([gap, xp.clip(100.0 * gap, -1.0, 1.0)], -1))
         return _cat(parts, xp)
 
 

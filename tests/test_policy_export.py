@@ -225,3 +225,6 @@ def test_face_gap_observation_is_the_bits_gap_to_the_seeks_face_plane(tmp_path, 
     deep = Hole("H2", np.array([start_x - 500.0, 0.0, 0.0]), np.array([start_x + 2500.0, 0.0, 0.0]))
     controller.command(start, deep)  # commanded without reset(): this seek starts here
     assert controller.face_x_mm == pytest.approx(start_x)
+    # a start posture not known yet (no feedback): the collar's plane, so the observation stays finite
+    controller.reset(np.full(model.n_joints, np.nan), hole)
+    assert controller.face_x_mm == 6000.0
