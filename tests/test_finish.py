@@ -216,11 +216,10 @@ def test_a_joint_in_its_braking_band_is_not_asked_further_out_and_the_others_tak
 
 
 # Where resolved-rate's approach left the boom on a hole straight ahead of home (logged in a scaled
-# real-time HIL run that then timed out): the collar ~0.95 mm and the toe ~1.1 mm too low, x and y
-# within a tenth. No joint's own share of that is worth half a pulse (the lift's and the feed tilt's
-# pulses are 1.5-2 mm at the bit), so the shares alone send nothing, for good.
-STALLED_Q = np.array([0.0, 0.000192, 145.95, 0.00003, 0.0, -0.000144, -0.000035, 154.05])
-STRAIGHT_AHEAD = Hole("N1", np.array([6800.0, 0.0, 300.0]), np.array([9800.0, 0.0, 300.0]))
+# real-time HIL run that then timed out): no joint's own share of that is worth half a pulse (the
+# lift's and the feed tilt's pulses are 1.5-2 mm at the bit), so the shares alone send nothing, for
+# good. `boomd bench finish` times the search from there.
+from boomd.benchmarks.finish import STALLED_Q, STRAIGHT_AHEAD  # noqa: E402
 
 
 def _within(config, err):
@@ -271,3 +270,15 @@ def test_hil_from_the_stalled_posture_the_boom_reaches_precision(tmp_path):
     session.run()
     visit = session.panel.visits[0]
     assert visit.aligned and visit.steps is not None
+
+
+def test_boomd_bench_finish_times_each_part_and_the_search_pulses_several_joints(capsys):
+    from boomd.cli import main
+
+    assert main(["bench", "finish", "--repeat", "1"]) == 0
+    out = capsys.readouterr().out
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in out.splitlines() if line.startswith("| ") and "---" not in line}
+    search = next(v for k, v in rows.items() if k.startswith("whole-pulse search"))
+    share = next(v for k, v in rows.items() if k.startswith("share solve"))
+    assert int(search.split(" | ")[2].split()[0]) >= 2 and int(share.split(" | ")[2].split()[0]) >= 1
+    assert all(float(v.split(" | ")[1]) > 0.0 for k, v in rows.items() if k != "part")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 
 # name -> module under boomd.benchmarks with run(args) -> int
-BENCHES = {"kinematics": "boomd.benchmarks.kinematics", "baselines": "boomd.benchmarks.baselines", "policy": "boomd.benchmarks.policy", "training": "boomd.benchmarks.training", "cycle": "boomd.benchmarks.cycle", "demo": "boomd.benchmarks.demo", "faults": "boomd.benchmarks.faults", "log-encoding": "boomd.benchmarks.log_encoding", "fuzz": "boomd.benchmarks.fuzz", "flood": "boomd.benchmarks.flood", "soak": "boomd.benchmarks.soak", "vcan": "boomd.benchmarks.vcan"}
+BENCHES = {"kinematics": "boomd.benchmarks.kinematics", "baselines": "boomd.benchmarks.baselines", "policy": "boomd.benchmarks.policy", "training": "boomd.benchmarks.training", "cycle": "boomd.benchmarks.cycle", "finish": "boomd.benchmarks.finish", "demo": "boomd.benchmarks.demo", "faults": "boomd.benchmarks.faults", "log-encoding": "boomd.benchmarks.log_encoding", "fuzz": "boomd.benchmarks.fuzz", "flood": "boomd.benchmarks.flood", "soak": "boomd.benchmarks.soak", "vcan": "boomd.benchmarks.vcan"}
 
 
 def add_parser(sub):
