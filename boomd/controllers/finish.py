@@ -181,17 +181,20 @@ class Finisher(Controller):
             weight = np.asarray(self.model.a_max, float)  # by speed: the fine joints alone are slow at this size
         else:
             weight = 1.0 / np.maximum(reach, 1e-9)  # by fineness: the joints with the smallest pulse at the bit
-        pulse = self.pulse
+        pulse = np.maximum(self.pulse, 1e-12)  # a joint with no deadband: any share is worth it
+        weighted = jac * weight  # each column once; a solve takes the active ones
+        gain = self.p.gain
         active = np.ones(n, bool)
         step = np.zeros(n)
         for _ in range(n):
             step = np.zeros(n)
-            cols = jac[:, active] * weight[active]
+            cols = weighted[:, active]
             # Damped least squares (as resolved-rate): near a singular posture a weak direction is
             # approached over several cycles instead of with a huge, badly linearised step.
             jjt = cols @ cols.T
             damping = (DAMPING ** 2) * np.trace(jjt) / jjt.shape[0] + 1e-12
-            step[active] = weight[active] * (cols.T @ np.linalg.solve(jjt + damping * np.eye(jjt.shape[0]), err)) * self.p.gain
+            jjt.flat[:: jjt.shape[0] + 1] += damping  # + damping·I, in place
+            step[active] = weight[active] * (cols.T @ np.linalg.solve(jjt, err)) * gain
             if q is not None:
                 blocked = active & self._into_band(q, step)
                 if blocked.any():
@@ -199,7 +202,7 @@ class Finisher(Controller):
                     if not active.any():
                         break
                     continue
-            share = np.abs(step) / np.maximum(pulse, 1e-12)  # a joint with no deadband: any share is worth it
+            share = np.abs(step) / pulse
             weak = active & (share < 0.5)
             if not weak.any():
                 break
