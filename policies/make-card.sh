@@ -59,9 +59,9 @@ better = [f"{what} {key}" for what, a, b in (("kinematic", k, v6), ("HIL", h, hv
           for key in ("eps_current_mm", "eps_preview_mm", "steps_to_align_mean")
           if a[key] is not None and b[key] is not None and a[key] < b[key]]
 print(" It beats this policy on: " + ", ".join(better) + "." if better else " It beats this policy nowhere (errors, steps to align; kinematic and HIL).")
-from learn.sweep import PAPER_TABLE1, paper_figure
-p = PAPER_TABLE1["dsac-t"]
-print(f" The paper's DSAC at this budget: {paper_figure(p['current_mm'], 2)} / {paper_figure(p['preview_mm'], 2)} mm (results/paper-budget/, issue 14).")
+from boomd import paper
+p = paper.TABLE1["dsac-t"]
+print(f" The paper's DSAC at this budget: {paper.figure(p['current_mm'], 2)} / {paper.figure(p['preview_mm'], 2)} mm (results/paper-budget/, issue 14).")
 PYEOF
 )
 args=(--policy policies/bptt-dh-preview-hil-v6.npz --training-dir training/hil-v6
