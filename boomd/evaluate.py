@@ -17,12 +17,40 @@ from boomd.progress import Progress
 from boomd.task import ALIGN_TOL_MM, HORIZON, KinematicBoom, episode_metrics, hole_errors
 
 STARTS = ("home", "sequential")
-BACKENDS = ("kinematic", "mujoco")
+BACKENDS = ("kinematic", "limited", "mujoco")
+
+
+class LimitedKinematicBoom(KinematicBoom):
+    """The kinematic transition behind the packaged daemon config's limit layer (`boomd.limits.bound`:
+    rate, slew, braking short of the range margins), without valves or keep-out: a policy whose
+    approach needs a joint inside a braking margin shows it here, where the plain transition lets a
+    joint sit at its very end. `applied` is what the limit layer let through, the metrics' rates."""
+
+    def __init__(self, model: BoomModel):
+        from boomd.config import load_config
+        from boomd.limits import LimitParams
+
+        config = load_config(None)
+        super().__init__(model, 1.0 / config.dt)
+        self.limits = LimitParams.from_config(config, model)
+        self.applied = np.zeros(model.n_joints)
+
+    def reset(self, q) -> np.ndarray:
+        self.applied = np.zeros(self.model.n_joints)  # a seek starts from rest
+        return super().reset(q)
+
+    def step(self, rates) -> np.ndarray:
+        from boomd.limits import bound
+
+        self.applied = bound(self.limits, np.asarray(rates, float), self.q, self.applied, self.applied)[2]
+        return super().step(self.applied)
 
 
 def make_backend(name: str, model: BoomModel):
     if name == "kinematic":
         return KinematicBoom(model)
+    if name == "limited":
+        return LimitedKinematicBoom(model)
     if name == "mujoco":
         from sim_bridge.mujoco_boom import MujocoBoom  # the simulator is an optional extra
 
@@ -84,6 +112,7 @@ def run_hole(model: BoomModel, controller: Controller, backend, hole, q_start, m
         # The action space of the task: finite rates within ±a_max.
         applied = np.clip(np.nan_to_num(np.asarray(request, float)), -model.a_max, model.a_max)
         q = backend.step(applied)
+        applied = getattr(backend, "applied", applied)  # behind a limit layer: what it let through
         pose = forward(model, q)
         err = hole_errors(pose, hole.collar_mm, hole.toe_mm)
         current[t], preview[t], tip_x[t] = err.current_norm_mm, err.preview_norm_mm, pose.tip_mm[0]

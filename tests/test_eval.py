@@ -58,3 +58,44 @@ def test_resolved_rate_aligns_default_plan(model):
 def test_unknown_controller_names_the_choices(model):
     with pytest.raises(BoomdError, match="unknown controller 'magic'.*resolved-rate"):
         make_controller("magic", model)
+
+
+def test_limited_backend_puts_the_limit_layer_between_the_controller_and_the_kinematic_boom(model):
+    """`--backend limited`: a controller pushing the telescope down at full rate is slewed from rest and
+    braked short of its end by the packaged config's position margin, where the plain kinematic
+    transition runs it onto the clamp; the metrics count the rates the limit layer let through."""
+    from boomd.config import load_config
+    from boomd.evaluate import LimitedKinematicBoom, make_backend
+    from boomd.limits import LimitParams
+
+    limited, plain = make_backend("limited", model), make_backend("kinematic", model)
+    assert isinstance(limited, LimitedKinematicBoom)
+    config = load_config()
+    p = LimitParams.from_config(config, model)
+    start = np.array(model.home, float)
+    start[2] = 100.0  # the telescope 100 mm out
+    limited.reset(start)
+    plain.reset(start)
+    push = np.zeros(model.n_joints)
+    push[2] = -model.a_max[2]
+    limited.step(push)
+    assert limited.applied[2] == pytest.approx(-p.slew_step[2])  # from rest: one slew step, not a_max
+    for _ in range(200):
+        q_lim, q_plain = limited.step(push), plain.step(push)
+    assert q_plain[2] == model.q_min[2]  # the plain transition: on the clamp
+    margin = config.limits["position_margin_mm"]
+    assert q_lim[2] >= model.q_min[2] + 0.5 * margin and limited.applied[2] == 0.0  # braked short of it
+    # and in the evaluator's metrics the moving steps are the limited ones
+    from boomd.controllers.base import Controller
+    from boomd.evaluate import run_hole
+    from boomd.plans import Hole
+
+    class Push(Controller):
+        name = "push"
+
+        def command(self, q, hole, pose=None, previous=None):
+            return push
+
+    hole = Hole("H", np.array([6800.0, 0.0, 0.0]), np.array([9800.0, 0.0, 0.0]))
+    _, _, trace = run_hole(model, Push(model), make_backend("limited", model), hole, start, max_steps=60)
+    assert trace["rates"][0, 2] == pytest.approx(-p.slew_step[2]) and trace["rates"][-1, 2] == 0.0

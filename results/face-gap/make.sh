@@ -35,11 +35,15 @@ if [ "${1:-}" != "--table" ]; then
       $PY -m boomd eval --plan $PLAN --controller $spec --start $start --quiet --json $D/eval/$r-$start.json > /dev/null
     done
     $PY -m boomd eval --plan policies/heldout-seed31415-n100.yaml --controller $spec --start home --quiet --json $D/eval/$r-home100.json > /dev/null
+    $PY -m boomd eval --plan $PLAN --controller $spec --start sequential --backend limited --quiet --json $D/eval/$r-limited.json > /dev/null
     for ko in true false; do
       $PY -m boomd demo --plan $PLAN --controller $spec --set output.keep_out=$ko --log-dir /tmp/face-gap-$r-$ko \
           --json $D/eval/$r-hil-keepout-$ko.json --quiet > /dev/null
     done
   done
+  # the shipped policy and resolved-rate behind the limit layer too (their other rows are results/hil's)
+  $PY -m boomd eval --plan $PLAN --controller policy:default --start sequential --backend limited --quiet --json $D/eval/v6-limited.json > /dev/null
+  $PY -m boomd eval --plan $PLAN --controller resolved-rate --start sequential --backend limited --quiet --json $D/eval/resolved-rate-limited.json > /dev/null
 fi
 $PY - "$D" $RUNS <<'PYEOF' > $D/README.md
 import json, sys
@@ -49,16 +53,24 @@ d, runs = Path(sys.argv[1]), sys.argv[2:]
 load = lambda p: json.loads(Path(p).read_text())  # noqa: E731
 rows = {"v6": {"run": "policies/training/hil-v6/run.json", "sequential": "results/face-trade/v6-sequential.json",
                "home": "results/face-trade/v6-home.json", "home100": "policies/eval/heldout-seed31415-home.json",
-               "on": "results/hil/policy-default-hil.json", "off": "results/hil/policy-default-nokeepout.json"}}
+               "on": "results/hil/policy-default-hil.json", "off": "results/hil/policy-default-nokeepout.json",
+               "limited": d / "eval/v6-limited.json"}}
 for r in runs:
     rows[r] = {"run": d / f"training/{r}-run.json", "sequential": d / f"eval/{r}-sequential.json",
                "home": d / f"eval/{r}-home.json", "home100": d / f"eval/{r}-home100.json",
-               "on": d / f"eval/{r}-hil-keepout-true.json", "off": d / f"eval/{r}-hil-keepout-false.json"}
+               "on": d / f"eval/{r}-hil-keepout-true.json", "off": d / f"eval/{r}-hil-keepout-false.json",
+               "limited": d / f"eval/{r}-limited.json"}
 
 
 def face(r):
     f = [h["face_overshoot_mm"] for h in r["holes"]]
     return max(f), sum(x > 0.5 for x in f)
+
+
+def short(r):
+    out = [f"{x['id']} ({max(x['current_mm'], x['preview_mm']):.1f} mm)" for x in r["holes"]
+           if max(x["current_mm"], x["preview_mm"]) > 0.5]
+    return ", ".join(out) or "none"
 
 
 def missed(h):
@@ -81,8 +93,8 @@ print("(100, from home). HIL: `boomd demo`, the packaged output stage (finish st
 print("keep-out on and off (`--set output.keep_out=false`: the policy alone at the face).\n")
 print("| policy | face weight | range push | kinematic sequential: steps | × bound | face max mm | holes over 0.5 mm | "
       "from home (100): ε mm | × bound | face max mm | HIL keep-out on: steps | × bound | face max mm | ALIGNED (daemon) | "
-      "HIL keep-out off: steps | face max mm | holes over 0.5 mm | ALIGNED |")
-print("|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---|---:|---:|---:|---|")
+      "HIL keep-out off: steps | face max mm | holes over 0.5 mm | ALIGNED | behind the limit layer: holes ending over 0.5 mm |")
+print("|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---|---:|---:|---:|---|---|")
 for name, p in rows.items():
     cfg = load(p["run"])["config"]
     seq, h100, on, off = (load(p[k]) for k in ("sequential", "home100", "on", "off"))
@@ -92,7 +104,11 @@ for name, p in rows.items():
           f"{s['steps_ratio_to_bound_mean']:.2f} | {fs[0]:.1f} | {fs[1]} | {k['eps_current_mm']:.3f} / {k['eps_preview_mm']:.3f} | "
           f"{k['steps_ratio_to_bound_mean']:.3f} | {fk[0]:.1f} | {hon['steps_to_align_mean']:.1f} | {hon['steps_ratio_to_bound_mean']:.2f} | "
           f"{fon[0]:.2f} | {sum(x['daemon_aligned'] for x in on['holes'])}/{len(on['holes'])}, missed: {missed(on)} | "
-          f"{hoff['steps_to_align_mean']:.1f} | {foff[0]:.1f} | {foff[1]} | {sum(x['daemon_aligned'] for x in off['holes'])}/{len(off['holes'])} |")
+          f"{hoff['steps_to_align_mean']:.1f} | {foff[0]:.1f} | {foff[1]} | {sum(x['daemon_aligned'] for x in off['holes'])}/{len(off['holes'])} | "
+          f"{short(load(p['limited']))} |")
+rl = load(d / "eval/resolved-rate-limited.json")
+print(f"\nBehind the limit layer (`boomd eval --backend limited`: the kinematic transition behind the packaged config's rate, "
+      f"slew and braking, no valves, no finish stage; sequential), resolved-rate ends {short(rl)} over 0.5 mm.")
 print("\nThe must-show these rows are held to (the precision issue): no hole's bit past the face plane by more than 0.5 mm,")
 print("kinematic and HIL, with the keep-out on and off; every hole ALIGNED at precision in HIL; from home on the 100-hole")
 print("plan ≤ 0.05 mm and ≤ 1.15× the bound.\n")
@@ -140,6 +156,11 @@ for hole_id in missed_by:
     print(f"  {model.joint_names[j]} ({tuned[:, j].min():.0f}-{tuned[:, j].max():.0f} % of its range against v6's {final['v6'][j]:.0f} % and "
           f"resolved-rate's {final['resolved-rate'][j]:.0f} %), a posture family where the last millimetres along")
     print("  the feed need the parked prismatic joints or a large turn of the others, so the finish stage sends nothing.")
+    v6_lim = next(x for x in load(rows["v6"]["limited"])["holes"] if x["id"] == hole_id)
+    rr_lim = next(x for x in rl["holes"] if x["id"] == hole_id)
+    print(f"  Behind the limit layer alone (`--backend limited`, no finish stage) v6 too ends it "
+          f"{max(v6_lim['current_mm'], v6_lim['preview_mm']):.1f} mm off (resolved-rate "
+          f"{max(rr_lim['current_mm'], rr_lim['preview_mm']):.2f} mm): in HIL the finish stage rescues v6's posture, not the fine-tunes'.")
     print("  v6's own success there is narrow (without the keep-out it misses it too), and every fine-tune here has lost it;")
     print("  the range costs (f4, f5) and the short-reach training targets (f6) have not brought it back.")
 print("- So none is shipped: the shipped policy must align every hole in HIL. The face-gap observation stays available")
