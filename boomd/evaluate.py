@@ -27,12 +27,10 @@ class LimitedKinematicBoom(KinematicBoom):
     joint sit at its very end. `applied` is what the limit layer let through, the metrics' rates."""
 
     def __init__(self, model: BoomModel):
-        from boomd.config import load_config
-        from boomd.limits import LimitParams
+        from boomd.limits import packaged_output_stage
 
-        config = load_config(None)
-        super().__init__(model, 1.0 / config.dt)
-        self.limits = LimitParams.from_config(config, model)
+        super().__init__(model)
+        self.limits, _ = packaged_output_stage(model, self.dt)
         self.applied = np.zeros(model.n_joints)
 
     def reset(self, q) -> np.ndarray:

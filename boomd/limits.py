@@ -175,6 +175,18 @@ def keep_out_project(p: LimitParams, k: KeepOut, u, v, free=None):
     return u - excess * jn * p.rate_limit / reach
 
 
+def packaged_output_stage(model, dt: float) -> "tuple[LimitParams, Compensation | None]":
+    """The limit layer and deadband compensation of the packaged daemon config: what a policy runs
+    behind (the trainer's loop, `boomd eval --backend limited`), at its control period `dt`."""
+    from boomd.config import load_config
+    from boomd.errors import BoomdError
+
+    config = load_config(None)
+    if abs(config.dt - dt) > 1e-12:
+        raise BoomdError(f"stepping at {1 / dt:g} Hz but the packaged daemon config runs at {1 / config.dt:g} Hz")
+    return LimitParams.from_config(config, model), Compensation.from_config(config, model)
+
+
 def calibrated_deadband(config, model) -> np.ndarray:
     """Each joint's valve deadband as the daemon config's `actuator.deadband_fraction` calibrates it
     (joint units per s; one value or one per joint). A fraction of the valve's full flow, a_max: it

@@ -238,7 +238,7 @@ def sign_reversals(rates, a_max) -> np.ndarray:
 def face_plane_x_mm(collar_x_mm, start_tip_x_mm, xp=np):
     """The face plane a seek must keep the bit behind until the collar is reached: x = the collar's x,
     or the bit's x when the seek began if it began past that (it starts at the last hole, on the face)."""
-    return np.maximum(collar_x_mm, start_tip_x_mm) if xp is np else xp.maximum(collar_x_mm, start_tip_x_mm)
+    return xp.maximum(collar_x_mm, start_tip_x_mm)
 
 
 def face_overshoot_mm(tip_x_mm, current_norm_mm, collar_x_mm: float, start_tip_x_mm: float,

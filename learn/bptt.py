@@ -49,7 +49,7 @@ from torch import nn
 from boomd import actuator
 from boomd.actuator import EncoderParams, ValveParams, ValveRanges
 from boomd.errors import BoomdError
-from boomd.limits import Compensation, LimitParams, bound, compensate
+from boomd.limits import bound, compensate, packaged_output_stage
 from boomd.kinematics import Pose, forward
 from boomd.model import BoomModel, load_model
 from boomd.plans import FACE_DISTANCE_MM, sample_holes
@@ -135,16 +135,6 @@ class BpttConfig:
         if unknown:
             raise BoomdError(f"unknown bptt config keys: {', '.join(sorted(unknown))}")
         return cls(**data)
-
-
-def packaged_output_stage(model: BoomModel, dt: float) -> tuple[LimitParams, Compensation | None]:
-    """The limit layer and deadband compensation of the packaged daemon config (what the policy runs behind)."""
-    from boomd.config import load_config
-
-    config = load_config(None)
-    if abs(config.dt - dt) > 1e-12:
-        raise BoomdError(f"training at {1 / dt:g} Hz but the packaged daemon config runs at {1 / config.dt:g} Hz")
-    return LimitParams.from_config(config, model), Compensation.from_config(config, model)
 
 
 class Actor(nn.Module):
@@ -293,18 +283,16 @@ class Trainer:
         plane = face_plane_x_mm(collar[:, 0], start_x, xp=torch)
         past = torch.relu(pose.tip_mm[:, 0] - plane) * (dc.detach() > ALIGN_TOL_MM)
         cost = self.cfg.smooth_weight * jerk + self.cfg.face_weight * past
-        if q is not None and self.cfg.range_weight > 0.0:
+        push = request is not None and self.cfg.range_push_weight > 0.0
+        if q is not None and (self.cfg.range_weight > 0.0 or push):
             r = self.roll
-            band = self.cfg.range_margin * (r.q_max - r.q_min)
-            depth = torch.relu(1.0 - torch.minimum(q - r.q_min, r.q_max - q) / band)
-            cost = cost + self.cfg.range_weight * depth.sum(-1)
-        if q is not None and request is not None and self.cfg.range_push_weight > 0.0:
-            r = self.roll
-            band = self.cfg.range_margin * (r.q_max - r.q_min)
             low, high = q - r.q_min, r.q_max - q
-            depth = torch.relu(1.0 - torch.minimum(low, high) / band).detach()
-            toward = torch.where(low < high, -request, request) / r.a_max
-            cost = cost + self.cfg.range_push_weight * (depth * torch.relu(toward)).sum(-1)
+            depth = torch.relu(1.0 - torch.minimum(low, high) / (self.cfg.range_margin * (r.q_max - r.q_min)))
+            if self.cfg.range_weight > 0.0:
+                cost = cost + self.cfg.range_weight * depth.sum(-1)
+            if push:
+                toward = torch.where(low < high, -request, request) / r.a_max
+                cost = cost + self.cfg.range_push_weight * (depth.detach() * torch.relu(toward)).sum(-1)
         return cost
 
     def output_stage(self, u, q, flow, prev_u, engaged, through):

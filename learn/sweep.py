@@ -259,15 +259,17 @@ def load_reuse(path) -> list[dict]:
 
 
 def _reused(job: dict, reuse) -> dict | None:
-    """The reused summary of this job, if one was made with exactly its configuration; a summary
-    of the same name made otherwise is refused (learn.rundir.RunMismatch), as a run directory is."""
-    from learn.rundir import RunMismatch
+    """The reused summary of this job, if one was made with its configuration (compared as a run
+    directory's is: learn.rundir.config_differences); a summary of the same name made otherwise is
+    refused (learn.rundir.RunMismatch)."""
+    from learn.config import TrainConfig
+    from learn.rundir import RunMismatch, config_differences
 
     for row in reuse:
         if row["name"] == run_name(job):
-            if row["job"] != job:
-                keys = sorted(k for k in set(row["job"]) | set(job) if row["job"].get(k) != job.get(k))
-                raise RunMismatch(f"{run_name(job)} (reused results: {', '.join(keys)} differ)")
+            diffs = config_differences(row["job"], TrainConfig.from_dict(job).to_dict())
+            if diffs:
+                raise RunMismatch(f"{run_name(job)} (reused results: {', '.join(diffs)} differ)")
             return {"job": job, "name": row["name"], **{k: row[k] for k in RESULT_KEYS}}
     return None
 

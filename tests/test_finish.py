@@ -37,9 +37,9 @@ def _hole_near(model, q, offset_mm, turn_rad=0.0, length_mm=3000.0):
 
 
 def _finisher(config, model):
-    f = wrap(make_controller("resolved-rate", model), config, model)
-    assert isinstance(f, Finisher)
-    return f
+    from boomd.benchmarks.finish import finisher
+
+    return finisher(config, model)
 
 
 def _plan(f, model, q, hole):
