@@ -46,7 +46,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from boomd import actuator
+from boomd import actuator, ik
 from boomd.actuator import EncoderParams, ValveParams, ValveRanges
 from boomd.errors import BoomdError
 from boomd.limits import bound, compensate, packaged_output_stage
@@ -111,6 +111,15 @@ class BpttConfig:
     # depth as above: the depth cost alone has no gradient once a joint is parked (the clamp and the limit
     # layer's braking cut it), so a policy that keeps pushing a joint into its end never learns to let go
     range_push_weight: float = 0.0
+    # cost per step of the time to go: the steps the slowest joint still needs, at a_max, to the posture
+    # that reaches the hole nearest the episode's start (boomd.ik.solve_batch from the start, in steps of
+    # travel), a soft max over joints (temperature time_softness_steps), while the errors add up to more
+    # than time_gate_mm. The window (2 s) is too short for the Cartesian costs to say that the slow joints
+    # (the telescope, the feed extension) must run from the first step; this is the time-optimal
+    # problem's own cost to go, and 30x it at the window's end is its value.
+    time_weight: float = 0.0
+    time_softness_steps: float = 2.0
+    time_gate_mm: float = 20.0
     distance_weight: float = 0.0      # extra cost per step and metre of ‖δc‖ + ‖δp‖ (time pressure far from the hole,
                                       # where the precision log's pull has faded and the face cost dominates)
     # Below the deadband the valve passes nothing, so the exact gradient is zero there and a policy
@@ -201,6 +210,8 @@ class Rollouts:
         self.gain = torch.ones(n, model.n_joints, dtype=dtype)
         self.deadband = torch.zeros(n, model.n_joints, dtype=dtype)
         self.start_x = torch.zeros(n, dtype=dtype)  # the bit's x when the episode started (face keep-out)
+        self.goal = torch.zeros(n, model.n_joints, dtype=dtype)  # the reaching posture nearest the start (time cost)
+        self.goal_ok = torch.zeros(n, dtype=torch.bool)
         self.reset(np.arange(n))
         # Stagger the episodes so a batch mixes far-away and nearly-aligned booms.
         self.t[:] = rng.integers(0, cfg.horizon // cfg.window, n) * cfg.window
@@ -220,6 +231,8 @@ class Rollouts:
             q[keep] = self.q[ti][keep]
         self.q[ti] = q
         self.start_x[ti] = forward(self.model, q, xp=torch).tip_mm[:, 0]
+        if cfg.time_weight > 0.0:
+            self._set_goals(ti)
         self.t[idx] = 0
         self.flow[ti] = 0.0
         self.prev_u[ti] = 0.0
@@ -230,6 +243,17 @@ class Rollouts:
             self.dead[ti] = torch.as_tensor(v.dead_time_s, dtype=self.q.dtype)
             self.gain[ti] = torch.as_tensor(v.gain, dtype=self.q.dtype)
             self.deadband[ti] = torch.as_tensor(v.deadband, dtype=self.q.dtype)
+
+
+    def _set_goals(self, ti) -> None:
+        """Each restarted rollout's reaching posture nearest its start, in steps of travel (no goal,
+        hence no time cost, where the solve does not reach the hole)."""
+        for i in ti.tolist():
+            collar, toe = self.collar[i].numpy(), self.toe[i].numpy()
+            q, ec, ep, _ = ik.solve_batch(self.model, collar, toe, self.q[i].numpy()[None],
+                                          control_hz=self.cfg.control_hz)
+            self.goal[i] = torch.as_tensor(q[0], dtype=self.goal.dtype)
+            self.goal_ok[i] = bool(ec[0] <= ALIGN_TOL_MM and ep[0] <= ALIGN_TOL_MM)
 
 
 class Trainer:
@@ -295,6 +319,14 @@ class Trainer:
                 cost = cost + self.cfg.range_push_weight * (depth.detach() * torch.relu(toward)).sum(-1)
         return cost
 
+    def time_to_go(self, q, dc, dp):
+        """Steps the slowest joint still needs to the rollout's goal posture (a soft max), where the time
+        cost applies: zero near the hole (the Cartesian costs choose the final posture there)."""
+        r, tau = self.roll, self.cfg.time_softness_steps
+        steps = torch.abs(q - r.goal) / (r.a_max * self.dt)
+        soft = tau * torch.logsumexp(steps / tau, dim=-1)
+        return soft * (r.goal_ok & ((dc + dp).detach() > self.cfg.time_gate_mm))
+
     def output_stage(self, u, q, flow, prev_u, engaged, through):
         """The daemon's output stage on the rollouts: the limit layer for all, the deadband compensation
         (then the final bound) for those `through` the valves. Returns (rates, engaged')."""
@@ -344,6 +376,8 @@ class Trainer:
             pose = forward(model, q, xp=torch)
             cost, dc, dp = self.step_cost(pose, collar, toe, u)
             cost = cost + self.extra_cost(pose, dc, u, prev_u, collar, r.start_x, q, request)
+            if cfg.time_weight > 0.0:
+                cost = cost + cfg.time_weight * self.time_to_go(q, dc, dp)
             prev_u = u
             total = total + cost
         total = total + cfg.terminal_weight * cost
@@ -433,7 +467,7 @@ class Trainer:
                  "actor": self.actor.state_dict(), "opt": self.opt.state_dict(), "sched": self.sched.state_dict(),
                  "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "history": self.history,
                  "roll": {k: getattr(r, k) for k in ("q", "collar", "toe", "t", "flow", "prev_u", "lag", "dead", "gain", "deadband", "engaged",
-                                                   "start_x")}}
+                                                   "start_x", "goal", "goal_ok")}}
         tmp = self.checkpoint_path().with_suffix(".tmp")
         torch.save(state, tmp)
         tmp.replace(self.checkpoint_path())
@@ -625,6 +659,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="of the training targets, drawn with the face at the near 5 %% of its distances (default 0)")
     p.add_argument("--range-push-weight", type=float, default=d.range_push_weight,
                    help="cost per step of the requested rate toward a range end, in the range margin (default 0)")
+    p.add_argument("--time-weight", type=float, default=d.time_weight,
+                   help="cost per step of the slowest joint's steps to go to the reaching posture nearest the start")
+    p.add_argument("--time-softness-steps", type=float, default=d.time_softness_steps)
+    p.add_argument("--time-gate-mm", type=float, default=d.time_gate_mm)
     p.add_argument("--distance-weight", type=float, default=d.distance_weight,
                    help="extra cost per step and metre of collar + toe error (time pressure; default %(default)s)")
     p.add_argument("--sequential-fraction", type=float, default=d.sequential_fraction,

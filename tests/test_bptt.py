@@ -186,3 +186,32 @@ def test_short_reach_fraction_draws_that_part_of_the_pool_at_the_near_face(model
     near = short.pool_collar[-50:, 0].numpy()
     assert near.min() >= lo - 1e-9 and near.max() <= lo + 0.05 * (hi - lo) + 1e-9
     assert (plain.pool_collar[:, 0].numpy() <= lo + 0.05 * (hi - lo)).mean() < 0.15
+
+
+def test_time_weight_costs_the_slowest_joints_steps_to_the_goal_posture_nearest_the_start(model, tmp_path):
+    """--time-weight: each rollout gets the reaching posture nearest its start (solved at reset, in
+    steps of travel); the cost is the slowest joint's steps to go there (a soft max), so its gradient
+    falls on the joint that limits the move, and none is left near the hole or where no goal was found."""
+    from boomd.ik import residuals
+
+    trainer = Trainer(tiny(time_weight=0.1, time_softness_steps=1.0, time_gate_mm=20.0), model, tmp_path / "a")
+    r = trainer.roll
+    assert r.goal_ok.all()
+    for i in range(len(r.q)):
+        ec, ep = residuals(model, r.goal[i].numpy(), r.collar[i].numpy(), r.toe[i].numpy())
+        assert ec <= 10.0 and ep <= 10.0  # the goal reaches the rollout's own hole
+    step = torch.tensor(model.a_max, dtype=torch.float64) * trainer.dt
+    q = r.goal.clone()
+    q[0, 2] -= 50 * step[2]  # the telescope 50 steps short, every other joint one step off
+    q[0, [0, 1, 3, 4, 5, 6, 7]] += step[[0, 1, 3, 4, 5, 6, 7]]
+    q.requires_grad_(True)
+    far = torch.full((len(q),), 100.0, dtype=torch.float64)
+    ttg = trainer.time_to_go(q, far, far)
+    assert 50.0 <= float(ttg[0].detach()) <= 50.0 + 1e-6 + float(np.log(8))  # the soft max of 50 and seven 1s
+    ttg[0].backward()
+    grad = q.grad[0] * step  # per step of travel
+    assert grad[2] < -0.99 and grad[[0, 1, 3, 4, 5, 6, 7]].abs().max() < 1e-6  # the telescope, toward its goal
+    near = torch.full((len(q),), 5.0, dtype=torch.float64)  # collar + toe 10 mm: within the gate
+    assert float(trainer.time_to_go(q, near, near).abs().max()) == 0.0
+    r.goal_ok[1:] = False
+    assert (trainer.time_to_go(q, far, far)[1:] == 0.0).all()
