@@ -118,6 +118,10 @@ class BpttConfig:
     # (the telescope, the feed extension) must run from the first step; this is the time-optimal
     # problem's own cost to go, and 30x it at the window's end is its value.
     time_weight: float = 0.0
+    # divide each rollout's time cost by its move's own length (the goal's steps from the start, at least
+    # 10): the fraction of the move still to go, so a short move weighs as much as a long one (the
+    # evaluation's steps / bound is a mean of per-hole ratios)
+    time_per_move: bool = False
     time_softness_steps: float = 2.0
     time_gate_mm: float = 20.0
     distance_weight: float = 0.0      # extra cost per step and metre of ‖δc‖ + ‖δp‖ (time pressure far from the hole,
@@ -212,6 +216,7 @@ class Rollouts:
         self.start_x = torch.zeros(n, dtype=dtype)  # the bit's x when the episode started (face keep-out)
         self.goal = torch.zeros(n, model.n_joints, dtype=dtype)  # the reaching posture nearest the start (time cost)
         self.goal_ok = torch.zeros(n, dtype=torch.bool)
+        self.goal_steps = torch.ones(n, dtype=dtype)  # the goal's steps from the start (the move's length)
         self.reset(np.arange(n))
         # Stagger the episodes so a batch mixes far-away and nearly-aligned booms.
         self.t[:] = rng.integers(0, cfg.horizon // cfg.window, n) * cfg.window
@@ -254,6 +259,8 @@ class Rollouts:
                                           control_hz=self.cfg.control_hz)
             self.goal[i] = torch.as_tensor(q[0], dtype=self.goal.dtype)
             self.goal_ok[i] = bool(ec[0] <= ALIGN_TOL_MM and ep[0] <= ALIGN_TOL_MM)
+            travel = np.abs(q[0] - self.q[i].numpy()) / (self.model.a_max / self.cfg.control_hz)
+            self.goal_steps[i] = float(travel.max())
 
 
 class Trainer:
@@ -325,6 +332,8 @@ class Trainer:
         r, tau = self.roll, self.cfg.time_softness_steps
         steps = torch.abs(q - r.goal) / (r.a_max * self.dt)
         soft = tau * torch.logsumexp(steps / tau, dim=-1)
+        if self.cfg.time_per_move:
+            soft = soft / torch.clamp(r.goal_steps, min=10.0)
         return soft * (r.goal_ok & ((dc + dp).detach() > self.cfg.time_gate_mm))
 
     def output_stage(self, u, q, flow, prev_u, engaged, through):
@@ -467,7 +476,7 @@ class Trainer:
                  "actor": self.actor.state_dict(), "opt": self.opt.state_dict(), "sched": self.sched.state_dict(),
                  "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "history": self.history,
                  "roll": {k: getattr(r, k) for k in ("q", "collar", "toe", "t", "flow", "prev_u", "lag", "dead", "gain", "deadband", "engaged",
-                                                   "start_x", "goal", "goal_ok")}}
+                                                   "start_x", "goal", "goal_ok", "goal_steps")}}
         tmp = self.checkpoint_path().with_suffix(".tmp")
         torch.save(state, tmp)
         tmp.replace(self.checkpoint_path())
@@ -661,6 +670,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="cost per step of the requested rate toward a range end, in the range margin (default 0)")
     p.add_argument("--time-weight", type=float, default=d.time_weight,
                    help="cost per step of the slowest joint's steps to go to the reaching posture nearest the start")
+    p.add_argument("--time-per-move", action="store_true",
+                   help="the time cost as the fraction of each move still to go (short moves weigh as much as long ones)")
     p.add_argument("--time-softness-steps", type=float, default=d.time_softness_steps)
     p.add_argument("--time-gate-mm", type=float, default=d.time_gate_mm)
     p.add_argument("--distance-weight", type=float, default=d.distance_weight,

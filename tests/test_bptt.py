@@ -215,3 +215,18 @@ def test_time_weight_costs_the_slowest_joints_steps_to_the_goal_posture_nearest_
     assert float(trainer.time_to_go(q, near, near).abs().max()) == 0.0
     r.goal_ok[1:] = False
     assert (trainer.time_to_go(q, far, far)[1:] == 0.0).all()
+
+
+def test_time_per_move_divides_the_time_cost_by_the_moves_own_length(model, tmp_path):
+    """--time-per-move: the fraction of the move still to go (at the start 1 for a move of 10 steps or
+    more), so a short move's delay costs as much as a long one's."""
+    from boomd import ik
+
+    trainer = Trainer(tiny(time_weight=1.0, time_per_move=True, time_softness_steps=1e-3), model, tmp_path / "a")
+    r = trainer.roll
+    travel = (np.abs(r.goal.numpy() - r.q.numpy()) / ik.step_size(model)).max(-1)
+    torch.testing.assert_close(r.goal_steps, torch.as_tensor(travel, dtype=torch.float64))
+    far = torch.full((len(r.q),), 100.0, dtype=torch.float64)
+    at_start = trainer.time_to_go(r.q, far, far)
+    expected = torch.as_tensor(travel / np.maximum(travel, 10.0), dtype=torch.float64)
+    torch.testing.assert_close(at_start, expected, atol=1e-2, rtol=0)
