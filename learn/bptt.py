@@ -47,6 +47,7 @@ import torch
 from torch import nn
 
 from boomd import actuator, ik
+from boomd.bound import UnreachableHole, time_optimal, travel_steps
 from boomd.actuator import EncoderParams, ValveParams, ValveRanges
 from boomd.errors import BoomdError
 from boomd.limits import bound, compensate, packaged_output_stage
@@ -122,6 +123,10 @@ class BpttConfig:
     # 10): the fraction of the move still to go, so a short move weighs as much as a long one (the
     # evaluation's steps / bound is a mean of per-hole ratios)
     time_per_move: bool = False
+    # the goal posture: "nearest" (bounded DLS from the start, minimal norm in steps of travel: ~2 ms) or
+    # "bound" (boomd.bound's time-optimal posture from the start, within the 10 mm metric: ~40 ms a reset,
+    # about a quarter shorter a move, and the one the evaluation's steps / bound measures against)
+    time_goal: str = "nearest"
     time_softness_steps: float = 2.0
     time_gate_mm: float = 20.0
     distance_weight: float = 0.0      # extra cost per step and metre of ‖δc‖ + ‖δp‖ (time pressure far from the hole,
@@ -254,13 +259,19 @@ class Rollouts:
         """Each restarted rollout's reaching posture nearest its start, in steps of travel (no goal,
         hence no time cost, where the solve does not reach the hole)."""
         for i in ti.tolist():
-            collar, toe = self.collar[i].numpy(), self.toe[i].numpy()
-            q, ec, ep, _ = ik.solve_batch(self.model, collar, toe, self.q[i].numpy()[None],
-                                          control_hz=self.cfg.control_hz)
-            self.goal[i] = torch.as_tensor(q[0], dtype=self.goal.dtype)
-            self.goal_ok[i] = bool(ec[0] <= ALIGN_TOL_MM and ep[0] <= ALIGN_TOL_MM)
-            travel = np.abs(q[0] - self.q[i].numpy()) / (self.model.a_max / self.cfg.control_hz)
-            self.goal_steps[i] = float(travel.max())
+            collar, toe, start = self.collar[i].numpy(), self.toe[i].numpy(), self.q[i].numpy()
+            q, ec, ep, _ = ik.solve_batch(self.model, collar, toe, start[None], control_hz=self.cfg.control_hz)
+            goal, ok = q[0], bool(ec[0] <= ALIGN_TOL_MM and ep[0] <= ALIGN_TOL_MM)
+            if self.cfg.time_goal == "bound":
+                try:
+                    goal = time_optimal(self.model, collar, toe, start, known=q if ok else None, tol_mm=ALIGN_TOL_MM,
+                                        control_hz=self.cfg.control_hz).q
+                    ok = True
+                except UnreachableHole:
+                    ok = False
+            self.goal[i] = torch.as_tensor(goal, dtype=self.goal.dtype)
+            self.goal_ok[i] = ok
+            self.goal_steps[i] = float(travel_steps(self.model, goal, start, self.cfg.control_hz))
 
 
 class Trainer:
@@ -672,6 +683,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="cost per step of the slowest joint's steps to go to the reaching posture nearest the start")
     p.add_argument("--time-per-move", action="store_true",
                    help="the time cost as the fraction of each move still to go (short moves weigh as much as long ones)")
+    p.add_argument("--time-goal", choices=("nearest", "bound"), default=d.time_goal,
+                   help="the time cost's goal posture: nearest the start (DLS) or the time-optimal bound's")
     p.add_argument("--time-softness-steps", type=float, default=d.time_softness_steps)
     p.add_argument("--time-gate-mm", type=float, default=d.time_gate_mm)
     p.add_argument("--distance-weight", type=float, default=d.distance_weight,

@@ -230,3 +230,22 @@ def test_time_per_move_divides_the_time_cost_by_the_moves_own_length(model, tmp_
     at_start = trainer.time_to_go(r.q, far, far)
     expected = torch.as_tensor(travel / np.maximum(travel, 10.0), dtype=torch.float64)
     torch.testing.assert_close(at_start, expected, atol=1e-2, rtol=0)
+
+
+def test_time_goal_bound_takes_the_time_optimal_posture_no_longer_a_move_than_the_nearest(model, tmp_path):
+    """--time-goal bound: the goal is boomd.bound's time-optimal posture from each start (within the 10 mm
+    metric), seeded with the nearest one, so its move is never longer."""
+    from boomd.bound import time_optimal
+    from boomd.ik import residuals
+
+    nearest = Trainer(tiny(rollouts=8, time_weight=1.0), model, tmp_path / "a").roll
+    bound = Trainer(tiny(rollouts=8, time_weight=1.0, time_goal="bound"), model, tmp_path / "b").roll
+    torch.testing.assert_close(bound.q, nearest.q)  # the same starts and holes (same seed)
+    assert bound.goal_ok.all()
+    assert (bound.goal_steps <= nearest.goal_steps + 1e-9).all() and (bound.goal_steps < nearest.goal_steps).any()
+    i = 0
+    ref = time_optimal(model, bound.collar[i].numpy(), bound.toe[i].numpy(), bound.q[i].numpy(),
+                       known=nearest.goal[i].numpy()[None], tol_mm=10.0)
+    assert float(bound.goal_steps[i]) == pytest.approx(ref.steps_real)
+    ec, ep = residuals(model, bound.goal[i].numpy(), bound.collar[i].numpy(), bound.toe[i].numpy())
+    assert ec <= 10.0 and ep <= 10.0
