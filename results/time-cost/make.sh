@@ -1,0 +1,162 @@
+#!/usr/bin/env bash
+# The time cost (the precision issue's speed must-shows): the shipped policy (v6) fine-tuned with a cost on
+# the slowest joint's steps to go to a goal posture fixed at each reset (learn.bptt --time-weight). Not
+# shipped: a measured step (results/time-cost/README.md).
+#
+# Training (from the repository root; each 2000 steps on one torch thread, 10-25 min on this 2-core machine;
+# everything not named is v6's own training command, policies/training/hil-v6/run.json):
+#   V6="--domain-randomization --dr-fraction 0.75 --compensation --previous-command --dr-deadband-gradient straight-through --precision-scale-mm 0.25 --face-weight 2.0 --sequential-fraction 0.8 --distance-weight 30 --init-from policies/bptt-dh-preview-hil-v6.npz --iterations 2000 --eval-every 500"
+#   python -m learn.bptt --out runs/time/t0.1 --seed 6 --lr 2e-4 $V6 --time-weight 0.1
+#   python -m learn.bptt --out runs/time/t0.3 --seed 6 --lr 2e-4 $V6 --time-weight 0.3
+#   python -m learn.bptt --out runs/time/t1.0 --seed 6 --lr 2e-4 $V6 --time-weight 1.0
+#   python -m learn.bptt --out runs/time/t3.0 --seed 6 --lr 2e-4 $V6 --time-weight 3.0
+#   python -m learn.bptt --out runs/time/ft-w1-h40 --seed 31 --lr 5e-4 --window 40 $V6 --time-weight 1.0
+#   python -m learn.bptt --out runs/time/b-pm-w10 --seed 32 --lr 2e-4 $V6 --time-weight 10 --time-per-move --time-goal bound
+#
+# make.sh          export the runs (EVAL_RUNS: only these, default all), evaluate each (`boomd eval`: the 30-hole
+#                  held-out plan sequential behind the limit layer and on the kinematic model, the 100-hole plan
+#                  from home; the HIL demo, packaged output stage, lock step, keep-out on and off), write README.md
+# make.sh --table  only rewrite README.md from the committed JSON files
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+PY=${PY:-.venv/bin/python}
+D=results/time-cost
+PLAN=results/hil/heldout-seed606-n30.yaml
+RUNS=${RUNS:-"t0.1 t0.3 t1.0 t3.0 ft-w1-h40 b-pm-w10"}
+if [ "${1:-}" != "--table" ]; then
+  export OMP_NUM_THREADS=1
+  mkdir -p $D/policies $D/training $D/eval
+  for r in ${EVAL_RUNS:-$RUNS}; do
+    $PY -m boomd export runs/time/$r --out $D/policies/$r.npz > /dev/null
+    cp runs/time/$r/log.csv $D/training/$r-log.csv
+    cp runs/time/$r/run.json $D/training/$r-run.json
+    spec=policy:$D/policies/$r.npz
+    $PY -m boomd eval --plan $PLAN --controller $spec --start sequential --backend limited --quiet --json $D/eval/$r-limited.json > /dev/null
+    $PY -m boomd eval --plan $PLAN --controller $spec --start sequential --quiet --json $D/eval/$r-sequential.json > /dev/null
+    $PY -m boomd eval --plan policies/heldout-seed31415-n100.yaml --controller $spec --start home --quiet --json $D/eval/$r-home100.json > /dev/null
+    for ko in true false; do
+      $PY -m boomd demo --plan $PLAN --controller $spec --set output.keep_out=$ko --log-dir /tmp/time-cost-$r-$ko \
+          --json $D/eval/$r-hil-keepout-$ko.json --quiet > /dev/null
+    done
+  done
+fi
+$PY - "$D" $RUNS <<'PYEOF' > $D/README.md
+import json, sys
+from pathlib import Path
+
+d, runs = Path(sys.argv[1]), sys.argv[2:]
+load = lambda p: json.loads(Path(p).read_text())  # noqa: E731
+rows = {
+    "v6 (shipped)": {"run": "policies/training/hil-v6/run.json", "limited": "results/face-gap/eval/v6-limited.json",
+                     "sequential": "results/face-trade/v6-sequential.json", "home100": "policies/eval/heldout-seed31415-home.json",
+                     "on": "results/hil/policy-default-hil.json", "off": "results/hil/policy-default-nokeepout.json"},
+    "resolved-rate": {"run": None, "limited": "results/face-gap/eval/resolved-rate-limited.json",
+                      "sequential": "results/face-trade/resolved-rate-sequential.json",
+                      "home100": "policies/eval/heldout-seed31415-home-resolved-rate.json",
+                      "on": "results/hil/resolved-rate-hil.json", "off": "results/hil/resolved-rate-nokeepout.json"},
+}
+for r in runs:
+    rows[r] = {"run": d / f"training/{r}-run.json", "limited": d / f"eval/{r}-limited.json",
+               "sequential": d / f"eval/{r}-sequential.json", "home100": d / f"eval/{r}-home100.json",
+               "on": d / f"eval/{r}-hil-keepout-true.json", "off": d / f"eval/{r}-hil-keepout-false.json"}
+data = {n: {k: (load(p) if p else None) for k, p in v.items()} for n, v in rows.items()}
+SHORT = 50  # a hole whose bound is under this many steps counts as a short move below
+
+
+def cost(n):
+    if data[n]["run"] is None:
+        return "-", "-"
+    c = data[n]["run"]["config"]
+    w = c.get("time_weight", 0.0)
+    if not w:
+        return "0", "-"
+    how = [c.get("time_goal", "nearest")] + (["per move"] if c.get("time_per_move") else [])
+    if c["window"] != 20 or c["lr"] != 2e-4:
+        how.append(f"window {c['window']}, lr {c['lr']:g}")
+    return f"{w:g}", ", ".join(how)
+
+
+def ratio_split(r):
+    """steps / bound over the short moves and over the rest (the mean is of per-hole ratios)."""
+    short, long_ = [], []
+    for h in r["holes"]:
+        if h["steps_to_align"] is None or not h.get("time_optimal_steps"):
+            continue
+        (short if h["time_optimal_steps"] < SHORT else long_).append(h["steps_to_align"] / h["time_optimal_steps"])
+    mean = lambda x: sum(x) / len(x) if x else float("nan")  # noqa: E731
+    return f"{mean(short):.2f} ({len(short)}) / {mean(long_):.2f}"
+
+
+def hole(r, hole_id):
+    h = next(x for x in r["holes"] if x["id"] == hole_id)
+    return max(h["current_mm"], h["preview_mm"])
+
+
+def aligned(r):
+    return f"{sum(bool(x.get('daemon_aligned')) for x in r['holes'])}/{len(r['holes'])}"
+
+
+print("# The time cost (the precision issue: speed)\n")
+print("Generated by `results/time-cost/make.sh` from the JSON files here (`--table`: this page only); no figure is typed.\n")
+print("The shipped policy reaches the 10 mm metric in 1.96× the time-optimal bound through the HIL loop, against the")
+print("target of 1.5× (results/hil). It is slow where a move is short, and where the time-optimal move uses the boom's")
+print("redundancy differently from the policy's habit (on T018 it retracts the telescope and the feed extension, the slow")
+print("joints, 140 mm past where it needs them, and comes back). Its training window is 20 steps (2 s), too short for the")
+print("Cartesian costs to say that the slow joints must run from the first step. `learn.bptt --time-weight` adds the")
+print("time-optimal problem's own cost to go: per step, the steps the slowest joint still needs at a_max to a goal posture")
+print("fixed at each reset (`--time-goal nearest`: the bounded DLS answer nearest the start; `bound`: the time-optimal")
+print("bound's posture), a soft max over joints, off within 20 mm of the hole; `--time-per-move` divides it by the move's")
+print("length. Here v6 is fine-tuned with it (2000 steps each; make.sh lists the commands). None is shipped (below).\n")
+print("Plans: `results/hil/heldout-seed606-n30.yaml` (30 held-out holes, each seek from where the last ended) and")
+print("`policies/heldout-seed31415-n100.yaml` (100, from home). `limited`: `boomd eval --backend limited` (the kinematic")
+print("model behind the packaged limit layer, no valves, no finish stage). HIL: `boomd demo`, the packaged output stage")
+print("(finish stage, compensation), lock step, with the keep-out on and off (the policy alone at the face).")
+print(f"steps / bound is the mean of per-hole ratios; split: holes whose bound is under {SHORT} steps (how many) / the rest.\n")
+print("| policy | time weight | goal | limited: steps | × bound | short / other | T012 mm | kinematic: steps | × bound | face max mm "
+      "| from home (100): ε mm | × bound | HIL keep-out on: steps | × bound | short / other | moving steps | ALIGNED | face max mm "
+      "| HIL keep-out off: steps | × bound | ALIGNED | face max mm |")
+print("|---|---:|---|---:|---:|---|---:|---:|---:|---:|---|---:|---:|---:|---|---:|---|---:|---:|---:|---|---:|")
+for n, r in data.items():
+    w, how = cost(n)
+    lim, seq, h100, on, off = (r[k] for k in ("limited", "sequential", "home100", "on", "off"))
+    sl, sq, sh, so, sf = (x["summary"] for x in (lim, seq, h100, on, off))
+    print(f"| {n} | {w} | {how} | {sl['steps_to_align_mean']:.1f} | {sl['steps_ratio_to_bound_mean']:.2f} | {ratio_split(lim)} | "
+          f"{hole(lim, 'T012'):.2f} | {sq['steps_to_align_mean']:.1f} | {sq['steps_ratio_to_bound_mean']:.2f} | "
+          f"{sq['face_overshoot_mm_max']:.0f} | {sh['eps_current_mm']:.3f} / {sh['eps_preview_mm']:.3f} | "
+          f"{sh['steps_ratio_to_bound_mean']:.3f} | {so['steps_to_align_mean']:.1f} | {so['steps_ratio_to_bound_mean']:.2f} | "
+          f"{ratio_split(on)} | {so['moving_steps_integrated_mean']:.1f} | {aligned(on)} | {so['face_overshoot_mm_max']:.2f} | "
+          f"{sf['steps_to_align_mean']:.1f} | {sf['steps_ratio_to_bound_mean']:.2f} | {aligned(off)} | {sf['face_overshoot_mm_max']:.0f} |")
+
+tuned = list(runs)
+v6, rr = data["v6 (shipped)"], data["resolved-rate"]
+hs = lambda n, k: data[n][k]["summary"]  # noqa: E731
+print("\nWhat it shows:\n")
+t012 = [n for n in tuned if hole(data[n]["limited"], "T012") <= 0.5]
+print(f"- Behind the limit layer, v6 ends T012 {hole(v6['limited'], 'T012'):.1f} mm off (in HIL the finish stage rescues it);"
+      f" with the time cost {len(t012)} of {len(tuned)} fine-tunes reach it there"
+      + (f" ({', '.join(t012)})" if t012 else "") + ".")
+fast = min(tuned, key=lambda n: hs(n, "on")["steps_to_align_mean"])
+fo = hs(fast, "on")
+print(f"- In HIL (keep-out on) the mean steps to align go from v6's {hs('v6 (shipped)', 'on')['steps_to_align_mean']:.1f} to"
+      f" {fo['steps_to_align_mean']:.1f} at best ({fast}; resolved-rate {hs('resolved-rate', 'on')['steps_to_align_mean']:.1f}),"
+      f" its moving steps {fo['moving_steps_integrated_mean'] / hs('resolved-rate', 'on')['moving_steps_integrated_mean']:.2f}×"
+      f" resolved-rate's (v6 {hs('v6 (shipped)', 'on')['moving_steps_integrated_mean'] / hs('resolved-rate', 'on')['moving_steps_integrated_mean']:.2f}×; target ≤ 1.1×);"
+      f" its steps / bound is {fo['steps_ratio_to_bound_mean']:.2f} (v6 {hs('v6 (shipped)', 'on')['steps_ratio_to_bound_mean']:.2f}),"
+      f" short moves / the rest {ratio_split(data[fast]['on'])} against v6's {ratio_split(v6['on'])}.")
+print(f"- The short moves (bound under {SHORT} steps) carry the mean of ratios: per hole, steps / bound in HIL (keep-out on):")
+short_ids = sorted({h["id"] for n in data for h in data[n]["on"]["holes"] if (h.get("time_optimal_steps") or SHORT) < SHORT})
+for hole_id in short_ids:
+    cells = []
+    for n in data:
+        h = next(x for x in data[n]["on"]["holes"] if x["id"] == hole_id)
+        cells.append(f"{n} {h['steps_to_align']}/{h['time_optimal_steps']}" if h["steps_to_align"] else f"{n} -")
+    print(f"  - {hole_id}: " + ", ".join(cells))
+better = [n for n in tuned if hs(n, "on")["steps_ratio_to_bound_mean"] < hs("v6 (shipped)", "on")["steps_ratio_to_bound_mean"]
+          and all(x.get("daemon_aligned") for x in data[n]["on"]["holes"])]
+best = min(tuned, key=lambda n: hs(n, "on")["steps_ratio_to_bound_mean"])
+print(f"- The best steps / bound in HIL among the fine-tunes is {hs(best, 'on')['steps_ratio_to_bound_mean']:.2f} ({best}); the target is 1.5."
+      + (f" Nearer it than v6, with every hole ALIGNED: {', '.join(better)}." if better else
+         " None is nearer it than v6 with every hole ALIGNED, so none is shipped."))
+print("\nTraining logs and run metadata: `training/` (`<run>-log.csv`, `<run>-run.json`). Policies: `policies/`. Evaluations: `eval/`.")
+PYEOF
+echo "wrote $D/README.md" >&2
