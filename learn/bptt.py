@@ -128,6 +128,11 @@ class BpttConfig:
     # about a quarter shorter a move, and the one the evaluation's steps / bound measures against)
     time_goal: str = "nearest"
     time_softness_steps: float = 2.0
+    # plus this times the mean over joints of each one's steps to its goal: the soft max pulls only the
+    # joint that limits the move, so a joint that is not limiting yet (the feed extension retracting at
+    # full rate while the swing's arc will bring the bit back anyway) is free to overshoot its goal,
+    # which the 20-step window does not see until it is the limiting one
+    time_every_joint: float = 0.0
     time_gate_mm: float = 20.0
     distance_weight: float = 0.0      # extra cost per step and metre of ‖δc‖ + ‖δp‖ (time pressure far from the hole,
                                       # where the precision log's pull has faded and the face cost dominates)
@@ -342,7 +347,7 @@ class Trainer:
         cost applies: zero near the hole (the Cartesian costs choose the final posture there)."""
         r, tau = self.roll, self.cfg.time_softness_steps
         steps = torch.abs(q - r.goal) / (r.a_max * self.dt)
-        soft = tau * torch.logsumexp(steps / tau, dim=-1)
+        soft = tau * torch.logsumexp(steps / tau, dim=-1) + self.cfg.time_every_joint * steps.mean(-1)
         if self.cfg.time_per_move:
             soft = soft / torch.clamp(r.goal_steps, min=10.0)
         return soft * (r.goal_ok & ((dc + dp).detach() > self.cfg.time_gate_mm))
@@ -685,6 +690,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the time cost as the fraction of each move still to go (short moves weigh as much as long ones)")
     p.add_argument("--time-goal", choices=("nearest", "bound"), default=d.time_goal,
                    help="the time cost's goal posture: nearest the start (DLS) or the time-optimal bound's")
+    p.add_argument("--time-every-joint", type=float, default=d.time_every_joint,
+                   help="add this times the mean over joints of each joint's steps to its goal")
     p.add_argument("--time-softness-steps", type=float, default=d.time_softness_steps)
     p.add_argument("--time-gate-mm", type=float, default=d.time_gate_mm)
     p.add_argument("--distance-weight", type=float, default=d.distance_weight,

@@ -249,3 +249,19 @@ def test_time_goal_bound_takes_the_time_optimal_posture_no_longer_a_move_than_th
     assert float(bound.goal_steps[i]) == pytest.approx(ref.steps_real)
     ec, ep = residuals(model, bound.goal[i].numpy(), bound.collar[i].numpy(), bound.toe[i].numpy())
     assert ec <= 10.0 and ep <= 10.0
+
+
+def test_time_every_joint_pulls_a_joint_that_does_not_limit_the_move(model, tmp_path):
+    """--time-every-joint: the soft max leaves a joint that is not limiting without a gradient; the mean
+    over joints gives each one its own pull toward the goal (w / 8 per step of travel)."""
+    trainer = Trainer(tiny(time_weight=1.0, time_every_joint=0.5, time_softness_steps=1.0), model, tmp_path / "a")
+    step = torch.tensor(model.a_max, dtype=torch.float64) * trainer.dt
+    q = trainer.roll.goal.clone()
+    q[0, 2] -= 50 * step[2]  # the telescope limits the move
+    q[0, 7] += 10 * step[7]  # the feed extension 10 steps past its goal
+    q.requires_grad_(True)
+    far = torch.full((len(q),), 100.0, dtype=torch.float64)
+    trainer.time_to_go(q, far, far)[0].backward()
+    grad = q.grad[0] * step
+    assert float(grad[7]) == pytest.approx(0.5 / 8, rel=1e-3)   # pulled back toward its goal
+    assert float(grad[2]) == pytest.approx(-1.0 - 0.5 / 8, rel=1e-3)
