@@ -12,6 +12,9 @@
 #   python -m learn.bptt --out runs/time/t3.0 --seed 6 --lr 2e-4 $V6 --time-weight 3.0
 #   python -m learn.bptt --out runs/time/ft-w1-h40 --seed 31 --lr 5e-4 --window 40 $V6 --time-weight 1.0
 #   python -m learn.bptt --out runs/time/b-pm-w10 --seed 32 --lr 2e-4 $V6 --time-weight 10 --time-per-move --time-goal bound
+#   (the last two continue b-pm-w10: argparse takes the later --init-from and --iterations)
+#   python -m learn.bptt --out runs/time/b-pm-w30 --seed 33 --lr 3e-4 $V6 --iterations 3000 --init-from results/time-cost/policies/b-pm-w10.npz --time-weight 30 --time-per-move --time-goal bound
+#   python -m learn.bptt --out runs/time/b-pm-all --seed 34 --lr 3e-4 $V6 --init-from results/time-cost/policies/b-pm-w10.npz --time-weight 10 --time-every-joint 2.0 --time-per-move --time-goal bound
 #
 # make.sh          export the runs (EVAL_RUNS: only these, default all), evaluate each (`boomd eval`: the 30-hole
 #                  held-out plan sequential behind the limit layer and on the kinematic model, the 100-hole plan
@@ -22,7 +25,7 @@ cd "$(dirname "$0")/../.."
 PY=${PY:-.venv/bin/python}
 D=results/time-cost
 PLAN=results/hil/heldout-seed606-n30.yaml
-RUNS=${RUNS:-"t0.1 t0.3 t1.0 t3.0 ft-w1-h40 b-pm-w10"}
+RUNS=${RUNS:-"t0.1 t0.3 t1.0 t3.0 ft-w1-h40 b-pm-w10 b-pm-all b-pm-w30"}
 if [ "${1:-}" != "--table" ]; then
   export OMP_NUM_THREADS=1
   mkdir -p $D/policies $D/training $D/eval
@@ -143,6 +146,11 @@ print(f"- In HIL (keep-out on) the mean steps to align go from v6's {hs('v6 (shi
       f" resolved-rate's (v6 {hs('v6 (shipped)', 'on')['moving_steps_integrated_mean'] / hs('resolved-rate', 'on')['moving_steps_integrated_mean']:.2f}×; target ≤ 1.1×);"
       f" its steps / bound is {fo['steps_ratio_to_bound_mean']:.2f} (v6 {hs('v6 (shipped)', 'on')['steps_ratio_to_bound_mean']:.2f}),"
       f" short moves / the rest {ratio_split(data[fast]['on'])} against v6's {ratio_split(v6['on'])}.")
+kfast = min(tuned, key=lambda n: hs(n, "sequential")["steps_to_align_mean"])
+print(f"- On the kinematic model (sequential) the fastest fine-tune takes {hs(kfast, 'sequential')['steps_to_align_mean']:.1f} steps"
+      f" a hole on average ({kfast}; v6 {hs('v6 (shipped)', 'sequential')['steps_to_align_mean']:.1f}, resolved-rate"
+      f" {hs('resolved-rate', 'sequential')['steps_to_align_mean']:.1f}), and from home on the 100-hole plan"
+      f" {hs(kfast, 'home100')['steps_ratio_to_bound_mean']:.3f}× the bound (v6 {hs('v6 (shipped)', 'home100')['steps_ratio_to_bound_mean']:.3f}×).")
 print(f"- The short moves (bound under {SHORT} steps) carry the mean of ratios: per hole, steps / bound in HIL (keep-out on):")
 short_ids = sorted({h["id"] for n in data for h in data[n]["on"]["holes"] if (h.get("time_optimal_steps") or SHORT) < SHORT})
 for hole_id in short_ids:
