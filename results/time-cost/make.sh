@@ -15,6 +15,7 @@
 #   (the last two continue b-pm-w10: argparse takes the later --init-from and --iterations)
 #   python -m learn.bptt --out runs/time/b-pm-w30 --seed 33 --lr 3e-4 $V6 --iterations 3000 --init-from results/time-cost/policies/b-pm-w10.npz --time-weight 30 --time-per-move --time-goal bound
 #   python -m learn.bptt --out runs/time/b-pm-all --seed 34 --lr 3e-4 $V6 --init-from results/time-cost/policies/b-pm-w10.npz --time-weight 10 --time-every-joint 2.0 --time-per-move --time-goal bound
+#   python -m learn.bptt --out runs/time/b-pm-w30-range --seed 35 --lr 2e-4 $V6 --iterations 1500 --init-from results/time-cost/policies/b-pm-w30.npz --time-weight 30 --time-per-move --time-goal bound --range-weight 0.2 --range-push-weight 1.0
 #
 # make.sh          export the runs (EVAL_RUNS: only these, default all), evaluate each (`boomd eval`: the 30-hole
 #                  held-out plan sequential behind the limit layer and on the kinematic model, the 100-hole plan
@@ -25,7 +26,7 @@ cd "$(dirname "$0")/../.."
 PY=${PY:-.venv/bin/python}
 D=results/time-cost
 PLAN=results/hil/heldout-seed606-n30.yaml
-RUNS=${RUNS:-"t0.1 t0.3 t1.0 t3.0 ft-w1-h40 b-pm-w10 b-pm-all b-pm-w30"}
+RUNS=${RUNS:-"t0.1 t0.3 t1.0 t3.0 ft-w1-h40 b-pm-w10 b-pm-all b-pm-w30 b-pm-w30-range"}
 if [ "${1:-}" != "--table" ]; then
   export OMP_NUM_THREADS=1
   mkdir -p $D/policies $D/training $D/eval
@@ -74,6 +75,8 @@ def cost(n):
     if not w:
         return "0", "-"
     how = [c.get("time_goal", "nearest")] + (["per move"] if c.get("time_per_move") else [])
+    if c.get("range_weight") or c.get("range_push_weight"):
+        how.append(f"range {c.get('range_weight', 0):g}, push {c.get('range_push_weight', 0):g}")
     if c["window"] != 20 or c["lr"] != 2e-4:
         how.append(f"window {c['window']}, lr {c['lr']:g}")
     return f"{w:g}", ", ".join(how)
@@ -138,6 +141,13 @@ t012 = [n for n in tuned if hole(data[n]["limited"], "T012") <= 0.5]
 print(f"- Behind the limit layer, v6 ends T012 {hole(v6['limited'], 'T012'):.1f} mm off (in HIL the finish stage rescues it);"
       f" with the time cost {len(t012)} of {len(tuned)} fine-tunes reach it there"
       + (f" ({', '.join(t012)})" if t012 else "") + ".")
+lost = [n for n in tuned if n not in t012]
+if lost:
+    print(f"  Those that do not ({', '.join(lost)}; goal: {', '.join(sorted({cost(n)[1].split(',')[0] for n in lost}))})"
+          f" end it {min(hole(data[n]['limited'], 'T012') for n in lost):.1f}-{max(hole(data[n]['limited'], 'T012') for n in lost):.1f} mm off"
+          " there; in HIL (keep-out on) "
+          + ", ".join(f"{n} {'aligns' if next(x for x in data[n]['on']['holes'] if x['id'] == 'T012').get('daemon_aligned') else 'misses'} it"
+                      for n in lost) + ".")
 fast = min(tuned, key=lambda n: hs(n, "on")["steps_to_align_mean"])
 fo = hs(fast, "on")
 print(f"- In HIL (keep-out on) the mean steps to align go from v6's {hs('v6 (shipped)', 'on')['steps_to_align_mean']:.1f} to"
