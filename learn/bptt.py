@@ -59,6 +59,7 @@ from boomd.task import ALIGN_TOL_MM, CONTROL_HZ, HORIZON, ObservationLayout, fac
 from learn.export import command_line, cpu_name, source_revision, write_run_policy
 
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
+TIME_GOALS = ("nearest", "bound")  # the time cost's goal posture (BpttConfig.time_goal)
 EVAL_SEED_OFFSET = 1_000_003  # the in-training evaluation targets never overlap the training targets
 
 
@@ -227,6 +228,9 @@ class Rollouts:
         self.goal = torch.zeros(n, model.n_joints, dtype=dtype)  # the reaching posture nearest the start (time cost)
         self.goal_ok = torch.zeros(n, dtype=torch.bool)
         self.goal_steps = torch.ones(n, dtype=dtype)  # the goal's steps from the start (the move's length)
+        self.step_size = torch.tensor(ik.step_size(model, cfg.control_hz), dtype=dtype)  # a step of travel at a_max
+        if cfg.time_goal not in TIME_GOALS:
+            raise BoomdError(f"time_goal {cfg.time_goal!r}: choose {' or '.join(TIME_GOALS)}")
         self.reset(np.arange(n))
         # Stagger the episodes so a batch mixes far-away and nearly-aligned booms.
         self.t[:] = rng.integers(0, cfg.horizon // cfg.window, n) * cfg.window
@@ -258,7 +262,6 @@ class Rollouts:
             self.dead[ti] = torch.as_tensor(v.dead_time_s, dtype=self.q.dtype)
             self.gain[ti] = torch.as_tensor(v.gain, dtype=self.q.dtype)
             self.deadband[ti] = torch.as_tensor(v.deadband, dtype=self.q.dtype)
-
 
     def _set_goals(self, ti) -> None:
         """Each restarted rollout's reaching posture nearest its start, in steps of travel (no goal,
@@ -346,7 +349,7 @@ class Trainer:
         """Steps the slowest joint still needs to the rollout's goal posture (a soft max), where the time
         cost applies: zero near the hole (the Cartesian costs choose the final posture there)."""
         r, tau = self.roll, self.cfg.time_softness_steps
-        steps = torch.abs(q - r.goal) / (r.a_max * self.dt)
+        steps = torch.abs(q - r.goal) / r.step_size
         soft = tau * torch.logsumexp(steps / tau, dim=-1) + self.cfg.time_every_joint * steps.mean(-1)
         if self.cfg.time_per_move:
             soft = soft / torch.clamp(r.goal_steps, min=10.0)
@@ -688,7 +691,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="cost per step of the slowest joint's steps to go to the reaching posture nearest the start")
     p.add_argument("--time-per-move", action="store_true",
                    help="the time cost as the fraction of each move still to go (short moves weigh as much as long ones)")
-    p.add_argument("--time-goal", choices=("nearest", "bound"), default=d.time_goal,
+    p.add_argument("--time-goal", choices=TIME_GOALS, default=d.time_goal,
                    help="the time cost's goal posture: nearest the start (DLS) or the time-optimal bound's")
     p.add_argument("--time-every-joint", type=float, default=d.time_every_joint,
                    help="add this times the mean over joints of each joint's steps to its goal")

@@ -265,3 +265,10 @@ def test_time_every_joint_pulls_a_joint_that_does_not_limit_the_move(model, tmp_
     grad = q.grad[0] * step
     assert float(grad[7]) == pytest.approx(0.5 / 8, rel=1e-3)   # pulled back toward its goal
     assert float(grad[2]) == pytest.approx(-1.0 - 0.5 / 8, rel=1e-3)
+
+
+def test_an_unknown_time_goal_is_refused_by_name(model, tmp_path):
+    from boomd.errors import BoomdError
+
+    with pytest.raises(BoomdError, match="time_goal 'fastest': choose nearest or bound"):
+        Trainer(tiny(time_weight=1.0, time_goal="fastest"), model, tmp_path / "a")
