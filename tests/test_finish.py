@@ -282,3 +282,61 @@ def test_boomd_bench_finish_times_each_part_and_the_search_pulses_several_joints
     share = next(v for k, v in rows.items() if k.startswith("share solve"))
     assert int(search.split(" | ")[2].split()[0]) >= 2 and int(share.split(" | ")[2].split()[0]) >= 1
     assert all(float(v.split(" | ")[1]) > 0.0 for k, v in rows.items() if k != "part")
+
+
+def test_a_hole_that_needs_a_parked_joint_is_reached_by_repositioning_inside_the_braking_margins(config, model):
+    """At PARKED_Q no linear step is worth a pulse (the stage used to stand still there); it solves the
+    hole inside the braking margins and drives every joint there at once, then finishes."""
+    from boomd.benchmarks.finish import PARKED_Q, REACH_END
+
+    f = _finisher(config, model)
+    q = PARKED_Q.copy()
+    hole = REACH_END
+    err, jac = error_and_jacobian(model, q[None], hole.collar_mm, hole.toe_mm, hole.length_mm)
+    assert not _within(config, err[0])
+    assert f._into_band(q, -f.pulse)[[2, 7]].all()  # the telescope and the feed extension at their stops
+    # The shares alone: one cycle of motion, then nothing for good (the old behaviour).
+    stalled = q.copy()
+    for _ in range(20):
+        e, j = error_and_jacobian(model, stalled[None], hole.collar_mm, hole.toe_mm, hole.length_mm)
+        stalled = stalled + f.fine_rates(e[0], j[0], stalled) * f.dt
+    e, _ = error_and_jacobian(model, stalled[None], hole.collar_mm, hole.toe_mm, hole.length_mm)
+    assert np.linalg.norm(e[0][:3]) > 3.0
+    # The whole stage, on the kinematic model (each sent rate moves the joint for one period).
+    f = _finisher(config, model)
+    f.reset(q, hole)
+    f.valves = actuator.ValveDraw(gain=np.ones(8), deadband=np.zeros(8), limit=f.valves.limit, lag_s=np.array([1e-9]),
+                                  dead_time_s=np.array([0.0]))  # the exact model: the prediction is the posture
+    f.feedback_age_s, f.request_for = 0.0, None
+    moved = set()
+    for _ in range(150):
+        rates = f.command(q, hole, previous=None)
+        moved |= set(np.flatnonzero(rates))
+        q = np.clip(q + rates * f.dt, model.q_min, model.q_max)
+    err, _ = error_and_jacobian(model, q[None], hole.collar_mm, hole.toe_mm, hole.length_mm)
+    assert _within(config, err[0]) and f.repositions >= 1
+    assert {3, 6} <= moved  # the boom rotation and the feed roll carry the reposition
+    assert q[2] >= f.lower[2] - 1e-9 and q[7] >= f.lower[7] - 1e-9  # the prismatics left their braking bands
+
+
+def test_hil_at_the_short_end_of_the_reach_the_boom_reaches_precision(tmp_path):
+    """Lock step through the simulated valves, from where a policy's approach left the boom on T012."""
+    pytest.importorskip("mujoco")
+    import dataclasses
+
+    from boomd.benchmarks.finish import PARKED_Q, REACH_END
+    from sim_bridge.config import load_bridge_config
+    from sim_bridge.session import Session
+
+    cfg = load_config()
+    plan_path = tmp_path / "t012.yaml"
+    c, t = REACH_END.collar_mm.tolist(), REACH_END.toe_mm.tolist()
+    plan_path.write_text(f"name: reach-end\nholes:\n  - {{id: T012, collar_mm: {c}, toe_mm: {t}}}\n")
+    cfg.plan, cfg.controller = str(plan_path), "resolved-rate"
+    cfg.logging["enabled"] = False
+    cfg.systemd["notify"] = False
+    bridge = dataclasses.replace(load_bridge_config(), start_q=tuple(PARKED_Q))
+    session = Session(cfg, bridge, time_scale=None, max_simulated_s=40)
+    session.run()
+    visit = session.panel.visits[0]
+    assert visit.aligned and visit.steps is not None

@@ -31,7 +31,14 @@ correction with the joints whose smallest pulse is worth sending and leaves the 
   move finer than either (near home a vertical millimetre: the lift one way, the feed tilt the
   other), which rounding each share on its own misses; without it the boom stalled a millimetre
   out, for good;
-- nothing once no pulse, and no combination of pulses, would help.
+- when neither helps and the boom is still outside those tolerances, it repositions: a joint parked
+  in its braking band (at a range end the hole needs: T012 of the held-out plan wants the telescope
+  and the feed extension at their lower ends) leaves the rest only second-order authority over the
+  error, so no linear step is worth a pulse. It solves the hole exactly by bounded least squares
+  from the settled posture, inside the braking margins (`boomd.ik.solve_batch`), and drives every
+  joint there at once, arriving together; then the shares take over again, with every joint free.
+  Without it the boom stood 4 mm off until the seek's time limit;
+- nothing once no pulse, no combination of pulses and no reachable posture would help.
 
 Approach (the inner controller) and finish switch by the predicted errors, with hysteresis (back to
 the approach past twice the entry radii).
@@ -48,12 +55,13 @@ import numpy as np
 
 from boomd import actuator
 from boomd.controllers.base import Controller
-from boomd.ik import task_error
+from boomd.ik import solve_batch, task_error
 from boomd.kinematics import frames, jacobian_from_frames
 from boomd.limits import ramp_down
 
 SUFFIX = "+finish"  # the wrapped controller's name: `resolved-rate+finish` (the log's metadata, replay)
 DAMPING = 0.1  # the least squares' damping, relative to the weighted Jacobian's RMS singular value
+REPOSITIONS_PER_SEEK = 3  # a seek that stalls again after this many moves stands still (its time limit ends it)
 
 
 @dataclass(frozen=True)
@@ -119,6 +127,8 @@ class Finisher(Controller):
         self.q_est = None if q is None else np.asarray(q, float).copy()
         self.finishing = False
         self.done = False
+        self.target = None  # the posture a reposition drives to (None: the shares decide)
+        self.repositions = 0
 
     # --- the valves' state -------------------------------------------------------------------
 
@@ -151,7 +161,7 @@ class Finisher(Controller):
         err = task_error(f, hole.collar_mm, hole.toe_mm, hole.length_mm)[0]
         collar, toe = float(np.linalg.norm(err[:3])), float(np.linalg.norm(err[3:]))
         p = self.p
-        if self.finishing and (collar > 2 * p.enter_collar_mm or toe > 2 * p.enter_toe_mm):
+        if self.finishing and self.target is None and (collar > 2 * p.enter_collar_mm or toe > 2 * p.enter_toe_mm):
             self.finishing = False
         elif not self.finishing and collar <= p.enter_collar_mm and toe <= p.enter_toe_mm:
             self.finishing, self.done = True, False
@@ -160,12 +170,47 @@ class Finisher(Controller):
         # Done within done_*; once done, it waits until the errors pass twice that (so one count of
         # encoder noise does not restart it, and the boom settles for the daemon's hold).
         factor = 2.0 if self.done else 1.0
-        self.done = collar <= factor * p.done_collar_mm and toe <= factor * p.done_toe_mm
+        self.done = self.target is None and collar <= factor * p.done_collar_mm and toe <= factor * p.done_toe_mm
         if self.done:
             return np.zeros_like(q)
-        jac = jacobian_from_frames(self.model, f, np.array([float(hole.length_mm)]))[0]  # only when finishing
-        rates = self.fine_rates(err, jac, settled_q)
+        rates = self.toward(settled_q) if self.target is not None else None
+        if rates is None:  # no reposition under way (or it has arrived): the shares
+            jac = jacobian_from_frames(self.model, f, np.array([float(hole.length_mm)]))[0]  # only when finishing
+            rates = self.fine_rates(err, jac, settled_q)
+            if not rates.any() and not self._within_tolerances(err) and self.repositions < REPOSITIONS_PER_SEEK:
+                self.target = self.reposition_target(settled_q, hole)
+                rates = self.toward(settled_q) if self.target is not None else rates
+                self.repositions += self.target is not None
         return rates if self.request_for is None else self.request_for(rates)
+
+    # --- repositioning ------------------------------------------------------------------------
+
+    def _within_tolerances(self, err) -> bool:
+        return bool(np.linalg.norm(err[:3]) <= self.accept_mm[0] and np.linalg.norm(err[3:]) <= self.accept_mm[1])
+
+    def reposition_target(self, q, hole):
+        """A posture on the hole inside the braking margins, from the least-squares path that starts at
+        q; None when there is none, or it is within half a pulse of q on every joint (nothing to send)."""
+        found, collar, toe, _ = solve_batch(self.model, hole.collar_mm, hole.toe_mm, np.asarray(q, float)[None],
+                                            lower=self.lower, upper=self.upper)
+        if not (collar[0] <= self.p.done_collar_mm and toe[0] <= self.p.done_toe_mm):
+            return None
+        if not np.any(np.abs(found[0] - q) >= 0.5 * np.maximum(self.pulse, 1e-12)):
+            return None
+        return found[0]
+
+    def toward(self, q):
+        """Rates (sent) that bring every joint from the (settled) posture q to the target together, at
+        most the stage's top rate; None (and the target dropped) once every joint is within half a pulse."""
+        remaining = self.target - np.asarray(q, float)
+        moving = np.abs(remaining) >= 0.5 * np.maximum(self.pulse, 1e-12)
+        if not moving.any():
+            self.target = None
+            return None
+        top = self.p.max_rate_fraction * np.asarray(self.model.a_max, float) * self.dt
+        cycles = max(1.0, float(np.ceil(np.max(np.abs(remaining) / top))))
+        rates = self.p.gain * remaining / (cycles * self.dt)
+        return np.where(moving, np.sign(rates) * np.maximum(np.abs(rates), self.min_rate), 0.0)
 
     def _into_band(self, q, step) -> np.ndarray:
         """Per joint: the move `step` from q ends in the braking band, moving further into it."""
