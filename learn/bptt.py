@@ -72,6 +72,13 @@ class BpttConfig:
     horizon: int = HORIZON            # episode length in steps
     home_fraction: float = 0.5        # rollouts that restart from home; the rest from random postures
     sequential_fraction: float = 0.0  # of the other restarts: keep the posture the last hole ended in (the demo's sequential seeks)
+    # of those sequential restarts: the next hole drawn among the pool's holes whose collar is about as
+    # far from the boom's base as the bit is now (within near_radial_mm): moves the revolute joints make
+    # alone, whose time-optimal bound is short (T018 of the held-out HIL plan: 1.7 m away, 31 steps,
+    # the bit 200 mm further out than its collar), and on which a policy retracting the slow prismatic
+    # joints is slowest relative to that bound
+    near_fraction: float = 0.0
+    near_radial_mm: float = 250.0
     hidden: list = field(default_factory=lambda: [256, 256])
     activation: str = "relu"
     representation: str = "dh-preview"
@@ -248,6 +255,9 @@ class Rollouts:
         if cfg.sequential_fraction > 0.0:  # start where the last episode ended: at a collar, on the face
             keep = torch.as_tensor(rng.uniform(size=k) < cfg.sequential_fraction) & ~self.home_start[ti]
             q[keep] = self.q[ti][keep]
+            if cfg.near_fraction > 0.0:
+                near = keep & torch.as_tensor(rng.uniform(size=k) < cfg.near_fraction)
+                self._pick_near(ti[near], q[near])
         self.q[ti] = q
         self.start_x[ti] = forward(self.model, q, xp=torch).tip_mm[:, 0]
         if cfg.time_weight > 0.0:
@@ -262,6 +272,20 @@ class Rollouts:
             self.dead[ti] = torch.as_tensor(v.dead_time_s, dtype=self.q.dtype)
             self.gain[ti] = torch.as_tensor(v.gain, dtype=self.q.dtype)
             self.deadband[ti] = torch.as_tensor(v.deadband, dtype=self.q.dtype)
+
+    def _pick_near(self, ti, q) -> None:
+        """Give rollouts ti (starting at postures q) a pool hole whose collar's distance from the base is
+        within near_radial_mm of the bit's, more than the alignment tolerance away (unchanged if none)."""
+        if len(ti) == 0:
+            return
+        tip = forward(self.model, q, xp=torch).tip_mm
+        radial = (self.pool_collar.norm(dim=1)[None, :] - tip.norm(dim=1)[:, None]).abs()
+        for row, i in enumerate(ti.tolist()):
+            choices = torch.nonzero(radial[row] <= self.cfg.near_radial_mm).flatten()
+            choices = choices[(self.pool_collar[choices] - tip[row]).norm(dim=1) > ALIGN_TOL_MM]
+            if len(choices):
+                pick = int(choices[int(self.rng.integers(len(choices)))])
+                self.collar[i], self.toe[i] = self.pool_collar[pick], self.pool_toe[pick]
 
     def _set_goals(self, ti) -> None:
         """Each restarted rollout's reaching posture nearest its start, in steps of travel (no goal,
@@ -701,6 +725,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="extra cost per step and metre of collar + toe error (time pressure; default %(default)s)")
     p.add_argument("--sequential-fraction", type=float, default=d.sequential_fraction,
                    help="of the non-home restarts, the fraction that keep the posture the last hole ended in")
+    p.add_argument("--near-fraction", type=float, default=d.near_fraction,
+                   help="of the sequential restarts, the fraction whose next hole is about as far from the base as the bit")
+    p.add_argument("--near-radial-mm", type=float, default=d.near_radial_mm)
     p.add_argument("--no-limit-layer", dest="limit_layer", action="store_false", help="train without boomd.limits in the loop")
     p.add_argument("--eval-every", type=int, default=d.eval_every)
     p.add_argument("--eval-targets", type=int, default=d.eval_targets)

@@ -272,3 +272,26 @@ def test_an_unknown_time_goal_is_refused_by_name(model, tmp_path):
 
     with pytest.raises(BoomdError, match="time_goal 'fastest': choose nearest or bound"):
         Trainer(tiny(time_weight=1.0, time_goal="fastest"), model, tmp_path / "a")
+
+
+def test_near_fraction_draws_the_next_hole_about_as_far_from_the_base_as_the_bit(model):
+    """--near-fraction: a sequential restart so marked gets a pool hole whose collar's distance from the base
+    is within near_radial_mm of the bit's (a short move for the revolute joints); 0 draws from the whole pool."""
+    from boomd.kinematics import forward
+    from learn.bptt import Rollouts
+
+    def radial_gaps(near_fraction):
+        cfg = tiny(rollouts=64, home_fraction=0.0, sequential_fraction=1.0, near_fraction=near_fraction,
+                   near_radial_mm=100.0, target_pool=2000)
+        roll = Rollouts(model, cfg, np.random.default_rng(5))
+        roll.q[:] = torch.as_tensor(np.tile(model.home, (64, 1)))  # every rollout ended at home
+        roll.reset(np.arange(64))
+        tip = forward(model, roll.q, xp=torch).tip_mm
+        gap = (roll.collar.norm(dim=1) - tip.norm(dim=1)).abs().numpy()
+        apart = (roll.collar - tip).norm(dim=1).numpy()
+        return gap, apart
+
+    gap, apart = radial_gaps(1.0)
+    assert gap.max() <= 100.0 + 1e-9 and apart.min() > 10.0
+    plain, _ = radial_gaps(0.0)
+    assert np.mean(plain <= 100.0) < 0.5  # without it most draws are further out or in
