@@ -21,6 +21,7 @@
 #                  held-out plan sequential behind the limit layer and on the kinematic model, the 100-hole plan
 #                  from home; the HIL demo, packaged output stage, lock step, keep-out on and off), write README.md
 # make.sh --table  only rewrite README.md from the committed JSON files
+# ONLY=hil make.sh only the HIL demos (EVAL_RUNS' committed policies; after a change to the daemon's finish stage)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 PY=${PY:-.venv/bin/python}
@@ -31,13 +32,17 @@ if [ "${1:-}" != "--table" ]; then
   export OMP_NUM_THREADS=1
   mkdir -p $D/policies $D/training $D/eval
   for r in ${EVAL_RUNS:-$RUNS}; do
-    $PY -m boomd export runs/time/$r --out $D/policies/$r.npz > /dev/null
-    cp runs/time/$r/log.csv $D/training/$r-log.csv
-    cp runs/time/$r/run.json $D/training/$r-run.json
+    if [ -d runs/time/$r ]; then  # else the committed policy file (the run's directory stays on its machine)
+      $PY -m boomd export runs/time/$r --out $D/policies/$r.npz > /dev/null
+      cp runs/time/$r/log.csv $D/training/$r-log.csv
+      cp runs/time/$r/run.json $D/training/$r-run.json
+    fi
     spec=policy:$D/policies/$r.npz
-    $PY -m boomd eval --plan $PLAN --controller $spec --start sequential --backend limited --quiet --json $D/eval/$r-limited.json > /dev/null
-    $PY -m boomd eval --plan $PLAN --controller $spec --start sequential --quiet --json $D/eval/$r-sequential.json > /dev/null
-    $PY -m boomd eval --plan policies/heldout-seed31415-n100.yaml --controller $spec --start home --quiet --json $D/eval/$r-home100.json > /dev/null
+    if [ "${ONLY:-}" != hil ]; then  # ONLY=hil: the HIL demos alone (what the daemon's finish stage changes)
+      $PY -m boomd eval --plan $PLAN --controller $spec --start sequential --backend limited --quiet --json $D/eval/$r-limited.json > /dev/null
+      $PY -m boomd eval --plan $PLAN --controller $spec --start sequential --quiet --json $D/eval/$r-sequential.json > /dev/null
+      $PY -m boomd eval --plan policies/heldout-seed31415-n100.yaml --controller $spec --start home --quiet --json $D/eval/$r-home100.json > /dev/null
+    fi
     for ko in true false; do
       $PY -m boomd demo --plan $PLAN --controller $spec --set output.keep_out=$ko --log-dir /tmp/time-cost-$r-$ko \
           --json $D/eval/$r-hil-keepout-$ko.json --quiet > /dev/null
