@@ -11,7 +11,7 @@ from boomd.evaluate import evaluate
 from boomd.kinematics import forward
 from boomd.plans import Plan, load_plan
 from boomd.policy import DEFAULT_POLICY_NAME
-from boomd.task import CONTROL_HZ, HORIZON, hole_errors, steps_to_align
+from boomd.task import CONTROL_HZ, HORIZON, face_plane_x_mm, hole_errors, steps_to_align
 
 ROOT = Path(__file__).resolve().parent.parent
 HELD_OUT = ROOT / "policies" / "heldout-seed31415-n100.yaml"
@@ -26,7 +26,7 @@ def test_default_alias_is_the_shipped_file(shipped, model):
     assert Path(shipped.policy.path).resolve() == (ROOT / "policies" / DEFAULT_POLICY_NAME).resolve()
     meta = shipped.policy.metadata
     assert meta["boom_fingerprint"] == model.fingerprint
-    assert meta["algo"] == "bptt" and meta["seed"] == 6  # v6: v5 fine-tuned with a 4× face cost (seed 6)
+    assert meta["algo"] == "bptt" and meta["seed"] == 36  # v7: v6 fine-tuned with the time cost, then the face gap (seed 36)
     assert "--init-from" in meta["command"] and meta["control_hz"] == CONTROL_HZ
     assert shipped.layout.representation == "dh-preview" and shipped.layout.scaling == "precision"
 
@@ -38,8 +38,9 @@ def rollout_from_home(model, policy, plan, steps=HORIZON):
     q = np.zeros((len(plan), model.n_joints))
     current, preview = np.empty((steps, len(plan))), np.empty((steps, len(plan)))
     rates = np.zeros_like(q)
+    face_x = face_plane_x_mm(collar[:, 0], forward(model, q).tip_mm[:, 0]) if policy.layout.face_gap else None
     for t in range(steps):
-        obs = policy.layout.build(model, q, collar, toe, previous=rates)
+        obs = policy.layout.build(model, q, collar, toe, previous=rates, face_x_mm=face_x)
         rates = np.clip(policy.rates(obs), -model.a_max, model.a_max)
         q = model.clip(q + rates / CONTROL_HZ)
         err = hole_errors(forward(model, q), collar, toe)
