@@ -253,6 +253,12 @@ def test_where_no_share_is_worth_a_pulse_a_combination_of_whole_pulses_reaches_t
 
 def test_hil_from_the_stalled_posture_the_boom_reaches_precision(tmp_path):
     """Lock step through the simulated valves, from where the boom used to stall for good."""
+    visit = _hil_visit_from(tmp_path, STRAIGHT_AHEAD, STALLED_Q, max_simulated_s=30)
+    assert visit.aligned and visit.steps is not None
+
+
+def _hil_visit_from(tmp_path, hole, start_q, max_simulated_s):
+    """One hole in a lock-step HIL session (resolved-rate, the packaged daemon), the boom starting at start_q."""
     pytest.importorskip("mujoco")
     import dataclasses
 
@@ -260,16 +266,16 @@ def test_hil_from_the_stalled_posture_the_boom_reaches_precision(tmp_path):
     from sim_bridge.session import Session
 
     cfg = load_config()
-    plan_path = tmp_path / "ahead.yaml"
-    plan_path.write_text("name: ahead\nholes:\n  - {id: N1, collar_mm: [6800.0, 0.0, 300.0], toe_mm: [9800.0, 0.0, 300.0]}\n")
+    plan_path = tmp_path / "one.yaml"
+    c, t = hole.collar_mm.tolist(), hole.toe_mm.tolist()
+    plan_path.write_text(f"name: one\nholes:\n  - {{id: {hole.id}, collar_mm: {c}, toe_mm: {t}}}\n")
     cfg.plan, cfg.controller = str(plan_path), "resolved-rate"
     cfg.logging["enabled"] = False
     cfg.systemd["notify"] = False
-    bridge = dataclasses.replace(load_bridge_config(), start_q=tuple(STALLED_Q))
-    session = Session(cfg, bridge, time_scale=None, max_simulated_s=30)
+    bridge = dataclasses.replace(load_bridge_config(), start_q=tuple(start_q))
+    session = Session(cfg, bridge, time_scale=None, max_simulated_s=max_simulated_s)
     session.run()
-    visit = session.panel.visits[0]
-    assert visit.aligned and visit.steps is not None
+    return session.panel.visits[0]
 
 
 def test_boomd_bench_finish_times_each_part_and_the_search_pulses_several_joints(capsys):
@@ -321,22 +327,7 @@ def test_a_hole_that_needs_a_parked_joint_is_reached_by_repositioning_inside_the
 
 def test_hil_at_the_short_end_of_the_reach_the_boom_reaches_precision(tmp_path):
     """Lock step through the simulated valves, from where a policy's approach left the boom on T012."""
-    pytest.importorskip("mujoco")
-    import dataclasses
-
     from boomd.benchmarks.finish import PARKED_Q, REACH_END
-    from sim_bridge.config import load_bridge_config
-    from sim_bridge.session import Session
 
-    cfg = load_config()
-    plan_path = tmp_path / "t012.yaml"
-    c, t = REACH_END.collar_mm.tolist(), REACH_END.toe_mm.tolist()
-    plan_path.write_text(f"name: reach-end\nholes:\n  - {{id: T012, collar_mm: {c}, toe_mm: {t}}}\n")
-    cfg.plan, cfg.controller = str(plan_path), "resolved-rate"
-    cfg.logging["enabled"] = False
-    cfg.systemd["notify"] = False
-    bridge = dataclasses.replace(load_bridge_config(), start_q=tuple(PARKED_Q))
-    session = Session(cfg, bridge, time_scale=None, max_simulated_s=40)
-    session.run()
-    visit = session.panel.visits[0]
+    visit = _hil_visit_from(tmp_path, REACH_END, PARKED_Q, max_simulated_s=40)
     assert visit.aligned and visit.steps is not None
