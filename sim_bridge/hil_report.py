@@ -174,6 +174,19 @@ def _controller_label(result: dict) -> str:
     return f"`{c['name']}` (`{path}`, sha256 {c['sha256'][:8]}…, weights {c['weights_sha256'][:8]}…)"
 
 
+def _stale_rows(loaded) -> list[str]:
+    """Runs whose policy file (weights) differs from the first run of the same controller spec: a row
+    left from before a new policy was shipped under the same name (`policy:default`)."""
+    first, stale = {}, []
+    for run, r in loaded:
+        weights = r["controller"].get("weights_sha256")
+        if weights is None:
+            continue
+        if first.setdefault(run.controller, weights) != weights:
+            stale.append(run.stem)
+    return stale
+
+
 def build(results_dir: Path = RESULTS_DIR) -> str:
     loaded = []
     for run in RUNS:
@@ -199,6 +212,10 @@ def build(results_dir: Path = RESULTS_DIR) -> str:
         if run.controller not in seen:
             seen.add(run.controller)
             out.append(f"- {_controller_label(r)}")
+    stale = _stale_rows(loaded)
+    if stale:
+        out += ["", "**Stale rows** (their JSON was made with another policy file than the first row of the same "
+                "controller; rerun them): " + ", ".join(f"`{stem}`" for stem in stale) + "."]
     out += ["",
             "The daemon (`boomd.daemon`, packaged config) reads the bridge's feedback frames through the DBC "
             "codec (E2E checked), runs the controller at 10 Hz, passes it through the limit layer and sends the "

@@ -47,3 +47,22 @@ def test_page_is_built_from_the_json_files(tmp_path):
     assert "3.22 ± 0.5" in page and "6.5 ± 0.25" in page and "50.0 %" in page
     assert "misses ε_current 3.22 mm" in page and "T002" in page
     assert run.command() in page  # the commands are the run list's
+
+
+def test_a_row_made_with_another_policy_file_under_the_same_name_is_marked_stale(tmp_path):
+    """Shipping a new policy:default leaves the old rows' JSON behind until they are rerun: the page says which."""
+    first, second = hil_report.RUNS[0], hil_report.RUNS[1]
+    assert first.controller == second.controller
+    holes = [{"id": "T001", "aligned": True, "daemon_aligned": True}]
+
+    def write(run, weights):
+        r = _result(_summary(0.2, 0.3, 1.0), holes)
+        r["controller"] = {"name": "policy:x", "path": "p.npz", "sha256": weights * 8, "weights_sha256": weights * 8}
+        (tmp_path / f"{run.stem}.json").write_text(json.dumps(r))
+
+    write(first, "a")
+    write(second, "a")
+    assert "Stale rows" not in hil_report.build(tmp_path)
+    write(second, "b")
+    page = hil_report.build(tmp_path)
+    assert "Stale rows" in page and f"`{second.stem}`" in page.split("Stale rows")[1].split("\n")[0]
