@@ -5,6 +5,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +14,8 @@ torch = pytest.importorskip("torch")
 
 from learn.bptt import BpttConfig, Trainer  # noqa: E402
 from learn.export import RUN_JSON, RUN_LAYERS  # noqa: E402
+
+V6 = str(Path(__file__).resolve().parent.parent / "policies" / "alt" / "bptt-dh-preview-hil-v6.npz")  # no face inputs
 
 
 def tiny(**kw):
@@ -121,7 +124,7 @@ def test_face_observation_shows_the_rollouts_their_own_face_plane_and_v6_weights
     plane (its collar's x or where its episode began, whichever is further), as the runtime builds it;
     a policy file without those inputs initialises the new columns at zero (its behaviour unchanged)."""
     from boomd.kinematics import forward
-    from boomd.policy import PolicyController
+    from boomd.controllers import make_controller
     from boomd.task import face_plane_x_mm
     from learn.bptt import train_bptt
 
@@ -132,12 +135,12 @@ def test_face_observation_shows_the_rollouts_their_own_face_plane_and_v6_weights
     plane = face_plane_x_mm(r.collar[:, 0], r.start_x, xp=torch)
     obs = trainer.layout.build(model, r.q, r.collar, r.toe, xp=torch, previous=r.prev_u, face_x_mm=plane)
     torch.testing.assert_close(obs[:, -2], (plane - forward(model, r.q, xp=torch).tip_mm[:, 0]) / 1000.0)
-    # fine-tuning the shipped policy (no face inputs) with them: the first layer's new columns start at 0
+    # fine-tuning v6 (no face inputs; v7, shipped, was made so) with them: the first layer's new columns start at 0
+    v6 = make_controller(f"policy:{V6}", model).policy
     shipped_cfg = dataclasses.replace(cfg, iterations=0, hidden=[256, 256])
-    meta = train_bptt(shipped_cfg, tmp_path / "ft", model, progress=False,
-                      init_from=PolicyController(model).policy.path)
+    meta = train_bptt(shipped_cfg, tmp_path / "ft", model, progress=False, init_from=V6)
     layers = np.load(tmp_path / "ft" / RUN_LAYERS)
-    shipped = PolicyController(model).policy.layers
+    shipped = v6.layers
     assert layers["W0"].shape[1] == shipped[0][0].shape[1] + 2 and not layers["W0"][:, -2:].any()
     np.testing.assert_allclose(layers["W0"][:, :-2], shipped[0][0], rtol=1e-6)
     assert meta["config"]["face_observation"] is True
