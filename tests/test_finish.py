@@ -314,9 +314,9 @@ def test_a_hole_that_needs_a_parked_joint_is_reached_by_repositioning_inside_the
     f.valves = actuator.ValveDraw(gain=np.ones(8), deadband=np.zeros(8), limit=f.valves.limit, lag_s=np.array([1e-9]),
                                   dead_time_s=np.array([0.0]))  # the exact model: the prediction is the posture
     f.feedback_age_s, f.request_for = 0.0, None
-    moved = set()
+    moved, rates = set(), np.zeros(8)
     for _ in range(150):
-        rates = f.command(q, hole, previous=None)
+        rates = f.command(q, hole, previous=rates)
         moved |= set(np.flatnonzero(rates))
         q = np.clip(q + rates * f.dt, model.q_min, model.q_max)
     err, _ = error_and_jacobian(model, q[None], hole.collar_mm, hole.toe_mm, hole.length_mm)
@@ -331,3 +331,49 @@ def test_hil_at_the_short_end_of_the_reach_the_boom_reaches_precision(tmp_path):
 
     visit = _hil_visit_from(tmp_path, REACH_END, PARKED_Q, max_simulated_s=40)
     assert visit.aligned and visit.steps is not None
+
+
+class _Stalled:
+    """An approach that has settled on a fixed point: it asks for nothing (or says it holds on purpose)."""
+
+    name = "stalled"
+
+    def __init__(self, failure=None):
+        self.failure = failure
+
+    def reset(self, q, hole):
+        pass
+
+    def describe(self):
+        return {"name": self.name}
+
+    def command(self, q, hole, pose=None, previous=None):
+        return np.zeros(8)
+
+
+@pytest.mark.parametrize("failure", [None, "hole H: no posture"])
+def test_a_stalled_approach_outside_the_entry_radii_is_taken_over_unless_it_holds_on_purpose(config, model, failure):
+    """70 mm out (beyond the 20 / 30 mm entry radii) and nothing asked: after STALL_S the stage's coarse solve
+    brings the bit in to the ALIGNED tolerances; a controller that says it holds still (failure) is left alone."""
+    from boomd.controllers.finish import STALL_S
+
+    f = _finisher(config, model)
+    f.inner = _Stalled(failure)
+    f.valves = actuator.ValveDraw(gain=np.ones(8), deadband=np.zeros(8), limit=f.valves.limit, lag_s=np.array([1e-9]),
+                                  dead_time_s=np.array([0.0]))  # the exact model: the prediction is the posture
+    f.feedback_age_s, f.request_for = 0.0, None
+    q = model.home.copy()
+    hole = _hole_near(model, q, [0.0, 60.0, -36.0], turn_rad=0.01)
+    f.reset(q, hole)
+    first_move, rates = None, np.zeros(8)
+    for cycle in range(300):
+        rates = f.command(q, hole, previous=rates)
+        if first_move is None and rates.any():
+            first_move = cycle
+        q = np.clip(q + rates * f.dt, model.q_min, model.q_max)
+    err, _ = error_and_jacobian(model, q[None], hole.collar_mm, hole.toe_mm, hole.length_mm)
+    if failure is None:
+        assert first_move is not None and (first_move + 1) * f.dt >= STALL_S - 1e-9  # not before the stall time
+        assert _within(config, err[0])
+    else:
+        assert first_move is None

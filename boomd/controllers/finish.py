@@ -40,6 +40,14 @@ correction with the joints whose smallest pulse is worth sending and leaves the 
   Without it the boom stood 4 mm off until the seek's time limit;
 - nothing once no pulse, no combination of pulses and no reachable posture would help.
 
+It also takes over from an approach that has stalled outside the entry radii: for `STALL_S` every
+rate sent below `QUIET_FRACTION` of a_max and the predicted error no `PROGRESS_MM` better. A policy can
+settle on such a fixed point (v7 on T009 of the held-out HIL plan with compensation off: 70 mm out,
+every rate within 3 % of a_max, mostly inside the deadband, until the seek's time limit); the stage's
+coarse solve (shared by speed) brings it in and finishes. A controller moving at speed is never taken
+over, however long its error grows (ik-synchronized's joint-space paths do for 30 s), nor one that
+holds still on purpose (an IK planner that found no posture says so in its `failure`).
+
 Approach (the inner controller) and finish switch by the predicted errors, with hysteresis (back to
 the approach past twice the entry radii).
 State: the model flow and the blended posture, both functions of the cycles since the seek began
@@ -62,6 +70,9 @@ from boomd.limits import ramp_down
 SUFFIX = "+finish"  # the wrapped controller's name: `resolved-rate+finish` (the log's metadata, replay)
 DAMPING = 0.1  # the least squares' damping, relative to the weighted Jacobian's RMS singular value
 REPOSITIONS_PER_SEEK = 3  # a seek that stalls again after this many moves stands still (its time limit ends it)
+STALL_S = 2.0  # an approach quiet and without progress for this long is taken over (module docstring)
+QUIET_FRACTION = 0.05  # "quiet": every sent rate below this fraction of its a_max
+PROGRESS_MM = 1.0  # progress: the predicted error (the larger of collar and toe) this much below its best
 
 
 @dataclass(frozen=True)
@@ -129,6 +140,9 @@ class Finisher(Controller):
         self.done = False
         self.target = None  # the posture a reposition drives to (None: the shares decide)
         self.repositions = 0
+        self.still_cycles = 0  # consecutive quiet approach cycles without progress
+        self.stall_best_mm = np.inf
+        self.rescuing = False  # finishing because the approach stalled (no hand-back until within the entry radii)
 
     # --- the valves' state -------------------------------------------------------------------
 
@@ -161,10 +175,14 @@ class Finisher(Controller):
         err = task_error(f, hole.collar_mm, hole.toe_mm, hole.length_mm)[0]
         collar, toe = float(np.linalg.norm(err[:3])), float(np.linalg.norm(err[3:]))
         p = self.p
-        if self.finishing and self.target is None and (collar > 2 * p.enter_collar_mm or toe > 2 * p.enter_toe_mm):
+        within_entry = collar <= p.enter_collar_mm and toe <= p.enter_toe_mm
+        self.rescuing = self.rescuing and not within_entry
+        if self.finishing and self.target is None and not self.rescuing and (collar > 2 * p.enter_collar_mm or toe > 2 * p.enter_toe_mm):
             self.finishing = False
-        elif not self.finishing and collar <= p.enter_collar_mm and toe <= p.enter_toe_mm:
+        elif not self.finishing and within_entry:
             self.finishing, self.done = True, False
+        elif not self.finishing and self._approach_stalled(previous, max(collar, toe)):
+            self.finishing, self.rescuing, self.done, self.still_cycles = True, True, False, 0
         if not self.finishing:
             return self.inner.command(q, hole, pose=pose, previous=previous)
         # Done within done_*; once done, it waits until the errors pass twice that (so one count of
@@ -182,6 +200,16 @@ class Finisher(Controller):
                 rates = self.toward(settled_q) if self.target is not None else rates
                 self.repositions += self.target is not None
         return rates if self.request_for is None else self.request_for(rates)
+
+    def _approach_stalled(self, previous, error_mm: float) -> bool:
+        """The approach has sent only quiet rates for STALL_S without getting PROGRESS_MM closer (and
+        the inner controller does not say it holds still on purpose)."""
+        quiet = bool(np.all(np.abs(previous) < QUIET_FRACTION * np.asarray(self.model.a_max, float)))
+        if not quiet or error_mm < self.stall_best_mm - PROGRESS_MM:
+            self.stall_best_mm, self.still_cycles = error_mm, 0
+        else:
+            self.still_cycles += 1
+        return self.still_cycles * self.dt >= STALL_S and getattr(self.inner, "failure", None) is None
 
     # --- repositioning ------------------------------------------------------------------------
 
