@@ -54,6 +54,8 @@ def render(policy_path: Path, evals: list[tuple[str, Path]], commands: list[str]
         f"({meta['observation']['dim']} numbers: the joints scaled to [−1, 1], δ_current and δ_preview in m, "
         "and clip(100·δ), clip(1000·δ)"
         + (", and the rates sent last cycle over a_max, which the daemon supplies" if meta["observation"].get("previous_command") else "")
+        + (", and the bit's gap to the seek's face plane in m and clip(100·gap), which the daemon supplies from the plan"
+           " and where the seek began" if meta["observation"].get("face_gap") else "")
         + "). Action: a ∈ [−1, 1]⁸ × a_max "
         f"({', '.join(f'{a:g} {u}/s' for a, u in zip(meta['action_scale'], meta['action_units']))}).",
         f"- Boom: `{meta['boom_name']}`, fingerprint `{meta['boom_fingerprint']}`; the runtime refuses the file for any other boom or observation layout.",
