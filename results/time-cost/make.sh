@@ -5,17 +5,21 @@
 #
 # Training (from the repository root; each 2000 steps on one torch thread, 10-25 min on this 2-core machine;
 # everything not named is v6's own training command, policies/training/hil-v6/run.json):
-#   V6="--domain-randomization --dr-fraction 0.75 --compensation --previous-command --dr-deadband-gradient straight-through --precision-scale-mm 0.25 --face-weight 2.0 --sequential-fraction 0.8 --distance-weight 30 --init-from policies/bptt-dh-preview-hil-v6.npz --iterations 2000 --eval-every 500"
+#   V6="--domain-randomization --dr-fraction 0.75 --compensation --previous-command --dr-deadband-gradient straight-through --precision-scale-mm 0.25 --face-weight 2.0 --sequential-fraction 0.8 --distance-weight 30 --init-from policies/alt/bptt-dh-preview-hil-v6.npz --iterations 2000 --eval-every 500"
 #   python -m learn.bptt --out runs/time/t0.1 --seed 6 --lr 2e-4 $V6 --time-weight 0.1
 #   python -m learn.bptt --out runs/time/t0.3 --seed 6 --lr 2e-4 $V6 --time-weight 0.3
 #   python -m learn.bptt --out runs/time/t1.0 --seed 6 --lr 2e-4 $V6 --time-weight 1.0
 #   python -m learn.bptt --out runs/time/t3.0 --seed 6 --lr 2e-4 $V6 --time-weight 3.0
 #   python -m learn.bptt --out runs/time/ft-w1-h40 --seed 31 --lr 5e-4 --window 40 $V6 --time-weight 1.0
 #   python -m learn.bptt --out runs/time/b-pm-w10 --seed 32 --lr 2e-4 $V6 --time-weight 10 --time-per-move --time-goal bound
+#   (v6 now lives in policies/alt; the training runs recorded it at policies/, where it was shipped)
 #   (the last two continue b-pm-w10: argparse takes the later --init-from and --iterations)
 #   python -m learn.bptt --out runs/time/b-pm-w30 --seed 33 --lr 3e-4 $V6 --iterations 3000 --init-from results/time-cost/policies/b-pm-w10.npz --time-weight 30 --time-per-move --time-goal bound
 #   python -m learn.bptt --out runs/time/b-pm-all --seed 34 --lr 3e-4 $V6 --init-from results/time-cost/policies/b-pm-w10.npz --time-weight 10 --time-every-joint 2.0 --time-per-move --time-goal bound
 #   python -m learn.bptt --out runs/time/b-pm-w30-range --seed 35 --lr 2e-4 $V6 --iterations 1500 --init-from results/time-cost/policies/b-pm-w30.npz --time-weight 30 --time-per-move --time-goal bound --range-weight 0.2 --range-push-weight 1.0
+#   (shipped as v7, policies/bptt-dh-preview-hil-v7.npz: the later --face-weight wins)
+#   python -m learn.bptt --out runs/time/bf-w30-f10 --seed 36 --lr 2e-4 $V6 --init-from results/time-cost/policies/b-pm-w30.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0
+#   python -m learn.bptt --out runs/time/bn-w30 --seed 37 --lr 2e-4 $V6 --iterations 1500 --init-from results/time-cost/policies/b-pm-w30.npz --time-weight 30 --time-per-move --time-goal bound --near-fraction 0.5
 #
 # make.sh          export the runs (EVAL_RUNS: only these, default all), evaluate each (`boomd eval`: the 30-hole
 #                  held-out plan sequential behind the limit layer and on the kinematic model, the 100-hole plan
