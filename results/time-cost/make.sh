@@ -20,6 +20,8 @@
 #   (shipped as v7, policies/bptt-dh-preview-hil-v7.npz: the later --face-weight wins)
 #   python -m learn.bptt --out runs/time/bf-w30-f10 --seed 36 --lr 2e-4 $V6 --init-from results/time-cost/policies/b-pm-w30.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0
 #   python -m learn.bptt --out runs/time/bn-w30 --seed 37 --lr 2e-4 $V6 --iterations 1500 --init-from results/time-cost/policies/b-pm-w30.npz --time-weight 30 --time-per-move --time-goal bound --near-fraction 0.5
+#   (v7 again, at face weight 40 with the range costs: the face-gap study's f4 recipe on top of the time cost)
+#   python -m learn.bptt --out runs/time/bf-w30-f40 --seed 38 --lr 2e-4 $V6 --iterations 1500 --init-from policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 40.0 --range-weight 0.2 --range-push-weight 1.0
 #
 # make.sh          export the runs (EVAL_RUNS: only these, default all), evaluate each (`boomd eval`: the 30-hole
 #                  held-out plan sequential behind the limit layer and on the kinematic model, the 100-hole plan
@@ -31,7 +33,7 @@ cd "$(dirname "$0")/../.."
 PY=${PY:-.venv/bin/python}
 D=results/time-cost
 PLAN=results/hil/heldout-seed606-n30.yaml
-RUNS=${RUNS:-"t0.1 t0.3 t1.0 t3.0 ft-w1-h40 b-pm-w10 b-pm-all b-pm-w30 b-pm-w30-range bf-w30-f10 bn-w30"}
+RUNS=${RUNS:-"t0.1 t0.3 t1.0 t3.0 ft-w1-h40 b-pm-w10 b-pm-all b-pm-w30 b-pm-w30-range bf-w30-f10 bn-w30 bf-w30-f40"}
 if [ "${1:-}" != "--table" ]; then
   export OMP_NUM_THREADS=1
   mkdir -p $D/policies $D/training $D/eval
@@ -186,6 +188,10 @@ for hole_id in short_ids:
 best = min(tuned, key=lambda n: hs(n, "on")["steps_ratio_to_bound_mean"])
 print(f"- The best steps / bound in HIL among the fine-tunes is {hs(best, 'on')['steps_ratio_to_bound_mean']:.2f} ({best}; v6"
       f" {hs('v6', 'on')['steps_ratio_to_bound_mean']:.2f}); the target is 1.5.")
+closest = min(tuned, key=lambda n: max(x["face_overshoot_mm"] for x in data[n]["off"]["holes"]))
+print(f"- Without the keep-out, the bit stays nearest the face plane in HIL with {closest}: at most"
+      f" {max(x['face_overshoot_mm'] for x in data[closest]['off']['holes']):.1f} mm past it (target 0.5 mm), at"
+      f" {hs(closest, 'on')['steps_to_align_mean']:.1f} steps to align with the keep-out on and {hs(closest, 'on')['steps_ratio_to_bound_mean']:.2f}× the bound.")
 SHIPPED = "bf-w30-f10"  # policies/bptt-dh-preview-hil-v7.npz
 face = lambda r: max(x["face_overshoot_mm"] for x in r["holes"])  # noqa: E731
 if SHIPPED in data:
