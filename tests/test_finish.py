@@ -290,14 +290,29 @@ def test_boomd_bench_finish_times_each_part_and_the_search_pulses_several_joints
     assert all(float(v.split(" | ")[1]) > 0.0 for k, v in rows.items() if k != "part")
 
 
+# Where a policy's approach left the boom on T012 of the held-out HIL plan (b-pm-w30 of results/time-cost,
+# HIL, before the reposition): the telescope and the feed extension parked at their braking stops, the bit
+# 3.9 mm too far forward, and no linear step of the other joints worth a pulse.
+PARKED_Q = np.array([0.013374675, -0.051461950, 4.947656443, -0.801487750, -0.046123064, 0.023586526,
+                     -0.823584777, 4.935525426])
+
+
+def _reach_end_hole(model):
+    """T012 of the held-out HIL plan: its collar 0.7 mm past the boom's straight-ahead reach."""
+    from pathlib import Path
+
+    from boomd.plans import load_plan
+
+    plan = load_plan(Path(__file__).resolve().parent.parent / "results" / "hil" / "heldout-seed606-n30.yaml", model)
+    return next(h for h in plan.holes if h.id == "T012")
+
+
 def test_a_hole_that_needs_a_parked_joint_is_reached_by_repositioning_inside_the_braking_margins(config, model):
     """At PARKED_Q no linear step is worth a pulse (the stage used to stand still there); it solves the
     hole inside the braking margins and drives every joint there at once, then finishes."""
-    from boomd.benchmarks.finish import PARKED_Q, REACH_END
-
     f = _finisher(config, model)
     q = PARKED_Q.copy()
-    hole = REACH_END
+    hole = _reach_end_hole(model)
     err, jac = error_and_jacobian(model, q[None], hole.collar_mm, hole.toe_mm, hole.length_mm)
     assert not _within(config, err[0])
     assert f._into_band(q, -f.pulse)[[2, 7]].all()  # the telescope and the feed extension at their stops
@@ -327,9 +342,9 @@ def test_a_hole_that_needs_a_parked_joint_is_reached_by_repositioning_inside_the
 
 def test_hil_at_the_short_end_of_the_reach_the_boom_reaches_precision(tmp_path):
     """Lock step through the simulated valves, from where a policy's approach left the boom on T012."""
-    from boomd.benchmarks.finish import PARKED_Q, REACH_END
+    from boomd.model import default_model
 
-    visit = _hil_visit_from(tmp_path, REACH_END, PARKED_Q, max_simulated_s=40)
+    visit = _hil_visit_from(tmp_path, _reach_end_hole(default_model()), PARKED_Q, max_simulated_s=40)
     assert visit.aligned and visit.steps is not None
 
 
@@ -377,3 +392,23 @@ def test_a_stalled_approach_outside_the_entry_radii_is_taken_over_unless_it_hold
         assert _within(config, err[0])
     else:
         assert first_move is None
+
+
+def test_a_reposition_solve_that_found_nothing_is_not_repeated_at_the_same_posture(config, model, monkeypatch):
+    """A stall where no posture helps would otherwise solve the hole again every 100 ms cycle."""
+    import boomd.controllers.finish as finish
+
+    calls = []
+
+    def unreached(model_, collar, toe, seeds, **kw):
+        calls.append(seeds.copy())
+        return seeds, np.array([5.0]), np.array([5.0]), 1  # nothing reaches the hole
+
+    monkeypatch.setattr(finish, "solve_batch", unreached)
+    f = _finisher(config, model)
+    f.reset(PARKED_Q, _reach_end_hole(model))
+    hole = _reach_end_hole(model)
+    assert f.reposition_target(PARKED_Q, hole) is None and f.reposition_target(PARKED_Q, hole) is None
+    assert len(calls) == 1
+    moved = PARKED_Q + 2 * f.half_pulse  # the boom has moved since: solve again
+    assert f.reposition_target(moved, hole) is None and len(calls) == 2

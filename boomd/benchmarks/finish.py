@@ -28,13 +28,6 @@ from boomd.plans import Hole
 # real-time HIL run that then timed out): the collar ~0.95 mm and the toe ~1.1 mm too low.
 STALLED_Q = np.array([0.0, 0.000192, 145.95, 0.00003, 0.0, -0.000144, -0.000035, 154.05])
 STRAIGHT_AHEAD = Hole("N1", np.array([6800.0, 0.0, 300.0]), np.array([9800.0, 0.0, 300.0]))
-# Hole T012 of the held-out HIL plan (results/hil/heldout-seed606-n30.yaml), at the short end of the reach,
-# and where a policy's approach left the boom on it (results/time-cost, b-pm-w30, HIL): the telescope and
-# the feed extension parked at their braking stops, the bit 3.9 mm too far forward, and no linear step
-# of the other joints worth a pulse.
-REACH_END = Hole("T012", np.array([6500.7, 348.8, -230.6]), np.array([9500.7, 342.5, -237.2]))
-PARKED_Q = np.array([0.013374675, -0.051461950, 4.947656443, -0.801487750, -0.046123064, 0.023586526,
-                     -0.823584777, 4.935525426])
 
 
 def finisher(config=None, model=None) -> Finisher:

@@ -111,9 +111,10 @@ class Finisher(Controller):
         self.output_stage = output_stage
         # Where the limit layer's position braking holds a joint (range less its margin), less one
         # cycle at the stage's top rate: a joint asked past it would not move, and the rest would wait on it.
-        step = self.p.max_rate_fraction * np.asarray(model.a_max, float) * self.dt
-        self.lower = np.asarray(lower, float) + step
-        self.upper = np.asarray(upper, float) - step
+        self.top_step = self.p.max_rate_fraction * np.asarray(model.a_max, float) * self.dt  # joint units per cycle
+        self.lower = np.asarray(lower, float) + self.top_step
+        self.upper = np.asarray(upper, float) - self.top_step
+        self.half_pulse = 0.5 * np.maximum(self.pulse, 1e-12)  # a move below this on a joint is rounding
         # (collar, toe) mm: the daemon's ALIGNED tolerances, against which whole-pulse combinations are
         # judged; every combination of -1, 0 or +1 smallest pulse per joint, the still one first.
         self.accept_mm = (float(accept_mm[0]), float(accept_mm[1]))
@@ -140,6 +141,7 @@ class Finisher(Controller):
         self.done = False
         self.target = None  # the posture a reposition drives to (None: the shares decide)
         self.repositions = 0
+        self.nothing_from = None  # the posture a reposition solve last found nothing to send from
         self.still_cycles = 0  # consecutive quiet approach cycles without progress
         self.stall_best_mm = np.inf
         self.rescuing = False  # finishing because the approach stalled (no hand-back until within the entry radii)
@@ -219,24 +221,27 @@ class Finisher(Controller):
     def reposition_target(self, q, hole):
         """A posture on the hole inside the braking margins, from the least-squares path that starts at
         q; None when there is none, or it is within half a pulse of q on every joint (nothing to send)."""
+        if self.nothing_from is not None and np.all(np.abs(q - self.nothing_from) < self.half_pulse):
+            return None  # the same posture as the last solve that found nothing: not again every cycle
+        self.nothing_from = np.asarray(q, float).copy()
         found, collar, toe, _ = solve_batch(self.model, hole.collar_mm, hole.toe_mm, np.asarray(q, float)[None],
                                             lower=self.lower, upper=self.upper)
         if not (collar[0] <= self.p.done_collar_mm and toe[0] <= self.p.done_toe_mm):
             return None
-        if not np.any(np.abs(found[0] - q) >= 0.5 * np.maximum(self.pulse, 1e-12)):
+        if not np.any(np.abs(found[0] - q) >= self.half_pulse):
             return None
+        self.nothing_from = None
         return found[0]
 
     def toward(self, q):
         """Rates (sent) that bring every joint from the (settled) posture q to the target together, at
         most the stage's top rate; None (and the target dropped) once every joint is within half a pulse."""
         remaining = self.target - np.asarray(q, float)
-        moving = np.abs(remaining) >= 0.5 * np.maximum(self.pulse, 1e-12)
+        moving = np.abs(remaining) >= self.half_pulse
         if not moving.any():
             self.target = None
             return None
-        top = self.p.max_rate_fraction * np.asarray(self.model.a_max, float) * self.dt
-        cycles = max(1.0, float(np.ceil(np.max(np.abs(remaining) / top))))
+        cycles = max(1.0, float(np.ceil(np.max(np.abs(remaining) / self.top_step))))
         rates = self.p.gain * remaining / (cycles * self.dt)
         return np.where(moving, np.sign(rates) * np.maximum(np.abs(rates), self.min_rate), 0.0)
 
