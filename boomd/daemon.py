@@ -57,7 +57,7 @@ from boomd.kinematics import tip_x_jacobian_from_frames
 from boomd.limits import Compensation, KeepOut, LimitParams, enforce
 from boomd.mcaplog import EventThrottle
 from boomd.notify import Notifier
-from boomd.task import face_plane_x_mm, hole_errors
+from boomd.task import face_plane_x_mm, hole_errors, seek_start_tip_x_mm
 
 
 S = DaemonState
@@ -410,7 +410,7 @@ class Daemon:
                     self.aligned_count = 0
                     self.seek_t = now
                     q_now = feedback.positions(self.tracks)
-                    self.start_tip_x_mm = float(forward(self.model, q_now).tip_mm[0]) if np.all(np.isfinite(q_now)) else math.inf
+                    self.start_tip_x_mm = seek_start_tip_x_mm(self.model, q_now, unknown=math.inf)  # no feedback: no plane
                     self._recent_q.clear()
                     if self.state not in ENABLED_STATES:
                         self.enabled_cycles = 0

@@ -27,8 +27,7 @@ import numpy as np
 from boomd.controllers.base import Controller, register
 from boomd.errors import BoomdError, ValidationError
 from boomd.model import BoomModel
-from boomd.kinematics import forward
-from boomd.task import CONTROL_HZ, ObservationLayout, face_plane_x_mm
+from boomd.task import CONTROL_HZ, ObservationLayout, face_plane_x_mm, seek_start_tip_x_mm
 from boomd.validate import cut, shown
 
 FORMAT = "boomd-policy/1"
@@ -282,9 +281,7 @@ class PolicyController(Controller):
         """The seek's face plane, from where it began (for a policy that sees its gap to the face); a
         start posture not known (no feedback yet) leaves the collar's plane."""
         collar_x = float(hole.collar_mm[0])
-        q = np.asarray(q, float)
-        start_x = float(forward(self.model, q).tip_mm[0]) if np.all(np.isfinite(q)) else collar_x
-        self.face_x_mm = float(face_plane_x_mm(collar_x, start_x))
+        self.face_x_mm = float(face_plane_x_mm(collar_x, seek_start_tip_x_mm(self.model, q, unknown=collar_x)))
         self._face_hole = hole
 
     def command(self, q, hole, pose=None, previous=None):

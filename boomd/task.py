@@ -241,6 +241,13 @@ def face_plane_x_mm(collar_x_mm, start_tip_x_mm, xp=np):
     return xp.maximum(collar_x_mm, start_tip_x_mm)
 
 
+def seek_start_tip_x_mm(model: BoomModel, q, unknown: float) -> float:
+    """The bit's x where a seek begins (the face plane's second term); `unknown` where the posture is not
+    known (no feedback yet): each caller says what that means for it."""
+    q = np.asarray(q, float)
+    return float(forward(model, q).tip_mm[0]) if np.all(np.isfinite(q)) else float(unknown)
+
+
 def face_overshoot_mm(tip_x_mm, current_norm_mm, collar_x_mm: float, start_tip_x_mm: float,
                       reached_mm: float = ALIGN_TOL_MM) -> float:
     """How far the bit went past the face plane x = collar x (beyond where it already was when the
