@@ -79,6 +79,14 @@ class BpttConfig:
     # joints is slowest relative to that bound
     near_fraction: float = 0.0
     near_radial_mm: float = 250.0
+    # of the sequential restarts: replay a slow move, the start posture and hole of an earlier episode
+    # among the replay_pool slowest so far (steps to the 10 mm metric per step of its time-optimal goal,
+    # the evaluation's steps / bound; needs the time cost's goal). A replayed move leaves the pool and
+    # comes back only if it is still among the slowest: the held-out HIL plan's T018 and T024, where a
+    # policy reduces the toe error first and then crawls the collar in, are a few moves in thousands
+    # of random restarts, too rare for their gradient to change the habit
+    replay_fraction: float = 0.0
+    replay_pool: int = 512
     hidden: list = field(default_factory=lambda: [256, 256])
     activation: str = "relu"
     representation: str = "dh-preview"
@@ -238,6 +246,17 @@ class Rollouts:
         self.step_size = torch.tensor(ik.step_size(model, cfg.control_hz), dtype=dtype)  # a step of travel at a_max
         if cfg.time_goal not in TIME_GOALS:
             raise BoomdError(f"time_goal {cfg.time_goal!r}: choose {' or '.join(TIME_GOALS)}")
+        if cfg.replay_fraction > 0.0 and cfg.time_weight <= 0.0:
+            raise BoomdError("replay_fraction needs the time cost's goal (time_weight > 0): a move's slowness is "
+                             "its steps to align per step of the goal")
+        # the slow-move replay: each episode's start and first step within the 10 mm metric
+        self.start_q = torch.zeros(n, model.n_joints, dtype=dtype)
+        self.first_aligned = np.full(n, -1)
+        self.started = np.zeros(n, dtype=bool)  # False for the staggered first episodes (no real start)
+        self.replay_q = torch.zeros(0, model.n_joints, dtype=dtype)
+        self.replay_collar = torch.zeros(0, 3, dtype=dtype)
+        self.replay_toe = torch.zeros(0, 3, dtype=dtype)
+        self.replay_ratio = torch.zeros(0, dtype=dtype)
         self.reset(np.arange(n))
         # Stagger the episodes so a batch mixes far-away and nearly-aligned booms.
         self.t[:] = rng.integers(0, cfg.horizon // cfg.window, n) * cfg.window
@@ -258,7 +277,13 @@ class Rollouts:
             if cfg.near_fraction > 0.0:
                 near = keep & torch.as_tensor(rng.uniform(size=k) < cfg.near_fraction)
                 self._pick_near(ti[near], q[near])
+            if cfg.replay_fraction > 0.0:
+                replay = torch.nonzero(keep & torch.as_tensor(rng.uniform(size=k) < cfg.replay_fraction)).flatten()
+                self._pick_replay(ti, q, replay)
         self.q[ti] = q
+        self.start_q[ti] = q
+        self.first_aligned[idx] = -1
+        self.started[idx] = True
         self.start_x[ti] = forward(self.model, q, xp=torch).tip_mm[:, 0]
         if cfg.time_weight > 0.0:
             self._set_goals(ti)
@@ -286,6 +311,39 @@ class Rollouts:
             if len(choices):
                 pick = int(choices[int(self.rng.integers(len(choices)))])
                 self.collar[i], self.toe[i] = self.pool_collar[pick], self.pool_toe[pick]
+
+    def _pick_replay(self, ti, q, rows) -> None:
+        """Restart rollouts ti[rows] (q: the restart postures of all ti) on moves drawn from the slow-move
+        pool, each taken out of it."""
+        take = min(len(rows), len(self.replay_ratio))
+        if take == 0:
+            return
+        drawn = torch.as_tensor(self.rng.choice(len(self.replay_ratio), size=take, replace=False))
+        rows, i = rows[:take], ti[rows[:take]]
+        q[rows] = self.replay_q[drawn]
+        self.collar[i], self.toe[i] = self.replay_collar[drawn], self.replay_toe[drawn]
+        kept = torch.ones(len(self.replay_ratio), dtype=torch.bool)
+        kept[drawn] = False
+        for name in ("replay_q", "replay_collar", "replay_toe", "replay_ratio"):
+            setattr(self, name, getattr(self, name)[kept])
+
+    def record_moves(self, idx: np.ndarray) -> None:
+        """Episodes idx have ended: keep the slowest moves (steps to the 10 mm metric, the horizon if
+        never, per step of the goal) among the pool's."""
+        if self.cfg.replay_fraction <= 0.0 or len(idx) == 0:
+            return
+        idx = idx[self.started[idx] & self.goal_ok[torch.as_tensor(idx)].numpy()]
+        if len(idx) == 0:
+            return
+        ti = torch.as_tensor(idx)
+        steps = np.where(self.first_aligned[idx] >= 0, self.first_aligned[idx] + 1, self.cfg.horizon)
+        ratio = torch.as_tensor(steps, dtype=self.replay_ratio.dtype) / torch.clamp(self.goal_steps[ti], min=1.0)
+        q = torch.cat([self.replay_q, self.start_q[ti]])
+        collar = torch.cat([self.replay_collar, self.collar[ti]])
+        toe = torch.cat([self.replay_toe, self.toe[ti]])
+        ratio = torch.cat([self.replay_ratio, ratio])
+        top = torch.argsort(ratio, descending=True)[: self.cfg.replay_pool]
+        self.replay_q, self.replay_collar, self.replay_toe, self.replay_ratio = q[top], collar[top], toe[top], ratio[top]
 
     def _set_goals(self, ti) -> None:
         """Each restarted rollout's reaching posture nearest its start, in steps of travel (no goal,
@@ -402,8 +460,9 @@ class Trainer:
         total = q.new_zeros(q.shape[0])
         pose = forward(model, q, xp=torch)
         cost = dc = dp = total
+        first = torch.full((q.shape[0],), -1, dtype=torch.long)  # the window's first step within the 10 mm metric
         face = face_plane_x_mm(collar[:, 0], r.start_x, xp=torch)
-        for _ in range(cfg.window):
+        for k in range(cfg.window):
             q_seen = q.detach()
             if noisy:  # encoder counts with ±n counts of noise, on the randomised rollouts only
                 n = cfg.noise_counts
@@ -432,21 +491,27 @@ class Trainer:
                 cost = cost + cfg.time_weight * self.time_to_go(q, dc, dp)
             prev_u = u
             total = total + cost
+            inside = (dc.detach() <= ALIGN_TOL_MM) & (dp.detach() <= ALIGN_TOL_MM)
+            first = torch.where((first < 0) & inside, k, first)
         total = total + cfg.terminal_weight * cost
-        return total.mean() / cfg.window, q, flow, prev_u, dc, dp, engaged
+        return total.mean() / cfg.window, q, flow, prev_u, dc, dp, engaged, first
 
     def train_step(self) -> dict:
         r, cfg = self.roll, self.cfg
-        loss, q, flow, prev_u, dc, dp, engaged = self._window(r.q, r.flow, r.prev_u, r.collar, r.toe, r.dr, r.gain,
-                                                              r.deadband, r.lag, r.dead, r.engaged)
+        loss, q, flow, prev_u, dc, dp, engaged, first = self._window(r.q, r.flow, r.prev_u, r.collar, r.toe, r.dr, r.gain,
+                                                                     r.deadband, r.lag, r.dead, r.engaged)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = float(torch.nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip))
         self.opt.step()
         self.sched.step()
         r.q, r.flow, r.prev_u, r.engaged = q.detach(), flow.detach(), prev_u.detach(), engaged.detach()
+        first = first.numpy()
+        new = (r.first_aligned < 0) & (first >= 0)
+        r.first_aligned[new] = r.t[new] + first[new]
         r.t += cfg.window
         done = np.flatnonzero(r.t >= cfg.horizon)
+        r.record_moves(done)
         ended = done.size
         end_dc = float(dc.detach()[torch.as_tensor(done)].mean()) if ended else float("nan")
         end_dp = float(dp.detach()[torch.as_tensor(done)].mean()) if ended else float("nan")
@@ -454,7 +519,8 @@ class Trainer:
         self.iteration += 1
         return {"loss": float(loss.detach()), "grad_norm": grad_norm, "lr": self.sched.get_last_lr()[0],
                 "window_current_mm": float(dc.detach().mean()), "window_preview_mm": float(dp.detach().mean()),
-                "episode_end_current_mm": end_dc, "episode_end_preview_mm": end_dp}
+                "episode_end_current_mm": end_dc, "episode_end_preview_mm": end_dp,
+                "replay_ratio_mean": float(r.replay_ratio.mean()) if len(r.replay_ratio) else None}
 
     # --- evaluation: deterministic, ideal kinematics, from home, on held-out sampled targets ----
     @torch.no_grad()
@@ -519,7 +585,8 @@ class Trainer:
                  "actor": self.actor.state_dict(), "opt": self.opt.state_dict(), "sched": self.sched.state_dict(),
                  "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "history": self.history,
                  "roll": {k: getattr(r, k) for k in ("q", "collar", "toe", "t", "flow", "prev_u", "lag", "dead", "gain", "deadband", "engaged",
-                                                   "start_x", "goal", "goal_ok", "goal_steps")}}
+                                                   "start_x", "goal", "goal_ok", "goal_steps", "start_q", "first_aligned", "started",
+                                                   "replay_q", "replay_collar", "replay_toe", "replay_ratio")}}
         tmp = self.checkpoint_path().with_suffix(".tmp")
         torch.save(state, tmp)
         tmp.replace(self.checkpoint_path())
@@ -539,7 +606,8 @@ class Trainer:
 CSV_FIELDS = ["iteration", "wall_s", "loss", "grad_norm", "lr", "window_current_mm", "window_preview_mm",
               "episode_end_current_mm", "episode_end_preview_mm", "eval_current_mm", "eval_preview_mm",
               "eval_current_mm_max", "eval_preview_mm_max", "eval_aligned_fraction", "eval_steps_to_align_mean",
-              "actuator_eval_current_mm", "actuator_eval_preview_mm", "actuator_eval_within_10mm"]
+              "actuator_eval_current_mm", "actuator_eval_preview_mm", "actuator_eval_within_10mm",
+              "replay_ratio_mean"]
 
 
 def plot_curve(history: list[dict], path: Path, title: str) -> None:
@@ -728,6 +796,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--near-fraction", type=float, default=d.near_fraction,
                    help="of the sequential restarts, the fraction whose next hole is about as far from the base as the bit")
     p.add_argument("--near-radial-mm", type=float, default=d.near_radial_mm)
+    p.add_argument("--replay-fraction", type=float, default=d.replay_fraction,
+                   help="of the sequential restarts, the fraction that replay one of the slowest moves so far (needs --time-weight)")
+    p.add_argument("--replay-pool", type=int, default=d.replay_pool, help="how many of the slowest moves are kept")
     p.add_argument("--no-limit-layer", dest="limit_layer", action="store_false", help="train without boomd.limits in the loop")
     p.add_argument("--eval-every", type=int, default=d.eval_every)
     p.add_argument("--eval-targets", type=int, default=d.eval_targets)

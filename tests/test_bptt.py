@@ -298,3 +298,38 @@ def test_near_fraction_draws_the_next_hole_about_as_far_from_the_base_as_the_bit
     assert gap.max() <= 100.0 + 1e-9 and apart.min() > 10.0
     plain, _ = radial_gaps(0.0)
     assert np.mean(plain <= 100.0) < 0.5  # without it most draws are further out or in
+
+
+def test_replay_keeps_the_slowest_moves_and_restarts_on_them(model):
+    """--replay-fraction: ended episodes enter the slow-move pool by steps to the 10 mm metric per step of
+    their goal (never aligned counts as the horizon); a replaying restart takes its start posture and hole
+    from the pool, and the move leaves the pool."""
+    from learn.bptt import Rollouts
+
+    cfg = tiny(rollouts=8, home_fraction=0.0, sequential_fraction=1.0, replay_fraction=1.0, replay_pool=3,
+               time_weight=1.0, horizon=100)
+    roll = Rollouts(model, cfg, np.random.default_rng(3))
+    roll.goal_ok[:] = True
+    roll.goal_steps[:] = torch.tensor([10.0, 10.0, 20.0, 40.0, 10.0, 10.0, 50.0, 10.0], dtype=torch.float64)
+    roll.first_aligned[:] = [9, 29, 59, 19, -1, 14, 49, 11]  # steps 10, 30, 60, 20, never (100), 15, 50, 12
+    roll.started[:] = True
+    roll.started[7] = False  # a staggered first episode: its start is not a real one
+    starts = roll.start_q.clone()
+    holes = roll.collar.clone()
+    roll.record_moves(np.arange(8))
+    # ratios 1, 3, 3, 0.5, 10, 1.5, 1, (1.2 not counted): the three slowest are rollouts 4, 1 and 2
+    assert sorted(roll.replay_ratio.tolist(), reverse=True) == [10.0, 3.0, 3.0]
+    kept = {tuple(np.round(c.numpy(), 6)) for c in roll.replay_collar}
+    assert kept == {tuple(np.round(holes[i].numpy(), 6)) for i in (4, 1, 2)}
+    roll.reset(np.array([0, 5]))  # two replaying restarts take two of the three
+    assert len(roll.replay_ratio) == 1
+    for i in (0, 5):
+        match = [j for j in (4, 1, 2) if torch.equal(roll.collar[i], holes[j])]
+        assert match and torch.equal(roll.q[i], starts[match[0]]) and torch.equal(roll.start_q[i], starts[match[0]])
+
+
+def test_replay_needs_the_time_goal(model, tmp_path):
+    from boomd.errors import BoomdError
+
+    with pytest.raises(BoomdError, match="replay_fraction needs the time cost's goal"):
+        Trainer(tiny(replay_fraction=0.5), model, tmp_path)
