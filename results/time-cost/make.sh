@@ -22,6 +22,8 @@
 #   python -m learn.bptt --out runs/time/bn-w30 --seed 37 --lr 2e-4 $V6 --iterations 1500 --init-from results/time-cost/policies/b-pm-w30.npz --time-weight 30 --time-per-move --time-goal bound --near-fraction 0.5
 #   (v7 again, at face weight 40 with the range costs: the face-gap study's f4 recipe on top of the time cost)
 #   python -m learn.bptt --out runs/time/bf-w30-f40 --seed 38 --lr 2e-4 $V6 --iterations 1500 --init-from policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 40.0 --range-weight 0.2 --range-push-weight 1.0
+#   (v7 again, half of its sequential restarts replaying the slowest moves so far: learn.bptt --replay-fraction)
+#   python -m learn.bptt --out runs/time/br-w30-r50 --seed 37 --lr 2e-4 $V6 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --replay-fraction 0.5
 #
 # make.sh          export the runs (EVAL_RUNS: only these, default all), evaluate each (`boomd eval`: the 30-hole
 #                  held-out plan sequential behind the limit layer and on the kinematic model, the 100-hole plan
@@ -33,7 +35,7 @@ cd "$(dirname "$0")/../.."
 PY=${PY:-.venv/bin/python}
 D=results/time-cost
 PLAN=results/hil/heldout-seed606-n30.yaml
-RUNS=${RUNS:-"t0.1 t0.3 t1.0 t3.0 ft-w1-h40 b-pm-w10 b-pm-all b-pm-w30 b-pm-w30-range bf-w30-f10 bn-w30 bf-w30-f40"}
+RUNS=${RUNS:-"t0.1 t0.3 t1.0 t3.0 ft-w1-h40 b-pm-w10 b-pm-all b-pm-w30 b-pm-w30-range bf-w30-f10 bn-w30 bf-w30-f40 br-w30-r50"}
 if [ "${1:-}" != "--table" ]; then
   export OMP_NUM_THREADS=1
   mkdir -p $D/policies $D/training $D/eval
@@ -91,6 +93,8 @@ def cost(n):
         how.append(("face gap observed, " if c.get("face_observation") else "") + f"face weight {c.get('face_weight', 2.0):g}")
     if c.get("near_fraction"):
         how.append(f"near moves {c['near_fraction']:g}")
+    if c.get("replay_fraction"):
+        how.append(f"slow moves replayed {c['replay_fraction']:g}")
     if c.get("range_weight") or c.get("range_push_weight"):
         how.append(f"range {c.get('range_weight', 0):g}, push {c.get('range_push_weight', 0):g}")
     if c["window"] != 20 or c["lr"] != 2e-4:
