@@ -87,6 +87,12 @@ class BpttConfig:
     # of random restarts, too rare for their gradient to change the habit
     replay_fraction: float = 0.0
     replay_pool: int = 512
+    # learn from face-respecting moves near the time-optimal bound (`python -m learn.face_bound demos`):
+    # per gradient step, imitate_weight times the mean squared difference between the actor's rates
+    # and theirs (over a_max) on imitate_batch of their steps, beside the window's cost
+    imitate: str = ""
+    imitate_weight: float = 0.0
+    imitate_batch: int = 1024
     hidden: list = field(default_factory=lambda: [256, 256])
     activation: str = "relu"
     representation: str = "dh-preview"
@@ -386,6 +392,11 @@ class Trainer:
         eval_holes = sample_holes(np.random.default_rng(cfg.seed + EVAL_SEED_OFFSET), cfg.eval_targets)
         self.eval_collar = torch.tensor(np.array([h.collar_mm for h in eval_holes]))
         self.eval_toe = torch.tensor(np.array([h.toe_mm for h in eval_holes]))
+        self.demos = None
+        if cfg.imitate and cfg.imitate_weight > 0.0:
+            with np.load(cfg.imitate) as data:
+                self.demos = {k: torch.as_tensor(data[k], dtype=torch.float64)
+                              for k in ("q", "collar", "toe", "face_x_mm", "previous", "rates")}
         self._window = self._window_loss
         if cfg.compile:
             try:
@@ -500,6 +511,10 @@ class Trainer:
         r, cfg = self.roll, self.cfg
         loss, q, flow, prev_u, dc, dp, engaged, first = self._window(r.q, r.flow, r.prev_u, r.collar, r.toe, r.dr, r.gain,
                                                                      r.deadband, r.lag, r.dead, r.engaged)
+        imitation = None
+        if self.demos is not None:
+            imitation = self.imitation_loss()
+            loss = loss + cfg.imitate_weight * imitation
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = float(torch.nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip))
@@ -520,7 +535,18 @@ class Trainer:
         return {"loss": float(loss.detach()), "grad_norm": grad_norm, "lr": self.sched.get_last_lr()[0],
                 "window_current_mm": float(dc.detach().mean()), "window_preview_mm": float(dp.detach().mean()),
                 "episode_end_current_mm": end_dc, "episode_end_preview_mm": end_dp,
-                "replay_ratio_mean": float(r.replay_ratio.mean()) if len(r.replay_ratio) else None}
+                "replay_ratio_mean": float(r.replay_ratio.mean()) if len(r.replay_ratio) else None,
+                "imitation": None if imitation is None else float(imitation.detach())}
+
+    def imitation_loss(self):
+        """Mean squared difference (over a_max, summed over joints) between the actor's rates and the
+        demonstrations' on a random batch of their steps."""
+        d, r = self.demos, self.roll
+        pick = torch.as_tensor(self.rng.integers(len(d["q"]), size=self.cfg.imitate_batch))
+        obs = self.layout.build(self.model, d["q"][pick], d["collar"][pick], d["toe"][pick], xp=torch,
+                                previous=d["previous"][pick], face_x_mm=d["face_x_mm"][pick])
+        a = self.actor(obs.float()).double()
+        return ((a - d["rates"][pick] / r.a_max) ** 2).sum(-1).mean()
 
     # --- evaluation: deterministic, ideal kinematics, from home, on held-out sampled targets ----
     @torch.no_grad()
@@ -607,7 +633,7 @@ CSV_FIELDS = ["iteration", "wall_s", "loss", "grad_norm", "lr", "window_current_
               "episode_end_current_mm", "episode_end_preview_mm", "eval_current_mm", "eval_preview_mm",
               "eval_current_mm_max", "eval_preview_mm_max", "eval_aligned_fraction", "eval_steps_to_align_mean",
               "actuator_eval_current_mm", "actuator_eval_preview_mm", "actuator_eval_within_10mm",
-              "replay_ratio_mean"]
+              "replay_ratio_mean", "imitation"]
 
 
 def plot_curve(history: list[dict], path: Path, title: str) -> None:
@@ -799,6 +825,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--replay-fraction", type=float, default=d.replay_fraction,
                    help="of the sequential restarts, the fraction that replay one of the slowest moves so far (needs --time-weight)")
     p.add_argument("--replay-pool", type=int, default=d.replay_pool, help="how many of the slowest moves are kept")
+    p.add_argument("--imitate", default=d.imitate, help="face-respecting moves to learn from (python -m learn.face_bound demos)")
+    p.add_argument("--imitate-weight", type=float, default=d.imitate_weight)
+    p.add_argument("--imitate-batch", type=int, default=d.imitate_batch)
     p.add_argument("--no-limit-layer", dest="limit_layer", action="store_false", help="train without boomd.limits in the loop")
     p.add_argument("--eval-every", type=int, default=d.eval_every)
     p.add_argument("--eval-targets", type=int, default=d.eval_targets)

@@ -333,3 +333,29 @@ def test_replay_needs_the_time_goal(model, tmp_path):
 
     with pytest.raises(BoomdError, match="replay_fraction needs the time cost's goal"):
         Trainer(tiny(replay_fraction=0.5), model, tmp_path)
+
+
+def test_imitation_pulls_the_actor_toward_the_demonstrated_rates(model, tmp_path):
+    """--imitate: the imitation term alone moves the actor's rates toward the demonstrations' on their
+    own observations (a demonstration file in learn.face_bound's format)."""
+    rng = np.random.default_rng(0)
+    n = 64
+    q = rng.uniform(model.q_min, model.q_max, (n, model.n_joints)) * 0.3
+    from boomd.kinematics import forward
+
+    tip = forward(model, q).tip_mm
+    demos = {"q": q, "collar": tip + 500.0, "toe": tip + [1500.0, 500.0, 500.0], "face_x_mm": tip[:, 0] + 500.0,
+             "previous": np.zeros((n, model.n_joints)), "rates": np.tile(0.5 * model.a_max, (n, 1))}
+    path = tmp_path / "demos.npz"
+    np.savez(path, **demos)
+    trainer = Trainer(tiny(imitate=str(path), imitate_weight=1.0, imitate_batch=64, previous_command=True,
+                           face_observation=True, lr=1e-2), model, tmp_path / "run")
+    before = float(trainer.imitation_loss().detach())
+    for _ in range(60):
+        loss = trainer.imitation_loss()
+        trainer.opt.zero_grad()
+        loss.backward()
+        trainer.opt.step()
+    assert float(trainer.imitation_loss().detach()) < 0.1 * before
+    row = trainer.train_step()
+    assert row["imitation"] is not None and np.isfinite(row["loss"])
