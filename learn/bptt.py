@@ -394,9 +394,13 @@ class Trainer:
         self.eval_toe = torch.tensor(np.array([h.toe_mm for h in eval_holes]))
         self.demos = None
         if cfg.imitate and cfg.imitate_weight > 0.0:
-            with np.load(cfg.imitate) as data:
-                self.demos = {k: torch.as_tensor(data[k], dtype=torch.float64)
-                              for k in ("q", "collar", "toe", "face_x_mm", "previous", "rates")}
+            keys = ("q", "collar", "toe", "face_x_mm", "previous", "rates")
+            parts = {k: [] for k in keys}
+            for path in cfg.imitate.split(","):  # several demonstration files, comma-separated
+                with np.load(path) as data:
+                    for k in keys:
+                        parts[k].append(data[k])
+            self.demos = {k: torch.as_tensor(np.concatenate(v), dtype=torch.float64) for k, v in parts.items()}
         self._window = self._window_loss
         if cfg.compile:
             try:
@@ -825,7 +829,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--replay-fraction", type=float, default=d.replay_fraction,
                    help="of the sequential restarts, the fraction that replay one of the slowest moves so far (needs --time-weight)")
     p.add_argument("--replay-pool", type=int, default=d.replay_pool, help="how many of the slowest moves are kept")
-    p.add_argument("--imitate", default=d.imitate, help="face-respecting moves to learn from (python -m learn.face_bound demos)")
+    p.add_argument("--imitate", default=d.imitate, help="face-respecting moves to learn from (python -m learn.face_bound demos; several files comma-separated)")
     p.add_argument("--imitate-weight", type=float, default=d.imitate_weight)
     p.add_argument("--imitate-batch", type=int, default=d.imitate_batch)
     p.add_argument("--no-limit-layer", dest="limit_layer", action="store_false", help="train without boomd.limits in the loop")

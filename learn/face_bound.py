@@ -131,7 +131,7 @@ def search(model, q0, collar, toe, steps, init_q, iterations: int = 800, lr: flo
     return (*found, rates) if return_rates else found
 
 
-def demonstrations(model, pairs: int, seed: int, factor: float = 1.1, iterations: int = 800, batch: int = 128,
+def demonstrations(model, pairs: int, seed: int, factor: float = 1.1, iterations: int = 800, batch: int = 96,
                    slew_step=None, progress=None) -> dict:
     """Face-respecting moves to learn from: `pairs` moves between two holes drawn from the training
     distribution (`boomd.plans.sample_holes`; the start posture reaches the first from home by bounded
@@ -157,6 +157,8 @@ def demonstrations(model, pairs: int, seed: int, factor: float = 1.1, iterations
             continue
         q0.append(q[0]), collar.append(b.collar_mm), toe.append(b.toe_mm), bound_q.append(bd.q), bound_steps.append(bd.steps)
     q0, collar, toe, bound_q, bound_steps = map(np.array, (q0, collar, toe, bound_q, bound_steps))
+    order = np.argsort(bound_steps)  # batches of similar length: a batch steps as long as its longest move
+    q0, collar, toe, bound_q, bound_steps = q0[order], collar[order], toe[order], bound_q[order], bound_steps[order]
     out = {k: [] for k in ("q", "collar", "toe", "face_x_mm", "previous", "rates")}
     dt = 1.0 / CONTROL_HZ
     for lo in range(0, len(q0), batch):
@@ -304,7 +306,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="leave out the limit layer's slew limit (the bound's own model: rates only)")
     s.add_argument("--json", required=True, help="output JSON file")
     d = sub.add_parser("demos", help="face-respecting moves between training-distribution holes, to learn from")
-    d.add_argument("--pairs", type=int, default=512)
+    d.add_argument("--pairs", type=int, default=96)
     d.add_argument("--seed", type=int, default=7001, help="hole draws (not the held-out plans' seeds)")
     d.add_argument("--factor", type=float, default=1.1, help="each move searched at this multiple of its bound")
     d.add_argument("--iterations", type=int, default=800)
