@@ -24,6 +24,11 @@
 #   python -m learn.bptt --out runs/time/bf-w30-f40 --seed 38 --lr 2e-4 $V6 --iterations 1500 --init-from policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 40.0 --range-weight 0.2 --range-push-weight 1.0
 #   (v7 again, half of its sequential restarts replaying the slowest moves so far: learn.bptt --replay-fraction)
 #   python -m learn.bptt --out runs/time/br-w30-r50 --seed 37 --lr 2e-4 $V6 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --replay-fraction 0.5
+#   (v7 again, learning from face-respecting moves near the bound beside its own cost: learn.face_bound demos, then --imitate;
+#    the demonstrations: python -m learn.face_bound demos --pairs 96 --seed 7001 --factor 1.1 --iterations 600 --out runs/demos/p96-s7001.npz,
+#    and the same with --seed 7002; each ~10 min, 82 of 96 moves found, ~11 500 steps)
+#   python -m learn.bptt --out runs/time/bi-w30-i10 --seed 410 --lr 2e-4 $V6 --iterations 1500 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --imitate runs/demos/p96-s7001.npz,runs/demos/p96-s7002.npz --imitate-weight 10
+#   python -m learn.bptt --out runs/time/bi-w30-i40 --seed 440 --lr 2e-4 $V6 --iterations 1500 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --imitate runs/demos/p96-s7001.npz,runs/demos/p96-s7002.npz --imitate-weight 40
 #
 # make.sh          export the runs (EVAL_RUNS: only these, default all), evaluate each (`boomd eval`: the 30-hole
 #                  held-out plan sequential behind the limit layer and on the kinematic model, the 100-hole plan
@@ -35,7 +40,7 @@ cd "$(dirname "$0")/../.."
 PY=${PY:-.venv/bin/python}
 D=results/time-cost
 PLAN=results/hil/heldout-seed606-n30.yaml
-RUNS=${RUNS:-"t0.1 t0.3 t1.0 t3.0 ft-w1-h40 b-pm-w10 b-pm-all b-pm-w30 b-pm-w30-range bf-w30-f10 bn-w30 bf-w30-f40 br-w30-r50"}
+RUNS=${RUNS:-"t0.1 t0.3 t1.0 t3.0 ft-w1-h40 b-pm-w10 b-pm-all b-pm-w30 b-pm-w30-range bf-w30-f10 bn-w30 bf-w30-f40 br-w30-r50 bi-w30-i10 bi-w30-i40"}
 if [ "${1:-}" != "--table" ]; then
   export OMP_NUM_THREADS=1
   mkdir -p $D/policies $D/training $D/eval
@@ -95,6 +100,8 @@ def cost(n):
         how.append(f"near moves {c['near_fraction']:g}")
     if c.get("replay_fraction"):
         how.append(f"slow moves replayed {c['replay_fraction']:g}")
+    if c.get("imitate_weight"):
+        how.append(f"face-respecting moves imitated, weight {c['imitate_weight']:g}")
     if c.get("range_weight") or c.get("range_push_weight"):
         how.append(f"range {c.get('range_weight', 0):g}, push {c.get('range_push_weight', 0):g}")
     if c["window"] != 20 or c["lr"] != 2e-4:
