@@ -60,6 +60,7 @@ from learn.export import command_line, cpu_name, source_revision, write_run_poli
 
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
 TIME_GOALS = ("nearest", "bound")  # the time cost's goal posture (BpttConfig.time_goal)
+DISTANCE_FORMS = ("sum", "max")  # BpttConfig.distance_form
 EVAL_SEED_OFFSET = 1_000_003  # the in-training evaluation targets never overlap the training targets
 
 
@@ -158,6 +159,10 @@ class BpttConfig:
     time_gate_mm: float = 20.0
     distance_weight: float = 0.0      # extra cost per step and metre of ‖δc‖ + ‖δp‖ (time pressure far from the hole,
                                       # where the precision log's pull has faded and the face cost dominates)
+    # "sum": distance_weight·(‖δc‖ + ‖δp‖); "max": 2·distance_weight·max(‖δc‖, ‖δp‖), which pays nothing for
+    # closing one error while the other is still far (v7 brings the toe within centimetres and then crawls
+    # the collar in from 0.3-0.6 m: T018, T024 of the held-out HIL plan)
+    distance_form: str = "sum"
     # Below the deadband the valve passes nothing, so the exact gradient is zero there and a policy
     # stuck just short of the target learns nothing; "straight-through" keeps the forward model
     # exact but back-propagates as if the deadband were not there (it says: push harder).
@@ -252,6 +257,8 @@ class Rollouts:
         self.step_size = torch.tensor(ik.step_size(model, cfg.control_hz), dtype=dtype)  # a step of travel at a_max
         if cfg.time_goal not in TIME_GOALS:
             raise BoomdError(f"time_goal {cfg.time_goal!r}: choose {' or '.join(TIME_GOALS)}")
+        if cfg.distance_form not in DISTANCE_FORMS:
+            raise BoomdError(f"distance_form {cfg.distance_form!r}: choose {' or '.join(DISTANCE_FORMS)}")
         if cfg.replay_fraction > 0.0 and cfg.time_weight <= 0.0:
             raise BoomdError("replay_fraction needs the time cost's goal (time_weight > 0): a move's slowness is "
                              "its steps to align per step of the goal")
@@ -414,7 +421,8 @@ class Trainer:
         length = _norm(axis)
         dc = _norm(pose.tip_mm - collar)
         dp = _norm(pose.preview_point_mm(length) - toe)
-        paper = 3.0 * dc / 1000.0 + 3.0 * dp / 1000.0 + 0.005 * _norm(rates) + self.cfg.distance_weight * (dc + dp) / 1000.0
+        far = (dc + dp) if self.cfg.distance_form == "sum" else 2.0 * torch.maximum(dc, dp)
+        paper = 3.0 * dc / 1000.0 + 3.0 * dp / 1000.0 + 0.005 * _norm(rates) + self.cfg.distance_weight * far / 1000.0
         s, w = self.cfg.precision_scale_mm, self.cfg.precision_weight
         if self.cfg.precision_form == "separate":
             return paper + w * (torch.log1p(dc / s) + torch.log1p(dp / s)), dc, dp
@@ -819,6 +827,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="add this times the mean over joints of each joint's steps to its goal")
     p.add_argument("--time-softness-steps", type=float, default=d.time_softness_steps)
     p.add_argument("--time-gate-mm", type=float, default=d.time_gate_mm)
+    p.add_argument("--distance-form", choices=DISTANCE_FORMS, default=d.distance_form,
+                   help="the distance cost of the summed errors or of twice the larger one (default %(default)s)")
     p.add_argument("--distance-weight", type=float, default=d.distance_weight,
                    help="extra cost per step and metre of collar + toe error (time pressure; default %(default)s)")
     p.add_argument("--sequential-fraction", type=float, default=d.sequential_fraction,

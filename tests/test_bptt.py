@@ -93,6 +93,9 @@ def test_distance_weight_adds_its_cost_per_metre_of_collar_and_toe_error(model, 
     pressed, _, _ = Trainer(tiny(distance_weight=30.0), model, tmp_path / "b").step_cost(pose, collar, toe, rates)
     torch.testing.assert_close(pressed - plain, 30.0 * (dc + dp) / 1000.0)
     assert torch.all(dc > 99.0)  # the offsets are real errors, so the term is not zero
+    # "max": twice the larger error, so closing only the smaller one earns nothing
+    larger, _, _ = Trainer(tiny(distance_weight=30.0, distance_form="max"), model, tmp_path / "c").step_cost(pose, collar, toe, rates)
+    torch.testing.assert_close(larger - plain, 60.0 * torch.maximum(dc, dp) / 1000.0)
 
 
 def test_range_weight_costs_a_joint_parked_at_its_limit_and_nothing_mid_range(model, tmp_path):
