@@ -163,6 +163,14 @@ class BpttConfig:
     # closing one error while the other is still far (v7 brings the toe within centimetres and then crawls
     # the collar in from 0.3-0.6 m: T018, T024 of the held-out HIL plan)
     distance_form: str = "sum"
+    # cost per step of being outside the 10 mm metric (the evaluation's steps to align), a logistic step
+    # in max(‖δc‖, ‖δp‖) centred align_margin_mm inside the tolerance, align_softness_mm wide; with
+    # time_per_move divided by the move's length like the time cost. The time cost is off within
+    # time_gate_mm and the precision log pulls both errors alike, so nothing else says that the last
+    # centimetre before the metric costs time (v7 hovers at 10-15 mm for several steps on short moves)
+    align_weight: float = 0.0
+    align_margin_mm: float = 3.0
+    align_softness_mm: float = 1.5
     # Below the deadband the valve passes nothing, so the exact gradient is zero there and a policy
     # stuck just short of the target learns nothing; "straight-through" keeps the forward model
     # exact but back-propagates as if the deadband were not there (it says: push harder).
@@ -262,6 +270,11 @@ class Rollouts:
         if cfg.replay_fraction > 0.0 and cfg.time_weight <= 0.0:
             raise BoomdError("replay_fraction needs the time cost's goal (time_weight > 0): a move's slowness is "
                              "its steps to align per step of the goal")
+        if cfg.align_weight > 0.0 and cfg.time_per_move and cfg.time_weight <= 0.0:
+            raise BoomdError("align_weight with time_per_move needs the time cost's goal (time_weight > 0): "
+                             "a move's length is its goal's steps from the start")
+        if cfg.align_softness_mm <= 0.0:
+            raise BoomdError(f"align_softness_mm {cfg.align_softness_mm!r}: expected a positive width in mm")
         # the slow-move replay: each episode's start and first step within the 10 mm metric
         self.start_q = torch.zeros(n, model.n_joints, dtype=dtype)
         self.first_aligned = np.full(n, -1)
@@ -460,6 +473,15 @@ class Trainer:
             soft = soft / torch.clamp(r.goal_steps, min=10.0)
         return soft * (r.goal_ok & ((dc + dp).detach() > self.cfg.time_gate_mm))
 
+    def align_cost(self, dc, dp):
+        """Soft count of a step outside the 10 mm metric (per move with time_per_move)."""
+        cfg = self.cfg
+        centre = ALIGN_TOL_MM - cfg.align_margin_mm
+        outside = torch.sigmoid((torch.maximum(dc, dp) - centre) / cfg.align_softness_mm)
+        if cfg.time_per_move:
+            outside = outside / torch.clamp(self.roll.goal_steps, min=10.0)
+        return outside
+
     def output_stage(self, u, q, flow, prev_u, engaged, through):
         """The daemon's output stage on the rollouts: the limit layer for all, the deadband compensation
         (then the final bound) for those `through` the valves. Returns (rates, engaged')."""
@@ -512,6 +534,8 @@ class Trainer:
             cost = cost + self.extra_cost(pose, dc, u, prev_u, collar, r.start_x, q, request)
             if cfg.time_weight > 0.0:
                 cost = cost + cfg.time_weight * self.time_to_go(q, dc, dp)
+            if cfg.align_weight > 0.0:
+                cost = cost + cfg.align_weight * self.align_cost(dc, dp)
             prev_u = u
             total = total + cost
             inside = (dc.detach() <= ALIGN_TOL_MM) & (dp.detach() <= ALIGN_TOL_MM)
@@ -831,6 +855,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the distance cost of the summed errors or of twice the larger one (default %(default)s)")
     p.add_argument("--distance-weight", type=float, default=d.distance_weight,
                    help="extra cost per step and metre of collar + toe error (time pressure; default %(default)s)")
+    p.add_argument("--align-weight", type=float, default=d.align_weight,
+                   help="cost per step outside the 10 mm metric (a logistic step in the larger error; default %(default)s)")
+    p.add_argument("--align-margin-mm", type=float, default=d.align_margin_mm,
+                   help="the step's centre this far inside the 10 mm tolerance (default %(default)s)")
+    p.add_argument("--align-softness-mm", type=float, default=d.align_softness_mm)
     p.add_argument("--sequential-fraction", type=float, default=d.sequential_fraction,
                    help="of the non-home restarts, the fraction that keep the posture the last hole ended in")
     p.add_argument("--near-fraction", type=float, default=d.near_fraction,

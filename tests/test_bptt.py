@@ -12,6 +12,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from boomd.errors import BoomdError  # noqa: E402
 from learn.bptt import BpttConfig, Trainer  # noqa: E402
 from learn.export import RUN_JSON, RUN_LAYERS  # noqa: E402
 
@@ -362,3 +363,23 @@ def test_imitation_pulls_the_actor_toward_the_demonstrated_rates(model, tmp_path
     assert float(trainer.imitation_loss().detach()) < 0.1 * before
     row = trainer.train_step()
     assert row["imitation"] is not None and np.isfinite(row["loss"])
+
+
+def test_align_weight_costs_a_step_outside_the_10mm_metric_and_almost_nothing_inside(model, tmp_path):
+    """The larger error decides: a step with the collar at 2 mm and the toe at 30 mm is outside the
+    metric and costs about align_weight; both at 2 mm costs almost nothing; the gradient pulls the
+    larger error down."""
+    trainer = Trainer(tiny(align_weight=30.0), model, tmp_path / "a")
+    dc = torch.tensor([2.0, 2.0, 30.0], dtype=torch.float64, requires_grad=True)
+    dp = torch.tensor([30.0, 2.0, 2.0], dtype=torch.float64)
+    cost = 30.0 * trainer.align_cost(dc, dp)
+    assert cost[0] > 29.9 and cost[2] > 29.9
+    assert cost[1] < 0.05 * 30.0
+    near = torch.tensor([8.0], dtype=torch.float64, requires_grad=True)
+    (30.0 * trainer.align_cost(near, torch.tensor([1.0], dtype=torch.float64))).sum().backward()
+    assert near.grad.item() > 1.0  # at 8 mm, a millimetre less is worth more than a step's paper cost
+
+
+def test_align_weight_per_move_needs_the_time_cost(model, tmp_path):
+    with pytest.raises(BoomdError, match="align_weight"):
+        Trainer(tiny(align_weight=30.0, time_per_move=True), model, tmp_path / "a")
