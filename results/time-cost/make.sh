@@ -31,6 +31,8 @@
 #   python -m learn.bptt --out runs/time/bi-w30-i40 --seed 440 --lr 2e-4 $V6 --iterations 1500 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --imitate runs/demos/p96-s7001.npz,runs/demos/p96-s7002.npz --imitate-weight 40
 #   (v7 again, its distance cost twice the larger of the two errors instead of their sum: learn.bptt --distance-form max)
 #   python -m learn.bptt --out runs/time/bd-w30-max --seed 42 --lr 2e-4 $V6 --iterations 1500 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --distance-form max
+#   (v7 again, with a cost per step outside the 10 mm metric: learn.bptt --align-weight)
+#   python -m learn.bptt --out runs/time/ba-w30-a100 --seed 43 --lr 2e-4 $V6 --iterations 1500 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --align-weight 100
 #
 # make.sh          export the runs (EVAL_RUNS: only these, default all), evaluate each (`boomd eval`: the 30-hole
 #                  held-out plan sequential behind the limit layer and on the kinematic model, the 100-hole plan
@@ -42,7 +44,7 @@ cd "$(dirname "$0")/../.."
 PY=${PY:-.venv/bin/python}
 D=results/time-cost
 PLAN=results/hil/heldout-seed606-n30.yaml
-RUNS=${RUNS:-"t0.1 t0.3 t1.0 t3.0 ft-w1-h40 b-pm-w10 b-pm-all b-pm-w30 b-pm-w30-range bf-w30-f10 bn-w30 bf-w30-f40 br-w30-r50 bi-w30-i10 bi-w30-i40 bd-w30-max"}
+RUNS=${RUNS:-"t0.1 t0.3 t1.0 t3.0 ft-w1-h40 b-pm-w10 b-pm-all b-pm-w30 b-pm-w30-range bf-w30-f10 bn-w30 bf-w30-f40 br-w30-r50 bi-w30-i10 bi-w30-i40 bd-w30-max ba-w30-a100"}
 if [ "${1:-}" != "--table" ]; then
   export OMP_NUM_THREADS=1
   mkdir -p $D/policies $D/training $D/eval
@@ -104,6 +106,8 @@ def cost(n):
         how.append(f"slow moves replayed {c['replay_fraction']:g}")
     if c.get("distance_form", "sum") != "sum":
         how.append(f"distance cost: {c['distance_form']} of the two errors")
+    if c.get("align_weight"):
+        how.append(f"outside the 10 mm metric, weight {c['align_weight']:g}")
     if c.get("imitate_weight"):
         how.append(f"face-respecting moves imitated, weight {c['imitate_weight']:g}")
     if c.get("range_weight") or c.get("range_push_weight"):
