@@ -35,20 +35,28 @@ EVAL_FIELDS = ["iteration", "env_steps", "wall_s", "return", "return_shaped", "c
                "current_mm_median", "preview_mm_median", "within_10mm"]
 
 
+def evaluation_env(cfg: TrainConfig, model, holes: list[Hole], start: str | None = None):
+    """One batched env on fixed targets, each from cfg.eval_start (or `start`) drawn from the eval seed."""
+    from sim_bridge.envs import BatchedHoleSeekingEnv, start_postures
+
+    start = start or cfg.eval_start
+    n = len(holes)
+    env = BatchedHoleSeekingEnv(n, model, cfg.representation, cfg.scaling, start,
+                                cfg.eval_horizon + 1, seed=cfg.eval_seed, target_pool=1)
+    env.collar = np.array([h.collar_mm for h in holes])
+    env.toe = np.array([h.toe_mm for h in holes])
+    env.q = start_postures(model, np.random.default_rng(cfg.eval_seed + 1), n, start)
+    env.t[:] = 0
+    return env
+
+
 def evaluate_policy(act, cfg: TrainConfig, model, episodes: int, holes: list[Hole] | None = None) -> dict:
     """Run the deterministic policy `act(obs ndarray) -> ndarray in [−1, 1]` once on each of
     `episodes` fixed targets (the eval seed), from cfg.eval_start, for cfg.eval_horizon steps.
     Returns the mean paper return (and the shaped one), and the final-step errors."""
-    from sim_bridge.envs import BatchedHoleSeekingEnv, start_postures
-
     holes = holes or eval_holes(cfg.eval_seed, episodes)
     n = len(holes)
-    env = BatchedHoleSeekingEnv(n, model, cfg.representation, cfg.scaling, cfg.eval_start,
-                                cfg.eval_horizon + 1, seed=cfg.eval_seed, target_pool=1)
-    env.collar = np.array([h.collar_mm for h in holes])
-    env.toe = np.array([h.toe_mm for h in holes])
-    env.q = start_postures(model, np.random.default_rng(cfg.eval_seed + 1), n, cfg.eval_start)
-    env.t[:] = 0
+    env = evaluation_env(cfg, model, holes)
     obs = env.observe()
     ret, ret_shaped = np.zeros(n), np.zeros(n)
     for _ in range(cfg.eval_horizon):

@@ -1,0 +1,138 @@
+"""What sets an RL policy's error floor: the deterministic action's chatter near the hole.
+
+At 5 × 10⁴ iterations DSAC-T's errors stop falling at tens of millimetres (results/paper-budget)
+while its joints keep moving at a quarter of a_max. This measures why, from training checkpoints:
+per network (the online actor and, where the algorithm has one, its Polyak-averaged target) the
+errors over an episode from home on the held-out targets, and over the episode's last steps the
+share of steps on which a joint's command changes sign and the mean step-to-step change of the
+command (over a_max). A policy that settles has few reversals and small changes; one in a limit
+cycle reverses on about every other step.
+
+    python -m learn.chatter CKPT [CKPT ...] [--out FILE.md]
+    python -m learn.chatter CKPT --continue-to 50000 --set target_entropy=-4 --label ent-4 --out F.md
+
+`--continue-to` trains the checkpoint on to that iteration first with the `--set` changes (the
+continuation is exact: the same change-free continuation reproduces the run's own figures), so
+a choice can be tried on the last stretch of a run in minutes rather than a whole run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+
+from boomd.model import default_model
+from learn.envs import eval_holes
+
+TIMES = (100, 200, 300, 450, 600)  # steps at which the errors are reported (and at the horizon)
+TAIL = 200                          # the episode's last steps over which the chatter is measured
+
+
+def rollout(net, cfg, model, episodes: int, horizon: int) -> dict:
+    """The deterministic policy from home on the held-out targets (the training loop's evaluation)."""
+    from learn.loop import evaluation_env
+
+    env = evaluation_env(cfg.replace(eval_horizon=horizon), model, eval_holes(cfg.eval_seed, episodes), start="home")
+    obs = env.observe()
+    actions, current, preview = [], [], []
+    with torch.no_grad():
+        for _ in range(horizon):
+            a = net.deterministic(torch.as_tensor(obs, dtype=torch.float32)).numpy().astype(np.float64)
+            obs, _, _, _, info = env.step(a)
+            actions.append(a)
+            current.append(info["current_mm"])
+            preview.append(info["preview_mm"])
+    return {"actions": np.array(actions), "current_mm": np.array(current), "preview_mm": np.array(preview)}
+
+
+def chatter(actions: np.ndarray) -> dict:
+    """Sign reversals per step and joint, mean |Δa| and mean |a| (over a_max) of a (steps, n, joints) array."""
+    a = actions
+    reversals = (np.sign(a[1:]) * np.sign(a[:-1]) < 0).mean()
+    return {"reversals_per_step": float(reversals), "mean_abs_change": float(np.abs(np.diff(a, axis=0)).mean()),
+            "mean_abs_action": float(np.abs(a).mean())}
+
+
+def measure(trainer, label: str, episodes: int, horizon: int) -> list[dict]:
+    model = default_model()
+    rows = []
+    for name in ("actor", "actor_target"):
+        net = getattr(trainer.agent, name, None)
+        if net is None or not hasattr(net, "deterministic"):
+            continue
+        r = rollout(net, trainer.cfg, model, episodes, horizon)
+        row = {"run": label, "iteration": trainer.iteration, "network": name,
+               **{f"current_mm_{t}": float(r["current_mm"][t - 1].mean()) for t in sorted({*TIMES, horizon}) if t <= horizon},
+               "preview_mm": float(r["preview_mm"][-1].mean()), **chatter(r["actions"][-TAIL:])}
+        rows.append(row)
+    return rows
+
+
+def render(rows: list[dict]) -> str:
+    times = sorted(int(k.rsplit("_", 1)[1]) for k in rows[0] if k.startswith("current_mm_"))
+    head = ("| run | iteration | network | " + " | ".join(f"ε_current at {t} [mm]" for t in times)
+            + f" | ε_preview at {times[-1]} [mm] | sign reversals per step (last {TAIL}) | mean abs Δa | mean abs a |")
+    lines = [head, "|" + "---|" * 3 + "---:|" * (len(times) + 4)]
+    for r in rows:
+        lines.append(f"| {r['run']} | {r['iteration']} | {r['network']} | "
+                     + " | ".join(f"{r[f'current_mm_{t}']:.1f}" for t in times)
+                     + f" | {r['preview_mm']:.1f} | {r['reversals_per_step']:.2f} | {r['mean_abs_change']:.3f} | {r['mean_abs_action']:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def _setting(text: str) -> tuple[str, object]:
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"--set {text!r}: expected KEY=VALUE")
+    return key, yaml.safe_load(value)
+
+
+def main(argv=None) -> int:
+    from learn.loop import Trainer
+
+    ap = argparse.ArgumentParser(prog="python -m learn.chatter", description=__doc__.split("\n\n")[0])
+    ap.add_argument("checkpoints", nargs="+", type=Path)
+    ap.add_argument("--continue-to", type=int, help="train each checkpoint on to this iteration first")
+    ap.add_argument("--set", dest="settings", type=_setting, action="append", default=[],
+                    help="a training config change for the continuation (KEY=VALUE; lr also resets the optimisers' rate)")
+    ap.add_argument("--label", help="the run's name in the table (default: the checkpoint's run directory)")
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--horizon", type=int, default=600)
+    ap.add_argument("--out", type=Path, help="append the table's rows to this markdown file (the header once)")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    changes = dict(args.settings)
+    if changes and not args.continue_to:
+        ap.error("--set needs --continue-to: a change applies to training")
+    rows = []
+    for ck in args.checkpoints:
+        tr = Trainer.from_checkpoint(ck, out_dir=None, **changes)
+        tr.out_dir = None  # a continuation writes nothing into the run it started from
+        if "lr" in changes:
+            for opt in tr.agent.optims.values():
+                for group in opt.param_groups:
+                    group["lr"] = float(changes["lr"])
+        if args.continue_to:
+            if args.continue_to <= tr.iteration:
+                ap.error(f"{ck}: --continue-to {args.continue_to} is not past its iteration {tr.iteration}")
+            tr.run(args.continue_to)
+        label = args.label or ck.resolve().parent.parent.name
+        if changes:
+            label += " (" + ", ".join(f"{k}={v}" for k, v in changes.items()) + f" from {ck.stem})"
+        rows += measure(tr, label, args.episodes, args.horizon)
+    table = render(rows)
+    sys.stdout.write(table)
+    if args.out:
+        new = not args.out.exists()
+        with args.out.open("a") as fh:
+            fh.write(table if new else "\n".join(table.splitlines()[2:]) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

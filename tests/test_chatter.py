@@ -1,0 +1,55 @@
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+
+from learn.chatter import chatter, main, render  # noqa: E402
+
+
+def test_a_limit_cycle_reverses_every_step_and_a_settling_command_never():
+    steps, n, joints = 50, 3, 8
+    cycle = 0.25 * (-1.0) ** np.arange(steps)[:, None, None] * np.ones((steps, n, joints))
+    settle = np.exp(-0.1 * np.arange(steps))[:, None, None] * np.ones((steps, n, joints))
+    c, s = chatter(cycle), chatter(settle)
+    assert c["reversals_per_step"] == pytest.approx(1.0)
+    assert c["mean_abs_change"] == pytest.approx(0.5)
+    assert s["reversals_per_step"] == 0.0
+    assert s["mean_abs_change"] < 0.1
+
+
+def test_the_table_has_a_row_per_network():
+    row = {"run": "r", "iteration": 10, "network": "actor", "current_mm_100": 5.0, "preview_mm": 4.0,
+           "reversals_per_step": 0.5, "mean_abs_change": 0.3, "mean_abs_action": 0.2}
+    out = render([row, {**row, "network": "actor_target"}])
+    assert out.count("\n") == 4 and "| r | 10 | actor_target | 5.0 | 4.0 | 0.50 | 0.300 | 0.200 |" in out
+
+
+def test_a_change_without_a_continuation_is_refused(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "x.pt"), "--set", "tau=0.01"])
+    assert "--set needs --continue-to" in capsys.readouterr().err
+
+
+def test_a_checkpoint_measured_as_is_and_continued_with_a_change(tmp_path):
+    """Both DSAC-T networks get a row; a continuation trains to the asked iteration and names its change;
+    the run it started from is left as it was."""
+    from learn.config import TrainConfig
+    from learn.loop import train
+
+    tiny = {"algo": "dsac-t", "hidden": [16, 16], "batch_size": 16, "warmup": 32, "env_steps_per_iter": 4, "horizon": 15,
+            "eval_horizon": 10, "eval_episodes": 2, "final_eval_episodes": 2, "iterations": 10, "eval_every": 10,
+            "log_every": 5, "checkpoint_every": 10, "seed": 5}
+    train(TrainConfig.from_dict(tiny), tmp_path / "run")
+    ck = tmp_path / "run" / "checkpoints" / "iter_0000010.pt"
+    before = sorted(p.name for p in (tmp_path / "run").rglob("*"))
+    out = tmp_path / "chatter.md"
+    assert main([str(ck), "--episodes", "3", "--horizon", "30", "--out", str(out)]) == 0
+    assert main([str(ck), "--episodes", "3", "--horizon", "30", "--continue-to", "14", "--set", "tau=0.01",
+                 "--out", str(out)]) == 0
+    lines = out.read_text().splitlines()
+    assert sum("| iteration |" in line for line in lines) == 1  # one header for both calls
+    body = [line for line in lines if line.startswith("| ") and "| iteration |" not in line]
+    assert [line.split(" | ")[1:3] for line in body] == [["10", "actor"], ["10", "actor_target"],
+                                                        ["14", "actor"], ["14", "actor_target"]]
+    assert "tau=0.01 from iter_0000010" in body[2]
+    assert sorted(p.name for p in (tmp_path / "run").rglob("*")) == before
