@@ -89,10 +89,16 @@ def _setting(text: str) -> tuple[str, object]:
     key, sep, value = text.partition("=")
     if not sep or not key:
         raise argparse.ArgumentTypeError(f"--set {text!r}: expected KEY=VALUE")
+    for kind in (int, float):  # YAML reads 1e-4 as a string
+        try:
+            return key, kind(value)
+        except ValueError:
+            pass
     return key, yaml.safe_load(value)
 
 
 def main(argv=None) -> int:
+    from boomd.errors import BoomdError
     from learn.loop import Trainer
 
     ap = argparse.ArgumentParser(prog="python -m learn.chatter", description=__doc__.split("\n\n")[0])
@@ -111,7 +117,10 @@ def main(argv=None) -> int:
         ap.error("--set needs --continue-to: a change applies to training")
     rows = []
     for ck in args.checkpoints:
-        tr = Trainer.from_checkpoint(ck, out_dir=None, **changes)
+        try:
+            tr = Trainer.from_checkpoint(ck, out_dir=None, **changes)
+        except (TypeError, BoomdError) as exc:  # an unknown key, or a value the config refuses
+            ap.error(f"{ck}: {exc}")
         tr.out_dir = None  # a continuation writes nothing into the run it started from
         if "lr" in changes:
             for opt in tr.agent.optims.values():

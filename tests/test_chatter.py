@@ -53,3 +53,11 @@ def test_a_checkpoint_measured_as_is_and_continued_with_a_change(tmp_path):
                                                         ["14", "actor"], ["14", "actor_target"]]
     assert "tau=0.01 from iter_0000010" in body[2]
     assert sorted(p.name for p in (tmp_path / "run").rglob("*")) == before
+
+
+def test_a_setting_is_read_as_a_number_where_it_is_one():
+    from learn.chatter import _setting
+
+    assert _setting("lr=1e-4") == ("lr", 1e-4)
+    assert _setting("batch_size=1024") == ("batch_size", 1024)
+    assert _setting("scaling=paper") == ("scaling", "paper")
