@@ -56,9 +56,13 @@ def paper_reward(current_mm, preview_mm, rates, xp=np):
 JOINT_PARTS = ("dh", "cart")
 TASK_PARTS = ("preview", "nonpreview")
 REPRESENTATIONS = tuple(f"{j}-{t}" for j in JOINT_PARTS for t in TASK_PARTS)
-SCALINGS = ("paper", "precision")
 CART_SCALE_MM = 5000.0
-PRECISION_GAINS = (100.0, 1000.0)  # clip(k·δ[m], ±1): keeps a signal at cm and mm scale
+# Each scaling's extra task inputs clip(k·δ[m], ±1), one set of six per gain k. "precision" keeps a
+# signal at cm and mm scale; "centimetre" at dm and cm scale only: an input that steps from −1 to 1
+# within ±1 mm lets a policy's gain near the hole grow past what one control step can use (DSAC-T's
+# command reverses on every other step at 5e4 iterations with "precision": results/factors)
+SCALING_GAINS = {"paper": (), "precision": (100.0, 1000.0), "centimetre": (10.0, 100.0)}
+SCALINGS = tuple(SCALING_GAINS)
 
 
 @dataclass(frozen=True)
@@ -67,7 +71,7 @@ class ObservationLayout:
 
     Joint part: `dh` = the 8 joint variables scaled to [−1, 1] over their ranges; `cart` = the
     origins of frames 1…8 in mm / 5000. Task part: δ_current and δ_preview (or δ_angle) in
-    metres (δ_angle as is). `precision` scaling appends clip(100·δ) and clip(1000·δ).
+    metres (δ_angle as is). `precision` scaling appends clip(100·δ) and clip(1000·δ), `centimetre` clip(10·δ) and clip(100·δ).
     """
 
     representation: str = "dh-preview"
@@ -95,9 +99,13 @@ class ObservationLayout:
         return self.representation.split("-")[1]
 
     @property
+    def gains(self) -> tuple:
+        return SCALING_GAINS[self.scaling]
+
+    @property
     def dim(self) -> int:
         joints = 8 if self.joints == "dh" else 24
-        task = 6 * (1 + len(PRECISION_GAINS)) if self.scaling == "precision" else 6
+        task = 6 * (1 + len(self.gains))
         return joints + task + (8 if self.previous_command else 0) + (2 if self.face_gap else 0)
 
     def names(self) -> list[str]:
@@ -108,9 +116,8 @@ class ObservationLayout:
         second = "preview" if self.task == "preview" else "angle"
         base = [f"d_current_{c}_m" for c in "xyz"] + [f"d_{second}_{c}" + ("_m" if second == "preview" else "") for c in "xyz"]
         out += base
-        if self.scaling == "precision":
-            for gain in PRECISION_GAINS:
-                out += [f"clip{gain:g}_{n}" for n in base]
+        for gain in self.gains:
+            out += [f"clip{gain:g}_{n}" for n in base]
         if self.previous_command:
             out += [f"u{j + 1}_prev_scaled" for j in range(8)]
         if self.face_gap:
@@ -145,8 +152,7 @@ class ObservationLayout:
         second = err.preview_mm / 1000.0 if self.task == "preview" else err.angle
         task = _cat([err.current_mm / 1000.0, second], xp)
         parts = [joints, task]
-        if self.scaling == "precision":
-            parts += [xp.clip(gain * task, -1.0, 1.0) for gain in PRECISION_GAINS]
+        parts += [xp.clip(gain * task, -1.0, 1.0) for gain in self.gains]
         if self.previous_command:
             a_max = _c(model.a_max, q, xp)
             parts.append(q * 0.0 if previous is None else previous / a_max)

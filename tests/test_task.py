@@ -50,6 +50,18 @@ def test_precision_scaling_adds_clipped_gains(model):
     assert obs[22] == pytest.approx(-0.4)  # 0.4 mm is plainly visible at the mm gain
 
 
+def test_centimetre_scaling_keeps_the_cm_gain_and_drops_the_mm_one(model):
+    layout = ObservationLayout("dh-preview", "centimetre")
+    near = Hole("near", np.array([6500.0, 0.0, 300.4]), np.array([9500.0, 0.0, 300.0]))
+    obs = layout.build(model, model.home, near.collar_mm, near.toe_mm)
+    assert obs.shape == (layout.dim,) == (26,) and len(layout.names()) == 26
+    assert layout.names()[14].startswith("clip10_") and layout.names()[20].startswith("clip100_")
+    np.testing.assert_allclose(obs[14:20], np.clip(10 * obs[8:14], -1, 1))
+    np.testing.assert_allclose(obs[20:26], np.clip(100 * obs[8:14], -1, 1))
+    assert obs[22] == pytest.approx(-0.04)  # 0.4 mm: a tenth of what the precision scaling's mm gain shows
+    assert ObservationLayout.from_dict(layout.to_dict()) == layout
+
+
 def test_nonpreview_and_cartesian_layouts(model, rng):
     q = rng.uniform(model.q_min, model.q_max)
     pose = forward(model, q)

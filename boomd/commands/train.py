@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from boomd.errors import BoomdError
-from boomd.task import REPRESENTATIONS
+from boomd.task import REPRESENTATIONS, SCALINGS
 
 # algorithm name -> module with train(cfg, out_dir, resume, progress, command, iterations) -> dict.
 # A trainer outside the off-policy loop (e.g. a model-based one) adds one line here.
@@ -28,7 +28,7 @@ def add_parser(sub):
     p.add_argument("--algo", choices=sorted(TRAINERS), default="dsac-t")
     p.add_argument("--repr", dest="representation", choices=REPRESENTATIONS, default="dh-preview",
                    help="observation representation (SPEC §3; default %(default)s)")
-    p.add_argument("--scaling", choices=("paper", "precision"), help="observation scaling (default precision)")
+    p.add_argument("--scaling", choices=SCALINGS, help="observation scaling (default precision)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--iterations", type=int, help="critic gradient steps (default 50000, the paper's)")
     p.add_argument("--out", help="run directory (default runs/ALGO-REPR-sSEED); a run of the same configuration "
