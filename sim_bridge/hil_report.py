@@ -75,7 +75,7 @@ RUNS = (
     Run("ik-synchronized-nokeepout", "ik-synchronized", "HIL, bridge as specified, keep-out off",
         settings=(NO_KEEP_OUT,)),
     Run("dsac-t-hil", DSAC_T, "HIL, bridge as specified, packaged output stage: the paper's learner "
-        "(DSAC-T, 5e4 iterations, the best Table I seed)", kinematic=True),
+        "(DSAC-T, 5e4 iterations, the best seed of the 5e4 DSAC-T grids)", kinematic=True),
     Run("dsac-t-nofinish", DSAC_T, "HIL, bridge as specified, finish off (DSAC-T's own approach)",
         settings=(NO_FINISH,)),
     Run("policy-default-defaultplan", CANDIDATE, "HIL, default plan, packaged output stage", plan=DEFAULT_PLAN),

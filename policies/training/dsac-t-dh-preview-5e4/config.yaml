@@ -1,7 +1,7 @@
 algo: dsac-t
 representation: dh-preview
-scaling: precision
-seed: 0
+scaling: centimetre
+seed: 2
 iterations: 50000
 hidden:
 - 256
@@ -30,13 +30,13 @@ horizon: 600
 reward: paper
 shaping_weight: 0.02
 domain_randomization: false
-eval_every: 5000
+eval_every: 2500
 eval_episodes: 20
 final_eval_episodes: 100
 eval_horizon: 600
 eval_start: home
 eval_seed: 10000019
-checkpoint_every: 5000
+checkpoint_every: 2500
 log_every: 100
 threads: 1
 device: cpu
