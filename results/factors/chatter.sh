@@ -6,20 +6,20 @@
 #   boomd train --algo dsac-t --seed 0 --out runs/dsac/base-s0
 #   boomd train --algo dsac-t --seed 1 --out runs/dsac/base-s1
 #   boomd train --algo dsac-t --seed 0 --scaling paper --out runs/dsac/paper-s0
+#   boomd train --algo dsac-t --seed 0 --scaling centimetre --out runs/dsac/cm-s0
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 PY=${PY:-.venv/bin/python}
 OUT=results/factors/chatter.md
 export OMP_NUM_THREADS=1
-for run in "0 base-s0" "1 base-s1" "0 paper-s0"; do
+for run in "0 base-s0 precision" "1 base-s1 precision" "0 paper-s0 paper" "0 cm-s0 centimetre"; do
   set -- $run
-  extra=""; [ "${2%%-*}" = paper ] && extra="--scaling paper"
-  $PY -m boomd train --algo dsac-t --seed $1 $extra --out runs/dsac/$2 --quiet
+  $PY -m boomd train --algo dsac-t --seed $1 --scaling $3 --out runs/dsac/$2 --quiet
 done
 rm -f $OUT
 C=runs/dsac/base-s0/checkpoints
 $PY -m learn.chatter $C/iter_0040000.pt $C/iter_0050000.pt runs/dsac/base-s1/checkpoints/iter_0050000.pt \
-    runs/dsac/paper-s0/checkpoints/iter_0050000.pt --out $OUT
+    runs/dsac/paper-s0/checkpoints/iter_0050000.pt runs/dsac/cm-s0/checkpoints/iter_0050000.pt --out $OUT
 for change in target_entropy=-4 target_entropy=-16 lr=1e-4 batch_size=1024 grad_steps_per_iter=4; do
   $PY -m learn.chatter $C/iter_0040000.pt --continue-to 50000 --set $change --out $OUT
 done
