@@ -61,7 +61,8 @@ CART_SCALE_MM = 5000.0
 # signal at cm and mm scale; "centimetre" at dm and cm scale only: an input that steps from −1 to 1
 # within ±1 mm lets a policy's gain near the hole grow past what one control step can use (DSAC-T's
 # command reverses on every other step at 5e4 iterations with "precision": results/factors)
-SCALING_GAINS = {"paper": (), "precision": (100.0, 1000.0), "centimetre": (10.0, 100.0)}
+# "coarse" (gains 3 and 30) has no input that steps within ±3 cm: a probe there settled without chatter.
+SCALING_GAINS = {"paper": (), "precision": (100.0, 1000.0), "centimetre": (10.0, 100.0), "coarse": (3.0, 30.0)}
 SCALINGS = tuple(SCALING_GAINS)
 
 
@@ -71,7 +72,7 @@ class ObservationLayout:
 
     Joint part: `dh` = the 8 joint variables scaled to [−1, 1] over their ranges; `cart` = the
     origins of frames 1…8 in mm / 5000. Task part: δ_current and δ_preview (or δ_angle) in
-    metres (δ_angle as is). `precision` scaling appends clip(100·δ) and clip(1000·δ), `centimetre` clip(10·δ) and clip(100·δ).
+    metres (δ_angle as is). `precision` scaling appends clip(100·δ) and clip(1000·δ), `centimetre` clip(10·δ) and clip(100·δ), `coarse` clip(3·δ) and clip(30·δ).
     """
 
     representation: str = "dh-preview"

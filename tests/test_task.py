@@ -60,6 +60,8 @@ def test_centimetre_scaling_keeps_the_cm_gain_and_drops_the_mm_one(model):
     np.testing.assert_allclose(obs[20:26], np.clip(100 * obs[8:14], -1, 1))
     assert obs[22] == pytest.approx(-0.04)  # 0.4 mm: a tenth of what the precision scaling's mm gain shows
     assert ObservationLayout.from_dict(layout.to_dict()) == layout
+    coarse = ObservationLayout("dh-preview", "coarse").build(model, model.home, near.collar_mm, near.toe_mm)
+    np.testing.assert_allclose(coarse[14:26], np.clip(np.concatenate([3 * obs[8:14], 30 * obs[8:14]]), -1, 1))
 
 
 def test_nonpreview_and_cartesian_layouts(model, rng):
