@@ -4,7 +4,7 @@
 # kinematically, and run through the HIL demo; Table II (`boomd bench baselines --controller …`) and
 # the model card (policies/make-card.sh) then carry its rows.
 #   policies/make-dsac-t.sh [GRID_DIR ...]  (default runs/table1-5e4, made by `boomd sweep table1 table3 --seeds 5`;
-#                                           several grids: the best over all, e.g. runs/table1-5e4 runs/table1-cm)
+#                                           several grids: the best over all, e.g. runs/table1-5e4 runs/table1-centimetre)
 # "Best" = the lowest final ε_current on the run's own 100 held-out targets (run.json, from the
 # training command); no figure is typed here.
 set -euo pipefail
