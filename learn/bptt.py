@@ -61,6 +61,7 @@ from learn.export import command_line, cpu_name, source_revision, write_run_poli
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
 TIME_GOALS = ("nearest", "bound")  # the time cost's goal posture (BpttConfig.time_goal)
 DISTANCE_FORMS = ("sum", "max")  # BpttConfig.distance_form
+MIN_MOVE_STEPS = 10.0  # time_per_move: a move counts as at least this long (a 3-step move would weigh 30x)
 EVAL_SEED_OFFSET = 1_000_003  # the in-training evaluation targets never overlap the training targets
 
 
@@ -469,18 +470,20 @@ class Trainer:
         r, tau = self.roll, self.cfg.time_softness_steps
         steps = torch.abs(q - r.goal) / r.step_size
         soft = tau * torch.logsumexp(steps / tau, dim=-1) + self.cfg.time_every_joint * steps.mean(-1)
-        if self.cfg.time_per_move:
-            soft = soft / torch.clamp(r.goal_steps, min=10.0)
-        return soft * (r.goal_ok & ((dc + dp).detach() > self.cfg.time_gate_mm))
+        return self.per_move(soft) * (r.goal_ok & ((dc + dp).detach() > self.cfg.time_gate_mm))
+
+    def per_move(self, cost):
+        """With time_per_move, a per-step cost divided by the move's length (the goal's steps from the
+        start, at least MIN_MOVE_STEPS): the evaluation's steps / bound is a mean of per-hole ratios."""
+        if not self.cfg.time_per_move:
+            return cost
+        return cost / torch.clamp(self.roll.goal_steps, min=MIN_MOVE_STEPS)
 
     def align_cost(self, dc, dp):
         """Soft count of a step outside the 10 mm metric (per move with time_per_move)."""
         cfg = self.cfg
         centre = ALIGN_TOL_MM - cfg.align_margin_mm
-        outside = torch.sigmoid((torch.maximum(dc, dp) - centre) / cfg.align_softness_mm)
-        if cfg.time_per_move:
-            outside = outside / torch.clamp(self.roll.goal_steps, min=10.0)
-        return outside
+        return self.per_move(torch.sigmoid((torch.maximum(dc, dp) - centre) / cfg.align_softness_mm))
 
     def output_stage(self, u, q, flow, prev_u, engaged, through):
         """The daemon's output stage on the rollouts: the limit layer for all, the deadband compensation

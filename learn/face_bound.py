@@ -38,8 +38,9 @@ from boomd.kinematics import forward
 from boomd.model import load_model
 from boomd.plans import load_plan
 from boomd.task import ALIGN_TOL_MM, CONTROL_HZ, face_plane_x_mm
+from sim_bridge.hil_report import TARGETS
 
-FACE_TOL_MM = 0.5  # the precision issue's face must-show: no hole's bit past the plane by more than this
+FACE_TOL_MM = TARGETS["face_overshoot_mm_max"]  # the precision issue's face must-show (the HIL report's targets)
 SLEW_TOL = 0.02  # a rate change may exceed the slew step by this fraction of it (the limit layer would clip 2 %)
 
 

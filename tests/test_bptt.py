@@ -383,3 +383,17 @@ def test_align_weight_costs_a_step_outside_the_10mm_metric_and_almost_nothing_in
 def test_align_weight_per_move_needs_the_time_cost(model, tmp_path):
     with pytest.raises(BoomdError, match="align_weight"):
         Trainer(tiny(align_weight=30.0, time_per_move=True), model, tmp_path / "a")
+
+
+def test_align_weight_reaches_the_windows_cost(model, tmp_path):
+    """The same rollouts and actor: the window's loss grows by the align cost (the booms start far
+    outside the 10 mm metric, so every step of the window counts, the last one terminal_weight more)."""
+    def window_loss(**kw):
+        trainer = Trainer(tiny(**kw), model, tmp_path / str(len(kw)))
+        r = trainer.roll
+        return trainer._window(r.q, r.flow, r.prev_u, r.collar, r.toe, r.dr, r.gain, r.deadband, r.lag, r.dead,
+                               r.engaged)[0].item()
+
+    cfg = tiny()
+    plain, aligned = window_loss(), window_loss(align_weight=30.0)
+    assert aligned - plain == pytest.approx(30.0 * (cfg.window + cfg.terminal_weight) / cfg.window, rel=0.05)
