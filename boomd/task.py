@@ -18,6 +18,10 @@ CONTROL_HZ = packaged_rate_hz()  # the default control rate (the packaged daemon
 HORIZON = 600
 ALIGN_TOL_MM = 10.0
 MOVING_FRACTION = 0.01  # a joint "moves" in a step when |a_j| > 1 % of a_max_j
+# Where a training episode starts (sim_bridge.envs.start_postures): home, uniformly random in the ranges,
+# half of each ("mixed"), or "near": half as mixed, half from just off a posture that reaches the target,
+# so the critic sees the last centimetres and millimetres too (the evaluation always starts from home).
+STARTS = ("home", "random", "mixed", "near")
 
 
 @dataclass

@@ -12,13 +12,12 @@ from pathlib import Path
 
 from boomd import validate as v
 from boomd.errors import ValidationError
-from boomd.task import HORIZON, REPRESENTATIONS, SCALINGS
+from boomd.task import HORIZON, REPRESENTATIONS, SCALINGS, STARTS
 from boomd.yamlfile import load_yaml_file
 
 ALGO_NAMES = ("dsac-t", "sac", "td3", "ddpg")
 REWARDS = ("paper", "shaped")
 BACKENDS = ("kinematic", "mujoco")
-STARTS = ("home", "random", "mixed")
 ACTIVATIONS = ("relu", "tanh", "elu")
 
 

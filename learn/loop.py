@@ -45,7 +45,7 @@ def evaluation_env(cfg: TrainConfig, model, holes: list[Hole], start: str | None
                                 cfg.eval_horizon + 1, seed=cfg.eval_seed, target_pool=1)
     env.collar = np.array([h.collar_mm for h in holes])
     env.toe = np.array([h.toe_mm for h in holes])
-    env.q = start_postures(model, np.random.default_rng(cfg.eval_seed + 1), n, start)
+    env.q = start_postures(model, np.random.default_rng(cfg.eval_seed + 1), n, start, env.collar, env.toe)
     env.t[:] = 0
     return env
 

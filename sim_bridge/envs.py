@@ -9,28 +9,52 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from boomd import ik
 from boomd.kinematics import forward
 from boomd.model import BoomModel, default_model
 from boomd.plans import Hole, Plan, sample_holes
-from boomd.task import CONTROL_HZ, HORIZON, ObservationLayout, hole_errors, paper_reward
+from boomd.task import CONTROL_HZ, HORIZON, STARTS, ObservationLayout, hole_errors, paper_reward
 
-STARTS = ("home", "random", "mixed")
+# "near" starts: each joint off the reaching posture by N(0, 1) times a scale drawn log-uniformly per
+# episode within this many steps of travel (a_max / CONTROL_HZ): from a few millimetres to about a metre.
+NEAR_TRAVEL_STEPS = (0.05, 20.0)
 
 
 def random_postures(model: BoomModel, rng: np.random.Generator, n: int) -> np.ndarray:
     return rng.uniform(model.q_min, model.q_max, (n, model.n_joints))
 
 
-def start_postures(model: BoomModel, rng: np.random.Generator, n: int, start: str) -> np.ndarray:
-    """Home, uniformly random within the ranges, or half of each ("mixed")."""
+def start_postures(model: BoomModel, rng: np.random.Generator, n: int, start: str, collar_mm=None,
+                   toe_mm=None) -> np.ndarray:
+    """Home, uniformly random within the ranges, half of each ("mixed"), or "near" (boomd.task.STARTS),
+    which needs the targets (collar_mm, toe_mm: (n, 3))."""
     q = np.zeros((n, model.n_joints))
     if start == "random":
         q[:] = random_postures(model, rng, n)
     elif start == "mixed":
         pick = rng.random(n) < 0.5
         q[pick] = random_postures(model, rng, int(pick.sum()))
+    elif start == "near":
+        if collar_mm is None or toe_mm is None:
+            raise ValueError("start 'near' needs the targets (collar_mm, toe_mm)")
+        q[:] = start_postures(model, rng, n, "mixed")
+        near = np.flatnonzero(rng.random(n) < 0.5)
+        q[near] = near_postures(model, rng, np.asarray(collar_mm)[near], np.asarray(toe_mm)[near], q[near])
     elif start != "home":
         raise ValueError(f"unknown start {start!r}; choose from {', '.join(STARTS)}")
+    return q
+
+
+def near_postures(model: BoomModel, rng: np.random.Generator, collar_mm, toe_mm, fallback) -> np.ndarray:
+    """Postures just off one that reaches each target (IK nearest home); `fallback` rows where IK fails."""
+    n = len(collar_mm)
+    scale = np.exp(rng.uniform(*np.log(NEAR_TRAVEL_STEPS), (n, 1))) * ik.step_size(model)
+    offset = scale * rng.standard_normal((n, model.n_joints))
+    q = np.array(fallback, float)
+    for i in range(n):
+        reach = ik.solve(model, collar_mm[i], toe_mm[i])
+        if reach.reached:
+            q[i] = model.clip(reach.q + offset[i])
     return q
 
 
@@ -70,7 +94,8 @@ class HoleSeekingEnv(gym.Env):
             self.hole = sample_holes(self.np_random, 1)[0]
         q = options.get("q")
         if q is None:
-            q = start_postures(self.model, self.np_random, 1, self.start)[0]
+            q = start_postures(self.model, self.np_random, 1, self.start, self.hole.collar_mm[None],
+                               self.hole.toe_mm[None])[0]
         self.q = self.sim.reset(q)
         self.t = 0
         return self._obs(), {"hole_id": self.hole.id}
@@ -122,7 +147,7 @@ class BatchedHoleSeekingEnv:
             return
         pick = self.rng.integers(len(self.pool_collar), size=k)
         self.collar[idx], self.toe[idx] = self.pool_collar[pick], self.pool_toe[pick]
-        self.q[idx] = start_postures(self.model, self.rng, k, self.start)
+        self.q[idx] = start_postures(self.model, self.rng, k, self.start, self.collar[idx], self.toe[idx])
         self.t[idx] = 0
 
     def observe(self, pose=None) -> np.ndarray:

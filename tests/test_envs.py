@@ -69,3 +69,28 @@ def test_batched_env_autoresets_at_horizon():
     assert truncated.all() and "final_obs" in info and info["final_obs"].shape == (3, env.obs_dim)
     assert (env.t == 0).all()
     assert reward.shape == (3,)
+
+
+def test_near_starts_put_half_the_episodes_just_off_a_reaching_posture():
+    """start 'near' (boomd.task.STARTS): half the episodes from home or random postures, half within
+    NEAR_TRAVEL_STEPS of a posture that reaches the target, so some start millimetres from the hole."""
+    from boomd.kinematics import forward
+    from boomd.model import default_model
+    from boomd.task import hole_errors
+    from sim_bridge.envs import start_postures
+
+    model = default_model()
+    env = BatchedHoleSeekingEnv(400, model, "dh-preview", "coarse", "near", 601, seed=5)
+    env.reset()
+    err = hole_errors(forward(model, env.q), env.collar, env.toe).current_norm_mm
+    assert np.all((env.q >= model.q_min) & (env.q <= model.q_max))
+    assert 0.05 < np.mean(err < 10.0) < 0.3          # millimetres to centimetres off: a share of the near half
+    assert 0.35 < np.mean(err < 1000.0) < 0.75       # the near half and few of the rest
+    home = np.all(env.q == 0.0, axis=1).mean()
+    assert 0.15 < home < 0.35                        # a quarter from home (the mixed half's home starts)
+    with pytest.raises(ValueError, match="needs the targets"):
+        start_postures(model, np.random.default_rng(0), 3, "near")
+    mixed = BatchedHoleSeekingEnv(400, model, "dh-preview", "coarse", "mixed", 601, seed=5)
+    mixed.reset()
+    far = hole_errors(forward(model, mixed.q), mixed.collar, mixed.toe).current_norm_mm
+    assert np.mean(far < 10.0) == 0.0
