@@ -23,7 +23,7 @@ $PY -m learn.chatter $C/iter_0040000.pt $C/iter_0050000.pt runs/dsac/base-s1/che
 for change in target_entropy=-4 target_entropy=-16 lr=1e-4 batch_size=1024 grad_steps_per_iter=4; do
   $PY -m learn.chatter $C/iter_0040000.pt --continue-to 50000 --set $change --out $OUT
 done
-# The coarse scaling's grid (results/factors/scaling-5e4.sh coarse 5; its runs from the sweep in that script)
+# The coarse scaling's grid (results/factors/dsac-t-5e4.sh coarse 5; its runs from the sweep in that script)
 for s in 0 1 2 3 4; do
   $PY -m learn.chatter runs/table1-coarse/runs/dsac-t-dh-preview-s$s/checkpoints/iter_0050000.pt --label coarse-s$s --out $OUT
 done

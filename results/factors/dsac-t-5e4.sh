@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# DSAC-T at the paper's budget (DH + preview, the paper's reward, 5 × 10⁴ iterations) with the base settings of
+# results/factors/table1-NAME.yaml (another observation scaling, or training start: results/factors/README.md,
+# "The floor at 5 × 10⁴"), collected from the grid's run directories into results/NAME-5e4/; no figure is typed here.
+#   results/factors/dsac-t-5e4.sh NAME [SEEDS] [GRID_DIR]     (defaults: 5 seeds, runs/table1-NAME)
+# The grid (resumable; ~10 min a run on one torch thread, niced, one worker per spare core):
+#   boomd sweep table1 --algos dsac-t --seeds 5 --iterations 50000 --eval-every 2500 \
+#       --config results/factors/table1-NAME.yaml --out runs/table1-NAME --workers 2
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+NAME=${1:?usage: results/factors/dsac-t-5e4.sh NAME [SEEDS] [GRID_DIR]}
+SEEDS=${2:-5}
+GRID=${3:-runs/table1-$NAME}
+OUT=results/$NAME-5e4
+mkdir -p "$OUT"
+.venv/bin/boomd sweep table1 --algos dsac-t --seeds "$SEEDS" --iterations 50000 --eval-every 2500 \
+    --config results/factors/table1-$NAME.yaml --collect --out "$GRID" > /dev/null
+cp "$GRID"/tables.md "$GRID"/results.json "$GRID"/learning_curves.png "$OUT"/
+echo "wrote $OUT/tables.md, results.json, learning_curves.png" >&2
