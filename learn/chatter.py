@@ -31,6 +31,7 @@ from learn.envs import eval_holes
 
 TIMES = (100, 200, 300, 450, 600)  # steps at which the errors are reported (and at the horizon)
 TAIL = 200                          # the episode's last steps over which the chatter is measured
+SHARES = (0.05, 0.2, 0.5)           # shares of the remaining error a one-step move closes (the critic's view)
 
 
 def rollout(net, cfg, model, episodes: int, horizon: int) -> dict:
@@ -47,7 +48,44 @@ def rollout(net, cfg, model, episodes: int, horizon: int) -> dict:
             actions.append(a)
             current.append(info["current_mm"])
             preview.append(info["preview_mm"])
-    return {"actions": np.array(actions), "current_mm": np.array(current), "preview_mm": np.array(preview)}
+    return {"actions": np.array(actions), "current_mm": np.array(current), "preview_mm": np.array(preview),
+            "env": env, "obs": obs}
+
+
+def q_value(agent, obs: torch.Tensor, act: torch.Tensor) -> np.ndarray:
+    """The value the actor climbs: the minimum over the agent's critics of Q (a distributional critic's mean)."""
+    values = []
+    for name in ("critic1", "critic2"):
+        critic = getattr(agent, name, None)
+        if critic is not None:
+            out = critic(obs, act)
+            values.append(out[0] if isinstance(out, tuple) else out)
+    return torch.min(torch.stack(values), dim=0).values.reshape(-1).numpy()
+
+
+def critic_view(agent, net, model, env, obs, gamma: float) -> dict:
+    """Does the critic value closing the error where the policy stops? At the episode's end, per target,
+    Q(s, a + Δa) − Q(s, a) for the deterministic action a and the least-norm action change Δa (over a_max)
+    that closes a share of the remaining collar and preview error in one step (the linearised kinematics),
+    beside what holding that share closed would be worth under the paper's reward, share·r_err/(1 − γ)."""
+    from boomd import ik
+
+    length = np.linalg.norm(env.toe - env.collar, axis=1)
+    err, jac = zip(*(ik.error_and_jacobian(model, env.q[i:i + 1], env.collar[i], env.toe[i], length[i])
+                     for i in range(len(env.q))))
+    err, jac = np.concatenate(err), np.concatenate(jac) * ik.step_size(model)  # mm per unit action per step
+    close = -np.einsum("kij,kj->ki", np.linalg.pinv(jac), err)
+    worth = 3.0 * (np.linalg.norm(err[:, :3], axis=1) + np.linalg.norm(err[:, 3:], axis=1)) / 1000.0 / (1.0 - gamma)
+    o = torch.as_tensor(obs, dtype=torch.float32)
+    with torch.no_grad():
+        a = net.deterministic(o)
+        q0 = q_value(agent, o, a)
+        row = {}
+        for share in SHARES:
+            moved = torch.as_tensor(np.clip(a.numpy() + share * close, -1.0, 1.0), dtype=torch.float32)
+            row[f"q_gain_{share:g}"] = float(np.median(q_value(agent, o, moved) - q0))
+            row[f"worth_{share:g}"] = float(np.median(share * worth))
+    return row
 
 
 def chatter(actions: np.ndarray) -> dict:
@@ -68,7 +106,8 @@ def measure(trainer, label: str, episodes: int, horizon: int) -> list[dict]:
         r = rollout(net, trainer.cfg, model, episodes, horizon)
         row = {"run": label, "iteration": trainer.iteration, "network": name,
                **{f"current_mm_{t}": float(r["current_mm"][t - 1].mean()) for t in sorted({*TIMES, horizon}) if t <= horizon},
-               "preview_mm": float(r["preview_mm"][-1].mean()), **chatter(r["actions"][-TAIL:])}
+               "preview_mm": float(r["preview_mm"][-1].mean()), **chatter(r["actions"][-TAIL:]),
+               **critic_view(trainer.agent, net, model, r["env"], r["obs"], trainer.cfg.gamma)}
         rows.append(row)
     return rows
 
@@ -76,13 +115,20 @@ def measure(trainer, label: str, episodes: int, horizon: int) -> list[dict]:
 def render(rows: list[dict]) -> str:
     times = sorted(int(k.rsplit("_", 1)[1]) for k in rows[0] if k.startswith("current_mm_"))
     head = ("| run | iteration | network | " + " | ".join(f"ε_current at {t} [mm]" for t in times)
-            + f" | ε_preview at {times[-1]} [mm] | sign reversals per step (last {TAIL}) | mean abs Δa | mean abs a |")
-    lines = [head, "|" + "---|" * 3 + "---:|" * (len(times) + 4)]
+            + f" | ε_preview at {times[-1]} [mm] | sign reversals per step (last {TAIL}) | mean abs Δa | mean abs a | "
+            + " | ".join(f"critic: Q gain / worth, closing {share:g}" for share in SHARES) + " |")
+    lines = [head, "|" + "---|" * 3 + "---:|" * (len(times) + 4 + len(SHARES))]
     for r in rows:
         lines.append(f"| {r['run']} | {r['iteration']} | {r['network']} | "
                      + " | ".join(f"{r[f'current_mm_{t}']:.1f}" for t in times)
-                     + f" | {r['preview_mm']:.1f} | {r['reversals_per_step']:.2f} | {r['mean_abs_change']:.3f} | {r['mean_abs_action']:.3f} |")
+                     + f" | {r['preview_mm']:.1f} | {r['reversals_per_step']:.2f} | {r['mean_abs_change']:.3f} | {r['mean_abs_action']:.3f} | "
+                     + " | ".join(_gain(r, share) for share in SHARES) + " |")
     return "\n".join(lines) + "\n"
+
+
+def _gain(row: dict, share: float) -> str:
+    gain, worth = row.get(f"q_gain_{share:g}"), row.get(f"worth_{share:g}")
+    return "-" if gain is None else f"{gain:+.2f} / {worth:.2f}"
 
 
 def _setting(text: str) -> tuple[str, object]:

@@ -61,3 +61,42 @@ def test_a_setting_is_read_as_a_number_where_it_is_one():
     assert _setting("lr=1e-4") == ("lr", 1e-4)
     assert _setting("batch_size=1024") == ("batch_size", 1024)
     assert _setting("scaling=paper") == ("scaling", "paper")
+
+
+def test_the_critics_view_credits_a_critic_that_values_closing_the_error():
+    """critic_view's move closes the asked share of the (collar, preview) error: with a critic whose Q is
+    minus the error after the linearised step, the gain is that share of the error (and 0 for share 0)."""
+    import torch
+
+    from boomd import ik
+    from boomd.model import default_model
+    from learn.chatter import SHARES, critic_view
+    from learn.envs import eval_holes
+    from sim_bridge.envs import BatchedHoleSeekingEnv
+
+    model = default_model()
+    holes = eval_holes(7, 4)
+    env = BatchedHoleSeekingEnv(4, model, "dh-preview", "coarse", "home", 10, seed=1)
+    env.collar = np.array([h.collar_mm for h in holes])
+    env.toe = np.array([h.toe_mm for h in holes])
+    env.q = np.array([ik.solve(model, h.collar_mm, h.toe_mm).q for h in holes]) + 2e-3 * ik.step_size(model)
+    length = np.linalg.norm(env.toe - env.collar, axis=1)
+    err, jac = zip(*(ik.error_and_jacobian(model, env.q[i:i + 1], env.collar[i], env.toe[i], length[i]) for i in range(4)))
+    err, jac = np.concatenate(err), np.concatenate(jac) * ik.step_size(model)
+    size = np.linalg.norm(err, axis=1)
+
+    class Critic:
+        def __call__(self, obs, act):  # minus the (collar, preview) error after the step, as one 6-vector norm
+            return -torch.as_tensor(np.linalg.norm(err + np.einsum("kij,kj->ki", jac, act.numpy()), axis=1))
+
+    class Net:
+        def deterministic(self, obs):
+            return torch.zeros(len(obs), 8)
+
+    class Agent:
+        critic1 = Critic()
+
+    row = critic_view(Agent(), Net(), model, env, env.observe(), gamma=0.99)
+    for share in SHARES:
+        assert row[f"q_gain_{share:g}"] == pytest.approx(share * np.median(size), rel=1e-6)
+        assert row[f"worth_{share:g}"] > 0
