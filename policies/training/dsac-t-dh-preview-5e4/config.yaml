@@ -1,6 +1,6 @@
 algo: dsac-t
 representation: dh-preview
-scaling: centimetre
+scaling: coarse
 seed: 2
 iterations: 50000
 hidden:
@@ -25,7 +25,7 @@ explore_noise: 0.1
 target_noise: 0.2
 target_noise_clip: 0.5
 backend: kinematic
-start: mixed
+start: near
 horizon: 600
 reward: paper
 shaping_weight: 0.02
@@ -36,7 +36,7 @@ final_eval_episodes: 100
 eval_horizon: 600
 eval_start: home
 eval_seed: 10000019
-checkpoint_every: 2500
+checkpoint_every: 10000
 log_every: 100
 threads: 1
 device: cpu
