@@ -32,6 +32,7 @@ from learn.envs import eval_holes
 TIMES = (100, 200, 300, 450, 600)  # steps at which the errors are reported (and at the horizon)
 TAIL = 200                          # the episode's last steps over which the chatter is measured
 SHARES = (0.05, 0.2, 0.5)           # shares of the remaining error a one-step move closes (the critic's view)
+AFTER = (1, 5, 20)                  # steps after the largest closing move at which its collar error is reported
 
 
 def rollout(net, cfg, model, episodes: int, horizon: int) -> dict:
@@ -63,6 +64,12 @@ def q_value(agent, obs: torch.Tensor, act: torch.Tensor) -> np.ndarray:
     return torch.min(torch.stack(values), dim=0).values.reshape(-1).numpy()
 
 
+def closing_action(jac: np.ndarray, err: np.ndarray) -> np.ndarray:
+    """The least-norm action change (over a_max) whose one step closes the task error err = (collar − tip,
+    toe − preview) (K, 6) under the linearised kinematics jac (K, 6, 8; mm per unit action per step)."""
+    return np.einsum("kij,kj->ki", np.linalg.pinv(jac), err)
+
+
 def critic_view(agent, net, model, env, obs, gamma: float) -> dict:
     """Does the critic value closing the error where the policy stops? At the episode's end, per target,
     Q(s, a + Δa) − Q(s, a) for the deterministic action a and the least-norm action change Δa (over a_max)
@@ -74,7 +81,7 @@ def critic_view(agent, net, model, env, obs, gamma: float) -> dict:
     err, jac = zip(*(ik.error_and_jacobian(model, env.q[i:i + 1], env.collar[i], env.toe[i], length[i])
                      for i in range(len(env.q))))
     err, jac = np.concatenate(err), np.concatenate(jac) * ik.step_size(model)  # mm per unit action per step
-    close = -np.einsum("kij,kj->ki", np.linalg.pinv(jac), err)
+    close = closing_action(jac, err)
     worth = 3.0 * (np.linalg.norm(err[:, :3], axis=1) + np.linalg.norm(err[:, 3:], axis=1)) / 1000.0 / (1.0 - gamma)
     o = torch.as_tensor(obs, dtype=torch.float32)
     with torch.no_grad():
@@ -85,6 +92,20 @@ def critic_view(agent, net, model, env, obs, gamma: float) -> dict:
             moved = torch.as_tensor(np.clip(a.numpy() + share * close, -1.0, 1.0), dtype=torch.float32)
             row[f"q_gain_{share:g}"] = float(np.median(q_value(agent, o, moved) - q0))
             row[f"worth_{share:g}"] = float(np.median(share * worth))
+        # What the policy does after that move: if it goes back to where it stood, one closing step is worth
+        # little under this policy whatever holding it would be worth.
+        start_q, start_t = env.q.copy(), env.t.copy()
+        if env.horizon <= max(AFTER):
+            raise ValueError(f"the episode horizon {env.horizon} leaves no room for {max(AFTER)} steps after the move")
+        env.t[:] = 0  # no auto-reset at the horizon during these steps
+        step = np.clip(a.numpy() + SHARES[-1] * close, -1.0, 1.0)
+        row["closed_standing_mm"] = float(np.median(np.linalg.norm(err[:, :3], axis=1)))
+        for t in range(1, max(AFTER) + 1):
+            obs_t, _, _, _, info = env.step(step)
+            if t in AFTER:
+                row[f"closed_after_{t}_mm"] = float(np.median(info["current_mm"]))
+            step = net.deterministic(torch.as_tensor(obs_t, dtype=torch.float32)).numpy().astype(np.float64)
+        env.q[:], env.t[:] = start_q, start_t
     return row
 
 
@@ -116,19 +137,26 @@ def render(rows: list[dict]) -> str:
     times = sorted(int(k.rsplit("_", 1)[1]) for k in rows[0] if k.startswith("current_mm_"))
     head = ("| run | iteration | network | " + " | ".join(f"ε_current at {t} [mm]" for t in times)
             + f" | ε_preview at {times[-1]} [mm] | sign reversals per step (last {TAIL}) | mean abs Δa | mean abs a | "
-            + " | ".join(f"critic: Q gain / worth, closing {share:g}" for share in SHARES) + " |")
-    lines = [head, "|" + "---|" * 3 + "---:|" * (len(times) + 4 + len(SHARES))]
+            + " | ".join(f"critic: Q gain / worth, closing {share:g}" for share in SHARES)
+            + f" | median collar error standing, then {', '.join(map(str, AFTER))} steps after closing {SHARES[-1]:g} [mm] |")
+    lines = [head, "|" + "---|" * 3 + "---:|" * (len(times) + 5 + len(SHARES))]
     for r in rows:
         lines.append(f"| {r['run']} | {r['iteration']} | {r['network']} | "
                      + " | ".join(f"{r[f'current_mm_{t}']:.1f}" for t in times)
                      + f" | {r['preview_mm']:.1f} | {r['reversals_per_step']:.2f} | {r['mean_abs_change']:.3f} | {r['mean_abs_action']:.3f} | "
-                     + " | ".join(_gain(r, share) for share in SHARES) + " |")
+                     + " | ".join(_gain(r, share) for share in SHARES) + f" | {_after(r)} |")
     return "\n".join(lines) + "\n"
 
 
 def _gain(row: dict, share: float) -> str:
     gain, worth = row.get(f"q_gain_{share:g}"), row.get(f"worth_{share:g}")
     return "-" if gain is None else f"{gain:+.2f} / {worth:.2f}"
+
+
+def _after(row: dict) -> str:
+    if "closed_standing_mm" not in row:
+        return "-"
+    return " → ".join(f"{row[k]:.1f}" for k in ["closed_standing_mm", *(f"closed_after_{t}_mm" for t in AFTER)])
 
 
 def _setting(text: str) -> tuple[str, object]:

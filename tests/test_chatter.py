@@ -64,30 +64,34 @@ def test_a_setting_is_read_as_a_number_where_it_is_one():
 
 
 def test_the_critics_view_credits_a_critic_that_values_closing_the_error():
-    """critic_view's move closes the asked share of the (collar, preview) error: with a critic whose Q is
-    minus the error after the linearised step, the gain is that share of the error (and 0 for share 0)."""
+    """critic_view's move closes the asked share of the (collar, preview) error in the real kinematics: stepped
+    in the environment it leaves (1 − share) of the error; and a critic whose Q is minus the error after the
+    step gets a gain of that share of the error."""
     import torch
 
     from boomd import ik
     from boomd.model import default_model
-    from learn.chatter import SHARES, critic_view
+    from learn.chatter import SHARES, closing_action, critic_view
     from learn.envs import eval_holes
     from sim_bridge.envs import BatchedHoleSeekingEnv
 
     model = default_model()
     holes = eval_holes(7, 4)
-    env = BatchedHoleSeekingEnv(4, model, "dh-preview", "coarse", "home", 10, seed=1)
+    env = BatchedHoleSeekingEnv(4, model, "dh-preview", "coarse", "home", 100, seed=1)
     env.collar = np.array([h.collar_mm for h in holes])
     env.toe = np.array([h.toe_mm for h in holes])
-    env.q = np.array([ik.solve(model, h.collar_mm, h.toe_mm).q for h in holes]) + 2e-3 * ik.step_size(model)
+    env.q = np.array([ik.solve(model, h.collar_mm, h.toe_mm).q for h in holes]) + 0.5 * ik.step_size(model)
     length = np.linalg.norm(env.toe - env.collar, axis=1)
     err, jac = zip(*(ik.error_and_jacobian(model, env.q[i:i + 1], env.collar[i], env.toe[i], length[i]) for i in range(4)))
     err, jac = np.concatenate(err), np.concatenate(jac) * ik.step_size(model)
-    size = np.linalg.norm(err, axis=1)
+    q0 = env.q.copy()
+    _, _, _, _, info = env.step(np.clip(0.5 * closing_action(jac, err), -1.0, 1.0))
+    assert np.all(info["current_mm"] < 0.6 * np.linalg.norm(err[:, :3], axis=1))  # half closed, to the linearisation
+    env.q = q0
 
     class Critic:
-        def __call__(self, obs, act):  # minus the (collar, preview) error after the step, as one 6-vector norm
-            return -torch.as_tensor(np.linalg.norm(err + np.einsum("kij,kj->ki", jac, act.numpy()), axis=1))
+        def __call__(self, obs, act):  # minus the (collar, preview) error after the linearised step
+            return -torch.as_tensor(np.linalg.norm(err - np.einsum("kij,kj->ki", jac, act.numpy()), axis=1))
 
     class Net:
         def deterministic(self, obs):
@@ -96,7 +100,12 @@ def test_the_critics_view_credits_a_critic_that_values_closing_the_error():
     class Agent:
         critic1 = Critic()
 
+    size = np.linalg.norm(err, axis=1)
     row = critic_view(Agent(), Net(), model, env, env.observe(), gamma=0.99)
     for share in SHARES:
-        assert row[f"q_gain_{share:g}"] == pytest.approx(share * np.median(size), rel=1e-6)
+        assert row[f"q_gain_{share:g}"] == pytest.approx(share * np.median(size), rel=1e-4)  # float32 actions
         assert row[f"worth_{share:g}"] > 0
+    # a policy that stands still keeps what the largest closing step gained
+    assert row["closed_after_1_mm"] == pytest.approx(row["closed_after_20_mm"])
+    assert row["closed_after_1_mm"] < 0.6 * row["closed_standing_mm"]
+    assert np.array_equal(env.q, q0)
