@@ -3,6 +3,8 @@
 # results/factors/table1-NAME.yaml (another observation scaling, or training start: results/factors/README.md,
 # "The floor at 5 × 10⁴"), collected from the grid's run directories into results/NAME-5e4/; no figure is typed here.
 #   results/factors/dsac-t-5e4.sh NAME [SEEDS] [GRID_DIR]     (defaults: 5 seeds, runs/table1-NAME)
+#   FULL=1 results/factors/dsac-t-5e4.sh NAME [SEEDS]         Table I with all four algorithms and Table III, from
+#                                                             runs/table1-NAME and runs/table3-NAME (missing runs named)
 # The grid (resumable; ~10 min a run on one torch thread, niced, one worker per spare core):
 #   boomd sweep table1 --algos dsac-t --seeds 5 --iterations 50000 --eval-every 2500 \
 #       --config results/factors/table1-NAME.yaml --out runs/table1-NAME --workers 2
@@ -13,7 +15,15 @@ SEEDS=${2:-5}
 GRID=${3:-runs/table1-$NAME}
 OUT=results/$NAME-5e4
 mkdir -p "$OUT"
-.venv/bin/boomd sweep table1 --algos dsac-t --seeds "$SEEDS" --iterations 50000 --eval-every 2500 \
-    --config results/factors/table1-$NAME.yaml --collect --out "$GRID" > /dev/null
+SWEEP=(.venv/bin/boomd sweep --seeds "$SEEDS" --iterations 50000 --eval-every 2500 --config results/factors/table1-$NAME.yaml --collect)
+if [ "${FULL:-}" = 1 ]; then
+  # Table III's grid (boomd sweep table3 ... --out runs/table3-NAME --reuse GRID/results.json) shares the
+  # DH + preview runs with Table I: each collection takes the other's finished runs.
+  T3=runs/table3-$NAME
+  "${SWEEP[@]}" table3 --out "$T3" --reuse "$GRID"/results.json > /dev/null
+  "${SWEEP[@]}" table1 table3 --out "$GRID" --reuse "$T3"/results.json > /dev/null
+else
+  "${SWEEP[@]}" table1 --algos dsac-t --out "$GRID" > /dev/null
+fi
 cp "$GRID"/tables.md "$GRID"/results.json "$GRID"/learning_curves.png "$OUT"/
 echo "wrote $OUT/tables.md, results.json, learning_curves.png" >&2
