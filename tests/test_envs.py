@@ -94,3 +94,9 @@ def test_near_starts_put_half_the_episodes_just_off_a_reaching_posture():
     mixed.reset()
     far = hole_errors(forward(model, mixed.q), mixed.collar, mixed.toe).current_norm_mm
     assert np.mean(far < 10.0) == 0.0
+    single = HoleSeekingEnv(model, scaling="coarse", start="near")  # the gymnasium env draws its starts the same way
+    starts = []
+    for seed in range(20):
+        single.reset(seed=seed)
+        starts.append(float(hole_errors(forward(model, single.q), single.hole.collar_mm, single.hole.toe_mm).current_norm_mm))
+    assert min(starts) < 100.0 < max(starts)
