@@ -27,6 +27,7 @@ import torch
 import yaml
 
 from boomd.model import default_model
+from boomd.task import paper_reward
 from learn.envs import eval_holes
 
 TIMES = (100, 200, 300, 450, 600)  # steps at which the errors are reported (and at the horizon)
@@ -82,7 +83,7 @@ def critic_view(agent, net, model, env, obs, gamma: float) -> dict:
                      for i in range(len(env.q))))
     err, jac = np.concatenate(err), np.concatenate(jac) * ik.step_size(model)  # mm per unit action per step
     close = closing_action(jac, err)
-    worth = 3.0 * (np.linalg.norm(err[:, :3], axis=1) + np.linalg.norm(err[:, 3:], axis=1)) / 1000.0 / (1.0 - gamma)
+    worth = -paper_reward(err[:, :3], err[:, 3:], np.zeros_like(close)) / (1.0 - gamma)  # the error's cost, held
     o = torch.as_tensor(obs, dtype=torch.float32)
     with torch.no_grad():
         a = net.deterministic(o)
