@@ -71,35 +71,42 @@ def closing_action(jac: np.ndarray, err: np.ndarray) -> np.ndarray:
     return np.einsum("kij,kj->ki", np.linalg.pinv(jac), err)
 
 
-def critic_view(agent, net, model, env, obs, gamma: float) -> dict:
-    """Does the critic value closing the error where the policy stops? At the episode's end, per target,
-    Q(s, a + Δa) − Q(s, a) for the deterministic action a and the least-norm action change Δa (over a_max)
-    that closes a share of the remaining collar and preview error in one step (the linearised kinematics),
-    beside what holding that share closed would be worth under the paper's reward, share·r_err/(1 − γ)."""
+def linearised_task(model, env) -> tuple[np.ndarray, np.ndarray]:
+    """Each boom's task error (collar − tip, toe − preview) (K, 6) and its Jacobian over the action (K, 6, 8;
+    mm per unit action per step), at the env's postures."""
     from boomd import ik
 
     length = np.linalg.norm(env.toe - env.collar, axis=1)
     err, jac = zip(*(ik.error_and_jacobian(model, env.q[i:i + 1], env.collar[i], env.toe[i], length[i])
                      for i in range(len(env.q))))
-    err, jac = np.concatenate(err), np.concatenate(jac) * ik.step_size(model)  # mm per unit action per step
+    return np.concatenate(err), np.concatenate(jac) * ik.step_size(model)
+
+
+def critic_view(agent, net, model, env, obs, gamma: float) -> dict:
+    """Does the critic value closing the error where the policy stops? At the episode's end, per target,
+    Q(s, a + Δa) − Q(s, a) for the deterministic action a and the least-norm action change Δa (over a_max)
+    that closes a share of the remaining collar and preview error in one step (the linearised kinematics),
+    beside what holding that share closed would be worth under the paper's reward, share·r_err/(1 − γ);
+    then what the policy does after the largest of those moves."""
+    if env.horizon <= max(AFTER):
+        raise ValueError(f"the episode horizon {env.horizon} leaves no room for {max(AFTER)} steps after the move")
+    err, jac = linearised_task(model, env)
     close = closing_action(jac, err)
     worth = -paper_reward(err[:, :3], err[:, 3:], np.zeros_like(close)) / (1.0 - gamma)  # the error's cost, held
     o = torch.as_tensor(obs, dtype=torch.float32)
+    row = {}
     with torch.no_grad():
-        a = net.deterministic(o)
-        q0 = q_value(agent, o, a)
-        row = {}
-        for share in SHARES:
-            moved = torch.as_tensor(np.clip(a.numpy() + share * close, -1.0, 1.0), dtype=torch.float32)
-            row[f"q_gain_{share:g}"] = float(np.median(q_value(agent, o, moved) - q0))
+        a = net.deterministic(o).numpy()
+        q0 = q_value(agent, o, torch.as_tensor(a))
+        moves = {share: np.clip(a + share * close, -1.0, 1.0) for share in SHARES}
+        for share, moved in moves.items():
+            row[f"q_gain_{share:g}"] = float(np.median(q_value(agent, o, torch.as_tensor(moved, dtype=torch.float32)) - q0))
             row[f"worth_{share:g}"] = float(np.median(share * worth))
-        # What the policy does after that move: if it goes back to where it stood, one closing step is worth
-        # little under this policy whatever holding it would be worth.
+        # If the policy goes back to where it stood, one closing step is worth little under this policy,
+        # whatever holding it would be worth.
         start_q, start_t = env.q.copy(), env.t.copy()
-        if env.horizon <= max(AFTER):
-            raise ValueError(f"the episode horizon {env.horizon} leaves no room for {max(AFTER)} steps after the move")
         env.t[:] = 0  # no auto-reset at the horizon during these steps
-        step = np.clip(a.numpy() + SHARES[-1] * close, -1.0, 1.0)
+        step = moves[SHARES[-1]]
         row["closed_standing_mm"] = float(np.median(np.linalg.norm(err[:, :3], axis=1)))
         for t in range(1, max(AFTER) + 1):
             obs_t, _, _, _, info = env.step(step)

@@ -71,7 +71,7 @@ def test_the_critics_view_credits_a_critic_that_values_closing_the_error():
 
     from boomd import ik
     from boomd.model import default_model
-    from learn.chatter import SHARES, closing_action, critic_view
+    from learn.chatter import SHARES, closing_action, critic_view, linearised_task
     from learn.envs import eval_holes
     from sim_bridge.envs import BatchedHoleSeekingEnv
 
@@ -81,9 +81,7 @@ def test_the_critics_view_credits_a_critic_that_values_closing_the_error():
     env.collar = np.array([h.collar_mm for h in holes])
     env.toe = np.array([h.toe_mm for h in holes])
     env.q = np.array([ik.solve(model, h.collar_mm, h.toe_mm).q for h in holes]) + 0.5 * ik.step_size(model)
-    length = np.linalg.norm(env.toe - env.collar, axis=1)
-    err, jac = zip(*(ik.error_and_jacobian(model, env.q[i:i + 1], env.collar[i], env.toe[i], length[i]) for i in range(4)))
-    err, jac = np.concatenate(err), np.concatenate(jac) * ik.step_size(model)
+    err, jac = linearised_task(model, env)
     q0 = env.q.copy()
     _, _, _, _, info = env.step(np.clip(0.5 * closing_action(jac, err), -1.0, 1.0))
     assert np.all(info["current_mm"] < 0.6 * np.linalg.norm(err[:, :3], axis=1))  # half closed, to the linearisation
