@@ -59,6 +59,9 @@ class TrainConfig:
     shaping_weight: float = 0.02
     domain_randomization: bool = False
     # --- evaluation, logging, checkpoints ---
+    # The actor that is evaluated and exported: 0 = the online one (the training loop's, as SPEC §4); N > 0 =
+    # an exponential moving average of its weights over about N iterations. Training is the same either way.
+    actor_average_iterations: int = 0
     eval_every: int = 2_500
     eval_episodes: int = 20
     final_eval_episodes: int = 100
@@ -91,6 +94,10 @@ class TrainConfig:
             if int(getattr(self, name)) != getattr(self, name):
                 raise ValidationError(f"{p}.{name}", f"expected an integer, got {getattr(self, name)!r}")
         v.number(self.warmup, f"{p}.warmup", lo=0)
+        v.number(self.actor_average_iterations, f"{p}.actor_average_iterations", lo=0)
+        if int(self.actor_average_iterations) != self.actor_average_iterations:
+            raise ValidationError(f"{p}.actor_average_iterations",
+                                  f"expected an integer, got {self.actor_average_iterations!r}")
         v.number(self.gamma, f"{p}.gamma", lo=0, hi=1)
         v.number(self.tau, f"{p}.tau", lo=0, hi=1)
         v.number(self.lr, f"{p}.lr", lo=0)

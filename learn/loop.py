@@ -13,6 +13,7 @@ interrupted run loses only the iterations since that checkpoint.
 
 from __future__ import annotations
 
+import copy
 import csv
 import time
 from collections import deque
@@ -26,6 +27,7 @@ from boomd.plans import Hole
 from learn.algos import make_agent
 from learn.config import TrainConfig
 from learn.envs import Batched, eval_holes, shaped_reward
+from learn.networks import polyak
 from learn.replay import ReplayBuffer
 from learn.rundir import CHECKPOINT_DIR, RESULT_NEUTRAL_KEYS, RunMismatch, checkpoint_files, checkpoint_name, \
     check_run_dir, config_differences, finished_result
@@ -85,6 +87,11 @@ class Trainer:
                            domain_randomization=cfg.domain_randomization, backend=cfg.backend)
         self.agent = make_agent(cfg.algo, self.env.obs_dim, self.env.act_dim, cfg, cfg.device)
         self.device = self.agent.device
+        # The evaluated and exported actor where cfg.actor_average_iterations asks for a weight average (why:
+        # results/factors/README.md, "Averaged actor"); it never acts in training.
+        self.actor_average = None
+        if cfg.actor_average_iterations:
+            self.actor_average = copy.deepcopy(self.agent.actor).requires_grad_(False)
         self.buffer = ReplayBuffer(self.env.obs_dim, self.env.act_dim, cfg.replay_size, seed=cfg.seed + 2)
         self.warm_rng = np.random.default_rng(cfg.seed + 3)
         self.iteration = 0
@@ -146,14 +153,23 @@ class Trainer:
             for key, val in info.items():
                 self._loss_sums[key] = self._loss_sums.get(key, 0.0) + val
                 self._loss_counts[key] = self._loss_counts.get(key, 0) + 1
+        if self.actor_average is not None:
+            polyak(self.actor_average, self.agent.actor, 1.0 / self.cfg.actor_average_iterations)
         return info
 
-    def act_numpy(self, obs: np.ndarray) -> np.ndarray:
-        a = self.agent.act(torch.as_tensor(obs, dtype=torch.float32, device=self.device))
+    @property
+    def evaluated_actor(self):
+        """The actor that evaluations measure and the export writes."""
+        return self.agent.actor if self.actor_average is None else self.actor_average
+
+    def act_numpy(self, obs: np.ndarray, actor=None) -> np.ndarray:
+        with torch.no_grad():
+            a = (actor or self.evaluated_actor).deterministic(torch.as_tensor(obs, dtype=torch.float32, device=self.device))
         return a.cpu().numpy().astype(np.float64)
 
-    def evaluate(self, episodes: int | None = None) -> dict:
-        row = evaluate_policy(self.act_numpy, self.cfg, self.model, episodes or self.cfg.eval_episodes)
+    def evaluate(self, episodes: int | None = None, actor=None) -> dict:
+        row = evaluate_policy(lambda obs: self.act_numpy(obs, actor), self.cfg, self.model,
+                              episodes or self.cfg.eval_episodes)
         row.update(iteration=self.iteration, env_steps=self.env_steps, wall_s=self.wall_s)
         return row
 
@@ -261,7 +277,8 @@ class Trainer:
                 "warm_rng": self.warm_rng.bit_generator.state, "ep_return": self.ep_return.copy(),
                 "finished": list(self.finished), "evals": list(self.evals), "torch_rng": torch.get_rng_state(),
                 "loss_sums": dict(self._loss_sums), "loss_counts": dict(self._loss_counts),
-                "last_errors_mm": self.last_errors_mm, "resumed_at": list(self.resumed_at)}
+                "last_errors_mm": self.last_errors_mm, "resumed_at": list(self.resumed_at),
+                "actor_average": None if self.actor_average is None else self.actor_average.state_dict()}
 
     def save_checkpoint(self, path: str | Path) -> Path:
         path = Path(path)
@@ -313,6 +330,8 @@ class Trainer:
         tr._loss_sums, tr._loss_counts = dict(state.get("loss_sums", {})), dict(state.get("loss_counts", {}))
         tr.last_errors_mm = tuple(state.get("last_errors_mm", tr.last_errors_mm))
         tr.resumed_at = list(state.get("resumed_at", [])) + [tr.iteration]
+        if tr.actor_average is not None:  # a checkpoint without one (averaging switched on for a continuation) starts it here
+            tr.actor_average.load_state_dict(state.get("actor_average") or tr.agent.actor.state_dict())
         if tr.out_dir:
             for name in ("progress.csv", "eval.csv"):
                 _truncate_csv(tr.out_dir / name, tr.iteration)
@@ -333,7 +352,10 @@ class Trainer:
             meta["command"] = self.command
         if self.resumed_at:  # wall_time_s counts the work kept, not the iterations redone after a stop
             meta["resumed_at_iterations"] = self.resumed_at
-        write_run_policy(self.out_dir, self.agent.export_layers(), self.agent.activation, self.env.layout,
+        if self.actor_average is not None:  # the online actor beside the averaged one, on the same targets
+            online = self.evaluate(cfg.final_eval_episodes, actor=self.agent.actor)
+            meta["eval_online_actor"] = {k: online[k] for k in meta["eval"] if k in online}
+        write_run_policy(self.out_dir, self.evaluated_actor.export_layers(), self.agent.activation, self.env.layout,
                          self.model, meta)
 
 

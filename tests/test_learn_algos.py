@@ -229,3 +229,32 @@ def test_grad_steps_per_iter_runs_that_many_updates_per_env_step():
         tr.train_iteration()
     assert calls == [1, 2, 3, 4, 5, 6]  # the agent sees gradient steps (its policy delay counts them)
     assert tr.env_steps - steps0 == 2 * cfg.env_steps_per_iter and tr.iteration == 2
+
+
+def test_an_averaged_actor_is_evaluated_and_exported_and_survives_a_resume(tmp_path):
+    from learn.loop import train
+
+    cfg = _boom_cfg("dsac-t", actor_average_iterations=4, iterations=12, checkpoint_every=6)
+    tr = Trainer(cfg, None)
+    tr.warmup()
+    expected = [p.detach().clone() for p in tr.agent.actor.parameters()]
+    for _ in range(8):
+        tr.train_iteration()
+        for e, p in zip(expected, tr.agent.actor.parameters()):  # the moving average over about 4 iterations
+            e.mul_(0.75).add_(p.detach(), alpha=0.25)
+    for e, p in zip(expected, tr.actor_average.parameters()):
+        torch.testing.assert_close(p, e)
+    probe = np.random.default_rng(0).normal(size=(4, tr.env.obs_dim))
+    online = tr.act_numpy(probe, actor=tr.agent.actor)
+    assert np.abs(tr.act_numpy(probe) - online).max() > 1e-6  # evaluations see the average, not the online actor
+    resumed = Trainer.from_checkpoint(tr.save_checkpoint(tmp_path / "ckpt.pt"))
+    np.testing.assert_array_equal(resumed.act_numpy(probe), tr.act_numpy(probe))
+
+    out = tmp_path / "run"
+    train(cfg, out)
+    run = json.loads((out / "run.json").read_text())
+    assert set(run["eval_online_actor"]) >= {"current_mm", "preview_mm", "episodes"}
+    assert run["eval_online_actor"]["current_mm"] != run["eval"]["current_mm"]
+    ckpt = Trainer.from_checkpoint(out / "checkpoints" / "iter_0000012.pt")
+    with np.load(out / "policy_layers.npz") as z:  # the exported file is the averaged actor's
+        np.testing.assert_allclose(z["W0"], ckpt.actor_average.export_layers()[0][0], rtol=1e-6)
