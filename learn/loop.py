@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import json
 import time
 from collections import deque
 from pathlib import Path
@@ -90,6 +91,7 @@ class Trainer:
         # The evaluated and exported actor where cfg.actor_average_iterations asks for a weight average (why:
         # results/factors/README.md, "Averaged actor"); it never acts in training.
         self.actor_average = None
+        self.online_final = None  # the online actor's final evaluation, where the averaged one is evaluated
         if cfg.actor_average_iterations:
             self.actor_average = copy.deepcopy(self.agent.actor).requires_grad_(False)
         self.buffer = ReplayBuffer(self.env.obs_dim, self.env.act_dim, cfg.replay_size, seed=cfg.seed + 2)
@@ -209,6 +211,8 @@ class Trainer:
             if progress and (it % cfg.log_every == 0 or it == total):
                 progress(self, rate)
         final = self.evals[-1]
+        if self.actor_average is not None:  # the online actor beside the averaged one, on the same targets
+            self.online_final = self.evaluate(cfg.final_eval_episodes, actor=self.agent.actor)
         if self.out_dir:
             self.write_run_files(final)
             plot_learning_curve(self.evals, self.out_dir / "learning_curve.png", f"{cfg.algo} {cfg.representation} seed {cfg.seed}")
@@ -352,9 +356,8 @@ class Trainer:
             meta["command"] = self.command
         if self.resumed_at:  # wall_time_s counts the work kept, not the iterations redone after a stop
             meta["resumed_at_iterations"] = self.resumed_at
-        if self.actor_average is not None:  # the online actor beside the averaged one, on the same targets
-            online = self.evaluate(cfg.final_eval_episodes, actor=self.agent.actor)
-            meta["eval_online_actor"] = {k: online[k] for k in meta["eval"] if k in online}
+        if self.online_final:
+            meta["eval_online_actor"] = {k: self.online_final[k] for k in meta["eval"] if k in self.online_final}
         write_run_policy(self.out_dir, self.evaluated_actor.export_layers(), self.agent.activation, self.env.layout,
                          self.model, meta)
 
@@ -454,6 +457,9 @@ def _train(cfg, out_dir, resume, progress, command, iterations, keep_checkpoints
         tr.resumed_at.pop()  # loading it continued nothing
     else:
         final = tr.run(progress=progress)
-    return {**final, "run_dir": str(tr.out_dir) if tr.out_dir else None, "wall_time_s": tr.wall_s,
+    online = tr.online_final
+    if online is None and tr.out_dir and (tr.out_dir / RUN_JSON).exists():
+        online = json.loads((tr.out_dir / RUN_JSON).read_text()).get("eval_online_actor")
+    return {**final, "online": online, "run_dir": str(tr.out_dir) if tr.out_dir else None, "wall_time_s": tr.wall_s,
             "iterations": tr.iteration, "resumed_at": list(tr.resumed_at),
             "curve": [{k: e[k] for k in EVAL_FIELDS if k in e} for e in tr.evals]}

@@ -65,7 +65,13 @@ def run_job(job: dict, runs_dir: str, command: str | None = None) -> dict:
     cfg = TrainConfig.from_dict(job)
     out = Path(runs_dir) / run_name(job)
     result = train(cfg, out, command=command, keep_checkpoints=1)
-    return {"job": job, "name": run_name(job), **{k: result[k] for k in RESULT_KEYS}}
+    return summary(job, result)
+
+
+def summary(job: dict, result: dict) -> dict:
+    """A run's row in results.json; `online` only where an averaged actor was evaluated (actor_average_iterations)."""
+    return {"job": job, "name": run_name(job), **{k: result[k] for k in RESULT_KEYS},
+            **({"online": result["online"]} if result.get("online") else {})}
 
 
 def _die_with_parent() -> None:
@@ -91,7 +97,7 @@ def _prior(job: dict, runs_dir: Path):
     ckpt = check_run_dir(run_dir, TrainConfig.from_dict(job))
     done = finished_result(run_dir, job["iterations"])
     if done:
-        return "finished", {"job": job, "name": run_name(job), **{k: done[k] for k in RESULT_KEYS}}
+        return "finished", summary(job, done)
     return ("partial", ckpt) if ckpt else None
 
 
@@ -182,6 +188,7 @@ def tables_markdown(results, budget_note: str) -> str:
                          f"{paper.figure(p['return'], 1)} | {paper.figure(p['current_mm'], 2)} | {paper.figure(p['preview_mm'], 2)} | "
                          f"{_per_seed(rs)} | {np.mean([r['wall_time_s'] for r in rs]):.0f} |")
         lines.append("")
+        lines += _online_lines(t1)
     if all(a in t1 for a in ALGOS):
         by_ret = sorted(ALGOS, key=lambda a: -np.mean([r["return"] for r in t1[a]]))
         by_cur = sorted(ALGOS, key=lambda a: np.mean([r["current_mm"] for r in t1[a]]))
@@ -219,6 +226,22 @@ def tables_markdown(results, budget_note: str) -> str:
         lines += [f"Wall time: {len(wall)} runs, {np.mean(wall):.0f} s per run on average (training and its "
                   f"evaluations; torch threads per run: {', '.join(map(str, threads))}), {sum(wall) / 3600:.2f} h in all.", ""]
     return "\n".join(lines) + "\n"
+
+
+def _online_lines(groups) -> list[str]:
+    """Where the averaged actor is what was evaluated (actor_average_iterations), the online actor's figures on
+    the same targets: what the averaging changed, per seed."""
+    lines = []
+    for name, rs in groups.items():
+        online = [r for r in rs if r.get("online")]
+        if not online:
+            continue
+        n = {r["job"].get("actor_average_iterations") for r in online}
+        lines.append(f"{name}: the figures above are the actor averaged over about {', '.join(map(str, sorted(n)))} "
+                     f"iterations (`actor_average_iterations`). The online actor, on the same targets: "
+                     f"{_ms([r['online']['current_mm'] for r in online])} / {_ms([r['online']['preview_mm'] for r in online])} mm "
+                     f"({_per_seed([{**r, **r['online']} for r in online])}).")
+    return lines + [""] if lines else []
 
 
 def _direction(here: float, paper: float) -> str:
@@ -270,7 +293,7 @@ def _reused(job: dict, reuse) -> dict | None:
             diffs = config_differences(row["job"], TrainConfig.from_dict(job).to_dict())
             if diffs:
                 raise RunMismatch(f"{run_name(job)} (reused results: {', '.join(diffs)} differ)")
-            return {"job": job, "name": row["name"], **{k: row[k] for k in RESULT_KEYS}}
+            return summary(job, row)
     return None
 
 

@@ -222,3 +222,15 @@ def test_boomd_sweep_reuse_takes_committed_results_for_their_own_jobs_only(tmp_p
     (tmp_path / "bad.json").write_text("{}")
     assert main(["sweep", "table1", *flags, "--out", str(tmp_path / "fourth"), "--reuse", str(tmp_path / "bad.json")]) != 0
     assert "bad.json: not a sweep's results.json" in capsys.readouterr().err
+
+
+def test_a_grid_with_an_averaged_actor_tables_the_online_actor_beside_it(tmp_path):
+    jobs = sweep.jobs(["table1"], range(2), {**TINY, "actor_average_iterations": 3}, algos=["dsac-t"])
+    results = sweep.run_sweep(jobs, tmp_path, workers=1, log=lambda m: None)
+    online = [r["online"]["current_mm"] for r in sorted(results, key=lambda r: r["job"]["seed"])]
+    assert [r["online"]["current_mm"] for r in sweep.collect(jobs, tmp_path)[0]] == online  # read back from run.json
+    text = sweep.tables_markdown(results, "Budget: tiny")
+    line = next(x for x in text.splitlines() if x.startswith("dsac-t: the figures above are the actor averaged over about 3"))
+    assert f"s0: {online[0]:.1f} / " in line and f"s1: {online[1]:.1f} / " in line
+    plain = sweep.run_sweep(sweep.jobs(["table1"], range(1), TINY, algos=["dsac-t"]), tmp_path / "plain", log=lambda m: None)
+    assert "online" not in plain[0] and "averaged" not in sweep.tables_markdown(plain, "Budget: tiny")
