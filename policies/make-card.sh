@@ -50,7 +50,10 @@ def s(path):
 k, h, v6 = s("policies/eval/dsac-t-heldout-seed31415-home.json"), s("results/hil/dsac-t-hil.json"), s("policies/eval/heldout-seed31415-home.json")
 run = json.load(open("policies/training/dsac-t-dh-preview-5e4/run.json"))
 print(f"The paper's own learner, DSAC-T (DH + preview, the paper's reward, {run['iterations']} iterations, seed {run['seed']}, "
-      f"{run['config']['scaling']} observation scaling, {run['config']['start']} training starts: the best finished seed of the DSAC-T grids at this budget, "
+      f"{run['config']['scaling']} observation scaling, {run['config']['start']} training starts"
+      + (f", the actor's weights averaged over about {run['config']['actor_average_iterations']} iterations"
+         if run['config'].get('actor_average_iterations') else "")
+      + ": the best finished seed of the DSAC-T grids at this budget, "
       f"policies/make-dsac-t.sh), exported and run through the same pipeline: kinematic, held-out "
       f"plan from home, {k['eps_current_mm']:.3g} / {k['eps_preview_mm']:.3g} mm with {100 * k['aligned_fraction']:.0f} % within 10 mm "
       f"(this policy: {v6['eps_current_mm']:.3g} / {v6['eps_preview_mm']:.3g} mm, {100 * v6['aligned_fraction']:.0f} %); HIL, held-out 30, "
@@ -109,7 +112,7 @@ args+=(--bench policies/eval/v2-bench-policy.json
   --command "boomd eval --plan policies/heldout-seed31415-n100.yaml --controller policy:default --json policies/eval/heldout-seed31415-home.json"
   --command "results/hil/make-report.sh --rerun   # the HIL rows (results/hil/*.json)"
   --command "boomd sweep table1 table3 --seeds 5 --iterations 50000 --workers 1 --out runs/table1-5e4   # the paper-budget grid (DSAC-T first)"
-  --command "policies/make-dsac-t.sh runs/table1-5e4 runs/table1-centimetre runs/table1-coarse runs/table1-coarse-near   # the best DSAC-T run of the 5e4 grids: export to $DSAC, eval, HIL rows"
+  --command "policies/make-dsac-t.sh runs/table1-5e4 runs/table1-centimetre runs/table1-coarse runs/table1-coarse-near runs/table1-coarse-near-average   # the best DSAC-T run of the 5e4 grids: export to $DSAC, eval, HIL rows"
   --command "policies/make-card.sh   # this card")
 # Why v7 replaced v6, and what it still misses: figures read from the HIL JSONs (results/hil, results/time-cost).
 why=$($PY - <<'PYEOF' | tr -d '\n'
