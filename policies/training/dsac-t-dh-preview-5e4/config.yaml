@@ -30,13 +30,14 @@ horizon: 600
 reward: paper
 shaping_weight: 0.02
 domain_randomization: false
+actor_average_iterations: 2500
 eval_every: 2500
 eval_episodes: 20
 final_eval_episodes: 100
 eval_horizon: 600
 eval_start: home
 eval_seed: 10000019
-checkpoint_every: 10000
+checkpoint_every: 2500
 log_every: 100
 threads: 1
 device: cpu
