@@ -166,7 +166,7 @@ class Trainer:
 
     def act_numpy(self, obs: np.ndarray, actor=None) -> np.ndarray:
         with torch.no_grad():
-            a = (actor or self.evaluated_actor).deterministic(torch.as_tensor(obs, dtype=torch.float32, device=self.device))
+            a = (self.evaluated_actor if actor is None else actor).deterministic(torch.as_tensor(obs, dtype=torch.float32, device=self.device))
         return a.cpu().numpy().astype(np.float64)
 
     def evaluate(self, episodes: int | None = None, actor=None) -> dict:

@@ -37,9 +37,6 @@ class Agent:
     def update(self, batch: dict[str, torch.Tensor], iteration: int) -> dict[str, float]:
         raise NotImplementedError
 
-    def export_layers(self):
-        return self.actor.export_layers()
-
     @property
     def activation(self) -> str:
         return self.actor.activation
