@@ -74,12 +74,21 @@ def run(args) -> int:
         return 0
     full = TrainConfig()
     cfg = TrainConfig.from_dict(dict(base, algo="dsac-t"))
-    reduced = (cfg.iterations, cfg.env_steps_per_iter) != (full.iterations, full.env_steps_per_iter)
-    note = (f"Budget: {cfg.iterations} iterations × {cfg.env_steps_per_iter} env steps per iteration "
-            f"(= {cfg.iterations * cfg.env_steps_per_iter:,} transitions), warm-up {cfg.warmup}, training horizon "
-            f"{cfg.horizon}, reward {cfg.reward}; evaluation: {cfg.final_eval_episodes} held-out targets from "
-            f"{cfg.eval_start}, {cfg.eval_horizon} steps. "
-            + (f"REDUCED from the paper's {full.iterations} × {full.env_steps_per_iter}." if reduced else "The paper's budget."))
+    # SPEC §4: the paper's iteration is one gradient step over 20 environment steps; compare both counts
+    grads, steps = cfg.iterations * cfg.grad_steps_per_iter, cfg.iterations * cfg.env_steps_per_iter
+    paper_grads, paper_steps = full.iterations * full.grad_steps_per_iter, full.iterations * full.env_steps_per_iter
+    per_iter = (f" and {cfg.grad_steps_per_iter} gradient steps" if cfg.grad_steps_per_iter != 1 else "")
+    if (grads, steps) == (paper_grads, paper_steps):
+        verdict = "The paper's budget."
+    elif grads <= paper_grads and steps <= paper_steps:
+        verdict = (f"REDUCED from the paper's {paper_grads:,} gradient steps and {paper_steps:,} transitions."
+                   if cfg.grad_steps_per_iter != 1 else f"REDUCED from the paper's {full.iterations} × {full.env_steps_per_iter}.")
+    else:
+        verdict = f"MORE than the paper's {paper_grads:,} gradient steps and {paper_steps:,} transitions."
+    note = (f"Budget: {cfg.iterations} iterations × {cfg.env_steps_per_iter} env steps{per_iter} per iteration "
+            f"(= {steps:,} transitions" + (f", {grads:,} gradient steps" if per_iter else "") + f"), warm-up {cfg.warmup}, "
+            f"training horizon {cfg.horizon}, reward {cfg.reward}; evaluation: {cfg.final_eval_episodes} held-out targets "
+            f"from {cfg.eval_start}, {cfg.eval_horizon} steps. " + verdict)
     out = Path(args.out)
     reuse = sweep.load_reuse(args.reuse) if args.reuse else ()
     if args.collect:

@@ -3,6 +3,8 @@
 # results/factors/table1-NAME.yaml (another observation scaling, or training start: results/factors/README.md,
 # "The floor at 5 × 10⁴"), collected from the grid's run directories into results/NAME-5e4/; no figure is typed here.
 #   results/factors/dsac-t-5e4.sh NAME [SEEDS] [GRID_DIR]     (defaults: 5 seeds, runs/table1-NAME)
+#   ITERATIONS=25000 EVAL_EVERY=1250 results/factors/dsac-t-5e4.sh NAME ...   a grid of 2 gradient steps per iteration
+#                                                             at the paper's 5e4 gradient steps (default 50000, 2500)
 #   FULL=1 results/factors/dsac-t-5e4.sh NAME [SEEDS]         Table I with all four algorithms and Table III, from
 #                                                             runs/table1-NAME and runs/table3-NAME (missing runs named)
 # The grid (resumable; ~10 min a run on one torch thread, niced, one worker per spare core):
@@ -15,7 +17,7 @@ SEEDS=${2:-5}
 GRID=${3:-runs/table1-$NAME}
 OUT=results/$NAME-5e4
 mkdir -p "$OUT"
-SWEEP=(.venv/bin/boomd sweep --seeds "$SEEDS" --iterations 50000 --eval-every 2500 --config results/factors/table1-$NAME.yaml --collect)
+SWEEP=(.venv/bin/boomd sweep --seeds "$SEEDS" --iterations "${ITERATIONS:-50000}" --eval-every "${EVAL_EVERY:-2500}" --config results/factors/table1-$NAME.yaml --collect)
 if [ "${FULL:-}" = 1 ]; then
   # Table III's grid (boomd sweep table3 ... --out runs/table3-NAME --reuse GRID/results.json) shares the
   # DH + preview runs with Table I: each collection takes the other's finished runs.
