@@ -128,8 +128,9 @@ def chatter(actions: np.ndarray) -> dict:
 def measure(trainer, label: str, episodes: int, horizon: int) -> list[dict]:
     model = default_model()
     rows = []
-    for name in ("actor", "actor_target", "actor_average"):
-        net = trainer.actor_average if name == "actor_average" else getattr(trainer.agent, name, None)
+    nets = {"actor": trainer.agent.actor, "actor_target": getattr(trainer.agent, "actor_target", None),
+            "actor_average": trainer.actor_average}
+    for name, net in nets.items():
         if net is None or not hasattr(net, "deterministic"):
             continue
         r = rollout(net, trainer.cfg, model, episodes, horizon)

@@ -52,6 +52,13 @@ def test_a_checkpoint_measured_as_is_and_continued_with_a_change(tmp_path):
     assert [line.split(" | ")[1:3] for line in body] == [["10", "actor"], ["10", "actor_target"],
                                                         ["14", "actor"], ["14", "actor_target"]]
     assert "tau=0.01 from iter_0000010" in body[2]
+    # averaging switched on for a continuation of a run that had none: the average starts at the checkpoint's
+    # actor and gets its own row, apart from the online actor's
+    assert main([str(ck), "--episodes", "3", "--horizon", "30", "--continue-to", "14", "--set", "actor_average_iterations=2",
+                 "--out", str(out)]) == 0
+    rows = [line.split(" | ") for line in out.read_text().splitlines()[len(lines):]]
+    assert [r[2] for r in rows] == ["actor", "actor_target", "actor_average"]
+    assert rows[2][3:] != rows[0][3:]
     assert sorted(p.name for p in (tmp_path / "run").rglob("*")) == before
 
 

@@ -234,3 +234,15 @@ def test_a_grid_with_an_averaged_actor_tables_the_online_actor_beside_it(tmp_pat
     assert f"s0: {online[0]:.1f} / " in line and f"s1: {online[1]:.1f} / " in line
     plain = sweep.run_sweep(sweep.jobs(["table1"], range(1), TINY, algos=["dsac-t"]), tmp_path / "plain", log=lambda m: None)
     assert "online" not in plain[0] and "averaged" not in sweep.tables_markdown(plain, "Budget: tiny")
+
+
+def test_the_budget_note_counts_gradient_steps_and_transitions_against_the_papers():
+    from boomd.commands.sweep import budget_note
+    from learn.config import TrainConfig
+
+    assert budget_note(TrainConfig()).endswith("The paper's budget.")
+    assert budget_note(TrainConfig(iterations=3000)).endswith("REDUCED from the paper's 50000 × 20.")
+    more = budget_note(TrainConfig(grad_steps_per_iter=2))  # 5e4 iterations of 2: twice the paper's gradient steps
+    assert "100,000 gradient steps" in more and more.endswith("MORE than the paper's 50,000 gradient steps and 1,000,000 transitions.")
+    equal_grads = budget_note(TrainConfig(grad_steps_per_iter=2, iterations=25_000))
+    assert "50,000 gradient steps" in equal_grads and "REDUCED" in equal_grads and "500,000 transitions" in equal_grads

@@ -66,29 +66,13 @@ def run(args) -> int:
         if getattr(args, key) is not None:
             base[key] = getattr(args, key)
     base["checkpoint_every"] = args.checkpoint_every or base["eval_every"]  # only the newest is kept
-    TrainConfig.from_dict(dict(base, algo="dsac-t"))  # validate once, before any worker starts
+    cfg = TrainConfig.from_dict(dict(base, algo="dsac-t"))  # validate once, before any worker starts
     job_list = sweep.jobs(args.tables, range(args.seeds), base, args.algos or sweep.ALGOS, args.reprs or sweep.REPRS)
     if args.list:
         for job in job_list:
             print(sweep.run_name(job))
         return 0
-    full = TrainConfig()
-    cfg = TrainConfig.from_dict(dict(base, algo="dsac-t"))
-    # SPEC §4: the paper's iteration is one gradient step over 20 environment steps; compare both counts
-    grads, steps = cfg.iterations * cfg.grad_steps_per_iter, cfg.iterations * cfg.env_steps_per_iter
-    paper_grads, paper_steps = full.iterations * full.grad_steps_per_iter, full.iterations * full.env_steps_per_iter
-    per_iter = (f" and {cfg.grad_steps_per_iter} gradient steps" if cfg.grad_steps_per_iter != 1 else "")
-    if (grads, steps) == (paper_grads, paper_steps):
-        verdict = "The paper's budget."
-    elif grads <= paper_grads and steps <= paper_steps:
-        verdict = (f"REDUCED from the paper's {paper_grads:,} gradient steps and {paper_steps:,} transitions."
-                   if cfg.grad_steps_per_iter != 1 else f"REDUCED from the paper's {full.iterations} × {full.env_steps_per_iter}.")
-    else:
-        verdict = f"MORE than the paper's {paper_grads:,} gradient steps and {paper_steps:,} transitions."
-    note = (f"Budget: {cfg.iterations} iterations × {cfg.env_steps_per_iter} env steps{per_iter} per iteration "
-            f"(= {steps:,} transitions" + (f", {grads:,} gradient steps" if per_iter else "") + f"), warm-up {cfg.warmup}, "
-            f"training horizon {cfg.horizon}, reward {cfg.reward}; evaluation: {cfg.final_eval_episodes} held-out targets "
-            f"from {cfg.eval_start}, {cfg.eval_horizon} steps. " + verdict)
+    note = budget_note(cfg)
     out = Path(args.out)
     reuse = sweep.load_reuse(args.reuse) if args.reuse else ()
     if args.collect:
@@ -113,3 +97,26 @@ def run(args) -> int:
     print(text)
     print(f"wrote {out / 'tables.md'}, {out / 'learning_curves.png'}, {out / 'results.json'}", file=sys.stderr)
     return 0
+
+
+def budget_note(cfg) -> str:
+    """The tables' budget line: this grid's gradient steps and transitions against the paper's (TrainConfig's
+    defaults). SPEC §4: the paper's iteration is one gradient step over 20 environment steps, so a grid of more
+    gradient steps per iteration is counted on both."""
+    from learn.config import TrainConfig
+
+    full = TrainConfig()
+    grads, steps = cfg.iterations * cfg.grad_steps_per_iter, cfg.iterations * cfg.env_steps_per_iter
+    paper_grads, paper_steps = full.iterations * full.grad_steps_per_iter, full.iterations * full.env_steps_per_iter
+    per_iter = (f" and {cfg.grad_steps_per_iter} gradient steps" if cfg.grad_steps_per_iter != 1 else "")
+    if (grads, steps) == (paper_grads, paper_steps):
+        verdict = "The paper's budget."
+    elif grads <= paper_grads and steps <= paper_steps:
+        verdict = (f"REDUCED from the paper's {paper_grads:,} gradient steps and {paper_steps:,} transitions."
+                   if cfg.grad_steps_per_iter != 1 else f"REDUCED from the paper's {full.iterations} × {full.env_steps_per_iter}.")
+    else:
+        verdict = f"MORE than the paper's {paper_grads:,} gradient steps and {paper_steps:,} transitions."
+    return (f"Budget: {cfg.iterations} iterations × {cfg.env_steps_per_iter} env steps{per_iter} per iteration "
+            f"(= {steps:,} transitions" + (f", {grads:,} gradient steps" if per_iter else "") + f"), warm-up {cfg.warmup}, "
+            f"training horizon {cfg.horizon}, reward {cfg.reward}; evaluation: {cfg.final_eval_episodes} held-out targets "
+            f"from {cfg.eval_start}, {cfg.eval_horizon} steps. " + verdict)
