@@ -62,6 +62,11 @@ class TrainConfig:
     # The actor that is evaluated and exported: 0 = the online one (the training loop's, as SPEC §4); N > 0 =
     # an exponential moving average of its weights over about N iterations. Training is the same either way.
     actor_average_iterations: int = 0
+    # Further windows, for choosing actor_average_iterations without fitting it to the targets it is reported on:
+    # each is averaged like the evaluated actor and, with the online and the evaluated actor, evaluated at the end
+    # on the held-out targets and on the validation targets (validation_seed). What is exported does not change.
+    actor_average_candidates: list = field(default_factory=list)
+    validation_seed: int = 20_000_003  # targets neither training nor the held-out evaluation uses
     eval_every: int = 2_500
     eval_episodes: int = 20
     final_eval_episodes: int = 100
@@ -98,6 +103,20 @@ class TrainConfig:
         if int(self.actor_average_iterations) != self.actor_average_iterations:
             raise ValidationError(f"{p}.actor_average_iterations",
                                   f"expected an integer, got {self.actor_average_iterations!r}")
+        if not isinstance(self.actor_average_candidates, (list, tuple)):
+            raise ValidationError(f"{p}.actor_average_candidates",
+                                  f"expected a list of iteration counts, got {self.actor_average_candidates!r}")
+        for i, n in enumerate(self.actor_average_candidates):
+            v.number(n, f"{p}.actor_average_candidates[{i}]", lo=1)
+            if int(n) != n:
+                raise ValidationError(f"{p}.actor_average_candidates[{i}]", f"expected an integer, got {n!r}")
+        if len(set(self.actor_average_candidates) | {self.actor_average_iterations}) != len(self.actor_average_candidates) + 1:
+            raise ValidationError(f"{p}.actor_average_candidates",
+                                  f"{list(self.actor_average_candidates)} repeats a window (or actor_average_iterations, "
+                                  f"{self.actor_average_iterations}, which is always compared)")
+        if self.validation_seed == self.eval_seed:
+            raise ValidationError(f"{p}.validation_seed", f"is eval_seed ({self.eval_seed}): a window chosen there is fitted "
+                                  "to the targets it is reported on")
         v.number(self.gamma, f"{p}.gamma", lo=0, hi=1)
         v.number(self.tau, f"{p}.tau", lo=0, hi=1)
         v.number(self.lr, f"{p}.lr", lo=0)

@@ -94,6 +94,10 @@ class Trainer:
         self.online_final = None  # the online actor's final evaluation, where the averaged one is evaluated
         if cfg.actor_average_iterations:
             self.actor_average = copy.deepcopy(self.agent.actor).requires_grad_(False)
+        # cfg.actor_average_candidates: the other windows, compared at the end (compare_averages)
+        self.average_candidates = {int(n): copy.deepcopy(self.agent.actor).requires_grad_(False)
+                                   for n in cfg.actor_average_candidates}
+        self.candidates_final = None
         self.buffer = ReplayBuffer(self.env.obs_dim, self.env.act_dim, cfg.replay_size, seed=cfg.seed + 2)
         self.warm_rng = np.random.default_rng(cfg.seed + 3)
         self.iteration = 0
@@ -157,6 +161,8 @@ class Trainer:
                 self._loss_counts[key] = self._loss_counts.get(key, 0) + 1
         if self.actor_average is not None:
             polyak(self.actor_average, self.agent.actor, 1.0 / self.cfg.actor_average_iterations)
+        for n, average in self.average_candidates.items():
+            polyak(average, self.agent.actor, 1.0 / n)
         return info
 
     @property
@@ -174,6 +180,29 @@ class Trainer:
                               episodes or self.cfg.eval_episodes)
         row.update(iteration=self.iteration, env_steps=self.env_steps, wall_s=self.wall_s)
         return row
+
+    def compare_averages(self, final: dict) -> list[dict]:
+        """The online actor, the evaluated one and every candidate average, each on the held-out targets and on
+        the validation targets: a window is chosen on the latter and reported on the former. `final`: the
+        evaluated actor's held-out figures, already measured."""
+        cfg = self.cfg
+        actors = {0: self.agent.actor, **self.average_candidates}
+        if self.actor_average is not None:
+            actors[cfg.actor_average_iterations] = self.actor_average
+        validation = eval_holes(cfg.validation_seed, cfg.final_eval_episodes)
+        rows = []
+        for n, actor in sorted(actors.items()):
+            if actor is self.evaluated_actor:
+                held_out = final
+            elif n == 0 and self.online_final:
+                held_out = self.online_final
+            else:
+                held_out = self.evaluate(cfg.final_eval_episodes, actor=actor)
+            on_validation = evaluate_policy(lambda obs, a=actor: self.act_numpy(obs, a), cfg, self.model,
+                                            len(validation), validation)
+            rows.append({"actor_average_iterations": n, "held_out": _figures(held_out),
+                         "validation": _figures(on_validation)})
+        return rows
 
     # --- the run ------------------------------------------------------------------
     def run(self, iterations: int | None = None, progress=None) -> dict:
@@ -213,6 +242,8 @@ class Trainer:
         final = self.evals[-1]
         if self.actor_average is not None:  # the online actor beside the averaged one, on the same targets
             self.online_final = self.evaluate(cfg.final_eval_episodes, actor=self.agent.actor)
+        if self.average_candidates:
+            self.candidates_final = self.compare_averages(final)
         if self.out_dir:
             self.write_run_files(final)
             plot_learning_curve(self.evals, self.out_dir / "learning_curve.png", f"{cfg.algo} {cfg.representation} seed {cfg.seed}")
@@ -282,7 +313,8 @@ class Trainer:
                 "finished": list(self.finished), "evals": list(self.evals), "torch_rng": torch.get_rng_state(),
                 "loss_sums": dict(self._loss_sums), "loss_counts": dict(self._loss_counts),
                 "last_errors_mm": self.last_errors_mm, "resumed_at": list(self.resumed_at),
-                "actor_average": None if self.actor_average is None else self.actor_average.state_dict()}
+                "actor_average": None if self.actor_average is None else self.actor_average.state_dict(),
+                "actor_average_candidates": {n: a.state_dict() for n, a in self.average_candidates.items()}}
 
     def save_checkpoint(self, path: str | Path) -> Path:
         path = Path(path)
@@ -336,6 +368,8 @@ class Trainer:
         tr.resumed_at = list(state.get("resumed_at", [])) + [tr.iteration]
         if tr.actor_average is not None:  # a checkpoint without one (averaging switched on for a continuation) starts it here
             tr.actor_average.load_state_dict(state.get("actor_average") or tr.agent.actor.state_dict())
+        for n, average in tr.average_candidates.items():  # likewise a candidate the checkpoint lacks
+            average.load_state_dict(state.get("actor_average_candidates", {}).get(n) or tr.agent.actor.state_dict())
         if tr.out_dir:
             for name in ("progress.csv", "eval.csv"):
                 _truncate_csv(tr.out_dir / name, tr.iteration)
@@ -349,17 +383,24 @@ class Trainer:
         meta = {"algo": cfg.algo, "seed": cfg.seed, "iterations": self.iteration, "env_steps": self.env_steps,
                 "wall_time_s": round(self.wall_s, 2), "cpu": cpu_name(), "torch_threads": torch.get_num_threads(),
                 "config": cfg.to_dict(), "source_revision": source_revision(),
-                "eval": {k: final[k] for k in ("return", "return_shaped", "current_mm", "preview_mm",
-                                               "current_mm_median", "preview_mm_median", "within_10mm", "episodes")}
+                "eval": _figures(final)
                 | {"eval_seed": cfg.eval_seed, "eval_start": cfg.eval_start, "eval_horizon": cfg.eval_horizon}}
         if self.command:
             meta["command"] = self.command
         if self.resumed_at:  # wall_time_s counts the work kept, not the iterations redone after a stop
             meta["resumed_at_iterations"] = self.resumed_at
         if self.online_final:
-            meta["eval_online_actor"] = {k: self.online_final[k] for k in meta["eval"] if k in self.online_final}
+            meta["eval_online_actor"] = _figures(self.online_final)
+        if self.candidates_final:
+            meta["eval_average_candidates"] = self.candidates_final
         write_run_policy(self.out_dir, self.evaluated_actor.export_layers(), self.agent.activation, self.env.layout,
                          self.model, meta)
+
+
+def _figures(row: dict) -> dict:
+    """An evaluation's figures as run.json keeps them."""
+    return {k: row[k] for k in ("return", "return_shaped", "current_mm", "preview_mm", "current_mm_median",
+                                "preview_mm_median", "within_10mm", "episodes")}
 
 
 def _truncate_csv(path: Path, iteration: int) -> None:
@@ -457,9 +498,10 @@ def _train(cfg, out_dir, resume, progress, command, iterations, keep_checkpoints
         tr.resumed_at.pop()  # loading it continued nothing
     else:
         final = tr.run(progress=progress)
-    online = tr.online_final
-    if online is None and tr.out_dir and (tr.out_dir / RUN_JSON).exists():
-        online = json.loads((tr.out_dir / RUN_JSON).read_text()).get("eval_online_actor")
-    return {**final, "online": online, "run_dir": str(tr.out_dir) if tr.out_dir else None, "wall_time_s": tr.wall_s,
+    online, candidates = tr.online_final, tr.candidates_final
+    if online is None and candidates is None and tr.out_dir and (tr.out_dir / RUN_JSON).exists():
+        run = json.loads((tr.out_dir / RUN_JSON).read_text())
+        online, candidates = run.get("eval_online_actor"), run.get("eval_average_candidates")
+    return {**final, "online": online, "candidates": candidates, "run_dir": str(tr.out_dir) if tr.out_dir else None, "wall_time_s": tr.wall_s,
             "iterations": tr.iteration, "resumed_at": list(tr.resumed_at),
             "curve": [{k: e[k] for k in EVAL_FIELDS if k in e} for e in tr.evals]}

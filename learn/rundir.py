@@ -168,5 +168,6 @@ def finished_result(run_dir, iterations: int) -> dict | None:
         return None
     with eval_csv.open(newline="") as fh:
         curve = [{k: float(val) for k, val in row.items()} for row in csv.DictReader(fh)]
-    return {**run["eval"], "online": run.get("eval_online_actor"), "run_dir": str(run_dir), "wall_time_s": run["wall_time_s"], "iterations": run["iterations"],
+    return {**run["eval"], "online": run.get("eval_online_actor"), "candidates": run.get("eval_average_candidates"),
+            "run_dir": str(run_dir), "wall_time_s": run["wall_time_s"], "iterations": run["iterations"],
             "resumed_at": run.get("resumed_at_iterations", []), "curve": curve}

@@ -69,9 +69,10 @@ def run_job(job: dict, runs_dir: str, command: str | None = None) -> dict:
 
 
 def summary(job: dict, result: dict) -> dict:
-    """A run's row in results.json; `online` only where an averaged actor was evaluated (actor_average_iterations)."""
+    """A run's row in results.json; `online` only where an averaged actor was evaluated (actor_average_iterations),
+    `candidates` only where averaging windows were compared (actor_average_candidates)."""
     return {"job": job, "name": run_name(job), **{k: result[k] for k in RESULT_KEYS},
-            **({"online": result["online"]} if result.get("online") else {})}
+            **{k: result[k] for k in ("online", "candidates") if result.get(k)}}
 
 
 def _die_with_parent() -> None:
@@ -220,6 +221,7 @@ def tables_markdown(results, budget_note: str) -> str:
             lines.append("")
             lines.append("Negative: the paper's choice (preview, DH) has the smaller error.")
         lines.append("")
+    lines += _candidate_lines(results)
     if results:
         wall = [r["wall_time_s"] for r in results]
         threads = sorted({r["job"].get("threads") for r in results}, key=str)
@@ -242,6 +244,35 @@ def _online_lines(groups) -> list[str]:
                      f"{_ms([r['online']['current_mm'] for r in online])} / {_ms([r['online']['preview_mm'] for r in online])} mm "
                      f"({_per_seed([{**r, **r['online']} for r in online])}).")
     return lines + [""] if lines else []
+
+
+def _candidate_lines(results) -> list[str]:
+    """Where runs compared averaging windows (actor_average_candidates): each window's mean over the seeds on the
+    validation and the held-out targets, and the window the validation targets choose. The rule is the paper's
+    reward, which weighs both errors alike: the smallest ε_current + ε_preview."""
+    groups = _group([r for r in results if r.get("candidates")],
+                    lambda r: f"{r['job']['algo']} {r['job']['representation']}")
+    if not groups:
+        return []
+    lines = ["### Averaging windows compared (`actor_average_candidates`)", "",
+             "0 is the online actor. Chosen: the smallest ε_current + ε_preview on the validation targets "
+             "(`validation_seed`); the held-out figures are what the choice is reported with.", "",
+             "| runs | window [iterations] | seeds | validation ε_current [mm] | validation ε_preview [mm] | "
+             "held-out ε_current [mm] | held-out ε_preview [mm] | held-out both ≤ 10 mm | chosen |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for name, rs in groups.items():
+        windows = sorted({c["actor_average_iterations"] for r in rs for c in r["candidates"]})
+        at = {n: [c for r in rs for c in r["candidates"] if c["actor_average_iterations"] == n] for n in windows}
+        score = {n: np.mean([c["validation"]["current_mm"] + c["validation"]["preview_mm"] for c in cs])
+                 for n, cs in at.items()}
+        chosen = min(score, key=score.get)
+        for n, cs in at.items():
+            v, h = [c["validation"] for c in cs], [c["held_out"] for c in cs]
+            lines.append(f"| {name} | {n} | {len(cs)} | {_ms([x['current_mm'] for x in v])} | "
+                         f"{_ms([x['preview_mm'] for x in v])} | {_ms([x['current_mm'] for x in h])} | "
+                         f"{_ms([x['preview_mm'] for x in h])} | {100 * np.mean([x['within_10mm'] for x in h]):.0f} % | "
+                         f"{'**chosen**' if n == chosen else ''} |")
+    return lines + [""]
 
 
 def _direction(here: float, paper: float) -> str:

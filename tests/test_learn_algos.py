@@ -159,6 +159,12 @@ def test_config_errors_name_the_key(tmp_path):
         TrainConfig(gamma=1.5)
     with pytest.raises(ValidationError, match="config.representation"):
         TrainConfig(representation="polar")
+    with pytest.raises(ValidationError, match=r"config.actor_average_candidates: .*repeats a window"):
+        TrainConfig(actor_average_iterations=2500, actor_average_candidates=[1000, 2500])
+    with pytest.raises(ValidationError, match=r"config.actor_average_candidates\[1\]"):
+        TrainConfig(actor_average_candidates=[1000, 0])
+    with pytest.raises(ValidationError, match="config.validation_seed: is eval_seed"):
+        TrainConfig(validation_seed=TrainConfig().eval_seed)
 
 
 def test_train_without_torch_says_so(monkeypatch):
@@ -257,4 +263,46 @@ def test_an_averaged_actor_is_evaluated_and_exported_and_survives_a_resume(tmp_p
     assert run["eval_online_actor"]["current_mm"] != run["eval"]["current_mm"]
     ckpt = Trainer.from_checkpoint(out / "checkpoints" / "iter_0000012.pt")
     with np.load(out / "policy_layers.npz") as z:  # the exported file is the averaged actor's
+        np.testing.assert_allclose(z["W0"], ckpt.actor_average.export_layers()[0][0], rtol=1e-6)
+
+
+def test_candidate_windows_are_averaged_alike_and_compared_on_validation_and_held_out_targets(tmp_path):
+    from learn.envs import eval_holes
+    from learn.loop import evaluate_policy, train
+
+    cfg = _boom_cfg("dsac-t", actor_average_iterations=4, actor_average_candidates=[2, 8], iterations=12,
+                    checkpoint_every=6)
+    tr = Trainer(cfg, None)
+    tr.warmup()
+    expected = {n: [p.detach().clone() for p in tr.agent.actor.parameters()] for n in (2, 8)}
+    for _ in range(6):
+        tr.train_iteration()
+        for n, ps in expected.items():
+            for e, p in zip(ps, tr.agent.actor.parameters()):
+                e.mul_(1 - 1 / n).add_(p.detach(), alpha=1 / n)
+    for n, ps in expected.items():
+        for e, p in zip(ps, tr.average_candidates[n].parameters()):
+            torch.testing.assert_close(p, e)
+    probe = np.random.default_rng(0).normal(size=(4, tr.env.obs_dim))
+    resumed = Trainer.from_checkpoint(tr.save_checkpoint(tmp_path / "ckpt.pt"))
+    for n in (2, 8):  # a resume keeps every window
+        np.testing.assert_array_equal(resumed.act_numpy(probe, resumed.average_candidates[n]),
+                                      tr.act_numpy(probe, tr.average_candidates[n]))
+
+    out = tmp_path / "run"
+    result = train(cfg, out)
+    run = json.loads((out / "run.json").read_text())
+    rows = run["eval_average_candidates"]
+    assert [r["actor_average_iterations"] for r in rows] == [0, 2, 4, 8] and result["candidates"] == rows
+    by_n = {r["actor_average_iterations"]: r for r in rows}
+    assert by_n[4]["held_out"] == {k: run["eval"][k] for k in by_n[4]["held_out"]}  # the evaluated actor's figures
+    assert by_n[0]["held_out"] == run["eval_online_actor"]
+    ckpt = Trainer.from_checkpoint(out / "checkpoints" / "iter_0000012.pt")
+    validation = eval_holes(cfg.validation_seed, cfg.final_eval_episodes)
+    assert not np.allclose([h.collar_mm for h in validation], [h.collar_mm for h in eval_holes(cfg.eval_seed, 3)])
+    again = evaluate_policy(lambda obs: ckpt.act_numpy(obs, ckpt.average_candidates[8]), cfg, ckpt.model,
+                            len(validation), validation)
+    assert by_n[8]["validation"]["current_mm"] == pytest.approx(again["current_mm"], rel=1e-9)
+    assert by_n[8]["validation"]["current_mm"] != by_n[8]["held_out"]["current_mm"]
+    with np.load(out / "policy_layers.npz") as z:  # the export is still the evaluated (4-iteration) average
         np.testing.assert_allclose(z["W0"], ckpt.actor_average.export_layers()[0][0], rtol=1e-6)
