@@ -195,7 +195,8 @@ def tables_markdown(results, budget_note: str) -> str:
         by_cur = sorted(ALGOS, key=lambda a: np.mean([r["current_mm"] for r in t1[a]]))
         lines += [f"Ranking by final return: {' > '.join(by_ret)} (DSAC-T is #{by_ret.index('dsac-t') + 1} of 4; "
                   f"the paper: dsac-t > sac > td3 > ddpg).",
-                  f"Ranking by ε_current: {' < '.join(by_cur)} (DSAC-T is #{by_cur.index('dsac-t') + 1} of 4).", ""]
+                  f"Ranking by ε_current: {' < '.join(by_cur)} (DSAC-T is #{by_cur.index('dsac-t') + 1} of 4).",
+                  _separation(t1, *by_cur[:2]), ""]
     t3 = _group([r for r in results if r["job"]["algo"] == "dsac-t"], lambda r: r["job"]["representation"])
     if len(t3) > 1 or (t3 and not t1):
         lines += ["### Table III — state representations (DSAC-T)", "",
@@ -244,6 +245,15 @@ def _online_lines(groups) -> list[str]:
                      f"{_ms([r['online']['current_mm'] for r in online])} / {_ms([r['online']['preview_mm'] for r in online])} mm "
                      f"({_per_seed([{**r, **r['online']} for r in online])}).")
     return lines + [""] if lines else []
+
+
+def _separation(groups, first: str, second: str) -> str:
+    """Whether the first two on ε_current are apart seed by seed: a ranking of means over five seeds each says
+    little where the seeds overlap."""
+    worst = max(r["current_mm"] for r in groups[first])
+    best = min(r["current_mm"] for r in groups[second])
+    return (f"{first}'s worst seed ({worst:.1f} mm) against {second}'s best ({best:.1f} mm): "
+            + (f"every {first} seed is below every {second} seed." if worst < best else "their seeds overlap."))
 
 
 def _candidate_lines(results) -> list[str]:

@@ -32,6 +32,12 @@ def test_sweep_runs_in_worker_processes_and_writes_tables_and_figure(tmp_path):
     text = sweep.tables_markdown(results, "Budget: tiny")
     assert "Table I" in text and "Table III" in text and "4.29 ± 1.88" in text and "−22.0" not in text
     assert "-22.0 %" in text and "Ranking by final return" in text
+    rank = next(line for line in text.splitlines() if line.startswith("Ranking by ε_current: ")).split(": ")[1].split(" (")[0]
+    first, second = rank.split(" < ")[:2]
+    worst = max(r["current_mm"] for r in results if r["job"]["algo"] == first and r["job"]["representation"] == "dh-preview")
+    best = min(r["current_mm"] for r in results if r["job"]["algo"] == second)
+    assert f"{first}'s worst seed ({worst:.1f} mm) against {second}'s best ({best:.1f} mm): " + (
+        f"every {first} seed is below every {second} seed." if worst < best else "their seeds overlap.") in text
     row = next(line for line in text.splitlines() if line.startswith("| td3 |"))
     td3 = [r["current_mm"] for r in results if r["job"]["algo"] == "td3"]
     assert f"{sum(td3) / 2:.2f} ±" in row  # the table is computed from the runs
@@ -263,3 +269,12 @@ def test_a_grid_comparing_averaging_windows_tables_each_and_chooses_on_the_valid
     assert [int(r[2]) for r in rows if "chosen" in r[9]] == [min(score, key=score.get)]
     assert "Averaging windows" not in sweep.tables_markdown(
         [{k: v for k, v in r.items() if k != "candidates"} for r in results], "Budget: tiny")
+
+
+def test_the_ranking_says_whether_the_first_two_are_apart_seed_by_seed():
+    def runs(*mm):
+        return [{"current_mm": m} for m in mm]
+
+    apart = sweep._separation({"dsac-t": runs(10.9, 13.1), "sac": runs(28.5, 40.0)}, "dsac-t", "sac")
+    assert apart == "dsac-t's worst seed (13.1 mm) against sac's best (28.5 mm): every dsac-t seed is below every sac seed."
+    assert sweep._separation({"dsac-t": runs(10.9, 30.0), "sac": runs(28.5, 40.0)}, "dsac-t", "sac").endswith("their seeds overlap.")
