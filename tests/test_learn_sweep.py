@@ -219,6 +219,13 @@ def test_boomd_sweep_reuse_takes_committed_results_for_their_own_jobs_only(tmp_p
     # reused rows count in --collect too; one made with another configuration is refused
     assert main(["sweep", "table1", "--collect", *flags, "--out", str(tmp_path / "empty"), "--reuse", str(committed)]) == 0
     assert "PARTIAL: 2 of 4 runs finished" in (tmp_path / "empty" / "tables.md").read_text()
+    halves = []  # --reuse repeated: each file's runs count (a grid spanning sittings and tables)
+    for i, row in enumerate(json.loads(committed.read_text())):
+        halves += [tmp_path / f"half{i}.json"]
+        halves[-1].write_text(json.dumps([row]))
+    assert main(["sweep", "table1", "--collect", *flags, "--out", str(tmp_path / "halves"),
+                 "--reuse", str(halves[0]), "--reuse", str(halves[1])]) == 0
+    assert "PARTIAL: 2 of 4 runs finished" in (tmp_path / "halves" / "tables.md").read_text()
     other = json.loads(committed.read_text())
     other[0]["job"]["gamma"] = 0.5
     committed.write_text(json.dumps(other))

@@ -33,10 +33,11 @@ def add_parser(sub):
     p.add_argument("--out", default="results/sweep",
                    help="output directory (default %(default)s); its finished runs are collected and interrupted ones "
                         "continued, if their configuration is the requested one (else the sweep refuses)")
-    p.add_argument("--reuse", metavar="RESULTS_JSON",
+    p.add_argument("--reuse", metavar="RESULTS_JSON", action="append", default=[],
                    help="finished runs from an earlier results.json (e.g. the committed results/paper-budget one), "
                         "taken for the jobs they were made with and not run again; one of another configuration "
-                        "is refused (the run directories are one machine's scratch, results.json travels)")
+                        "is refused (the run directories are one machine's scratch, results.json travels). "
+                        "Repeatable: a grid that spans sittings and tables reuses each file's runs")
     p.add_argument("--list", action="store_true", help="print the jobs and exit")
     p.add_argument("--collect", action="store_true",
                    help="run nothing: write the tables and the figure from the runs already finished in --out "
@@ -74,7 +75,7 @@ def run(args) -> int:
         return 0
     note = budget_note(cfg)
     out = Path(args.out)
-    reuse = sweep.load_reuse(args.reuse) if args.reuse else ()
+    reuse = [row for path in args.reuse for row in sweep.load_reuse(path)]
     if args.collect:
         results, missing = sweep.collect(job_list, out, reuse)
         if not results:

@@ -18,12 +18,15 @@ GRID=${3:-runs/table1-$NAME}
 OUT=results/$NAME-5e4
 mkdir -p "$OUT"
 SWEEP=(.venv/bin/boomd sweep --seeds "$SEEDS" --iterations "${ITERATIONS:-50000}" --eval-every "${EVAL_EVERY:-2500}" --config results/factors/table1-$NAME.yaml --collect)
+# the runs this page already holds (from earlier sittings, whose run directories are gone) count too
+[ -f "$OUT"/results.json ] && SWEEP+=(--reuse "$OUT"/results.json)
 if [ "${FULL:-}" = 1 ]; then
   # Table III's grid (boomd sweep table3 ... --out runs/table3-NAME --reuse GRID/results.json) shares the
   # DH + preview runs with Table I: each collection takes the other's finished runs.
   T3=runs/table3-$NAME
-  "${SWEEP[@]}" table3 --out "$T3" --reuse "$GRID"/results.json > /dev/null
-  "${SWEEP[@]}" table1 table3 --out "$GRID" --reuse "$T3"/results.json > /dev/null
+  [ -f "$GRID"/results.json ] && "${SWEEP[@]}" table3 --out "$T3" --reuse "$GRID"/results.json > /dev/null
+  [ -f "$T3"/results.json ] && SWEEP+=(--reuse "$T3"/results.json)
+  "${SWEEP[@]}" table1 table3 --out "$GRID" > /dev/null
 else
   "${SWEEP[@]}" table1 --algos dsac-t --out "$GRID" > /dev/null
 fi
