@@ -24,9 +24,10 @@ if [ "${FULL:-}" = 1 ]; then
   # Table III's grid (boomd sweep table3 ... --out runs/table3-NAME --reuse GRID/results.json) shares the
   # DH + preview runs with Table I: each collection takes the other's finished runs.
   T3=runs/table3-$NAME
-  [ -f "$GRID"/results.json ] && "${SWEEP[@]}" table3 --out "$T3" --reuse "$GRID"/results.json > /dev/null
-  [ -f "$T3"/results.json ] && SWEEP+=(--reuse "$T3"/results.json)
-  "${SWEEP[@]}" table1 table3 --out "$GRID" > /dev/null
+  T3_SWEEP=("${SWEEP[@]}")
+  [ -f "$GRID"/results.json ] && T3_SWEEP+=(--reuse "$GRID"/results.json)
+  "${T3_SWEEP[@]}" table3 --out "$T3" > /dev/null
+  "${SWEEP[@]}" table1 table3 --out "$GRID" --reuse "$T3"/results.json > /dev/null
 else
   "${SWEEP[@]}" table1 --algos dsac-t --out "$GRID" > /dev/null
 fi
