@@ -90,13 +90,11 @@ class Trainer:
         self.device = self.agent.device
         # The evaluated and exported actor where cfg.actor_average_iterations asks for a weight average (why:
         # results/factors/README.md, "Averaged actor"); it never acts in training.
-        self.actor_average = None
+        # Every weight average by its window: the evaluated one and cfg.actor_average_candidates (compared at the
+        # end, compare_averages), all updated alike.
+        self.averages = {int(n): copy.deepcopy(self.agent.actor).requires_grad_(False)
+                         for n in (cfg.actor_average_iterations, *cfg.actor_average_candidates) if n}
         self.online_final = None  # the online actor's final evaluation, where the averaged one is evaluated
-        if cfg.actor_average_iterations:
-            self.actor_average = copy.deepcopy(self.agent.actor).requires_grad_(False)
-        # cfg.actor_average_candidates: the other windows, compared at the end (compare_averages)
-        self.average_candidates = {int(n): copy.deepcopy(self.agent.actor).requires_grad_(False)
-                                   for n in cfg.actor_average_candidates}
         self.candidates_final = None
         self.buffer = ReplayBuffer(self.env.obs_dim, self.env.act_dim, cfg.replay_size, seed=cfg.seed + 2)
         self.warm_rng = np.random.default_rng(cfg.seed + 3)
@@ -159,11 +157,19 @@ class Trainer:
             for key, val in info.items():
                 self._loss_sums[key] = self._loss_sums.get(key, 0.0) + val
                 self._loss_counts[key] = self._loss_counts.get(key, 0) + 1
-        if self.actor_average is not None:
-            polyak(self.actor_average, self.agent.actor, 1.0 / self.cfg.actor_average_iterations)
-        for n, average in self.average_candidates.items():
+        for n, average in self.averages.items():
             polyak(average, self.agent.actor, 1.0 / n)
         return info
+
+    @property
+    def actor_average(self):
+        """The evaluated and exported average (cfg.actor_average_iterations), or None."""
+        return self.averages.get(self.cfg.actor_average_iterations)
+
+    @property
+    def average_candidates(self) -> dict:
+        """The averages kept only to be compared (cfg.actor_average_candidates)."""
+        return {n: a for n, a in self.averages.items() if n != self.cfg.actor_average_iterations}
 
     @property
     def evaluated_actor(self):
@@ -186,9 +192,7 @@ class Trainer:
         the validation targets: a window is chosen on the latter and reported on the former. `final`: the
         evaluated actor's held-out figures, already measured."""
         cfg = self.cfg
-        actors = {0: self.agent.actor, **self.average_candidates}
-        if self.actor_average is not None:
-            actors[cfg.actor_average_iterations] = self.actor_average
+        actors = {0: self.agent.actor, **self.averages}
         validation = eval_holes(cfg.validation_seed, cfg.final_eval_episodes)
         rows = []
         for n, actor in sorted(actors.items()):
@@ -242,7 +246,7 @@ class Trainer:
         final = self.evals[-1]
         if self.actor_average is not None:  # the online actor beside the averaged one, on the same targets
             self.online_final = self.evaluate(cfg.final_eval_episodes, actor=self.agent.actor)
-        if self.average_candidates:
+        if cfg.actor_average_candidates:
             self.candidates_final = self.compare_averages(final)
         if self.out_dir:
             self.write_run_files(final)
@@ -366,10 +370,9 @@ class Trainer:
         tr._loss_sums, tr._loss_counts = dict(state.get("loss_sums", {})), dict(state.get("loss_counts", {}))
         tr.last_errors_mm = tuple(state.get("last_errors_mm", tr.last_errors_mm))
         tr.resumed_at = list(state.get("resumed_at", [])) + [tr.iteration]
-        if tr.actor_average is not None:  # a checkpoint without one (averaging switched on for a continuation) starts it here
-            tr.actor_average.load_state_dict(state.get("actor_average") or tr.agent.actor.state_dict())
-        for n, average in tr.average_candidates.items():  # likewise a candidate the checkpoint lacks
-            average.load_state_dict(state.get("actor_average_candidates", {}).get(n) or tr.agent.actor.state_dict())
+        saved = {**state.get("actor_average_candidates", {}), tr.cfg.actor_average_iterations: state.get("actor_average")}
+        for n, average in tr.averages.items():  # one the checkpoint lacks (switched on for a continuation) starts here
+            average.load_state_dict(saved.get(n) or tr.agent.actor.state_dict())
         if tr.out_dir:
             for name in ("progress.csv", "eval.csv"):
                 _truncate_csv(tr.out_dir / name, tr.iteration)
