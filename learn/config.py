@@ -19,6 +19,25 @@ ALGO_NAMES = ("dsac-t", "sac", "td3", "ddpg")
 REWARDS = ("paper", "shaped")
 BACKENDS = ("kinematic", "mujoco")
 ACTIVATIONS = ("relu", "tanh", "elu")
+UNIFORM = "uniform:"  # an actor_average_candidates entry "uniform:N": the plain mean over the run's last N iterations
+
+
+def average_key(entry):
+    """An actor_average_candidates entry as the trainer keys its average: N (an exponential moving average over
+    about N iterations, which always keeps a share of the early weights: e^(-iterations/N)) or ("uniform", N) (the
+    plain mean of the weights over the last N iterations of the run, which keeps none). ValueError otherwise."""
+    if isinstance(entry, str) and entry.startswith(UNIFORM) and entry[len(UNIFORM):].isdigit():
+        n = int(entry[len(UNIFORM):])
+        if n >= 1:
+            return ("uniform", n)
+    elif isinstance(entry, (int, float)) and not isinstance(entry, bool) and int(entry) == entry and entry >= 1:
+        return int(entry)
+    raise ValueError(entry)
+
+
+def average_label(key) -> str:
+    """How tables and logs name an average (average_key's value, or 0 for the online actor)."""
+    return f"{UNIFORM}{key[1]}" if isinstance(key, tuple) else str(key)
 
 
 @dataclass
@@ -65,6 +84,7 @@ class TrainConfig:
     # Further windows, for choosing actor_average_iterations without fitting it to the targets it is reported on:
     # each is averaged like the evaluated actor and, with the online and the evaluated actor, evaluated at the end
     # on the held-out targets and on the validation targets (validation_seed). What is exported does not change.
+    # An entry is N (averaged like the evaluated actor) or "uniform:N" (the plain mean over the last N iterations).
     actor_average_candidates: list = field(default_factory=list)
     validation_seed: int = 20_000_003  # targets neither training nor the held-out evaluation uses
     eval_every: int = 2_500
@@ -106,11 +126,18 @@ class TrainConfig:
         if not isinstance(self.actor_average_candidates, (list, tuple)):
             raise ValidationError(f"{p}.actor_average_candidates",
                                   f"expected a list of iteration counts, got {self.actor_average_candidates!r}")
-        for i, n in enumerate(self.actor_average_candidates):
-            v.number(n, f"{p}.actor_average_candidates[{i}]", lo=1)
-            if int(n) != n:
-                raise ValidationError(f"{p}.actor_average_candidates[{i}]", f"expected an integer, got {n!r}")
-        if len(set(self.actor_average_candidates) | {self.actor_average_iterations}) != len(self.actor_average_candidates) + 1:
+        keys = []
+        for i, entry in enumerate(self.actor_average_candidates):
+            try:
+                keys.append(average_key(entry))
+            except ValueError:
+                raise ValidationError(f"{p}.actor_average_candidates[{i}]",
+                                      f"expected an iteration count N >= 1 (an exponential average) or "
+                                      f"'{UNIFORM}N' (the plain mean over the last N iterations), got {entry!r}") from None
+            if isinstance(keys[-1], tuple) and keys[-1][1] > self.iterations:
+                raise ValidationError(f"{p}.actor_average_candidates[{i}]",
+                                      f"{entry!r} averages more iterations than the run has ({self.iterations})")
+        if len(set(keys) | {self.actor_average_iterations}) != len(keys) + 1:
             raise ValidationError(f"{p}.actor_average_candidates",
                                   f"{list(self.actor_average_candidates)} repeats a window (or actor_average_iterations, "
                                   f"{self.actor_average_iterations}, which is always compared)")

@@ -26,7 +26,7 @@ import torch
 from boomd.model import default_model
 from boomd.plans import Hole
 from learn.algos import make_agent
-from learn.config import TrainConfig
+from learn.config import TrainConfig, average_key
 from learn.envs import Batched, eval_holes, shaped_reward
 from learn.networks import polyak
 from learn.replay import ReplayBuffer
@@ -92,8 +92,11 @@ class Trainer:
         # results/factors/README.md, "Averaged actor"); it never acts in training.
         # Every weight average by its window: the evaluated one and cfg.actor_average_candidates (compared at the
         # end, compare_averages), all updated alike.
-        self.averages = {int(n): copy.deepcopy(self.agent.actor).requires_grad_(False)
-                         for n in (cfg.actor_average_iterations, *cfg.actor_average_candidates) if n}
+        # Keys: N (exponential) or ("uniform", N) (learn.config.average_key).
+        keys = ([int(cfg.actor_average_iterations)] if cfg.actor_average_iterations else []) \
+            + [average_key(e) for e in cfg.actor_average_candidates]
+        self.averages = {k: copy.deepcopy(self.agent.actor).requires_grad_(False) for k in keys}
+        self.uniform_counts = {k: 0 for k in keys if isinstance(k, tuple)}  # iterations in each plain mean so far
         self.online_final = None  # the online actor's final evaluation, where the averaged one is evaluated
         self.candidates_final = None
         self.buffer = ReplayBuffer(self.env.obs_dim, self.env.act_dim, cfg.replay_size, seed=cfg.seed + 2)
@@ -157,8 +160,12 @@ class Trainer:
             for key, val in info.items():
                 self._loss_sums[key] = self._loss_sums.get(key, 0.0) + val
                 self._loss_counts[key] = self._loss_counts.get(key, 0) + 1
-        for n, average in self.averages.items():
-            polyak(average, self.agent.actor, 1.0 / n)
+        for key, average in self.averages.items():
+            if isinstance(key, int):
+                polyak(average, self.agent.actor, 1.0 / key)
+            elif self.iteration > self.cfg.iterations - key[1]:  # inside the plain mean's tail of the run
+                self.uniform_counts[key] += 1
+                polyak(average, self.agent.actor, 1.0 / self.uniform_counts[key])
         return info
 
     @property
@@ -195,7 +202,7 @@ class Trainer:
         actors = {0: self.agent.actor, **self.averages}
         validation = eval_holes(cfg.validation_seed, cfg.final_eval_episodes)
         rows = []
-        for n, actor in sorted(actors.items()):
+        for n, actor in sorted(actors.items(), key=lambda kv: (isinstance(kv[0], tuple), kv[0])):
             if actor is self.evaluated_actor:
                 held_out = final
             elif n == 0 and self.online_final:
@@ -204,7 +211,8 @@ class Trainer:
                 held_out = self.evaluate(cfg.final_eval_episodes, actor=actor)
             on_validation = evaluate_policy(lambda obs, a=actor: self.act_numpy(obs, a), cfg, self.model,
                                             len(validation), validation)
-            rows.append({"actor_average_iterations": n, "held_out": _figures(held_out),
+            kind = {"average": "uniform"} if isinstance(n, tuple) else {}  # absent: exponential
+            rows.append({"actor_average_iterations": n[1] if kind else n, **kind, "held_out": _figures(held_out),
                          "validation": _figures(on_validation)})
         return rows
 
@@ -318,7 +326,8 @@ class Trainer:
                 "loss_sums": dict(self._loss_sums), "loss_counts": dict(self._loss_counts),
                 "last_errors_mm": self.last_errors_mm, "resumed_at": list(self.resumed_at),
                 "actor_average": None if self.actor_average is None else self.actor_average.state_dict(),
-                "actor_average_candidates": {n: a.state_dict() for n, a in self.average_candidates.items()}}
+                "actor_average_candidates": {n: a.state_dict() for n, a in self.average_candidates.items()},
+                "uniform_counts": dict(self.uniform_counts)}
 
     def save_checkpoint(self, path: str | Path) -> Path:
         path = Path(path)
@@ -373,6 +382,7 @@ class Trainer:
         saved = {**state.get("actor_average_candidates", {}), tr.cfg.actor_average_iterations: state.get("actor_average")}
         for n, average in tr.averages.items():  # one the checkpoint lacks (switched on for a continuation) starts here
             average.load_state_dict(saved.get(n) or tr.agent.actor.state_dict())
+        tr.uniform_counts.update({k: c for k, c in state.get("uniform_counts", {}).items() if k in tr.uniform_counts and k in saved})
         if tr.out_dir:
             for name in ("progress.csv", "eval.csv"):
                 _truncate_csv(tr.out_dir / name, tr.iteration)

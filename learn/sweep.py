@@ -264,21 +264,27 @@ def _candidate_lines(results) -> list[str]:
                     lambda r: f"{r['job']['algo']} {r['job']['representation']}")
     if not groups:
         return []
+    from learn.config import average_label
+
     lines = ["### Averaging windows compared (`actor_average_candidates`)", "",
-             "0 is the online actor. Chosen: the smallest ε_current + ε_preview on the validation targets "
+             "0 is the online actor; N, an exponential average over about N iterations; uniform:N, the plain mean "
+             "over the run's last N iterations. Chosen: the smallest ε_current + ε_preview on the validation targets "
              "(`validation_seed`); the held-out figures are what the choice is reported with.", "",
              "| runs | window [iterations] | seeds | validation ε_current [mm] | validation ε_preview [mm] | "
              "held-out ε_current [mm] | held-out ε_preview [mm] | held-out both ≤ 10 mm | chosen |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
     for name, rs in groups.items():
-        windows = sorted({c["actor_average_iterations"] for r in rs for c in r["candidates"]})
-        at = {n: [c for r in rs for c in r["candidates"] if c["actor_average_iterations"] == n] for n in windows}
+        def window(c):  # as learn.config.average_key keys it
+            return (c["average"], c["actor_average_iterations"]) if c.get("average") else c["actor_average_iterations"]
+
+        at = {w: [c for r in rs for c in r["candidates"] if window(c) == w]  # exponential first, then plain means
+              for w in sorted({window(c) for r in rs for c in r["candidates"]}, key=lambda w: (isinstance(w, tuple), w))}
         score = {n: np.mean([c["validation"]["current_mm"] + c["validation"]["preview_mm"] for c in cs])
                  for n, cs in at.items()}
         chosen = min(score, key=score.get)
         for n, cs in at.items():
             v, h = [c["validation"] for c in cs], [c["held_out"] for c in cs]
-            lines.append(f"| {name} | {n} | {len(cs)} | {_ms([x['current_mm'] for x in v])} | "
+            lines.append(f"| {name} | {average_label(n)} | {len(cs)} | {_ms([x['current_mm'] for x in v])} | "
                          f"{_ms([x['preview_mm'] for x in v])} | {_ms([x['current_mm'] for x in h])} | "
                          f"{_ms([x['preview_mm'] for x in h])} | {100 * np.mean([x['within_10mm'] for x in h]):.0f} % | "
                          f"{'**chosen**' if n == chosen else ''} |")

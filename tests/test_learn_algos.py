@@ -163,6 +163,14 @@ def test_config_errors_name_the_key(tmp_path):
         TrainConfig(actor_average_iterations=2500, actor_average_candidates=[1000, 2500])
     with pytest.raises(ValidationError, match=r"config.actor_average_candidates\[1\]"):
         TrainConfig(actor_average_candidates=[1000, 0])
+    for entry in ("uniform:0", "uniform:x", "mean:10", True, 2.5):
+        with pytest.raises(ValidationError, match=r"config.actor_average_candidates\[0\]: expected an iteration count"):
+            TrainConfig(actor_average_candidates=[entry])
+    with pytest.raises(ValidationError, match=r"candidates\[1\]: 'uniform:60000' averages more iterations than the run"):
+        TrainConfig(iterations=50_000, actor_average_candidates=[1000, "uniform:60000"])
+    with pytest.raises(ValidationError, match=r"config.actor_average_candidates: .*repeats a window"):
+        TrainConfig(actor_average_candidates=["uniform:1000", "uniform:1000"])
+    TrainConfig(actor_average_iterations=1000, actor_average_candidates=["uniform:1000"])  # another kind of average
     with pytest.raises(ValidationError, match="config.validation_seed: is eval_seed"):
         TrainConfig(validation_seed=TrainConfig().eval_seed)
 
@@ -306,3 +314,34 @@ def test_candidate_windows_are_averaged_alike_and_compared_on_validation_and_hel
     assert by_n[8]["validation"]["current_mm"] != by_n[8]["held_out"]["current_mm"]
     with np.load(out / "policy_layers.npz") as z:  # the export is still the evaluated (4-iteration) average
         np.testing.assert_allclose(z["W0"], ckpt.actor_average.export_layers()[0][0], rtol=1e-6)
+
+
+def test_a_uniform_candidate_is_the_plain_mean_of_the_last_iterations_and_survives_a_resume_inside_them(tmp_path):
+    from learn.loop import train
+
+    cfg = _boom_cfg("dsac-t", actor_average_iterations=2, actor_average_candidates=[4, "uniform:4"], iterations=12,
+                    checkpoint_every=10)
+    tr = Trainer(cfg, None)
+    tr.warmup()
+    tail = []
+    for it in range(1, 13):
+        tr.train_iteration()
+        if it > 8:  # the last 4 of the run's 12 iterations, weighted alike
+            tail.append([p.detach().clone() for p in tr.agent.actor.parameters()])
+        if it == 10:
+            resumed = Trainer.from_checkpoint(tr.save_checkpoint(tmp_path / "ckpt.pt"))
+    assert tr.uniform_counts == {("uniform", 4): 4}
+    for i, p in enumerate(tr.averages[("uniform", 4)].parameters()):
+        torch.testing.assert_close(p, torch.stack([t[i] for t in tail]).mean(0))
+    for _ in range(2):  # continued from inside the tail: the same mean
+        resumed.train_iteration()
+    probe = np.random.default_rng(0).normal(size=(4, tr.env.obs_dim))
+    np.testing.assert_allclose(resumed.act_numpy(probe, resumed.averages[("uniform", 4)]),
+                               tr.act_numpy(probe, tr.averages[("uniform", 4)]), rtol=1e-5, atol=1e-6)
+    assert np.abs(tr.act_numpy(probe, tr.averages[("uniform", 4)]) - tr.act_numpy(probe, tr.averages[4])).max() > 1e-6
+
+    out = tmp_path / "run"
+    rows = train(cfg, out)["candidates"]
+    assert [(r["actor_average_iterations"], r.get("average")) for r in rows] == \
+        [(0, None), (2, None), (4, None), (4, "uniform")]
+    assert rows == json.loads((out / "run.json").read_text())["eval_average_candidates"]

@@ -263,17 +263,20 @@ def test_the_budget_note_counts_gradient_steps_and_transitions_against_the_paper
 
 
 def test_a_grid_comparing_averaging_windows_tables_each_and_chooses_on_the_validation_targets(tmp_path):
-    jobs = sweep.jobs(["table1"], range(2), {**TINY, "actor_average_iterations": 3, "actor_average_candidates": [2, 6]},
-                      algos=["dsac-t"])
+    jobs = sweep.jobs(["table1"], range(2), {**TINY, "actor_average_iterations": 3,
+                                             "actor_average_candidates": [2, 6, "uniform:2"]}, algos=["dsac-t"])
     results = sweep.run_sweep(jobs, tmp_path, workers=1, log=lambda m: None)
-    assert [c["actor_average_iterations"] for c in results[0]["candidates"]] == [0, 2, 3, 6]
+    assert [c["actor_average_iterations"] for c in results[0]["candidates"]] == [0, 2, 3, 6, 2]
     assert sweep.collect(jobs, tmp_path)[0][0]["candidates"] == results[0]["candidates"]  # read back from run.json
     text = sweep.tables_markdown(results, "Budget: tiny")
     rows = [x.split("|") for x in text.splitlines() if x.startswith("| dsac-t dh-preview |")]
-    assert [int(r[2]) for r in rows] == [0, 2, 3, 6]
-    score = {n: np.mean([c["validation"]["current_mm"] + c["validation"]["preview_mm"] for r in results
-                         for c in r["candidates"] if c["actor_average_iterations"] == n]) for n in (0, 2, 3, 6)}
-    assert [int(r[2]) for r in rows if "chosen" in r[9]] == [min(score, key=score.get)]
+    labels = ["0", "2", "3", "6", "uniform:2"]
+    assert [r[2].strip() for r in rows] == labels
+    score = {label: np.mean([c["validation"]["current_mm"] + c["validation"]["preview_mm"] for r in results
+                             for c in r["candidates"] if (f"uniform:{c['actor_average_iterations']}" if c.get("average")
+                                                          else str(c["actor_average_iterations"])) == label])
+             for label in labels}
+    assert [r[2].strip() for r in rows if "chosen" in r[9]] == [min(score, key=score.get)]
     assert "Averaging windows" not in sweep.tables_markdown(
         [{k: v for k, v in r.items() if k != "candidates"} for r in results], "Budget: tiny")
 
