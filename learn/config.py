@@ -35,6 +35,17 @@ def average_key(entry):
     raise ValueError(entry)
 
 
+def compared_key(row: dict):
+    """The average_key of a row of run.json's eval_average_candidates (0: the online actor)."""
+    n = row["actor_average_iterations"]
+    return ("uniform", n) if row.get("average") == "uniform" else n
+
+
+def average_order(key):
+    """Sort key for average keys: the online actor (0) and the exponential windows by N, then the plain means."""
+    return (isinstance(key, tuple), key)
+
+
 def average_label(key) -> str:
     """How tables and logs name an average (average_key's value, or 0 for the online actor)."""
     return f"{UNIFORM}{key[1]}" if isinstance(key, tuple) else str(key)

@@ -8,6 +8,11 @@ A training run directory RUN holds:
   `observation` (= `ObservationLayout.to_dict()`), `boom_fingerprint`, `source_revision`,
   `wall_time_s`, `cpu`, `command`, `config` (dict), optionally `eval` (figures).
 
+- `average_layers.npz` (only where the run compared weight averages, `actor_average_candidates`):
+  every compared actor's layers, keyed `LABEL/W0, LABEL/b0, …` (LABEL as `run.json`'s
+  `eval_average_candidates` names it: 0 the online actor, N, `uniform:N`), so that the one a
+  validation rule chose can be exported (`export_run(..., average=LABEL)`) without torch.
+
 Both are written by `write_run_policy`, which every trainer calls. `export_run` turns a run into
 the ONE file the daemon loads (`boomd.policy`, SPEC §4: no pickle, weights plus metadata) and an
 ONNX twin checked against the numpy runtime. numpy only here, so `boomd export` needs no torch.
@@ -32,6 +37,7 @@ from boomd.task import CONTROL_HZ, ObservationLayout
 
 RUN_JSON = "run.json"
 RUN_LAYERS = "policy_layers.npz"
+AVERAGE_LAYERS = "average_layers.npz"
 REQUIRED_RUN_KEYS = ("algo", "seed", "iterations", "activation", "observation", "boom_fingerprint",
                      "source_revision", "wall_time_s", "cpu", "command", "config")
 ONNX_TOLERANCE = 1e-5
@@ -141,6 +147,36 @@ def write_run_policy(run_dir, layers, activation: str, layout: ObservationLayout
     return run_dir
 
 
+def write_average_layers(run_dir, averages: dict) -> Path:
+    """RUN/average_layers.npz from {label: layers} (see the module docstring)."""
+    arrays = {f"{label}/{c}{i}": _to_numpy(x) for label, layers in averages.items()
+              for i, wb in enumerate(layers) for c, x in zip("Wb", wb)}
+    path = Path(run_dir) / AVERAGE_LAYERS
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(path)
+    return path
+
+
+def read_average(run_dir, run: dict, label: str) -> tuple[list, dict]:
+    """One compared average of a run: (its layers, its held-out figures from run.json)."""
+    path = Path(run_dir) / AVERAGE_LAYERS
+    from learn.config import average_label, compared_key
+
+    rows = {average_label(compared_key(r)): r for r in run.get("eval_average_candidates") or []}
+    if not path.is_file():
+        raise BoomdError(f"{path}: missing, so the run's compared averages cannot be exported (a run that compared "
+                         f"them writes it at its end; `boomd train --resume {Path(run_dir) / 'checkpoints' / 'last.pt'}` "
+                         "writes it from a finished run's last checkpoint)")
+    with np.load(path, allow_pickle=False) as data:
+        labels = sorted({k.split("/")[0] for k in data.files})
+        if label not in labels or label not in rows:
+            raise BoomdError(f"{path}: no average {label!r}; the run compared {', '.join(labels)}")
+        layers = read_layers({k.split("/", 1)[1]: data[k] for k in data.files if k.split("/")[0] == label},
+                             f"{path}: {label}")
+    return layers, rows[label]["held_out"]
+
+
 def _json_default(x):
     if isinstance(x, np.generic):
         return x.item()
@@ -180,12 +216,18 @@ def eval_summary(path) -> dict:
         raise ValidationError(str(path), f"not a `boomd eval --json` result: {exc}") from None
 
 
-def export_run(run_dir, out_path, model: BoomModel, evals: list | None = None, onnx: bool = True) -> dict:
+def export_run(run_dir, out_path, model: BoomModel, evals: list | None = None, onnx: bool = True,
+               average: str | None = None) -> dict:
     """Write the policy file (SPEC §4) for a run, load it back through the runtime, and the ONNX twin.
+    `average`: one of the weight averages the run compared (its label, e.g. "uniform:30000") instead of
+    the run's evaluated actor.
 
     Returns {"policy": path, "sha256": …, "onnx": path | None, "onnx_max_abs_diff": … | None, "note": …}.
     """
     run, layers = read_run(run_dir)
+    training_eval = run.get("eval")
+    if average is not None:
+        layers, training_eval = read_average(run_dir, run, str(average))
     layout = ObservationLayout.from_dict(run["observation"])
     if run["boom_fingerprint"] != model.fingerprint:
         raise ValidationError(f"{run_dir}/{RUN_JSON}: boom_fingerprint",
@@ -211,7 +253,8 @@ def export_run(run_dir, out_path, model: BoomModel, evals: list | None = None, o
         "cpu": run["cpu"],
         "command": run["command"],
         "config": run["config"],
-        "eval": {"training": run.get("eval"), "boomd_eval": [eval_summary(p) for p in (evals or [])]},
+        "eval": {"training": training_eval, "boomd_eval": [eval_summary(p) for p in (evals or [])]},
+        **({"actor_average": str(average)} if average is not None else {}),
         "exported_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
     out_path = Path(out_path)

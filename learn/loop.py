@@ -26,7 +26,7 @@ import torch
 from boomd.model import default_model
 from boomd.plans import Hole
 from learn.algos import make_agent
-from learn.config import TrainConfig, average_key
+from learn.config import TrainConfig, average_key, average_label, average_order
 from learn.envs import Batched, eval_holes, shaped_reward
 from learn.networks import polyak
 from learn.replay import ReplayBuffer
@@ -202,7 +202,7 @@ class Trainer:
         actors = {0: self.agent.actor, **self.averages}
         validation = eval_holes(cfg.validation_seed, cfg.final_eval_episodes)
         rows = []
-        for n, actor in sorted(actors.items(), key=lambda kv: (isinstance(kv[0], tuple), kv[0])):
+        for n, actor in sorted(actors.items(), key=lambda kv: average_order(kv[0])):
             if actor is self.evaluated_actor:
                 held_out = final
             elif n == 0 and self.online_final:
@@ -408,6 +408,16 @@ class Trainer:
             meta["eval_average_candidates"] = self.candidates_final
         write_run_policy(self.out_dir, self.evaluated_actor.export_layers(), self.agent.activation, self.env.layout,
                          self.model, meta)
+        if cfg.actor_average_candidates:
+            self.write_average_layers()
+
+    def write_average_layers(self) -> None:
+        """Every compared actor's layers beside the run files (learn.export.AVERAGE_LAYERS), by the labels
+        eval_average_candidates gives them, so the one a validation rule chose can be exported."""
+        from learn.export import write_average_layers
+
+        write_average_layers(self.out_dir, {average_label(k): a.export_layers()
+                                            for k, a in {0: self.agent.actor, **self.averages}.items()})
 
 
 def _figures(row: dict) -> dict:
@@ -509,6 +519,9 @@ def _train(cfg, out_dir, resume, progress, command, iterations, keep_checkpoints
     if tr.out_dir and tr.iteration >= tr.cfg.iterations and (tr.out_dir / RUN_JSON).exists():
         final = tr.evals[-1]  # finished before: its run files stand as they were written
         tr.resumed_at.pop()  # loading it continued nothing
+        from learn.export import AVERAGE_LAYERS
+        if tr.cfg.actor_average_candidates and not (tr.out_dir / AVERAGE_LAYERS).exists():
+            tr.write_average_layers()  # a run finished before the file existed: from its last checkpoint
     else:
         final = tr.run(progress=progress)
     online, candidates = tr.online_final, tr.candidates_final

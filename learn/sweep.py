@@ -264,7 +264,7 @@ def _candidate_lines(results) -> list[str]:
                     lambda r: f"{r['job']['algo']} {r['job']['representation']}")
     if not groups:
         return []
-    from learn.config import average_label
+    from learn.config import average_label, average_order, compared_key
 
     lines = ["### Averaging windows compared (`actor_average_candidates`)", "",
              "0 is the online actor; N, an exponential average over about N iterations; uniform:N, the plain mean "
@@ -274,11 +274,8 @@ def _candidate_lines(results) -> list[str]:
              "held-out ε_current [mm] | held-out ε_preview [mm] | held-out both ≤ 10 mm | chosen |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
     for name, rs in groups.items():
-        def window(c):  # as learn.config.average_key keys it
-            return (c["average"], c["actor_average_iterations"]) if c.get("average") else c["actor_average_iterations"]
-
-        at = {w: [c for r in rs for c in r["candidates"] if window(c) == w]  # exponential first, then plain means
-              for w in sorted({window(c) for r in rs for c in r["candidates"]}, key=lambda w: (isinstance(w, tuple), w))}
+        at = {w: [c for r in rs for c in r["candidates"] if compared_key(c) == w]  # exponential first, then plain means
+              for w in sorted({compared_key(c) for r in rs for c in r["candidates"]}, key=average_order)}
         score = {n: np.mean([c["validation"]["current_mm"] + c["validation"]["preview_mm"] for c in cs])
                  for n, cs in at.items()}
         chosen = min(score, key=score.get)

@@ -345,3 +345,21 @@ def test_a_uniform_candidate_is_the_plain_mean_of_the_last_iterations_and_surviv
     assert [(r["actor_average_iterations"], r.get("average")) for r in rows] == \
         [(0, None), (2, None), (4, None), (4, "uniform")]
     assert rows == json.loads((out / "run.json").read_text())["eval_average_candidates"]
+
+    # the compared averages are exported by their labels, numpy only, with their own held-out figures
+    from boomd.errors import BoomdError
+    from boomd.policy import load_policy
+    from learn.export import AVERAGE_LAYERS, export_run
+
+    ckpt = Trainer.from_checkpoint(out / "checkpoints" / "iter_0000012.pt")
+    for label, actor, row in (("uniform:4", ckpt.averages[("uniform", 4)], rows[3]), ("0", ckpt.agent.actor, rows[0])):
+        export_run(out, tmp_path / f"{label}.npz".replace(":", "-"), ckpt.model, onnx=False, average=label)
+        policy = load_policy(tmp_path / f"{label}.npz".replace(":", "-"), ckpt.model)
+        assert policy.metadata["actor_average"] == label and policy.metadata["eval"]["training"] == row["held_out"]
+        obs = np.random.default_rng(1).normal(size=(3, tr.env.obs_dim))
+        np.testing.assert_allclose(policy.act(obs), ckpt.act_numpy(obs, actor), atol=1e-5)
+    with pytest.raises(BoomdError, match=r"average_layers.npz: no average 'uniform:8'; the run compared 0, 2, 4, uniform:4"):
+        export_run(out, tmp_path / "x.npz", ckpt.model, onnx=False, average="uniform:8")
+    (out / AVERAGE_LAYERS).unlink()  # a run finished before the file existed: a resume of it writes it
+    train(cfg, resume=out / "checkpoints" / "last.pt")
+    assert (out / AVERAGE_LAYERS).exists()

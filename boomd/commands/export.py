@@ -16,6 +16,9 @@ def add_parser(sub):
     p.add_argument("--out", required=True, help="policy file to write, e.g. policies/NAME.npz")
     p.add_argument("--eval", action="append", default=[], metavar="JSON",
                    help="a `boomd eval --json` result to embed as evaluation figures (repeatable)")
+    p.add_argument("--average", metavar="LABEL",
+                   help="export one of the weight averages the run compared (its label in run.json's "
+                        "eval_average_candidates: 0 the online actor, N, uniform:N) instead of its evaluated actor")
     p.add_argument("--no-onnx", action="store_true", help="skip the ONNX twin")
     p.add_argument("--model", help="boom model YAML (default: the packaged one)")
     p.set_defaults(handler=run)
@@ -24,7 +27,8 @@ def add_parser(sub):
 def run(args) -> int:
     from learn.export import export_run
 
-    result = export_run(args.run, args.out, load_model(args.model), evals=args.eval, onnx=not args.no_onnx)
+    result = export_run(args.run, args.out, load_model(args.model), evals=args.eval, onnx=not args.no_onnx,
+                        average=args.average)
     print(f"wrote {result['policy']}  sha256 {result['sha256']}")
     if result.get("onnx"):
         diff = result.get("onnx_max_abs_diff")
