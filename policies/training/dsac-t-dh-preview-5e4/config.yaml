@@ -1,7 +1,7 @@
 algo: dsac-t
 representation: dh-preview
 scaling: coarse
-seed: 2
+seed: 1
 iterations: 50000
 hidden:
 - 256
@@ -30,7 +30,16 @@ horizon: 600
 reward: paper
 shaping_weight: 0.02
 domain_randomization: false
-actor_average_iterations: 2500
+actor_average_iterations: 10000
+actor_average_candidates:
+- 2500
+- 5000
+- 20000
+- uniform:10000
+- uniform:20000
+- uniform:30000
+- uniform:40000
+validation_seed: 20000003
 eval_every: 2500
 eval_episodes: 20
 final_eval_episodes: 100
