@@ -19,7 +19,8 @@ ALGO_NAMES = ("dsac-t", "sac", "td3", "ddpg")
 REWARDS = ("paper", "shaped")
 BACKENDS = ("kinematic", "mujoco")
 ACTIVATIONS = ("relu", "tanh", "elu")
-UNIFORM = "uniform:"  # an actor_average_candidates entry "uniform:N": the plain mean over the run's last N iterations
+UNIFORM_KIND = "uniform"  # the plain mean over the run's last N iterations (an exponential average has no kind)
+UNIFORM = UNIFORM_KIND + ":"  # its actor_average_candidates entry and label: "uniform:N"
 
 
 def average_key(entry):
@@ -29,16 +30,27 @@ def average_key(entry):
     if isinstance(entry, str) and entry.startswith(UNIFORM) and entry[len(UNIFORM):].isdigit():
         n = int(entry[len(UNIFORM):])
         if n >= 1:
-            return ("uniform", n)
+            return (UNIFORM_KIND, n)
     elif isinstance(entry, (int, float)) and not isinstance(entry, bool) and int(entry) == entry and entry >= 1:
         return int(entry)
     raise ValueError(entry)
 
 
+def parse_label(label: str):
+    """average_label's inverse (0, the online actor, included); ValueError otherwise."""
+    return 0 if str(label) == "0" else average_key(int(label) if str(label).isdigit() else str(label))
+
+
+def compared_row(key) -> dict:
+    """How run.json's eval_average_candidates names an average: its N, and its kind where it is not exponential."""
+    return {"actor_average_iterations": key[1], "average": key[0]} if isinstance(key, tuple) \
+        else {"actor_average_iterations": key}
+
+
 def compared_key(row: dict):
-    """The average_key of a row of run.json's eval_average_candidates (0: the online actor)."""
+    """compared_row's inverse: the average_key of a row (0: the online actor)."""
     n = row["actor_average_iterations"]
-    return ("uniform", n) if row.get("average") == "uniform" else n
+    return (row["average"], n) if row.get("average") else n
 
 
 def average_order(key):
@@ -47,8 +59,8 @@ def average_order(key):
 
 
 def average_label(key) -> str:
-    """How tables and logs name an average (average_key's value, or 0 for the online actor)."""
-    return f"{UNIFORM}{key[1]}" if isinstance(key, tuple) else str(key)
+    """How tables, exports and average_layers.npz name an average (average_key's value, or 0 for the online actor)."""
+    return f"{key[0]}:{key[1]}" if isinstance(key, tuple) else str(key)
 
 
 @dataclass

@@ -9,9 +9,9 @@ A training run directory RUN holds:
   `wall_time_s`, `cpu`, `command`, `config` (dict), optionally `eval` (figures).
 
 - `average_layers.npz` (only where the run compared weight averages, `actor_average_candidates`):
-  every compared actor's layers, keyed `LABEL/W0, LABEL/b0, …` (LABEL as `run.json`'s
-  `eval_average_candidates` names it: 0 the online actor, N, `uniform:N`), so that the one a
-  validation rule chose can be exported (`export_run(..., average=LABEL)`) without torch.
+  every compared actor's layers, keyed `LABEL/W0, LABEL/b0, …` (LABEL: `learn.config.average_label`,
+  for the rows of `run.json`'s `eval_average_candidates`), so that the one a validation rule chose
+  can be exported (`export_run(..., average=LABEL)`) without torch.
 
 Both are written by `write_run_policy`, which every trainer calls. `export_run` turns a run into
 the ONE file the daemon loads (`boomd.policy`, SPEC §4: no pickle, weights plus metadata) and an
@@ -159,22 +159,32 @@ def write_average_layers(run_dir, averages: dict) -> Path:
 
 
 def read_average(run_dir, run: dict, label: str) -> tuple[list, dict]:
-    """One compared average of a run: (its layers, its held-out figures from run.json)."""
-    path = Path(run_dir) / AVERAGE_LAYERS
-    from learn.config import average_label, compared_key
+    """One compared average of a run: (its layers, its held-out figures from run.json, with the protocol's keys)."""
+    from learn.config import average_label, average_order, compared_key, parse_label
 
-    rows = {average_label(compared_key(r)): r for r in run.get("eval_average_candidates") or []}
+    path = Path(run_dir) / AVERAGE_LAYERS
+    rows = {compared_key(r): r for r in run.get("eval_average_candidates") or []}
+    if not rows:
+        raise BoomdError(f"{Path(run_dir) / RUN_JSON}: the run compared no weight averages (actor_average_candidates)")
+    try:
+        key = parse_label(label)
+    except ValueError:
+        key = None
+    compared = ", ".join(average_label(k) for k in sorted(rows, key=average_order))
+    if key not in rows:
+        raise BoomdError(f"{Path(run_dir) / RUN_JSON}: no average {label!r}; the run compared {compared}")
     if not path.is_file():
         raise BoomdError(f"{path}: missing, so the run's compared averages cannot be exported (a run that compared "
                          f"them writes it at its end; `boomd train --resume {Path(run_dir) / 'checkpoints' / 'last.pt'}` "
                          "writes it from a finished run's last checkpoint)")
+    label = average_label(key)
     with np.load(path, allow_pickle=False) as data:
-        labels = sorted({k.split("/")[0] for k in data.files})
-        if label not in labels or label not in rows:
-            raise BoomdError(f"{path}: no average {label!r}; the run compared {', '.join(labels)}")
-        layers = read_layers({k.split("/", 1)[1]: data[k] for k in data.files if k.split("/")[0] == label},
-                             f"{path}: {label}")
-    return layers, rows[label]["held_out"]
+        arrays = {k.split("/", 1)[1]: data[k] for k in data.files if k.split("/", 1)[0] == label}
+        if not arrays:
+            raise BoomdError(f"{path}: no layers for {label!r}, which run.json says the run compared")
+        layers = read_layers(arrays, f"{path}: {label}")
+    protocol = {k: v for k, v in (run.get("eval") or {}).items() if k.startswith("eval_")}  # seed, start, horizon
+    return layers, {**rows[key]["held_out"], **protocol}
 
 
 def _json_default(x):

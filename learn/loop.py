@@ -23,10 +23,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from boomd.errors import BoomdError
 from boomd.model import default_model
 from boomd.plans import Hole
 from learn.algos import make_agent
-from learn.config import TrainConfig, average_key, average_label, average_order
+from learn.config import TrainConfig, average_key, average_label, average_order, compared_row
 from learn.envs import Batched, eval_holes, shaped_reward
 from learn.networks import polyak
 from learn.replay import ReplayBuffer
@@ -211,9 +212,7 @@ class Trainer:
                 held_out = self.evaluate(cfg.final_eval_episodes, actor=actor)
             on_validation = evaluate_policy(lambda obs, a=actor: self.act_numpy(obs, a), cfg, self.model,
                                             len(validation), validation)
-            kind = {"average": "uniform"} if isinstance(n, tuple) else {}  # absent: exponential
-            rows.append({"actor_average_iterations": n[1] if kind else n, **kind, "held_out": _figures(held_out),
-                         "validation": _figures(on_validation)})
+            rows.append({**compared_row(n), "held_out": _figures(held_out), "validation": _figures(on_validation)})
         return rows
 
     # --- the run ------------------------------------------------------------------
@@ -382,7 +381,14 @@ class Trainer:
         saved = {**state.get("actor_average_candidates", {}), tr.cfg.actor_average_iterations: state.get("actor_average")}
         for n, average in tr.averages.items():  # one the checkpoint lacks (switched on for a continuation) starts here
             average.load_state_dict(saved.get(n) or tr.agent.actor.state_dict())
-        tr.uniform_counts.update({k: c for k, c in state.get("uniform_counts", {}).items() if k in tr.uniform_counts and k in saved})
+        counts = state.get("uniform_counts", {})
+        for key in tr.uniform_counts:  # a plain mean must hold the run's last N iterations, no more, no fewer
+            expected = min(max(tr.iteration - (tr.cfg.iterations - key[1]), 0), key[1])
+            if expected and (key not in saved or counts.get(key) != expected):
+                raise BoomdError(f"{path}: the plain mean {average_label(key)} cannot continue at iteration {tr.iteration} "
+                                 f"of {tr.cfg.iterations}: it would hold {counts.get(key, 0) if key in saved else 0} of the "
+                                 f"{expected} iterations it needs (the run's length or its candidates changed)")
+            tr.uniform_counts[key] = expected  # 0: its tail has not begun (the first tail iteration resets it)
         if tr.out_dir:
             for name in ("progress.csv", "eval.csv"):
                 _truncate_csv(tr.out_dir / name, tr.iteration)
@@ -520,7 +526,11 @@ def _train(cfg, out_dir, resume, progress, command, iterations, keep_checkpoints
         final = tr.evals[-1]  # finished before: its run files stand as they were written
         tr.resumed_at.pop()  # loading it continued nothing
         from learn.export import AVERAGE_LAYERS
+        finished_at = json.loads((tr.out_dir / RUN_JSON).read_text()).get("iterations")
         if tr.cfg.actor_average_candidates and not (tr.out_dir / AVERAGE_LAYERS).exists():
+            if tr.iteration != finished_at:  # run.json's figures are of another iteration's weights
+                raise BoomdError(f"{resume or tr.out_dir}: at iteration {tr.iteration}, but the run finished at "
+                                 f"{finished_at}; {AVERAGE_LAYERS} is written from the last checkpoint only")
             tr.write_average_layers()  # a run finished before the file existed: from its last checkpoint
     else:
         final = tr.run(progress=progress)

@@ -319,7 +319,7 @@ def test_candidate_windows_are_averaged_alike_and_compared_on_validation_and_hel
 def test_a_uniform_candidate_is_the_plain_mean_of_the_last_iterations_and_survives_a_resume_inside_them(tmp_path):
     from learn.loop import train
 
-    cfg = _boom_cfg("dsac-t", actor_average_iterations=2, actor_average_candidates=[4, "uniform:4"], iterations=12,
+    cfg = _boom_cfg("dsac-t", actor_average_iterations=2, actor_average_candidates=[10, 4, "uniform:4"], iterations=12,
                     checkpoint_every=10)
     tr = Trainer(cfg, None)
     tr.warmup()
@@ -343,7 +343,7 @@ def test_a_uniform_candidate_is_the_plain_mean_of_the_last_iterations_and_surviv
     out = tmp_path / "run"
     rows = train(cfg, out)["candidates"]
     assert [(r["actor_average_iterations"], r.get("average")) for r in rows] == \
-        [(0, None), (2, None), (4, None), (4, "uniform")]
+        [(0, None), (2, None), (4, None), (10, None), (4, "uniform")]
     assert rows == json.loads((out / "run.json").read_text())["eval_average_candidates"]
 
     # the compared averages are exported by their labels, numpy only, with their own held-out figures
@@ -352,14 +352,46 @@ def test_a_uniform_candidate_is_the_plain_mean_of_the_last_iterations_and_surviv
     from learn.export import AVERAGE_LAYERS, export_run
 
     ckpt = Trainer.from_checkpoint(out / "checkpoints" / "iter_0000012.pt")
-    for label, actor, row in (("uniform:4", ckpt.averages[("uniform", 4)], rows[3]), ("0", ckpt.agent.actor, rows[0])):
+    for label, actor, row in (("uniform:4", ckpt.averages[("uniform", 4)], rows[4]), ("0", ckpt.agent.actor, rows[0])):
         export_run(out, tmp_path / f"{label}.npz".replace(":", "-"), ckpt.model, onnx=False, average=label)
         policy = load_policy(tmp_path / f"{label}.npz".replace(":", "-"), ckpt.model)
-        assert policy.metadata["actor_average"] == label and policy.metadata["eval"]["training"] == row["held_out"]
+        assert policy.metadata["actor_average"] == label
+        assert policy.metadata["eval"]["training"] == {**row["held_out"], "eval_seed": cfg.eval_seed,
+                                                       "eval_start": cfg.eval_start, "eval_horizon": cfg.eval_horizon}
         obs = np.random.default_rng(1).normal(size=(3, tr.env.obs_dim))
         np.testing.assert_allclose(policy.act(obs), ckpt.act_numpy(obs, actor), atol=1e-5)
-    with pytest.raises(BoomdError, match=r"average_layers.npz: no average 'uniform:8'; the run compared 0, 2, 4, uniform:4"):
-        export_run(out, tmp_path / "x.npz", ckpt.model, onnx=False, average="uniform:8")
+    for label in ("uniform:8", "mean:4"):
+        with pytest.raises(BoomdError, match=f"run.json: no average '{label}'; the run compared 0, 2, 4, 10, uniform:4$"):
+            export_run(out, tmp_path / "x.npz", ckpt.model, onnx=False, average=label)
+    with np.load(out / AVERAGE_LAYERS) as z:
+        written = {k: z[k] for k in z.files}
     (out / AVERAGE_LAYERS).unlink()  # a run finished before the file existed: a resume of it writes it
     train(cfg, resume=out / "checkpoints" / "last.pt")
-    assert (out / AVERAGE_LAYERS).exists()
+    with np.load(out / AVERAGE_LAYERS) as z:
+        assert set(z.files) == set(written) and all(np.array_equal(z[k], written[k]) for k in z.files)
+
+    ema = tmp_path / "ema"  # from an earlier checkpoint it would be other weights than run.json's figures
+    train(cfg.replace(actor_average_candidates=[4], checkpoint_every=6), ema)
+    (ema / AVERAGE_LAYERS).unlink()
+    with pytest.raises(BoomdError, match="iter_0000006.pt: at iteration 6, but the run finished at 12"):
+        train(cfg, resume=ema / "checkpoints" / "iter_0000006.pt", iterations=6)
+    assert not (ema / AVERAGE_LAYERS).exists()
+
+
+def test_a_uniform_mean_refuses_a_continuation_that_would_hold_other_iterations_than_its_last_n(tmp_path):
+    from boomd.errors import BoomdError
+
+    cfg = _boom_cfg("dsac-t", actor_average_candidates=["uniform:4"], iterations=12, checkpoint_every=10)
+    tr = Trainer(cfg, None)
+    tr.warmup()
+    for _ in range(10):
+        tr.train_iteration()
+    inside = tr.save_checkpoint(tmp_path / "at10.pt")  # 2 of the 4 iterations in
+    with pytest.raises(BoomdError, match=r"at10.pt: the plain mean uniform:4 cannot continue at iteration 10 of 11: "
+                                         r"it would hold 2 of the 3"):
+        Trainer.from_checkpoint(inside, iterations=11)
+    longer = Trainer.from_checkpoint(inside, iterations=16)  # its tail now begins at 13: it starts afresh there
+    assert longer.uniform_counts == {("uniform", 4): 0}
+    for _ in range(6):
+        longer.train_iteration()
+    assert longer.uniform_counts == {("uniform", 4): 4}

@@ -17,8 +17,8 @@ def add_parser(sub):
     p.add_argument("--eval", action="append", default=[], metavar="JSON",
                    help="a `boomd eval --json` result to embed as evaluation figures (repeatable)")
     p.add_argument("--average", metavar="LABEL",
-                   help="export one of the weight averages the run compared (its label in run.json's "
-                        "eval_average_candidates: 0 the online actor, N, uniform:N) instead of its evaluated actor")
+                   help="export one of the weight averages the run compared (actor_average_candidates; its label "
+                        "as the sweep's tables give it) instead of its evaluated actor")
     p.add_argument("--no-onnx", action="store_true", help="skip the ONNX twin")
     p.add_argument("--model", help="boom model YAML (default: the packaged one)")
     p.set_defaults(handler=run)
