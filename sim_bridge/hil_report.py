@@ -63,6 +63,8 @@ RUNS = (
     Run("policy-default-nocomp", CANDIDATE, "HIL, bridge as specified, compensation off", settings=(NO_COMPENSATION,)),
     Run("policy-default-nokeepout", CANDIDATE, "HIL, bridge as specified, keep-out off (the policy alone at the face)",
         settings=(NO_KEEP_OUT,)),
+    Run("policy-default-nokeepout-nocomp", CANDIDATE, "HIL, bridge as specified, compensation off, keep-out off",
+        settings=(NO_KEEP_OUT, NO_COMPENSATION)),  # resolved-rate's row of the same settings has its twin
     Run("policy-default-ideal", CANDIDATE, "HIL, ideal actuators", ideal=True),
     Run("resolved-rate-hil", "resolved-rate", "HIL, bridge as specified, packaged output stage", kinematic=True),
     Run("resolved-rate-nofinish", "resolved-rate", "HIL, bridge as specified, finish off", settings=(NO_FINISH,)),
