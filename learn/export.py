@@ -140,9 +140,7 @@ def write_run_policy(run_dir, layers, activation: str, layout: ObservationLayout
     missing = [k for k in REQUIRED_RUN_KEYS if k not in run]
     if missing:
         raise ValidationError(str(run_dir / RUN_JSON), f"missing {', '.join(missing)}")
-    tmp = run_dir / (RUN_LAYERS + ".tmp.npz")
-    np.savez(tmp, **arrays)
-    tmp.replace(run_dir / RUN_LAYERS)
+    _save_npz(run_dir / RUN_LAYERS, arrays)
     (run_dir / RUN_JSON).write_text(json.dumps(run, indent=2, default=_json_default) + "\n")
     return run_dir
 
@@ -151,7 +149,11 @@ def write_average_layers(run_dir, averages: dict) -> Path:
     """RUN/average_layers.npz from {label: layers} (see the module docstring)."""
     arrays = {f"{label}/{c}{i}": _to_numpy(x) for label, layers in averages.items()
               for i, wb in enumerate(layers) for c, x in zip("Wb", wb)}
-    path = Path(run_dir) / AVERAGE_LAYERS
+    return _save_npz(Path(run_dir) / AVERAGE_LAYERS, arrays)
+
+
+def _save_npz(path: Path, arrays: dict) -> Path:
+    """Write an .npz whole or not at all (a reader never sees half a file)."""
     tmp = path.with_name(path.name + ".tmp.npz")
     np.savez(tmp, **arrays)
     tmp.replace(path)
@@ -276,9 +278,7 @@ def export_run(run_dir, out_path, model: BoomModel, evals: list | None = None, o
         arrays[f"W{i}"] = np.ascontiguousarray(w, dtype=np.float32)
         arrays[f"b{i}"] = np.ascontiguousarray(b, dtype=np.float32)
     arrays["metadata"] = np.array(json.dumps(meta, sort_keys=True, default=_json_default))
-    tmp = out_path.with_name(out_path.name + ".tmp.npz")
-    np.savez(tmp, **arrays)
-    tmp.replace(out_path)
+    _save_npz(out_path, arrays)
     policy = load_policy(out_path, model, layout)  # the runtime must accept what we wrote
     result = {"policy": str(out_path), "sha256": policy.sha256, "weights_sha256": policy.weights_sha256,
               "onnx": None, "onnx_max_abs_diff": None, "note": ""}

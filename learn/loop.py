@@ -180,6 +180,11 @@ class Trainer:
         return {n: a for n, a in self.averages.items() if n != self.cfg.actor_average_iterations}
 
     @property
+    def compared_actors(self) -> dict:
+        """The online actor (0) and every weight average, by key: what compare_averages measures."""
+        return {0: self.agent.actor, **self.averages}
+
+    @property
     def evaluated_actor(self):
         """The actor that evaluations measure and the export writes."""
         return self.agent.actor if self.actor_average is None else self.actor_average
@@ -200,7 +205,7 @@ class Trainer:
         the validation targets: a window is chosen on the latter and reported on the former. `final`: the
         evaluated actor's held-out figures, already measured."""
         cfg = self.cfg
-        actors = {0: self.agent.actor, **self.averages}
+        actors = self.compared_actors
         validation = eval_holes(cfg.validation_seed, cfg.final_eval_episodes)
         rows = []
         for n, actor in sorted(actors.items(), key=lambda kv: average_order(kv[0])):
@@ -423,7 +428,7 @@ class Trainer:
         from learn.export import write_average_layers
 
         write_average_layers(self.out_dir, {average_label(k): a.export_layers()
-                                            for k, a in {0: self.agent.actor, **self.averages}.items()})
+                                            for k, a in self.compared_actors.items()})
 
 
 def _figures(row: dict) -> dict:
@@ -526,8 +531,8 @@ def _train(cfg, out_dir, resume, progress, command, iterations, keep_checkpoints
         final = tr.evals[-1]  # finished before: its run files stand as they were written
         tr.resumed_at.pop()  # loading it continued nothing
         from learn.export import AVERAGE_LAYERS
-        finished_at = json.loads((tr.out_dir / RUN_JSON).read_text()).get("iterations")
         if tr.cfg.actor_average_candidates and not (tr.out_dir / AVERAGE_LAYERS).exists():
+            finished_at = json.loads((tr.out_dir / RUN_JSON).read_text()).get("iterations")
             if tr.iteration != finished_at:  # run.json's figures are of another iteration's weights
                 raise BoomdError(f"{resume or tr.out_dir}: at iteration {tr.iteration}, but the run finished at "
                                  f"{finished_at}; {AVERAGE_LAYERS} is written from the last checkpoint only")
