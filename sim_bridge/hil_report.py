@@ -14,6 +14,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from sim_bridge.hil import RATIO_KEYS
 
 RESULTS_DIR = Path("results/hil")
@@ -138,6 +140,20 @@ def verdict(result: dict) -> str:
     return "misses " + "; ".join(missed) + (" — meets " + "; ".join(met) if met else "")
 
 
+def paired_difference(first: dict, second: dict, key: str, resamples: int = 10000) -> tuple[float, float, float, int] | None:
+    """Per hole (matched by id), first's `key` minus second's: the mean and its 95 % bootstrap interval, and the
+    number of holes. Why: 30 holes' means differ by noise too; an interval holding 0 means the plan cannot tell
+    the two apart, whichever mean is lower."""
+    b = {h["id"]: h.get(key) for h in second["holes"]}
+    diffs = np.array([h[key] - b[h["id"]] for h in first["holes"]
+                      if h.get(key) is not None and b.get(h["id"]) is not None], dtype=float)
+    if diffs.size == 0:
+        return None
+    draws = np.random.default_rng(0).integers(0, diffs.size, (resamples, diffs.size))
+    low, high = np.percentile(diffs[draws].mean(axis=1), [2.5, 97.5])
+    return float(diffs.mean()), float(low), float(high), int(diffs.size)
+
+
 def comparison(loaded) -> list[str]:
     """The shipped policy against resolved-rate, each with its best output-stage setting (the issue's
     second must-show): accuracy, steps to align, moving steps within 1.1×."""
@@ -152,15 +168,21 @@ def comparison(loaded) -> list[str]:
         return []
     ps, rs = p[1]["summary"], rr[1]["summary"]
     moving = ps["moving_steps_integrated_mean"] / rs["moving_steps_integrated_mean"]
-    rows = [("as accurate (ε_current)", ps["eps_current_mm"] <= rs["eps_current_mm"], f"{ps['eps_current_mm']:.3g} vs {rs['eps_current_mm']:.3g} mm"),
-            ("as accurate (ε_preview)", ps["eps_preview_mm"] <= rs["eps_preview_mm"], f"{ps['eps_preview_mm']:.3g} vs {rs['eps_preview_mm']:.3g} mm"),
+    rows = [("as accurate (ε_current)", ps["eps_current_mm"] <= rs["eps_current_mm"], f"{ps['eps_current_mm']:.3g} vs {rs['eps_current_mm']:.3g} mm", "current_mm"),
+            ("as accurate (ε_preview)", ps["eps_preview_mm"] <= rs["eps_preview_mm"], f"{ps['eps_preview_mm']:.3g} vs {rs['eps_preview_mm']:.3g} mm", "preview_mm"),
             ("as fast (steps to align)", ps["steps_to_align_mean"] <= rs["steps_to_align_mean"],
-             f"{ps['steps_to_align_mean']:.1f} vs {rs['steps_to_align_mean']:.1f}"),
-            ("moves no more (moving steps ≤ 1.1×)", moving <= 1.1, f"{moving:.2f}×")]
+             f"{ps['steps_to_align_mean']:.1f} vs {rs['steps_to_align_mean']:.1f}", "steps_to_align"),
+            ("moves no more (moving steps ≤ 1.1×)", moving <= 1.1, f"{moving:.2f}×", "moving_steps_integrated")]
+
+    def interval(key):
+        d = paired_difference(p[1], rr[1], key)
+        return "-" if d is None else f"{d[0]:+.3g} [{d[1]:+.3g}, {d[2]:+.3g}] ({d[3]} holes)"
     out = ["", f"Shipped policy (`{p[0].stem}`) against resolved-rate (`{rr[0].stem}`), each with its best "
-           "output-stage setting (most holes ALIGNED, then the smaller ε_current + ε_preview):", "",
-           "| must-show | met | figures |", "|---|---|---|"]
-    out += [f"| {what} | {'yes' if ok else '**no**'} | {figures} |" for what, ok, figures in rows]
+           "output-stage setting (most holes ALIGNED, then the smaller ε_current + ε_preview). The last column is "
+           "the per-hole difference, policy − resolved-rate, on the same holes (the same targets, each run from its own sequential starts): its mean and 95 % bootstrap interval "
+           "(an interval holding 0: this plan cannot tell the two apart; the must-show is on the means):", "",
+           "| must-show | met | figures | per hole, policy − resolved-rate |", "|---|---|---|---|"]
+    out += [f"| {what} | {'yes' if ok else '**no**'} | {figures} | {interval(key)} |" for what, ok, figures, key in rows]
     return out
 
 

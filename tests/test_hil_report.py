@@ -38,6 +38,32 @@ def test_the_policy_is_compared_with_resolved_rate_on_each_must_show():
     assert "| moves no more (moving steps ≤ 1.1×) | yes | 1.00× |" in lines
 
 
+def test_the_paired_difference_matches_holes_by_id_and_brackets_its_mean():
+    first = {"holes": [{"id": "T001", "current_mm": 0.3}, {"id": "T002", "current_mm": 0.5},
+                       {"id": "T003", "current_mm": None}]}
+    second = {"holes": [{"id": "T002", "current_mm": 0.2}, {"id": "T001", "current_mm": 0.2},
+                        {"id": "T003", "current_mm": 0.1}]}
+    mean, low, high, n = hil_report.paired_difference(first, second, "current_mm")
+    assert n == 2 and abs(mean - 0.2) < 1e-12  # (0.1 + 0.3) / 2; T003 has no figure for the first
+    assert abs(low - 0.1) < 1e-12 and abs(high - 0.3) < 1e-12  # two holes: resamples are 0.1, 0.2 or 0.3
+    same = hil_report.paired_difference(second, second, "current_mm")
+    assert same[:3] == (0.0, 0.0, 0.0)
+    assert hil_report.paired_difference(first, {"holes": []}, "current_mm") is None
+
+
+def test_the_comparison_gives_each_must_show_its_per_hole_interval():
+    policy = hil_report.Run("p", hil_report.CANDIDATE, "p")
+    rr = hil_report.Run("r", "resolved-rate", "r")
+    holes_p = [{"id": f"T{i:03d}", "aligned": True, "daemon_aligned": True, "current_mm": 0.3, "preview_mm": 0.4,
+                "steps_to_align": 100 + i, "moving_steps_integrated": 110} for i in range(10)]
+    holes_r = [dict(h, current_mm=0.2, steps_to_align=100 + i) for i, h in enumerate(holes_p)]
+    lines = hil_report.comparison([(policy, _result(_summary(0.3, 0.4, 1.0), holes_p)),
+                                   (rr, _result(_summary(0.2, 0.4, 1.0), holes_r))])
+    row = next(line for line in lines if line.startswith("| as accurate (ε_current)"))
+    assert row.endswith("| +0.1 [+0.1, +0.1] (10 holes) |")
+    assert next(line for line in lines if line.startswith("| as fast")).endswith("| +0 [+0, +0] (10 holes) |")
+
+
 def test_page_is_built_from_the_json_files(tmp_path):
     run = hil_report.RUNS[0]
     holes = [{"id": "T001", "aligned": True, "daemon_aligned": True},
