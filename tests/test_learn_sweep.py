@@ -288,3 +288,13 @@ def test_the_ranking_says_whether_the_first_two_are_apart_seed_by_seed():
     apart = sweep._separation({"dsac-t": runs(10.9, 13.1), "sac": runs(28.5, 40.0)}, "dsac-t", "sac")
     assert apart == "dsac-t's worst seed (13.1 mm) against sac's best (28.5 mm): every dsac-t seed is below every sac seed."
     assert sweep._separation({"dsac-t": runs(10.9, 30.0), "sac": runs(28.5, 40.0)}, "dsac-t", "sac").endswith("their seeds overlap.")
+
+
+def test_boomd_sweep_first_seed_gives_fresh_seeds(capsys):
+    """A confirmation grid on seeds the recipe was not chosen on: --first-seed 5 --seeds 5 is s5…s9."""
+    from boomd.cli import main
+
+    assert main(["sweep", "table1", "--algos", "dsac-t", "--seeds", "5", "--first-seed", "5", "--list"]) == 0
+    assert capsys.readouterr().out.split() == [f"dsac-t-dh-preview-s{s}" for s in range(5, 10)]
+    assert main(["sweep", "table1", "--first-seed", "-1", "--list"]) != 0
+    assert "need a first seed ≥ 0" in capsys.readouterr().err

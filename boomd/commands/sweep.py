@@ -12,7 +12,10 @@ from boomd.errors import BoomdError
 def add_parser(sub):
     p = sub.add_parser("sweep", help="the paper's experiment grid (Table I, Table III) with tables and a figure")
     p.add_argument("tables", nargs="*", default=["table1", "table3"], help="table1 and/or table3 (default both)")
-    p.add_argument("--seeds", type=int, default=5, help="seeds 0…N−1 per configuration (default 5)")
+    p.add_argument("--seeds", type=int, default=5, help="seeds per configuration (default 5)")
+    p.add_argument("--first-seed", type=int, default=0,
+                   help="the seeds are FIRST…FIRST+N−1 (default 0): fresh seeds for a confirmation run of a recipe "
+                        "chosen on the earlier ones")
     p.add_argument("--iterations", type=int, default=50_000, help="iterations per run (the paper: 50000)")
     p.add_argument("--env-steps-per-iter", type=int, help="transitions per iteration (default 20)")
     p.add_argument("--warmup", type=int, help="random samples before training (default 10000)")
@@ -68,7 +71,10 @@ def run(args) -> int:
             base[key] = getattr(args, key)
     base["checkpoint_every"] = args.checkpoint_every or base["eval_every"]  # only the newest is kept
     cfg = TrainConfig.from_dict(dict(base, algo="dsac-t"))  # validate once, before any worker starts
-    job_list = sweep.jobs(args.tables, range(args.seeds), base, args.algos or sweep.ALGOS, args.reprs or sweep.REPRS)
+    if args.first_seed < 0 or args.seeds < 1:
+        raise BoomdError(f"--first-seed {args.first_seed} --seeds {args.seeds}: need a first seed ≥ 0 and at least one seed")
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    job_list = sweep.jobs(args.tables, seeds, base, args.algos or sweep.ALGOS, args.reprs or sweep.REPRS)
     if args.list:
         for job in job_list:
             print(sweep.run_name(job))
