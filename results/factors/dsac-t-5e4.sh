@@ -5,6 +5,7 @@
 #   results/factors/dsac-t-5e4.sh NAME [SEEDS] [GRID_DIR]     (defaults: 5 seeds, runs/table1-NAME)
 #   ITERATIONS=25000 EVAL_EVERY=1250 results/factors/dsac-t-5e4.sh NAME ...   a grid of 2 gradient steps per iteration
 #                                                             at the paper's 5e4 gradient steps (default 50000, 2500)
+#   FIRST_SEED=5 results/factors/dsac-t-5e4.sh NAME 5           seeds 5-9 (a confirmation on fresh seeds)
 #   FULL=1 results/factors/dsac-t-5e4.sh NAME [SEEDS]         Table I with all four algorithms and Table III, from
 #                                                             runs/table1-NAME and runs/table3-NAME (missing runs named)
 # The grid (resumable; ~10 min a run on one torch thread, niced, one worker per spare core):
@@ -17,7 +18,7 @@ SEEDS=${2:-5}
 GRID=${3:-runs/table1-$NAME}
 OUT=results/$NAME-5e4
 mkdir -p "$OUT"
-SWEEP=(.venv/bin/boomd sweep --seeds "$SEEDS" --iterations "${ITERATIONS:-50000}" --eval-every "${EVAL_EVERY:-2500}" --config results/factors/table1-$NAME.yaml --collect)
+SWEEP=(.venv/bin/boomd sweep --seeds "$SEEDS" --first-seed "${FIRST_SEED:-0}" --iterations "${ITERATIONS:-50000}" --eval-every "${EVAL_EVERY:-2500}" --config results/factors/table1-$NAME.yaml --collect)
 # the runs this page already holds (from earlier sittings, whose run directories are gone) count too
 [ -f "$OUT"/results.json ] && SWEEP+=(--reuse "$OUT"/results.json)
 if [ "${FULL:-}" = 1 ]; then
