@@ -51,6 +51,7 @@ k, h, v6 = s("policies/eval/dsac-t-heldout-seed31415-home.json"), s("results/hil
 run = json.load(open("policies/training/dsac-t-dh-preview-5e4/run.json"))
 print(f"The paper's own learner, DSAC-T (DH + preview, the paper's reward, {run['iterations']} iterations, seed {run['seed']}, "
       f"{run['config']['scaling']} observation scaling, {run['config']['start']} training starts"
+      + (f", minibatches of {run['config']['batch_size']}" if run['config'].get('batch_size', 256) != 256 else "")
       + (f", the actor's weights averaged over about {run['config']['actor_average_iterations']} iterations"
          if run['config'].get('actor_average_iterations') else "")
       + ": the best finished seed of the DSAC-T grids at this budget, "
@@ -112,7 +113,7 @@ args+=(--bench policies/eval/v2-bench-policy.json
   --command "boomd eval --plan policies/heldout-seed31415-n100.yaml --controller policy:default --json policies/eval/heldout-seed31415-home.json"
   --command "results/hil/make-report.sh --rerun   # the HIL rows (results/hil/*.json)"
   --command "boomd sweep table1 table3 --seeds 5 --iterations 50000 --workers 1 --out runs/table1-5e4   # the paper-budget grid (DSAC-T first)"
-  --command "policies/make-dsac-t.sh runs/table1-5e4 runs/table1-centimetre runs/table1-coarse runs/table1-coarse-near runs/table1-coarse-near-average runs/table1-coarse-near-window10k   # the best DSAC-T run of the 5e4 grids: export to $DSAC, eval, HIL rows"
+  --command "policies/make-dsac-t.sh runs/table1-5e4 runs/table1-centimetre runs/table1-coarse runs/table1-coarse-near runs/table1-coarse-near-average runs/table1-coarse-near-window10k runs/table1-coarse-near-batch1024-window10k runs/table1-coarse-near-window20k-confirm   # the best DSAC-T run of the 5e4 grids: export to $DSAC, eval, HIL rows"
   --command "policies/make-card.sh   # this card")
 # Why v7 replaced v6, and what it still misses: figures read from the HIL JSONs (results/hil, results/time-cost).
 why=$($PY - <<'PYEOF' | tr -d '\n'

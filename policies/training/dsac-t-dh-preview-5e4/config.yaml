@@ -1,7 +1,7 @@
 algo: dsac-t
 representation: dh-preview
 scaling: coarse
-seed: 1
+seed: 4
 iterations: 50000
 hidden:
 - 256
@@ -12,7 +12,7 @@ gamma: 0.99
 tau: 0.005
 replay_size: 1000000
 warmup: 10000
-batch_size: 256
+batch_size: 1024
 env_steps_per_iter: 20
 policy_delay: 2
 grad_steps_per_iter: 1
@@ -35,10 +35,6 @@ actor_average_candidates:
 - 2500
 - 5000
 - 20000
-- uniform:10000
-- uniform:20000
-- uniform:30000
-- uniform:40000
 validation_seed: 20000003
 eval_every: 2500
 eval_episodes: 20
