@@ -48,10 +48,11 @@ import json
 def s(path):
     return json.load(open(path))["summary"]
 k, h, v6 = s("policies/eval/dsac-t-heldout-seed31415-home.json"), s("results/hil/dsac-t-hil.json"), s("policies/eval/heldout-seed31415-home.json")
+from learn.config import TrainConfig
 run = json.load(open("policies/training/dsac-t-dh-preview-5e4/run.json"))
 print(f"The paper's own learner, DSAC-T (DH + preview, the paper's reward, {run['iterations']} iterations, seed {run['seed']}, "
       f"{run['config']['scaling']} observation scaling, {run['config']['start']} training starts"
-      + (f", minibatches of {run['config']['batch_size']}" if run['config'].get('batch_size', 256) != 256 else "")
+      + (f", minibatches of {run['config']['batch_size']}" if run['config']['batch_size'] != TrainConfig().batch_size else "")
       + (f", the actor's weights averaged over about {run['config']['actor_average_iterations']} iterations"
          if run['config'].get('actor_average_iterations') else "")
       + ": the best finished seed of the DSAC-T grids at this budget, "
