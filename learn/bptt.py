@@ -176,6 +176,20 @@ class BpttConfig:
     # stuck just short of the target learns nothing; "straight-through" keeps the forward model
     # exact but back-propagates as if the deadband were not there (it says: push harder).
     dr_deadband_gradient: str = "exact"
+    # --- a learned value at each window's end (short-horizon actor-critic, SHAC: Xu et al., ICLR 2022) ---
+    # The window (2 s) sees only its own 20 steps of cost; terminal_weight times the last step's cost is a
+    # crude stand-in for the rest of the move, and the time cost a hand-made one. With value_weight > 0 a
+    # critic learns the discounted cost to go (value_gamma) of the current actor from the windows' own
+    # costs, and the actor's loss adds value_weight times its value at the window's end, differentiated
+    # through the end state. The critic sees more than the actor (training only, never exported): the
+    # exact posture, the valve flows and parameters, and the time cost's goal. For value_warmup
+    # iterations only the critic learns.
+    value_weight: float = 0.0
+    value_gamma: float = 0.99
+    value_lr: float = 1e-3
+    value_hidden: list = field(default_factory=lambda: [256, 256])
+    value_steps: int = 4              # critic gradient steps per iteration, on the window's states
+    value_warmup: int = 200
     # --- evaluation, logging, checkpoints ---
     eval_every: int = 250
     eval_targets: int = 64
@@ -218,6 +232,22 @@ class Actor(nn.Module):
     def export_layers(self):
         return [(m.weight.detach().cpu().double().numpy().copy(), m.bias.detach().cpu().double().numpy().copy())
                 for m in self.net if isinstance(m, nn.Linear)]
+
+
+class Critic(nn.Module):
+    """V(state) in units of value_scale: the discounted cost to go of the current actor (training only)."""
+
+    def __init__(self, in_dim: int, hidden):
+        super().__init__()
+        layers, last = [], in_dim
+        for width in hidden:  # ELU: a smooth value, since the actor follows its gradient
+            layers += [nn.Linear(last, int(width)), nn.ELU()]
+            last = int(width)
+        layers.append(nn.Linear(last, 1))
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, x):
+        return self.net(x).squeeze(-1)
 
 
 def _norm(x):
@@ -422,6 +452,15 @@ class Trainer:
                     for k in keys:
                         parts[k].append(data[k])
             self.demos = {k: torch.as_tensor(np.concatenate(v), dtype=torch.float64) for k, v in parts.items()}
+        self.critic = self.critic_opt = None
+        self.value_scale = None  # fixed at the first window: the critic's output unit, in summed cost
+        if cfg.value_weight > 0.0:
+            if not 0.0 < cfg.value_gamma < 1.0:
+                raise BoomdError(f"value_gamma {cfg.value_gamma!r}: expected a discount in (0, 1)")
+            n = model.n_joints
+            extra = 3 * n + 3 + ((n + 1) if cfg.time_weight > 0.0 else 0)
+            self.critic = Critic(self.layout.dim + extra, cfg.value_hidden).double()
+            self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.value_lr)
         self._window = self._window_loss
         if cfg.compile:
             try:
@@ -485,6 +524,21 @@ class Trainer:
         centre = ALIGN_TOL_MM - cfg.align_margin_mm
         return self.per_move(torch.sigmoid((torch.maximum(dc, dp) - centre) / cfg.align_softness_mm))
 
+    def critic_features(self, q, pose, collar, toe, prev_u, flow, face):
+        """What the critic sees: the actor's observation of the exact posture, the valves' flows and
+        parameters, and (with the time cost) the goal posture in steps of travel."""
+        r = self.roll
+        obs = self.layout.build(self.model, q, collar, toe, xp=torch, pose=pose, previous=prev_u, face_x_mm=face)
+        parts = [obs, flow / r.a_max, 10.0 * (r.gain - 1.0), r.deadband / r.a_max, 10.0 * r.lag, 10.0 * r.dead,
+                 r.dr[:, None].double()]
+        if self.cfg.time_weight > 0.0:
+            ok = r.goal_ok[:, None].double()
+            parts += [ok * (q - r.goal) / r.step_size / 100.0, ok * r.goal_steps[:, None] / 100.0]
+        return torch.cat(parts, dim=-1)
+
+    def value(self, features):
+        return self.critic(features) * self.value_scale
+
     def output_stage(self, u, q, flow, prev_u, engaged, through):
         """The daemon's output stage on the rollouts: the limit layer for all, the deadband compensation
         (then the final bound) for those `through` the valves. Returns (rates, engaged')."""
@@ -510,7 +564,12 @@ class Trainer:
         cost = dc = dp = total
         first = torch.full((q.shape[0],), -1, dtype=torch.long)  # the window's first step within the 10 mm metric
         face = face_plane_x_mm(collar[:, 0], r.start_x, xp=torch)
+        critic = self.critic is not None
+        seen, costs = [], []  # with the critic: each step's state (its features) and cost, detached
         for k in range(cfg.window):
+            if critic:
+                seen.append(self.critic_features(q.detach(), Pose(pose.frames.detach()), collar, toe, prev_u.detach(),
+                                                 flow.detach(), face))
             q_seen = q.detach()
             if noisy:  # encoder counts with ±n counts of noise, on the randomised rollouts only
                 n = cfg.noise_counts
@@ -540,16 +599,44 @@ class Trainer:
             if cfg.align_weight > 0.0:
                 cost = cost + cfg.align_weight * self.align_cost(dc, dp)
             prev_u = u
-            total = total + cost
+            total = total + (cfg.value_gamma ** k * cost if critic else cost)
+            if critic:
+                costs.append(cost.detach())
             inside = (dc.detach() <= ALIGN_TOL_MM) & (dp.detach() <= ALIGN_TOL_MM)
             first = torch.where((first < 0) & inside, k, first)
         total = total + cfg.terminal_weight * cost
-        return total.mean() / cfg.window, q, flow, prev_u, dc, dp, engaged, first
+        window = None
+        if critic:
+            end = self.critic_features(q, pose, collar, toe, prev_u, flow, face)
+            if self.value_scale is None:  # the unit: a window's mean step cost, summed over the discount's horizon
+                self.value_scale = float(torch.stack(costs).mean()) / (1.0 - cfg.value_gamma)
+            v_end = self.value(end)
+            total = total + cfg.value_weight * cfg.value_gamma ** cfg.window * v_end
+            window = (torch.stack(seen), torch.stack(costs), end.detach(), v_end.detach())
+        return total.mean() / cfg.window, q, flow, prev_u, dc, dp, engaged, first, window
+
+    def train_critic(self, seen, costs, end, v_end) -> float:
+        """Fit V to the window's discounted costs plus the discounted value at its end (V's own estimate,
+        before this update), on every state of the window."""
+        g, gamma = v_end, self.cfg.value_gamma
+        targets = []
+        for k in range(costs.shape[0] - 1, -1, -1):
+            g = costs[k] + gamma * g
+            targets.append(g)
+        targets = torch.stack(targets[::-1]).reshape(-1) / self.value_scale
+        x = seen.reshape(-1, seen.shape[-1])
+        for _ in range(self.cfg.value_steps):
+            loss = ((self.critic(x) - targets) ** 2).mean()
+            self.critic_opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.critic.parameters(), 10.0)
+            self.critic_opt.step()
+        return float(loss.detach())
 
     def train_step(self) -> dict:
         r, cfg = self.roll, self.cfg
-        loss, q, flow, prev_u, dc, dp, engaged, first = self._window(r.q, r.flow, r.prev_u, r.collar, r.toe, r.dr, r.gain,
-                                                                     r.deadband, r.lag, r.dead, r.engaged)
+        loss, q, flow, prev_u, dc, dp, engaged, first, window = self._window(
+            r.q, r.flow, r.prev_u, r.collar, r.toe, r.dr, r.gain, r.deadband, r.lag, r.dead, r.engaged)
         imitation = None
         if self.demos is not None:
             imitation = self.imitation_loss()
@@ -557,6 +644,11 @@ class Trainer:
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = float(torch.nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip))
+        critic_loss = None
+        if window is not None:
+            critic_loss = self.train_critic(*window)  # (zeroes the actor's loss's gradient on the critic first)
+        if window is not None and self.iteration < cfg.value_warmup:
+            self.opt.zero_grad(set_to_none=True)  # the warm-up: the step below leaves the actor as it is
         self.opt.step()
         self.sched.step()
         r.q, r.flow, r.prev_u, r.engaged = q.detach(), flow.detach(), prev_u.detach(), engaged.detach()
@@ -575,7 +667,8 @@ class Trainer:
                 "window_current_mm": float(dc.detach().mean()), "window_preview_mm": float(dp.detach().mean()),
                 "episode_end_current_mm": end_dc, "episode_end_preview_mm": end_dp,
                 "replay_ratio_mean": float(r.replay_ratio.mean()) if len(r.replay_ratio) else None,
-                "imitation": None if imitation is None else float(imitation.detach())}
+                "imitation": None if imitation is None else float(imitation.detach()),
+                "critic_loss": critic_loss}
 
     def imitation_loss(self):
         """Mean squared difference (over a_max, summed over joints) between the actor's rates and the
@@ -649,6 +742,8 @@ class Trainer:
         state = {"config": self.cfg.to_dict(), "iteration": self.iteration, "wall_s": self.wall_s,
                  "actor": self.actor.state_dict(), "opt": self.opt.state_dict(), "sched": self.sched.state_dict(),
                  "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "history": self.history,
+                 "critic": None if self.critic is None else self.critic.state_dict(),
+                 "critic_opt": None if self.critic is None else self.critic_opt.state_dict(), "value_scale": self.value_scale,
                  "roll": {k: getattr(r, k) for k in ("q", "collar", "toe", "t", "flow", "prev_u", "lag", "dead", "gain", "deadband", "engaged",
                                                    "start_x", "goal", "goal_ok", "goal_steps", "start_q", "first_aligned", "started",
                                                    "replay_q", "replay_collar", "replay_toe", "replay_ratio")}}
@@ -664,6 +759,10 @@ class Trainer:
         self.rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
         self.iteration, self.wall_s, self.history = state["iteration"], state["wall_s"], state["history"]
+        if self.critic is not None:
+            self.critic.load_state_dict(state["critic"])
+            self.critic_opt.load_state_dict(state["critic_opt"])
+            self.value_scale = state["value_scale"]
         for k, v in state["roll"].items():
             setattr(self.roll, k, v)
 
@@ -672,7 +771,7 @@ CSV_FIELDS = ["iteration", "wall_s", "loss", "grad_norm", "lr", "window_current_
               "episode_end_current_mm", "episode_end_preview_mm", "eval_current_mm", "eval_preview_mm",
               "eval_current_mm_max", "eval_preview_mm_max", "eval_aligned_fraction", "eval_steps_to_align_mean",
               "actuator_eval_current_mm", "actuator_eval_preview_mm", "actuator_eval_within_10mm",
-              "replay_ratio_mean", "imitation"]
+              "replay_ratio_mean", "imitation", "critic_loss"]
 
 
 def plot_curve(history: list[dict], path: Path, title: str) -> None:
@@ -874,6 +973,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--imitate", default=d.imitate, help="face-respecting moves to learn from (python -m learn.face_bound demos; several files comma-separated)")
     p.add_argument("--imitate-weight", type=float, default=d.imitate_weight)
     p.add_argument("--imitate-batch", type=int, default=d.imitate_batch)
+    p.add_argument("--value-weight", type=float, default=d.value_weight,
+                   help="a learned critic's value at each window's end, times this (0: none; then set --terminal-weight 0)")
+    p.add_argument("--value-gamma", type=float, default=d.value_gamma)
+    p.add_argument("--value-lr", type=float, default=d.value_lr)
+    p.add_argument("--value-hidden", type=int, nargs="+", default=d.value_hidden)
+    p.add_argument("--value-steps", type=int, default=d.value_steps)
+    p.add_argument("--value-warmup", type=int, default=d.value_warmup,
+                   help="iterations in which only the critic learns (default %(default)s)")
     p.add_argument("--no-limit-layer", dest="limit_layer", action="store_false", help="train without boomd.limits in the loop")
     p.add_argument("--eval-every", type=int, default=d.eval_every)
     p.add_argument("--eval-targets", type=int, default=d.eval_targets)

@@ -397,3 +397,45 @@ def test_align_weight_reaches_the_windows_cost(model, tmp_path):
     cfg = tiny()
     plain, aligned = window_loss(), window_loss(align_weight=30.0)
     assert aligned - plain == pytest.approx(30.0 * (cfg.window + cfg.terminal_weight) / cfg.window, rel=0.05)
+
+
+def test_value_critic_learns_the_discounted_cost_to_go_and_warms_up_before_the_actor_moves(model, tmp_path):
+    """With value_weight, the critic's error on its own targets falls during the warm-up while the actor is
+    held; after the warm-up the actor learns; a checkpoint carries the critic, so a resume continues exactly."""
+    torch.set_num_threads(1)
+    cfg = tiny(iterations=40, value_weight=1.0, terminal_weight=0.0, value_warmup=20, value_steps=8,
+               domain_randomization=True, time_weight=1.0, time_per_move=True)
+    (tmp_path / "a").mkdir()
+    trainer = Trainer(cfg, model, tmp_path / "a")
+    frozen = [w.copy() for w, _ in trainer.actor.export_layers()]
+    losses = [trainer.train_step()["critic_loss"] for _ in range(20)]
+    for w, (w2, _) in zip(frozen, trainer.actor.export_layers()):
+        np.testing.assert_array_equal(w, w2)  # the warm-up: the critic alone learns
+    assert np.mean(losses[-5:]) < 0.5 * np.mean(losses[:3])
+    trainer.save_checkpoint()
+    rows = [trainer.train_step() for _ in range(5)]
+    assert all(np.isfinite(r["loss"]) and r["critic_loss"] is not None for r in rows)
+    assert any(not np.array_equal(w, w2) for w, (w2, _) in zip(frozen, trainer.actor.export_layers()))
+    resumed = Trainer(cfg, model, tmp_path / "b")
+    resumed.load_checkpoint(tmp_path / "a" / "checkpoint.pt")
+    for _ in range(5):
+        resumed.train_step()
+    for (w1, b1), (w2, b2) in zip(trainer.actor.export_layers(), resumed.actor.export_layers()):
+        np.testing.assert_array_equal(w1, w2)
+        np.testing.assert_array_equal(b1, b2)
+
+
+def test_value_weight_adds_the_critics_discounted_value_at_the_windows_end(model, tmp_path):
+    """The same rollouts: the loss with the critic is the discounted window cost plus value_weight · γ^H ·
+    V(end), which the trainer's own critic gives for the end state it returns."""
+    cfg = tiny(value_weight=2.0, terminal_weight=0.0, value_gamma=0.9)
+    trainer = Trainer(cfg, model, tmp_path)
+    r = trainer.roll
+    out = trainer._window(r.q, r.flow, r.prev_u, r.collar, r.toe, r.dr, r.gain, r.deadband, r.lag, r.dead, r.engaged)
+    seen, costs, end, v_end = out[-1]
+    assert seen.shape[:2] == costs.shape == (cfg.window, cfg.rollouts)
+    discounted = sum(0.9 ** k * costs[k] for k in range(cfg.window))
+    expected = (discounted + 2.0 * 0.9 ** cfg.window * trainer.value(end).detach()).mean() / cfg.window
+    assert out[0].item() == pytest.approx(expected.item(), rel=1e-9)
+    with pytest.raises(BoomdError, match="value_gamma"):
+        Trainer(tiny(value_weight=1.0, value_gamma=1.0), model, tmp_path / "g")
