@@ -190,6 +190,11 @@ class BpttConfig:
     value_hidden: list = field(default_factory=lambda: [256, 256])
     value_steps: int = 4              # critic gradient steps per iteration, on the window's states
     value_warmup: int = 200
+    # the value counts only where the window ends with the errors adding up to more than this (the time
+    # cost's gate): near the hole the window sees the rest of the approach itself, and a fitted value's
+    # gradient there is mostly its fitting error (measured: ungated, at weight 1 and no terminal cost,
+    # v7's episodes ended 100-200 mm off within 300 iterations)
+    value_gate_mm: float = 20.0
     # --- evaluation, logging, checkpoints ---
     eval_every: int = 250
     eval_targets: int = 64
@@ -611,7 +616,8 @@ class Trainer:
             if self.value_scale is None:  # the unit: a window's mean step cost, summed over the discount's horizon
                 self.value_scale = float(torch.stack(costs).mean()) / (1.0 - cfg.value_gamma)
             v_end = self.value(end)
-            total = total + cfg.value_weight * cfg.value_gamma ** cfg.window * v_end
+            far = ((dc + dp).detach() > cfg.value_gate_mm).double()
+            total = total + cfg.value_weight * cfg.value_gamma ** cfg.window * v_end * far
             window = (torch.stack(seen), torch.stack(costs), end.detach(), v_end.detach())
         return total.mean() / cfg.window, q, flow, prev_u, dc, dp, engaged, first, window
 
@@ -981,6 +987,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--value-steps", type=int, default=d.value_steps)
     p.add_argument("--value-warmup", type=int, default=d.value_warmup,
                    help="iterations in which only the critic learns (default %(default)s)")
+    p.add_argument("--value-gate-mm", type=float, default=d.value_gate_mm,
+                   help="the value counts where the window ends with collar + toe error above this (default %(default)s)")
     p.add_argument("--no-limit-layer", dest="limit_layer", action="store_false", help="train without boomd.limits in the loop")
     p.add_argument("--eval-every", type=int, default=d.eval_every)
     p.add_argument("--eval-targets", type=int, default=d.eval_targets)

@@ -433,9 +433,17 @@ def test_value_weight_adds_the_critics_discounted_value_at_the_windows_end(model
     r = trainer.roll
     out = trainer._window(r.q, r.flow, r.prev_u, r.collar, r.toe, r.dr, r.gain, r.deadband, r.lag, r.dead, r.engaged)
     seen, costs, end, v_end = out[-1]
+    dc, dp = out[4], out[5]
     assert seen.shape[:2] == costs.shape == (cfg.window, cfg.rollouts)
     discounted = sum(0.9 ** k * costs[k] for k in range(cfg.window))
-    expected = (discounted + 2.0 * 0.9 ** cfg.window * trainer.value(end).detach()).mean() / cfg.window
+    far = ((dc + dp).detach() > cfg.value_gate_mm).double()
+    assert far.sum() > 0  # the booms start far from their holes
+    expected = (discounted + 2.0 * 0.9 ** cfg.window * trainer.value(end).detach() * far).mean() / cfg.window
     assert out[0].item() == pytest.approx(expected.item(), rel=1e-9)
+    # within the gate the value does not count
+    gated = Trainer(tiny(value_weight=2.0, terminal_weight=0.0, value_gamma=0.9, value_gate_mm=1e9), model, tmp_path / "n")
+    r = gated.roll
+    loss = gated._window(r.q, r.flow, r.prev_u, r.collar, r.toe, r.dr, r.gain, r.deadband, r.lag, r.dead, r.engaged)[0]
+    assert loss.item() == pytest.approx((discounted.mean() / cfg.window).item(), rel=1e-9)
     with pytest.raises(BoomdError, match="value_gamma"):
         Trainer(tiny(value_weight=1.0, value_gamma=1.0), model, tmp_path / "g")

@@ -33,8 +33,11 @@
 #   python -m learn.bptt --out runs/time/bd-w30-max --seed 42 --lr 2e-4 $V6 --iterations 1500 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --distance-form max
 #   (v7 again, with a cost per step outside the 10 mm metric: learn.bptt --align-weight)
 #   python -m learn.bptt --out runs/time/ba-w30-a100 --seed 43 --lr 2e-4 $V6 --iterations 1500 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --align-weight 100
-#   (v7 again, its window's terminal cost replaced by a learned critic's value at the window's end: learn.bptt --value-weight)
-#   python -m learn.bptt --out runs/time/bv-w30-v1 --seed 50 --lr 2e-4 $V6 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --terminal-weight 0 --value-weight 1
+#   (v7 again, with a learned critic's value at each window's end beside its terminal cost: learn.bptt --value-weight.
+#    Tried first and stopped at 630 of 2000 steps: --terminal-weight 0 --value-weight 1, the value ungated (then
+#    value_gate_mm did not exist); v7's training episodes ended 100-200 mm off from step 300 on, the in-training
+#    evaluation at 500 gave 7.6 / 9.2 mm against v7's 0.02)
+#   python -m learn.bptt --out runs/time/bv-w30-v2 --seed 51 --lr 2e-4 $V6 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --value-weight 0.3
 #
 # make.sh          export the runs (EVAL_RUNS: only these, default all), evaluate each (`boomd eval`: the 30-hole
 #                  held-out plan sequential behind the limit layer and on the kinematic model, the 100-hole plan
@@ -46,7 +49,7 @@ cd "$(dirname "$0")/../.."
 PY=${PY:-.venv/bin/python}
 D=results/time-cost
 PLAN=results/hil/heldout-seed606-n30.yaml
-RUNS=${RUNS:-"t0.1 t0.3 t1.0 t3.0 ft-w1-h40 b-pm-w10 b-pm-all b-pm-w30 b-pm-w30-range bf-w30-f10 bn-w30 bf-w30-f40 br-w30-r50 bi-w30-i10 bi-w30-i40 bd-w30-max ba-w30-a100 bv-w30-v1"}
+RUNS=${RUNS:-"t0.1 t0.3 t1.0 t3.0 ft-w1-h40 b-pm-w10 b-pm-all b-pm-w30 b-pm-w30-range bf-w30-f10 bn-w30 bf-w30-f40 br-w30-r50 bi-w30-i10 bi-w30-i40 bd-w30-max ba-w30-a100 bv-w30-v2"}
 if [ "${1:-}" != "--table" ]; then
   export OMP_NUM_THREADS=1
   mkdir -p $D/policies $D/training $D/eval
