@@ -33,10 +33,15 @@
 #   python -m learn.bptt --out runs/time/bd-w30-max --seed 42 --lr 2e-4 $V6 --iterations 1500 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --distance-form max
 #   (v7 again, with a cost per step outside the 10 mm metric: learn.bptt --align-weight)
 #   python -m learn.bptt --out runs/time/ba-w30-a100 --seed 43 --lr 2e-4 $V6 --iterations 1500 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --align-weight 100
-#   (v7 again, with a learned critic's value at each window's end beside its terminal cost: learn.bptt --value-weight.
-#    Tried first and stopped at 630 of 2000 steps: --terminal-weight 0 --value-weight 1, the value ungated (then
-#    value_gate_mm did not exist); v7's training episodes ended 100-200 mm off from step 300 on, the in-training
-#    evaluation at 500 gave 7.6 / 9.2 mm against v7's 0.02)
+#   (v7 again, with a learned critic's value at each window's end: learn.bptt --value-weight. Both tries made v7
+#    worse within a few hundred steps of the critic's warm-up and were stopped; neither is evaluated here. Their
+#    logs: training/bv-w30-v1-stopped-log.csv, training/bv-w30-v2-stopped-log.csv.
+#    v1, the value instead of the terminal cost, ungated (value_gate_mm did not exist then): from step 300 the
+#    training episodes ended 100-200 mm off (v7: 1-2 mm); the in-training evaluation at 500: 7.6 / 9.2 mm, v7's own
+#    fine-tune there 0.05 / 0.07. Stopped at 630.
+#    v2, the value beside the terminal cost, gated at 20 mm, weight 0.3: episodes ending 24-38 mm off from step
+#    400; at 500: 2.1 / 0.43 mm, 272 steps to align against 213. Stopped at 560.)
+#   python -m learn.bptt --out runs/time/bv-w30-v1 --seed 50 --lr 2e-4 $V6 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --terminal-weight 0 --value-weight 1 --value-gate-mm 0
 #   python -m learn.bptt --out runs/time/bv-w30-v2 --seed 51 --lr 2e-4 $V6 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --value-weight 0.3
 #
 # make.sh          export the runs (EVAL_RUNS: only these, default all), evaluate each (`boomd eval`: the 30-hole
@@ -49,7 +54,7 @@ cd "$(dirname "$0")/../.."
 PY=${PY:-.venv/bin/python}
 D=results/time-cost
 PLAN=results/hil/heldout-seed606-n30.yaml
-RUNS=${RUNS:-"t0.1 t0.3 t1.0 t3.0 ft-w1-h40 b-pm-w10 b-pm-all b-pm-w30 b-pm-w30-range bf-w30-f10 bn-w30 bf-w30-f40 br-w30-r50 bi-w30-i10 bi-w30-i40 bd-w30-max ba-w30-a100 bv-w30-v2"}
+RUNS=${RUNS:-"t0.1 t0.3 t1.0 t3.0 ft-w1-h40 b-pm-w10 b-pm-all b-pm-w30 b-pm-w30-range bf-w30-f10 bn-w30 bf-w30-f40 br-w30-r50 bi-w30-i10 bi-w30-i40 bd-w30-max ba-w30-a100"}
 if [ "${1:-}" != "--table" ]; then
   export OMP_NUM_THREADS=1
   mkdir -p $D/policies $D/training $D/eval
