@@ -96,7 +96,7 @@ args+=(--compare "resolved-rate (classical), held-out plan, from home=policies/e
   --compare "DSAC-T $DSAC (the paper's learner, 5e4 iterations), held-out plan, from home=policies/eval/dsac-t-heldout-seed31415-home.json"
   --compare "DSAC-T $DSAC, default plan, from home=policies/eval/dsac-t-default-plan-home.json"
   --compare "DSAC-T $DSAC, held-out 30, sequential, HIL, packaged output stage=results/hil/dsac-t-hil.json")
-args+=(--bench policies/eval/v2-bench-policy.json
+args+=(--bench policies/eval/bench-policy.json
   --command "python -m learn.bptt --out runs/bptt-hil-s2 --seed 2 --iterations 5000 --lr 3e-4 --domain-randomization --dr-fraction 0.75 --compensation --previous-command --dr-deadband-gradient straight-through --precision-scale-mm 0.25 --init-from $V2 --eval-every 500   # v3; OMP_NUM_THREADS=1, nohup, background"
   --command "boomd export runs/bptt-hil-s2 --out $V3"
   --command "python -m learn.bptt --out runs/bptt-hil-s3 --seed 3 --iterations 3000 --lr 2e-4 --domain-randomization --dr-fraction 0.75 --compensation --previous-command --dr-deadband-gradient straight-through --precision-scale-mm 0.25 --face-weight 0.5 --sequential-fraction 0.6 --init-from $V3 --eval-every 500   # v4"
