@@ -120,3 +120,17 @@ def test_readme_quick_start_names_the_demo_and_the_test_scripts():
         assert os.access(ROOT / script, os.X_OK), f"{script} is not an executable file"
     # CI runs the quick start's test command.
     assert "scripts/test" in (ROOT / ".ci" / "run").read_text(encoding="utf-8")
+
+
+def test_the_daemon_page_names_every_key_of_the_packaged_config():
+    """docs/daemon.md's configuration table is where a field engineer looks a key up: every section
+    and key of the packaged boomd/data/boomd.yaml must be in it (`a_deg/_mm` names both)."""
+    import yaml
+
+    config = yaml.safe_load((ROOT / "boomd" / "data" / "boomd.yaml").read_text())
+    doc = re.sub(r"`(\w+)_(\w+)/_(\w+)`", r"`\1_\2` `\1_\3`", (ROOT / "docs" / "daemon.md").read_text())
+    missing = [f"{section}.{key}" if key else section
+               for section, body in config.items()
+               for key in ([None] + list(body) if isinstance(body, dict) else [None])
+               if f"`{key or section}`" not in doc]
+    assert not missing, f"docs/daemon.md does not name: {', '.join(missing)}"
