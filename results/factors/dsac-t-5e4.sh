@@ -8,6 +8,9 @@
 #   FIRST_SEED=5 results/factors/dsac-t-5e4.sh NAME 5           seeds 5-9 (a confirmation on fresh seeds)
 #   FULL=1 results/factors/dsac-t-5e4.sh NAME [SEEDS]         Table I with all four algorithms and Table III, from
 #                                                             runs/table1-NAME and runs/table3-NAME (missing runs named)
+#   TABLE1=1 results/factors/dsac-t-5e4.sh NAME [SEEDS]       Table I with all four algorithms, without Table III
+#                                                             (once a page holds more than DSAC-T, the plain call would
+#                                                             drop the other algorithms' rows from its results.json)
 # The grid (resumable; ~10 min a run on one torch thread, niced, one worker per spare core):
 #   boomd sweep table1 --algos dsac-t --seeds 5 --iterations 50000 --eval-every 2500 \
 #       --config results/factors/table1-NAME.yaml --out runs/table1-NAME --workers 2
@@ -29,6 +32,8 @@ if [ "${FULL:-}" = 1 ]; then
   [ -f "$GRID"/results.json ] && T3_SWEEP+=(--reuse "$GRID"/results.json)
   "${T3_SWEEP[@]}" table3 --out "$T3" > /dev/null
   "${SWEEP[@]}" table1 table3 --out "$GRID" --reuse "$T3"/results.json > /dev/null
+elif [ "${TABLE1:-}" = 1 ]; then
+  "${SWEEP[@]}" table1 --out "$GRID" > /dev/null
 else
   "${SWEEP[@]}" table1 --algos dsac-t --out "$GRID" > /dev/null
 fi
