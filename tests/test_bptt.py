@@ -49,11 +49,16 @@ def test_resume_continues_exactly(model, tmp_path):
     for _ in range(3):
         first.train_step()
     first.save_checkpoint()
-    resumed = Trainer(cfg, model, tmp_path / "c")
-    resumed.load_checkpoint(tmp_path / "b" / "checkpoint.pt")
-    for _ in range(3):
+    assert_resumes_exactly(straight, cfg, model, tmp_path / "b" / "checkpoint.pt", tmp_path / "c", steps=3)
+
+
+def assert_resumes_exactly(trainer, cfg, model, checkpoint, out, steps):
+    """A trainer loaded from `checkpoint` and stepped `steps` times has `trainer`'s actor, bit for bit."""
+    resumed = Trainer(cfg, model, out)
+    resumed.load_checkpoint(checkpoint)
+    for _ in range(steps):
         resumed.train_step()
-    for (w1, b1), (w2, b2) in zip(straight.actor.export_layers(), resumed.actor.export_layers()):
+    for (w1, b1), (w2, b2) in zip(trainer.actor.export_layers(), resumed.actor.export_layers()):
         np.testing.assert_array_equal(w1, w2)
         np.testing.assert_array_equal(b1, b2)
 
@@ -416,13 +421,7 @@ def test_value_critic_learns_the_discounted_cost_to_go_and_warms_up_before_the_a
     rows = [trainer.train_step() for _ in range(5)]
     assert all(np.isfinite(r["loss"]) and r["critic_loss"] is not None for r in rows)
     assert any(not np.array_equal(w, w2) for w, (w2, _) in zip(frozen, trainer.actor.export_layers()))
-    resumed = Trainer(cfg, model, tmp_path / "b")
-    resumed.load_checkpoint(tmp_path / "a" / "checkpoint.pt")
-    for _ in range(5):
-        resumed.train_step()
-    for (w1, b1), (w2, b2) in zip(trainer.actor.export_layers(), resumed.actor.export_layers()):
-        np.testing.assert_array_equal(w1, w2)
-        np.testing.assert_array_equal(b1, b2)
+    assert_resumes_exactly(trainer, cfg, model, tmp_path / "a" / "checkpoint.pt", tmp_path / "b", steps=5)
 
 
 def test_value_weight_adds_the_critics_discounted_value_at_the_windows_end(model, tmp_path):
