@@ -21,6 +21,7 @@ import yaml
 
 from boomd import validate as v
 from boomd.clock import CLOCKS
+from boomd.limits import SLEW_MODES
 from boomd.errors import BoomdError, ValidationError
 from boomd.yamlfile import load_yaml_file
 
@@ -48,7 +49,7 @@ def packaged_precision_mm() -> tuple[float, float]:
     return float(a["precision_collar_mm"]), float(a["precision_toe_mm"])
 
 
-CONFIG_VERSION = 2  # the layout of keys this boomd reads; a file without `version:` is version 1
+CONFIG_VERSION = 3  # the layout of keys this boomd reads; a file without `version:` is version 1
 
 # What each version changed, for the one message a config of an older version gets. Whoever renames,
 # adds or removes a required key adds an entry for the next version here (and raises CONFIG_VERSION
@@ -67,6 +68,8 @@ CONFIG_CHANGES: dict[int, dict[str, tuple]] = {
                   "logging.keep_mb", "logging.keep_days", "foxglove", "rig_pose", "timing.clock",
                   "feedback.bad_window_ms", "feedback.max_bad_in_window", "feedback.motion_window_ms",
                   "feedback.motion_min_fraction"),  # foxglove: optional, off when absent
+    },    3: {
+        "added": ("limits.slew",),
     },
 }
 
@@ -128,6 +131,7 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
         "ramp_time_s": ("number", 0.05, 10.0),
         "position_margin_deg": ("number", 0.0, 10.0),
         "position_margin_mm": ("number", 0.0, 100.0),
+        "slew": ("str",),  # boomd.limits.SLEW_MODES: per_joint | direction
     },
     # What the daemon assumes of the joint nodes' valves: boomd.actuator's names and meanings.
     "actuator": {
@@ -314,6 +318,7 @@ def parse_config(data: Any, source: str, base_dir: Path | None = None) -> Config
     if t["sched_fifo"] and t["time_scale"] != 1.0:
         raise ValidationError(f"{source}.timing.time_scale", "must be 1.0 when sched_fifo is on (a real-time run)")
     v.string(t["clock"], f"{source}.timing.clock", CLOCKS)
+    v.string(sections["limits"]["slew"], f"{source}.limits.slew", SLEW_MODES)
     if t["clock"] == "bus" and t["time_scale"] != 1.0:
         raise ValidationError(f"{source}.timing.time_scale", "must be 1.0 with clock: bus (the bus clock sets the pace)")
     if t["clock"] == "bus" and t["status_every_cycles"] != 1:

@@ -26,11 +26,11 @@ class LimitedKinematicBoom(KinematicBoom):
     approach needs a joint inside a braking margin shows it here, where the plain transition lets a
     joint sit at its very end. `applied` is what the limit layer let through, the metrics' rates."""
 
-    def __init__(self, model: BoomModel):
+    def __init__(self, model: BoomModel, settings=()):
         from boomd.limits import packaged_output_stage
 
         super().__init__(model)
-        self.limits, _ = packaged_output_stage(model, self.dt)
+        self.limits, _ = packaged_output_stage(model, self.dt, settings)
         self.applied = np.zeros(model.n_joints)
 
     def reset(self, q) -> np.ndarray:
@@ -44,11 +44,14 @@ class LimitedKinematicBoom(KinematicBoom):
         return super().step(self.applied)
 
 
-def make_backend(name: str, model: BoomModel):
+def make_backend(name: str, model: BoomModel, settings=()):
+    """`settings`: daemon config changes for the `limited` backend's limit layer (`boomd eval --set`)."""
+    if settings and name != "limited":
+        raise ValueError(f"--set changes the daemon config's limit layer, which only the limited backend runs (not {name})")
     if name == "kinematic":
         return KinematicBoom(model)
     if name == "limited":
-        return LimitedKinematicBoom(model)
+        return LimitedKinematicBoom(model, settings)
     if name == "mujoco":
         from sim_bridge.mujoco_boom import MujocoBoom  # the simulator is an optional extra
 
@@ -132,11 +135,12 @@ def result_from_metrics(hole, m, final_q, start_q) -> HoleResult:
 
 
 def evaluate(model: BoomModel, plan: Plan, controller: Controller, start: str = "home", backend: str = "kinematic",
-             max_steps: int = HORIZON, tol_mm: float = ALIGN_TOL_MM, progress: bool = True, bound: bool = True) -> dict:
+             max_steps: int = HORIZON, tol_mm: float = ALIGN_TOL_MM, progress: bool = True, bound: bool = True,
+             settings=()) -> dict:
     """Run every hole; with `bound`, also each hole's time-optimal bound (seeded with the controller's postures)."""
     if start not in STARTS:
         raise ValueError(f"unknown start {start!r}; choose from {', '.join(STARTS)}")
-    sim = make_backend(backend, model)
+    sim = make_backend(backend, model, settings)
     results: list[HoleResult] = []
     decision_s = 0.0
     bar = Progress(len(plan), f"eval {controller.name}", enabled=progress)
@@ -151,7 +155,10 @@ def evaluate(model: BoomModel, plan: Plan, controller: Controller, start: str = 
             q_start = result.final_q
         bar.update(1, f"{hole.id}: {result.current_mm:.2f}/{result.preview_mm:.2f} mm")
     bar.close()
-    return report(results, decision_s / (len(plan) * max_steps) * 1e3, plan, controller, start, backend, max_steps, tol_mm)
+    out = report(results, decision_s / (len(plan) * max_steps) * 1e3, plan, controller, start, backend, max_steps, tol_mm)
+    if settings:
+        out["settings"] = list(settings)
+    return out
 
 
 def hole_bound(model: BoomModel, hole, result: HoleResult, trace: dict, tol_mm: float) -> int | None:

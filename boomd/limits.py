@@ -5,7 +5,11 @@ compensation's hysteresis) is passed in and handed back, so a log can replay it.
 Order per cycle, per joint:
 1. any non-finite request → all zero and `fault` (the daemon goes to FAULT, enable off);
 2. |u| ≤ rate_limit (a_max · rate_scale);
-3. slew |u − u_prev| ≤ accel · dt;
+3. slew |u − u_prev| ≤ accel · dt, per joint (`per_joint`: each joint's change clipped on its own)
+   or along the requested change (`direction`: the whole change scaled by the one factor that
+   brings every joint inside its step, so the joints stay coordinated and the bit keeps the
+   direction the controller asked for; a large prismatic change clipped alone while the small
+   revolute ones pass turns the bit's path, toward the face among other places);
 4. position braking: the request is cut so that, if every later command ramps down to zero
    at the slew limit, the joint stops inside [q_min + margin, q_max − margin]. The stopping
    distance bound (for a first-order valve lag τ with dead time T_d, commands held one cycle
@@ -46,6 +50,8 @@ LIMIT_NAMES = {RATE: "rate", SLEW: "slew", POSITION: "position", NONFINITE: "non
                COMPENSATED: "compensated"}
 
 
+SLEW_MODES = ("per_joint", "direction")  # `limits.slew` in the daemon config
+
 KEEP_OUT_TOLERANCE_MM = 0.01  # predicted travel toward the face the keep-out ignores (rounding, not rock)
 
 
@@ -73,19 +79,22 @@ class LimitParams:
     lag_s: float = 0.15  # valve lag assumed
     dead_time_s: float = 0.03  # valve dead time + feedback age assumed
     gain: float = 1.05  # worst-case valve gain (1 + gain error)
+    slew: str = "per_joint"  # SLEW_MODES
 
     @classmethod
     def from_model(cls, model, dt: float, rate_scale: float = 1.0, ramp_time_s: float = 0.5,
                    lag_s: float = 0.15, dead_time_s: float = 0.02, feedback_age_s: float = 0.01,
-                   gain_error: float = 0.05, margin=None) -> "LimitParams":
+                   gain_error: float = 0.05, margin=None, slew: str = "per_joint") -> "LimitParams":
         """accel = a_max / ramp_time_s; `margin` (per joint, model units) shrinks the range; the
         braking dead time is the valve's plus the age of the feedback the cycle acts on."""
         rate = np.asarray(model.a_max, float) * rate_scale
         margin = np.zeros(model.n_joints) if margin is None else np.asarray(margin, float)
+        if slew not in SLEW_MODES:
+            raise ValueError(f"slew mode {slew!r} is not one of {', '.join(SLEW_MODES)}")
         return cls(rate_limit=rate, accel=np.asarray(model.a_max, float) / ramp_time_s,
                    q_min=np.asarray(model.q_min, float) + margin, q_max=np.asarray(model.q_max, float) - margin,
                    dt=float(dt), lag_s=float(lag_s), dead_time_s=float(dead_time_s) + float(feedback_age_s),
-                   gain=1.0 + float(gain_error))
+                   gain=1.0 + float(gain_error), slew=slew)
 
     @classmethod
     def from_config(cls, config, model) -> "LimitParams":
@@ -94,7 +103,7 @@ class LimitParams:
         margin = np.where(model.prismatic, lim["position_margin_mm"], np.deg2rad(lim["position_margin_deg"]))
         return cls.from_model(model, config.dt, rate_scale=lim["rate_scale"], ramp_time_s=lim["ramp_time_s"],
                               lag_s=act["lag_s"], dead_time_s=act["dead_time_s"], feedback_age_s=act["feedback_age_s"],
-                              gain_error=act["gain_error"], margin=margin)
+                              gain_error=act["gain_error"], margin=margin, slew=lim["slew"])
 
     def to(self, convert) -> "LimitParams":
         """The same limits with the arrays converted (e.g. to torch tensors for training)."""
@@ -124,14 +133,28 @@ class LimitParams:
         return xp.where(q <= self.q_min, down * 0, down), xp.where(q >= self.q_max, up * 0, up)
 
 
+def slew_limit(p: LimitParams, rated, u_prev, xp=np):
+    """Step 3 (`p.slew`): within u_prev ± accel·dt per joint. Either way every joint's change is at
+    most its step and at most what was asked; `direction` also keeps the change's direction, and
+    leaves a change already inside every step exactly as asked. Rows of a batch are scaled apart."""
+    step = p.slew_step
+    if p.slew == "per_joint":
+        clip = _np_clip if xp is np else xp.clip
+        return clip(rated, u_prev - step, u_prev + step)
+    change = rated - u_prev
+    worst = xp.amax(xp.abs(change) / step, axis=-1, keepdims=True)  # > 1: some joint asks more than its step
+    over = worst > 1.0
+    scale = xp.where(over, worst, worst * 0 + 1.0)  # no division by 0 in the branch not taken (torch's gradient)
+    return xp.where(over, u_prev + change / scale, rated)
+
+
 def bound(p: LimitParams, u, q, v, u_prev, xp=np, band=None):
     """Steps 2–4 on finite inputs: rate, slew, braking. Returns (rate-bounded, slewed, braked).
     `band`: `p.braking_band(q, v, u_prev)` when the caller has it (it depends on the state, not
     on u: `enforce` bounds up to n + 2 commands a cycle against one band)."""
     clip = _np_clip if xp is np else xp.clip
     rated = clip(u, -p.rate_limit, p.rate_limit)
-    step = p.slew_step
-    slewed = clip(rated, u_prev - step, u_prev + step)
+    slewed = slew_limit(p, rated, u_prev, xp)
     down, up = p.braking_band(q, v, u_prev, xp) if band is None else band
     return rated, slewed, clip(slewed, -down, up)
 
@@ -175,13 +198,16 @@ def keep_out_project(p: LimitParams, k: KeepOut, u, v, free=None):
     return u - excess * jn * p.rate_limit / reach
 
 
-def packaged_output_stage(model, dt: float) -> "tuple[LimitParams, Compensation | None]":
+def packaged_output_stage(model, dt: float, settings=()) -> "tuple[LimitParams, Compensation | None]":
     """The limit layer and deadband compensation of the packaged daemon config: what a policy runs
-    behind (the trainer's loop, `boomd eval --backend limited`), at its control period `dt`."""
-    from boomd.config import load_config
+    behind (the trainer's loop, `boomd eval --backend limited`), at its control period `dt`;
+    `settings` (`SECTION.KEY=VALUE`, as `boomd demo --set`) for a run that varies one of them."""
+    from boomd.config import load_config, with_settings
     from boomd.errors import BoomdError
 
     config = load_config(None)
+    if settings:
+        config = with_settings(config, list(settings))
     if abs(config.dt - dt) > 1e-12:
         raise BoomdError(f"stepping at {1 / dt:g} Hz but the packaged daemon config runs at {1 / config.dt:g} Hz")
     return LimitParams.from_config(config, model), Compensation.from_config(config, model)
@@ -242,7 +268,8 @@ def compensate(c: Compensation, u, engaged, rate_limit, xp=np, straight_through:
 
 def ramp_down(p: LimitParams, compensation: "Compensation | None", u_prev) -> np.ndarray:
     """What the output stage sends, cycle after cycle, if every request from now on is zero: the
-    slew limit ramps the rates down by accel·dt a cycle and the compensation lifts each step of a
+    slew limit ramps the rates down by accel·dt a cycle (`direction`: all together, each by its
+    share of the slowest joint's ramp) and the compensation lifts each step of a
     joint still engaged (it was moving: engaged in its direction); braking only cuts a rate further
     and is left out. Rows (K, n), the last one zero (none when u_prev is zero).
 
@@ -253,9 +280,13 @@ def ramp_down(p: LimitParams, compensation: "Compensation | None", u_prev) -> np
     this ramp through the valves (the finish stage's prediction)."""
     u = np.asarray(u_prev, float)
     step = p.slew_step
-    cycles = int(np.ceil(np.max(np.abs(u) / step) - 1e-12)) if u.any() else 0
+    ratio = float(np.max(np.abs(u) / step)) if u.any() else 0.0
+    cycles = int(np.ceil(ratio - 1e-12))
     k = np.arange(1, cycles + 1, dtype=float)[:, None]
-    slewed = np.sign(u) * np.maximum(np.abs(u) - k * step, 0.0)
+    if p.slew == "direction":  # every joint down together, in as many cycles as the slowest needs
+        slewed = u * np.maximum(1.0 - k / ratio, 0.0) if cycles else k * u
+    else:
+        slewed = np.sign(u) * np.maximum(np.abs(u) - k * step, 0.0)
     if compensation is None or cycles == 0:
         return slewed
     lifted, _ = compensate(compensation, slewed, np.broadcast_to(np.sign(u).astype(np.int64), slewed.shape), p.rate_limit)

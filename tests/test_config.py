@@ -41,7 +41,8 @@ def test_shown_config_is_a_working_starting_point(tmp_path, capsys):
 
 BAD = [
     ({"extra": 1}, "boomd.yaml: extra", "unknown key"),
-    ({"limits": {"slew": 2}}, "boomd.yaml: limits.slew", "unknown key"),
+    ({"limits": {"jerk": 2}}, "boomd.yaml: limits.jerk", "unknown key"),
+    ({"limits": {"slew": "sideways"}}, "boomd.yaml: limits.slew", "per_joint"),
     ({"timing": {"rate_hz": 1000}}, "boomd.yaml: timing.rate_hz", "above the maximum"),
     ({"timing": {"time_scale": 0}}, "boomd.yaml: timing.time_scale", "below the minimum"),
     ({"timing": {"sched_fifo": "yes"}}, "boomd.yaml: timing.sched_fifo", "true or false"),

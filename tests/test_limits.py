@@ -8,18 +8,20 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from boomd.limits import (COMPENSATED, KEEP_OUT, KEEP_OUT_TOLERANCE_MM, NONFINITE, POSITION, RATE, SLEW, Compensation, KeepOut, LimitParams,
-                          bound, compensate, enforce, keep_out_scale)
+from boomd.limits import (COMPENSATED, KEEP_OUT, KEEP_OUT_TOLERANCE_MM, NONFINITE, POSITION, RATE, SLEW, SLEW_MODES, Compensation, KeepOut,
+                          LimitParams, bound, compensate, enforce, keep_out_scale, ramp_down)
 
 DT = 0.1
 LAG = 0.15
 DEAD = 0.03
 
 
-@pytest.fixture(scope="module")
-def params(model):
+@pytest.fixture(scope="module", params=SLEW_MODES)
+def params(model, request):
+    """Every property holds in both slew modes (`limits.slew`)."""
     margin = np.where(model.prismatic, 5.0, np.deg2rad(0.5))
-    return LimitParams.from_model(model, DT, lag_s=LAG, dead_time_s=DEAD, feedback_age_s=0.0, gain_error=0.05, margin=margin)
+    return LimitParams.from_model(model, DT, lag_s=LAG, dead_time_s=DEAD, feedback_age_s=0.0, gain_error=0.05, margin=margin,
+                                  slew=request.param)
 
 
 def plant_step(q, v, c, h, tau=LAG):
@@ -287,3 +289,59 @@ def test_the_keep_outs_jacobian_row_is_the_full_jacobians_bit_for_bit(model, rng
     for q in rng.uniform(model.q_min, model.q_max, (300, model.n_joints)):
         f = forward(model, q).frames
         assert np.array_equal(tip_x_jacobian_from_frames(model, f), jacobian_from_frames(model, f, 0.0)[0])
+
+
+# --- the slew modes (`limits.slew`) ---------------------------------------------------------
+
+@settings(max_examples=200, deadline=None)
+@given(data=st.data())
+def test_direction_slew_keeps_the_requested_changes_direction(model, data):
+    """`direction`: the change sent is the change asked, scaled by one factor in (0, 1] that brings
+    every joint inside its step, with the joint that needs it most exactly at its step."""
+    p = LimitParams.from_model(model, DT, slew="direction")
+    n = model.n_joints
+    u_prev = np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=n, max_size=n))) * p.rate_limit
+    rated = np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=n, max_size=n))) * p.rate_limit
+    sent = bound(p, rated, (p.q_min + p.q_max) / 2, np.zeros(n), u_prev, band=(p.rate_limit, p.rate_limit))[1]
+    asked, change = rated - u_prev, sent - u_prev
+    assert np.all(np.abs(change) <= p.slew_step * (1 + 1e-12))
+    need = np.max(np.abs(asked) / p.slew_step)
+    if need <= 1.0:
+        assert np.array_equal(sent, rated)  # inside every step: exactly as asked
+    else:
+        np.testing.assert_allclose(change, asked / need, rtol=1e-9, atol=1e-12 * float(np.max(p.rate_limit)))
+        j = int(np.argmax(np.abs(asked) / p.slew_step))
+        assert abs(change[j]) == pytest.approx(p.slew_step[j], rel=1e-12)
+
+
+def test_per_joint_slew_turns_the_change_and_direction_slew_does_not(model):
+    """A big telescope change with a small swing change: per joint, the telescope is clipped and the
+    swing passes whole, so the sent change points elsewhere; along the change, both shrink together."""
+    rated = np.zeros(model.n_joints)
+    rated[0], rated[2] = 0.2 * model.a_max[0], model.a_max[2]
+    cosine = {}
+    for mode in SLEW_MODES:
+        p = LimitParams.from_model(model, DT, slew=mode)
+        sent = bound(p, rated, (p.q_min + p.q_max) / 2, np.zeros(model.n_joints), np.zeros(model.n_joints),
+                     band=(p.rate_limit, p.rate_limit))[1]
+        scaled = sent / p.rate_limit, rated / p.rate_limit
+        cosine[mode] = float(scaled[0] @ scaled[1] / np.linalg.norm(scaled[0]) / np.linalg.norm(scaled[1]))
+    assert cosine["direction"] == pytest.approx(1.0, abs=1e-12)
+    assert cosine["per_joint"] < 0.9
+
+
+@pytest.mark.parametrize("mode", SLEW_MODES)
+def test_ramp_down_is_what_the_layer_sends_for_zero_requests(model, mode):
+    """The finish stage's stopping prediction (ramp_down, no compensation) is, cycle for cycle, what
+    the limit layer sends when every request is zero, in either slew mode."""
+    p = LimitParams.from_model(model, DT, slew=mode)
+    rng = np.random.default_rng(4)
+    q = (p.q_min + p.q_max) / 2
+    for _ in range(10):
+        u = rng.uniform(-1, 1, model.n_joints) * p.rate_limit
+        predicted = ramp_down(p, None, u)
+        sent, rows = u, []
+        while np.any(sent != 0) and len(rows) < 100:
+            sent = enforce(p, np.zeros(model.n_joints), q, np.zeros(model.n_joints), sent).rates
+            rows.append(sent)
+        np.testing.assert_allclose(predicted, np.array(rows), rtol=0, atol=1e-12 * float(np.max(p.rate_limit)))

@@ -27,6 +27,9 @@ def add_parser(sub):
     p.add_argument("--model", help="boom model YAML (default: the packaged one)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-bound", action="store_true", help="skip the per-hole time-optimal bound (faster)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="with --backend limited: a change to the packaged daemon config's limit layer, e.g. "
+                        "limits.slew=direction (repeatable; as `boomd demo --set`)")
     p.set_defaults(handler=run)
 
 
@@ -35,7 +38,7 @@ def run(args) -> int:
     plan = load_plan(args.plan, model)
     controller = make_controller(args.controller, model)
     result = evaluate(model, plan, controller, args.start, args.backend, args.max_steps, args.tol_mm,
-                      progress=not args.quiet and sys.stderr.isatty(), bound=not args.no_bound)
+                      progress=not args.quiet and sys.stderr.isatty(), bound=not args.no_bound, settings=args.set)
     result["boom_fingerprint"] = model.fingerprint
     print(format_table(result))
     if args.json:

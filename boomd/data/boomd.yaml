@@ -2,7 +2,7 @@
 # Relative paths of model/plan/controller files are taken from this file's folder;
 # logging.dir from the current working directory.
 
-version: 2             # the layout of these keys (boomd.config.CONFIG_VERSION); an older file is refused
+version: 3             # the layout of these keys (boomd.config.CONFIG_VERSION); an older file is refused
                        # with one message naming what changed since (boomd.config.CONFIG_CHANGES)
 
 # The CAN bus, in python-can's own arguments (`can.Bus(**bus)`; `options` passes
@@ -25,6 +25,7 @@ limits:
   ramp_time_s: 0.5            # slew limit: 0 → a_max in this time
   position_margin_deg: 0.5    # braking stops revolute joints this far inside their range
   position_margin_mm: 5.0     # ... and prismatic joints
+  slew: per_joint             # per_joint: each joint's change clipped alone; direction: the whole change scaled together
 
 # What the daemon assumes of the joint nodes' valves (the names of the bridge's `valve:` section).
 # Braking uses lag, dead time + feedback age and gain error; compensation the deadband calibration.
