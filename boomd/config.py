@@ -56,6 +56,8 @@ CONFIG_VERSION = 3  # the layout of keys this boomd reads; a file without `versi
 # and the packaged file's `version:`). New keys' defaults are read from the packaged file, not here.
 #   renamed: (old key, (new key, …)): the old value now lives in the new key(s)
 #   added:   new keys or whole new sections
+#   implied: for added keys, the value that does what the boomd before them did (no such key = this):
+#            a log written by that daemon replays under this one with them (`upgrade_logged`)
 CONFIG_CHANGES: dict[int, dict[str, tuple]] = {
     2: {
         "renamed": (
@@ -70,8 +72,31 @@ CONFIG_CHANGES: dict[int, dict[str, tuple]] = {
                   "feedback.motion_min_fraction"),  # foxglove: optional, off when absent
     },    3: {
         "added": ("limits.slew",),
+        "implied": {"limits.slew": "per_joint"},
     },
 }
+
+
+def upgrade_logged(data: Any) -> Any:
+    """A config an older daemon wrote into its log, in this version's layout, where every version
+    since only added keys whose earlier meaning is known (`implied`): replaying last month's log
+    must not depend on the daemon having been upgraded since. Anything else is returned as it is, for
+    parse_config's one message (a renamed key's value has moved; only the operator can say where)."""
+    version = data.get("version", 1) if isinstance(data, dict) else None
+    if not isinstance(version, int) or isinstance(version, bool) or not 2 <= version < CONFIG_VERSION:
+        return data
+    out = copy.deepcopy(data)
+    for later in range(version + 1, CONFIG_VERSION + 1):
+        change = CONFIG_CHANGES[later]
+        implied = change.get("implied", {})
+        if change.get("renamed") or set(change.get("added", ())) - set(implied):
+            return data
+        for dotted, value in implied.items():
+            section, key = dotted.split(".")
+            if isinstance(out.get(section), dict):
+                out[section].setdefault(key, value)
+    out["version"] = CONFIG_VERSION
+    return out
 
 
 def _packaged_value(dotted: str) -> str:

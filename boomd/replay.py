@@ -310,13 +310,13 @@ def logged_plan(run: Run, model):
 def logged_config(run: Run):
     import yaml
 
-    from boomd.config import parse_config
+    from boomd.config import parse_config, upgrade_logged
 
     text = run.metadata.get("config", {}).get("yaml")
     if not text:
         raise BoomdError(f"{run.files[0].path}: the log's metadata holds no daemon config")
     source = run.metadata["config"].get("source") or "config"
-    return parse_config(yaml.safe_load(text), f"{run.files[0].path}: config ({source})",
+    return parse_config(upgrade_logged(yaml.safe_load(text)), f"{run.files[0].path}: config ({source})",
                         Path(source).parent if source and Path(source).parent.is_dir() else None)
 
 

@@ -88,3 +88,31 @@ def test_a_current_config_without_its_version_is_read_as_version_1():
     del data["version"]
     with pytest.raises(ValidationError, match="no `version:` key"):
         parse_config(data, "rig.yaml")
+
+
+def test_a_log_of_the_last_version_replays_with_what_its_daemon_did():
+    """A version-2 daemon's config (no `limits.slew`: it slewed per joint) as its log holds it is
+    upgraded for replay with the behaviour it had; a version-1 config (renamed keys) is not."""
+    from boomd.config import upgrade_logged
+
+    old = copy.deepcopy(_packaged())
+    old["version"] = 2
+    del old["limits"]["slew"]
+    with pytest.raises(ValidationError, match="version 2"):
+        parse_config(old, "logged.yaml")
+    config = parse_config(upgrade_logged(old), "logged.yaml")
+    assert config.limits["slew"] == CONFIG_CHANGES[3]["implied"]["limits.slew"] == "per_joint"
+    assert "slew" not in old["limits"]  # the logged data itself is left as it is
+    v1 = yaml.safe_load(V1.read_text())
+    assert upgrade_logged(v1) is v1
+
+
+def test_every_implied_value_is_one_the_current_boomd_reads():
+    for version in range(2, CONFIG_VERSION + 1):
+        implied = CONFIG_CHANGES[version].get("implied", {})
+        assert set(implied) <= set(CONFIG_CHANGES[version].get("added", ()))
+        data = copy.deepcopy(_packaged())
+        for dotted, value in implied.items():
+            section, key = dotted.split(".")
+            data[section][key] = value
+        parse_config(data, "implied.yaml")
