@@ -181,6 +181,10 @@ class Daemon:
         watchdog = self.notifier.watchdog_interval_s()
         if watchdog is not None and watchdog < 3 * self.dt / self.clock.scale:
             self._event(3, f"systemd WatchdogSec {watchdog:g} s is under three cycles: expect restarts")
+        trained = self.controller.trained_behind().get("slew")
+        if trained is not None and trained != self.limit_params.slew:
+            self._event(3, f"the policy was trained behind limits.slew: {trained}, this daemon slews {self.limit_params.slew}: "
+                           "it meets another limit layer than it learned with")
         self.notifier.ready(self.status_text())
 
     def log_metadata(self) -> dict[str, dict[str, str]]:

@@ -291,6 +291,10 @@ class PolicyController(Controller):
                                 previous=previous, face_x_mm=self.face_x_mm)
         return self.policy.rates(obs)
 
+    def trained_behind(self) -> dict:
+        slew = self.policy.metadata.get("limits_slew")  # learn.bptt records it; RL trainers run no limit layer
+        return {"slew": slew} if slew is not None else {}
+
     def describe(self) -> dict:
         meta = self.policy.metadata
         return {

@@ -879,6 +879,7 @@ def train_bptt(cfg: BpttConfig, out: Path, model: BoomModel | None = None, resum
         final.update({"actuator_" + k: v for k, v in trainer.evaluate(through_valves=True).items()})
     plot_curve(trainer.history, out / "learning_curve.png", f"bptt seed {cfg.seed}, {cfg.iterations} steps")
     meta = {"algo": "bptt", "seed": cfg.seed, "iterations": cfg.iterations, "control_hz": cfg.control_hz, "wall_time_s": round(trainer.wall_s, 1),
+            "limits_slew": trainer.limits.slew if cfg.limit_layer else None,
             "cpu": cpu_name(), "command": command or command_line(), "source_revision": revision,
             "config": cfg.to_dict(), "init_from": str(init_from) if init_from else None, "eval": {"what": f"{cfg.eval_targets} sampled targets (seed {cfg.seed + EVAL_SEED_OFFSET}) "
                                                      f"from home, ideal kinematics, {cfg.horizon} steps", **final},

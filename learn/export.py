@@ -252,6 +252,7 @@ def export_run(run_dir, out_path, model: BoomModel, evals: list | None = None, o
         "boom_fingerprint": run["boom_fingerprint"],
         "control_hz": run.get("control_hz", CONTROL_HZ),
         "actuator_fingerprint": run.get("actuator_fingerprint"),
+        "limits_slew": run.get("limits_slew"),  # the limit layer's slew mode it trained behind (learn.bptt), or None
         "boom_name": model.name,
         "joint_names": list(model.joint_names),
         "activation": run["activation"],

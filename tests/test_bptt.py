@@ -73,6 +73,13 @@ def test_boomd_train_algo_bptt_writes_a_run(tmp_path):
     assert run["algo"] == "bptt" and run["seed"] == 5 and run["iterations"] == 3
     assert run["config"]["domain_randomization"] is True
     assert "boomd train --algo bptt" in run["command"]
+    assert run["limits_slew"] == "per_joint"  # the packaged limit layer it trained behind (the daemon checks it)
+    from boomd.model import load_model
+    from boomd.policy import load_policy
+    from learn.export import export_run
+
+    exported = export_run(out, tmp_path / "p.npz", load_model(None), onnx=False)
+    assert load_policy(exported["policy"], load_model(None)).metadata["limits_slew"] == "per_joint"
     for name in (RUN_LAYERS, "log.csv", "learning_curve.png", "checkpoint.pt"):
         assert (out / name).exists(), name
     rows = (out / "log.csv").read_text().splitlines()

@@ -668,3 +668,30 @@ def test_reset_after_a_frozen_encoder_waits_for_the_encoder_to_read(tmp_path, mo
         assert r.daemon.state.name == "IDLE", r.daemon.status_text()
     finally:
         r.close()
+
+
+@pytest.mark.parametrize("trained, warned", [("per_joint", True), ("direction", False), (None, False)])
+def test_a_policy_trained_behind_another_slew_mode_is_warned_about(tmp_path, model, trained, warned):
+    """A policy records the slew mode it trained behind (learn.bptt); the daemon says so at start
+    when its own `limits.slew` differs (a policy that records none is taken as it is)."""
+    import json
+
+    from boomd.policy import resolve_policy_path
+
+    arrays = dict(np.load(resolve_policy_path("default"), allow_pickle=False))
+    meta = json.loads(str(arrays["metadata"]))
+    meta["limits_slew"] = trained
+    arrays["metadata"] = np.array(json.dumps(meta))
+    policy = tmp_path / "policy.npz"
+    np.savez(policy, **arrays)
+    r = Rig(tmp_path, model, controller=f"policy:{policy}", limits={"slew": "direction"})
+    try:
+        seen = []
+        r.daemon.on_event = lambda *args: seen.append(str(args[-1]))
+        r.open()
+        said = [t for t in seen if "trained behind limits.slew" in t]
+        assert bool(said) == warned, seen
+        if warned:
+            assert "per_joint" in said[0] and "slews direction" in said[0]
+    finally:
+        r.close()

@@ -36,6 +36,11 @@ class Controller(ABC):
         (the daemon computes it every cycle for its errors and log), so FK runs once a cycle;
         `previous` is the rate command sent last cycle (what the valves are still acting on)."""
 
+    def trained_behind(self) -> dict:
+        """The limit layer's settings a learned controller was trained behind (e.g. {"slew": "per_joint"}),
+        as far as it records them; {} for one that was not trained (or records nothing)."""
+        return {}
+
     def describe(self) -> dict:
         return {"name": self.name}
 

@@ -126,6 +126,9 @@ class Finisher(Controller):
     def policy(self):  # the daemon logs a policy's identity through the controller
         return getattr(self.inner, "policy", None)
 
+    def trained_behind(self) -> dict:
+        return self.inner.trained_behind()
+
     def describe(self) -> dict:
         return {**self.inner.describe(), "name": self.name, "finish": "on", "finish_enter_mm":
                 f"{self.p.enter_collar_mm:g}/{self.p.enter_toe_mm:g}"}
