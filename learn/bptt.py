@@ -122,6 +122,9 @@ class BpttConfig:
     noise_counts: int = EncoderParams().noise_counts
     control_hz: float = CONTROL_HZ    # the rate the policy is trained at (recorded in the policy file)
     limit_layer: bool = True          # every command through boomd.limits.bound (rate, slew, braking) as on the machine
+    # changes to the packaged daemon config the limit layer is built from (`boomd demo --set`'s form), e.g.
+    # ["limits.slew=direction"]: to train behind the output stage a machine will run with them
+    output_settings: list = field(default_factory=list)
     compensation: bool = False        # the randomised rollouts also through the packaged daemon's deadband compensation
     previous_command: bool = False    # the observation carries the last sent rates (the daemon supplies them)
     face_observation: bool = False    # the observation carries the bit's gap to the seek's face plane (task.ObservationLayout.face_gap)
@@ -438,7 +441,7 @@ class Trainer:
         self.sched = torch.optim.lr_scheduler.CosineAnnealingLR(self.opt, T_max=max(1, cfg.iterations), eta_min=final)
         self.roll = Rollouts(model, cfg, self.rng)
         self.dt = 1.0 / cfg.control_hz
-        self.limits, comp = packaged_output_stage(model, self.dt)
+        self.limits, comp = packaged_output_stage(model, self.dt, cfg.output_settings)
         as_tensor = lambda a: torch.as_tensor(np.asarray(a, float), dtype=torch.float64)  # noqa: E731
         self.limits = self.limits.to(as_tensor)
         self.compensation = comp.to(as_tensor) if (cfg.compensation and comp is not None) else None
@@ -991,6 +994,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--value-gate-mm", type=float, default=d.value_gate_mm,
                    help="the value counts where the window ends with collar + toe error above this (default %(default)s)")
     p.add_argument("--no-limit-layer", dest="limit_layer", action="store_false", help="train without boomd.limits in the loop")
+    p.add_argument("--set", dest="output_settings", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="a change to the packaged daemon config the limit layer is built from, e.g. limits.slew=direction "
+                        "(repeatable; recorded, and the policy records the slew mode it trained behind)")
     p.add_argument("--eval-every", type=int, default=d.eval_every)
     p.add_argument("--eval-targets", type=int, default=d.eval_targets)
     p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)

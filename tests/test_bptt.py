@@ -453,3 +453,22 @@ def test_value_weight_adds_the_critics_discounted_value_at_the_windows_end(model
     assert loss.item() == pytest.approx((discounted.mean() / cfg.window).item(), rel=1e-9)
     with pytest.raises(BoomdError, match="value_gamma"):
         Trainer(tiny(value_weight=1.0, value_gamma=1.0), model, tmp_path / "g")
+
+
+def test_output_settings_train_behind_the_limit_layer_they_name(model, tmp_path):
+    """`--set limits.slew=direction`: the trainer's limit layer is the packaged one with that change
+    (the very `boomd.limits.bound` the daemon runs); a setting the daemon config lacks is refused."""
+    from boomd.errors import ValidationError
+    from boomd.limits import bound
+
+    trainer = Trainer(tiny(output_settings=["limits.slew=direction"]), model, tmp_path / "d")
+    assert trainer.limits.slew == "direction"
+    assert Trainer(tiny(), model, tmp_path / "p").limits.slew == "per_joint"
+    rated = torch.zeros(1, model.n_joints, dtype=torch.float64)
+    rated[0, 0], rated[0, 2] = 0.2 * model.a_max[0], model.a_max[2]
+    q = torch.as_tensor((model.q_min + model.q_max) / 2, dtype=torch.float64).unsqueeze(0)
+    zero = torch.zeros_like(rated)
+    sent = bound(trainer.limits, rated, q, zero, zero, xp=torch)[1]
+    assert float(sent[0, 0] / sent[0, 2]) == pytest.approx(float(rated[0, 0] / rated[0, 2]))  # the asked direction
+    with pytest.raises(ValidationError, match="limits.jerk"):
+        Trainer(tiny(output_settings=["limits.jerk=1"]), model, tmp_path / "bad")
