@@ -472,3 +472,27 @@ def test_output_settings_train_behind_the_limit_layer_they_name(model, tmp_path)
     assert float(sent[0, 0] / sent[0, 2]) == pytest.approx(float(rated[0, 0] / rated[0, 2]))  # the asked direction
     with pytest.raises(ValidationError, match="limits.jerk"):
         Trainer(tiny(output_settings=["limits.jerk=1"]), model, tmp_path / "bad")
+
+
+def test_funnel_costs_a_bit_nearer_the_face_than_the_cone_and_nothing_behind_it(model, tmp_path):
+    """--funnel-weight: per mm by which the bit is nearer the face plane than funnel_slope × its distance
+    from the collar along the face (y, z); nothing on or behind that cone, nothing once at the collar."""
+    from boomd.kinematics import Pose, forward
+
+    trainer = Trainer(tiny(funnel_weight=2.0, funnel_slope=0.1, smooth_weight=0.0, face_weight=0.0), model, tmp_path / "f")
+    q = torch.as_tensor(model.home, dtype=torch.float64).unsqueeze(0)
+    pose = forward(model, q, xp=torch)
+    tip = pose.tip_mm[0]
+    u = torch.zeros(1, model.n_joints, dtype=torch.float64)
+
+    def cost(collar_offset, start_x):
+        collar = (tip + torch.tensor(collar_offset, dtype=torch.float64)).unsqueeze(0)
+        dc = torch.linalg.norm(pose.tip_mm - collar, dim=-1)
+        return float(trainer.extra_cost(Pose(pose.frames), dc, u, u, collar, torch.tensor([start_x], dtype=torch.float64)))
+
+    # the collar 500 mm along the face and 20 mm in front of the bit: the cone wants 50 mm, 30 are missing
+    assert cost([20.0, 500.0, 0.0], -1e9) == pytest.approx(2.0 * 30.0)
+    assert cost([60.0, 0.0, 500.0], -1e9) == 0.0  # 60 mm behind the plane: on the safe side of the cone
+    assert cost([0.0, 5.0, 0.0], -1e9) == 0.0  # within 10 mm of the collar: aligned, the cone no longer applies
+    # the plane is where the seek began when that is further than the collar (a start on the face)
+    assert cost([-100.0, 500.0, 0.0], float(tip[0])) == pytest.approx(2.0 * 50.0)
