@@ -130,9 +130,9 @@ class BpttConfig:
     face_observation: bool = False    # the observation carries the bit's gap to the seek's face plane (task.ObservationLayout.face_gap)
     smooth_weight: float = 0.02       # cost per step of ‖(u − u_prev)/a_max‖²: no jitter for the valves
     face_weight: float = 0.05         # cost per step and mm of the bit past the face plane before the collar is reached
-    # cost per step and mm of the bit nearer the face plane than funnel_slope × its distance from the collar along
+    # cost per step and mm of the bit nearer the collar's x than funnel_slope × its distance from the collar along
     # the face (y, z) before the collar is reached: the bit comes in on a cone around the collar, as a straight
-    # Cartesian approach does, rather than reaching the plane early and sliding along it (the slow moves of v7)
+    # Cartesian approach does, rather than reaching the collar's x early and sliding along it (v7's slow moves)
     funnel_weight: float = 0.0
     funnel_slope: float = 0.1
     # cost per step and joint of how deep it is into the last range_margin of its range (0 outside, 1 at
@@ -506,7 +506,7 @@ class Trainer:
         past = torch.relu(pose.tip_mm[:, 0] - plane) * seeking
         cost = self.cfg.smooth_weight * jerk + self.cfg.face_weight * past
         if self.cfg.funnel_weight > 0.0:
-            cost = cost + self.cfg.funnel_weight * self.funnel_gap(pose, collar, plane) * seeking
+            cost = cost + self.cfg.funnel_weight * self.funnel_gap(pose, collar) * seeking
         push = request is not None and self.cfg.range_push_weight > 0.0
         if q is not None and (self.cfg.range_weight > 0.0 or push):
             r = self.roll
@@ -519,11 +519,12 @@ class Trainer:
                 cost = cost + self.cfg.range_push_weight * (depth.detach() * torch.relu(toward)).sum(-1)
         return cost
 
-    def funnel_gap(self, pose: Pose, collar, plane):
-        """mm by which the bit is nearer the face plane than funnel_slope × its distance from the collar
-        along the face (0 on or behind that cone)."""
+    def funnel_gap(self, pose: Pose, collar):
+        """mm by which the bit is nearer the collar's x than funnel_slope × its distance from the collar
+        along the face (0 on or behind that cone). The collar's, not the seek's face plane: a seek that
+        starts further out than its collar (an uneven face) still comes in on the cone around the collar."""
         along_face = _norm(pose.tip_mm[:, 1:] - collar[:, 1:])
-        return torch.relu(pose.tip_mm[:, 0] - (plane - self.cfg.funnel_slope * along_face))
+        return torch.relu(pose.tip_mm[:, 0] - (collar[:, 0] - self.cfg.funnel_slope * along_face))
 
     def time_to_go(self, q, dc, dp):
         """Steps the slowest joint still needs to the rollout's goal posture (a soft max), where the time
@@ -961,7 +962,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--precision-scale-mm", type=float, default=d.precision_scale_mm)
     p.add_argument("--face-weight", type=float, default=d.face_weight)
     p.add_argument("--funnel-weight", type=float, default=d.funnel_weight,
-                   help="cost per mm of the bit nearer the face plane than --funnel-slope × its distance from the collar "
+                   help="cost per mm of the bit nearer the collar's x than --funnel-slope × its distance from the collar "
                         "along the face, while seeking (default %(default)s: off)")
     p.add_argument("--funnel-slope", type=float, default=d.funnel_slope)
     p.add_argument("--range-weight", type=float, default=d.range_weight,

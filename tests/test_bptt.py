@@ -475,7 +475,7 @@ def test_output_settings_train_behind_the_limit_layer_they_name(model, tmp_path)
 
 
 def test_funnel_costs_a_bit_nearer_the_face_than_the_cone_and_nothing_behind_it(model, tmp_path):
-    """--funnel-weight: per mm by which the bit is nearer the face plane than funnel_slope × its distance
+    """--funnel-weight: per mm by which the bit is nearer the collar's x than funnel_slope × its distance
     from the collar along the face (y, z); nothing on or behind that cone, nothing once at the collar."""
     from boomd.kinematics import Pose, forward
 
@@ -494,5 +494,6 @@ def test_funnel_costs_a_bit_nearer_the_face_than_the_cone_and_nothing_behind_it(
     assert cost([20.0, 500.0, 0.0], -1e9) == pytest.approx(2.0 * 30.0)
     assert cost([60.0, 0.0, 500.0], -1e9) == 0.0  # 60 mm behind the plane: on the safe side of the cone
     assert cost([0.0, 5.0, 0.0], -1e9) == 0.0  # within 10 mm of the collar: aligned, the cone no longer applies
-    # the plane is where the seek began when that is further than the collar (a start on the face)
-    assert cost([-100.0, 500.0, 0.0], float(tip[0])) == pytest.approx(2.0 * 50.0)
+    # the cone is the collar's, even where the seek began further out (an uneven face): 100 mm inside the collar's
+    # x, 500 mm along the face, is 150 mm nearer than the cone's 50 mm behind
+    assert cost([-100.0, 500.0, 0.0], float(tip[0]) + 300.0) == pytest.approx(2.0 * 150.0)
