@@ -55,7 +55,7 @@ import numpy as np
 
 from boomd.controllers import make_controller
 from boomd.evaluate import make_backend, run_hole
-from boomd.kinematics import forward
+from boomd.kinematics import forward, jacobian
 from boomd.model import load_model
 from boomd.plans import load_plan
 
@@ -106,6 +106,50 @@ print("the hole's direction and the bit up to the collar's depth first, and slid
 print("straight Cartesian approach (resolved-rate) comes in on a cone around the collar instead. `--funnel-weight` costs")
 print("the bit being nearer the collar's x than `--funnel-slope` × its distance from the collar along the face.\n")
 
+
+
+def last_300(spec, hole_id, start_q):
+    """Over the last 300 mm of collar error (first step under 300 mm to first under 20 mm): its steps and each
+    joint's share of the bit's motion toward the collar (J·Δq projected on the direction to the collar), in mm."""
+    hole = next(h for h in plan.holes if h.id == hole_id)
+    _, _, tr = run_hole(model, make_controller(spec, model), make_backend("limited", model), hole, np.array(start_q), 600)
+    cur, q = np.asarray(tr["current_mm"]), np.asarray(tr["q"])
+    t0 = next((t for t in range(len(cur)) if cur[t] < 300.0), None)
+    t1 = next((t for t in range(len(cur)) if cur[t] < 20.0), None)
+    if t0 is None or t1 is None:
+        return None, None
+    toward = np.zeros(model.n_joints)
+    for t in range(t0, t1):
+        to_collar = hole.collar_mm - forward(model, q[t]).tip_mm
+        toward += (jacobian(model, q[t], 0.0)[:3] * (q[t + 1] - q[t])[None, :]).T @ (to_collar / np.linalg.norm(to_collar))
+    return t1 - t0, toward
+
+
+print("Which joints close the last 300 mm of collar error on those moves: each joint's motion of the bit toward the collar")
+print("(+) or away from it (−), summed over the steps from the first under 300 mm to the first under 20 mm, in mm; the")
+print("net is what the joints together closed.\n")
+print("| hole | controller | steps | toward the collar mm (the joints that moved it so) | away mm (the joints that moved it so) | net mm |")
+print("|---|---|---:|---|---|---:|")
+gross_ratio, gross_rate = {}, {}
+names = [n for n in model.joint_names]
+for a, b in slow:
+    for spec, h in (("policy:default", a), ("resolved-rate", b)):
+        n, toward = last_300(spec, a["id"], h["start_q"])
+        if n is None:
+            continue
+        pos, neg = toward[toward > 0].sum(), -toward[toward < 0].sum()
+        gross_ratio.setdefault(spec, []).append((pos + neg) / max(pos - neg, 1e-9))
+        gross_rate.setdefault(spec, []).append((pos + neg) / n)
+        top = lambda sign: ", ".join(f"{names[j]} {toward[j]:+.0f}" for j in np.argsort(-sign * toward)[:3] if sign * toward[j] > 5)  # noqa: E731
+        print(f"| {a['id']} | `{spec}` | {n} | {pos:.0f} ({top(1)}) | {neg:.0f} ({top(-1)}) | {pos - neg:.0f} |")
+ratio = {k: float(np.median(v)) for k, v in gross_ratio.items()}
+rate = {k: float(np.median(v)) for k, v in gross_rate.items()}
+print(f"\nMedians over these moves: the joints' gross motion (toward + away) over the net, v7 {ratio['policy:default']:.1f}, "
+      f"resolved-rate {ratio['resolved-rate']:.1f}; the gross motion per step, v7 {rate['policy:default']:.1f} mm, resolved-rate "
+      f"{rate['resolved-rate']:.1f} mm. Near the hole, where v7 is slow, its boom joints carry the bit toward the collar while its")
+print("feed joints carry it back more than resolved-rate's do, and all of them move slower: both the cancelling and the")
+print("creep are in v7's commands: these runs have no valves and no keep-out, and the limit layer is the same for both.\n")
+
 print("| policy | plan, backend | steps to align | steps / bound | moves > 1.5 × resolved-rate | ε_current / ε_preview mm | face overshoot max mm |")
 print("|---|---|---:|---:|---:|---|---:|")
 
@@ -148,6 +192,9 @@ for r in runs:
         and home["steps_ratio_to_bound_mean"] <= 1.15,
     }
     failed = [k for k, ok in checks.items() if not ok]
-    print(f"- {r}: the rule set before its evaluations ran is " + ("met." if not failed else "not met (" + "; ".join(failed) + "); v7 stays shipped."))
+    print(f"- {r}, against v7: HIL steps / bound {base_on['steps_ratio_to_bound_mean']:.2f} → {on['steps_ratio_to_bound_mean']:.2f}, "
+          f"face overshoot with the keep-out off {base_off['face_overshoot_mm_max']:.3g} → {off['face_overshoot_mm_max']:.3g} mm, "
+          f"from home {home['eps_current_mm']:.3g} / {home['eps_preview_mm']:.3g} mm at {home['steps_ratio_to_bound_mean']:.2f} × bound. "
+          "The rule set before its evaluations ran is " + ("met." if not failed else "not met (" + "; ".join(failed) + "); v7 stays shipped."))
 PYEOF
 echo "wrote $D/README.md" >&2
