@@ -58,7 +58,7 @@ CONFIG_VERSION = 3  # the layout of keys this boomd reads; a file without `versi
 #   added:   new keys or whole new sections
 #   implied: for added keys, the value that does what the boomd before them did (no such key = this):
 #            a log written by that daemon replays under this one with them (`upgrade_logged`)
-CONFIG_CHANGES: dict[int, dict[str, tuple]] = {
+CONFIG_CHANGES: dict[int, dict[str, Any]] = {
     2: {
         "renamed": (
             ("limits.valve_lag_s", ("actuator.lag_s",)),
@@ -70,7 +70,8 @@ CONFIG_CHANGES: dict[int, dict[str, tuple]] = {
                   "logging.keep_mb", "logging.keep_days", "foxglove", "rig_pose", "timing.clock",
                   "feedback.bad_window_ms", "feedback.max_bad_in_window", "feedback.motion_window_ms",
                   "feedback.motion_min_fraction"),  # foxglove: optional, off when absent
-    },    3: {
+    },
+    3: {
         "added": ("limits.slew",),
         "implied": {"limits.slew": "per_joint"},
     },

@@ -181,7 +181,8 @@ class Daemon:
         watchdog = self.notifier.watchdog_interval_s()
         if watchdog is not None and watchdog < 3 * self.dt / self.clock.scale:
             self._event(3, f"systemd WatchdogSec {watchdog:g} s is under three cycles: expect restarts")
-        trained = self.controller.trained_behind().get("slew")
+        # what the controller records of the limit layer it trained behind (a duck-typed one: nothing)
+        trained = getattr(self.controller, "trained_behind", dict)().get("slew")
         if trained is not None and trained != self.limit_params.slew:
             self._event(3, f"the policy was trained behind limits.slew: {trained}, this daemon slews {self.limit_params.slew}: "
                            "it meets another limit layer than it learned with")

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from boomd.config import packaged_precision_mm
+from boomd.errors import BoomdError
 from boomd.bound import UnreachableHole, cached_time_optimal
 from boomd.controllers import Controller
 from boomd.kinematics import forward
@@ -18,6 +19,7 @@ from boomd.task import ALIGN_TOL_MM, HORIZON, KinematicBoom, episode_metrics, ho
 
 STARTS = ("home", "sequential")
 BACKENDS = ("kinematic", "limited", "mujoco")
+LIMIT_LAYER_SECTIONS = ("limits", "actuator")  # the daemon config sections boomd.limits.LimitParams is built from
 
 
 class LimitedKinematicBoom(KinematicBoom):
@@ -47,7 +49,11 @@ class LimitedKinematicBoom(KinematicBoom):
 def make_backend(name: str, model: BoomModel, settings=()):
     """`settings`: daemon config changes for the `limited` backend's limit layer (`boomd eval --set`)."""
     if settings and name != "limited":
-        raise ValueError(f"--set changes the daemon config's limit layer, which only the limited backend runs (not {name})")
+        raise BoomdError(f"--set changes the daemon config's limit layer, which only the limited backend runs (not {name})")
+    ignored = [s for s in settings if s.partition(".")[0] not in LIMIT_LAYER_SECTIONS]
+    if ignored:
+        raise BoomdError(f"--set {ignored[0]}: the limited backend runs the limit layer alone, built from "
+                         f"{' and '.join(LIMIT_LAYER_SECTIONS)}; this setting would have no effect there")
     if name == "kinematic":
         return KinematicBoom(model)
     if name == "limited":

@@ -29,6 +29,16 @@ Order per cycle, per joint:
    chatter at zero; then the final bound of 2–4 again, so no frame exceeds a_max, the slew
    limit or the braking bound whatever the compensation asked.
 
+With `direction` the braking bound (step 4) still assumes each joint can ramp down at its own step;
+the slew scaling may ramp a joint slower than that, and then braking's per-joint cut is what slows
+it (the position guarantee stands, as the property tests check in both modes; the change's
+direction is then not kept). In the keep-out (step 5) the active set ends after one pass where the
+slew scales the projected command (every joint then differs from the projection) and the final
+scaling covers the rest: still behind the plane, but less of the sideways motion is kept than in
+`per_joint`. `ramp_down` is exact for either mode without compensation; with it, under `direction`,
+a joint released below its floor jumps to zero without rescaling the others (exact while the
+floor is under one slew step, as at the packaged 10 Hz).
+
 Steps 2–4 are written once for numpy and torch (`xp`): the daemon runs them, and so does the
 differentiable trainer, so a policy learns with the layer it will meet.
 """

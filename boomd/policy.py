@@ -292,7 +292,13 @@ class PolicyController(Controller):
         return self.policy.rates(obs)
 
     def trained_behind(self) -> dict:
-        slew = self.policy.metadata.get("limits_slew")  # learn.bptt records it; RL trainers run no limit layer
+        meta = self.policy.metadata
+        slew = meta.get("limits_slew")  # learn.bptt records it; RL trainers run no limit layer
+        if "limits_slew" not in meta and meta.get("algo") == "bptt" and (meta.get("config") or {}).get("limit_layer", True):
+            # exported before policies recorded it (v7 and earlier): the only slew the layer had then
+            from boomd.config import CONFIG_CHANGES
+
+            slew = CONFIG_CHANGES[3]["implied"]["limits.slew"]
         return {"slew": slew} if slew is not None else {}
 
     def describe(self) -> dict:

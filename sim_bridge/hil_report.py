@@ -26,6 +26,8 @@ IDEAL_BRIDGE = "sim_bridge/data/bridge-ideal.yaml"
 # The precision issue's must-show for the HIL loop (what the runs are judged against, not a result).
 TARGETS = {"eps_current_mm": 0.5, "eps_preview_mm": 0.8, "worst_mm": 1.5, "daemon_aligned_fraction": 1.0,
            "steps_ratio_to_bound_mean": 1.5, "face_overshoot_mm_max": 0.5}
+# ... and for the kinematic `boomd eval` of the shipped policy on the held-out 100-hole plan from home.
+KINEMATIC_TARGETS = {"eps_current_mm": 0.05, "eps_preview_mm": 0.05, "aligned_fraction": 1.0, "steps_ratio_to_bound_mean": 1.15}
 
 
 @dataclass(frozen=True)

@@ -670,17 +670,21 @@ def test_reset_after_a_frozen_encoder_waits_for_the_encoder_to_read(tmp_path, mo
         r.close()
 
 
-@pytest.mark.parametrize("trained, warned", [("per_joint", True), ("direction", False), (None, False)])
+@pytest.mark.parametrize("trained, warned", [("per_joint", True), ("direction", False), (None, False), ("absent", True)])
 def test_a_policy_trained_behind_another_slew_mode_is_warned_about(tmp_path, model, trained, warned):
     """A policy records the slew mode it trained behind (learn.bptt); the daemon says so at start
-    when its own `limits.slew` differs (a policy that records none is taken as it is)."""
+    when its own `limits.slew` differs. One that records null trained behind none (an RL trainer);
+    a learn.bptt policy exported before the record (the shipped v7: "absent") trained per joint."""
     import json
 
     from boomd.policy import resolve_policy_path
 
     arrays = dict(np.load(resolve_policy_path("default"), allow_pickle=False))
     meta = json.loads(str(arrays["metadata"]))
-    meta["limits_slew"] = trained
+    if trained == "absent":
+        assert meta["algo"] == "bptt" and "limits_slew" not in meta  # the shipped policy, as it is
+    else:
+        meta["limits_slew"] = trained
     arrays["metadata"] = np.array(json.dumps(meta))
     policy = tmp_path / "policy.npz"
     np.savez(policy, **arrays)

@@ -99,3 +99,20 @@ def test_limited_backend_puts_the_limit_layer_between_the_controller_and_the_kin
     hole = Hole("H", np.array([6800.0, 0.0, 0.0]), np.array([9800.0, 0.0, 0.0]))
     _, _, trace = run_hole(model, Push(model), make_backend("limited", model), hole, start, max_steps=60)
     assert trace["rates"][0, 2] == pytest.approx(-p.slew_step[2]) and trace["rates"][-1, 2] == 0.0
+
+
+def test_set_changes_the_limited_backends_limit_layer_and_is_refused_where_it_would_do_nothing(model):
+    """`boomd eval --set`: the limited backend's limit layer with the change (recorded in the result);
+    on another backend, or for a section the limit layer is not built from, a clear refusal."""
+    from boomd.evaluate import make_backend
+
+    assert make_backend("limited", model, ["limits.slew=direction"]).limits.slew == "direction"
+    assert make_backend("limited", model).limits.slew == "per_joint"
+    with pytest.raises(BoomdError, match="only the limited backend"):
+        make_backend("kinematic", model, ["limits.slew=direction"])
+    with pytest.raises(BoomdError, match="output.keep_out=false.*no effect"):
+        make_backend("limited", model, ["output.keep_out=false"])
+    plan = Plan("one", load_plan().holes[:1])
+    result = evaluate(model, plan, make_controller("resolved-rate", model), backend="limited", max_steps=20,
+                      progress=False, bound=False, settings=["limits.slew=direction"])
+    assert result["settings"] == ["limits.slew=direction"]

@@ -214,6 +214,9 @@ class _FaultyPolicy:
         self.a_max, self.mode, self.factor = np.asarray(a_max, float), mode, factor
         self.name = f"{getattr(inner, 'name', 'controller')} ({mode} from {at_s:g} s)"
 
+    def trained_behind(self) -> dict:
+        return getattr(self.inner, "trained_behind", dict)()
+
     def reset(self, q, hole) -> None:
         self.inner.reset(q, hole)
 

@@ -58,6 +58,7 @@ from boomd.evaluate import make_backend, run_hole
 from boomd.kinematics import forward, jacobian
 from boomd.model import load_model
 from boomd.plans import load_plan
+from sim_bridge.hil_report import KINEMATIC_TARGETS, TARGETS
 
 D, runs = Path(sys.argv[1]), sys.argv[2:]
 model = load_model(None)
@@ -100,11 +101,11 @@ for a, b in slow:
     fmt = lambda x: "-" if x is None else f"{x:.0f}"  # noqa: E731
     print(f"| {a['id']} | {a['time_optimal_steps']} | {steps(a)} | {steps(b)} | {toe} | {fmt(collar_then)} | "
           f"{fmt(behind)} | {fmt(along)} | {collar} |")
-print(f"\nOn {late} of these {len(slow)} the toe is aligned while the collar is still more than 100 mm away, and on {sliding} of")
-print("those the bit is then within 20 mm of the collar's x (in front of it, where negative): the policy brings the feed onto")
-print("the hole's direction and the bit up to the collar's depth first, and slides the collar in along the face after. A")
-print("straight Cartesian approach (resolved-rate) comes in on a cone around the collar instead. `--funnel-weight` costs")
-print("the bit being nearer the collar's x than `--funnel-slope` × its distance from the collar along the face.\n")
+print(f"\nOn {late} of these {len(slow)} the toe error is under 20 mm while the collar is still more than 100 mm away (the feed")
+print(f"pivoted about the toe, off the hole's axis), and on {sliding} of those the bit is then within 20 mm of the collar's x")
+print("(a negative figure: in front of it): the bit reaches the collar's depth early and the collar is closed along the face")
+print("after. `--funnel-weight` costs the bit being nearer the collar's x than `--funnel-slope` × its distance from the")
+print("collar along the face, so that it comes in on a cone around the collar instead.\n")
 
 
 
@@ -146,9 +147,10 @@ ratio = {k: float(np.median(v)) for k, v in gross_ratio.items()}
 rate = {k: float(np.median(v)) for k, v in gross_rate.items()}
 print(f"\nMedians over these moves: the joints' gross motion (toward + away) over the net, v7 {ratio['policy:default']:.1f}, "
       f"resolved-rate {ratio['resolved-rate']:.1f}; the gross motion per step, v7 {rate['policy:default']:.1f} mm, resolved-rate "
-      f"{rate['resolved-rate']:.1f} mm. Near the hole, where v7 is slow, its boom joints carry the bit toward the collar while its")
-print("feed joints carry it back more than resolved-rate's do, and all of them move slower: both the cancelling and the")
-print("creep are in v7's commands: these runs have no valves and no keep-out, and the limit layer is the same for both.\n")
+      f"{rate['resolved-rate']:.1f} mm. In the last 300 mm, where v7 is slow, its boom joints mostly carry the bit toward the collar")
+print("while its feed joints carry it back, more of it cancelled than in resolved-rate's moves, and the bit's gross motion")
+print("per step is smaller. These runs have no valves and no keep-out; the limit layer is the same for both controllers,")
+print("and whether it cut v7's requests there is not measured here.\n")
 
 print("| policy | plan, backend | steps to align | steps / bound | moves > 1.5 × resolved-rate | ε_current / ε_preview mm | face overshoot max mm |")
 print("|---|---|---:|---:|---:|---|---:|")
@@ -183,13 +185,14 @@ for r in runs:
         continue
     on_all, off, home = (load(p) for p in paths)
     on, off, home = on_all["summary"], off["summary"], home["summary"]
-    checks = {
-        "HIL steps / bound below v7's": on["steps_ratio_to_bound_mean"] < base_on["steps_ratio_to_bound_mean"],
-        "face overshoot (keep-out off) below v7's": off["face_overshoot_mm_max"] < base_off["face_overshoot_mm_max"],
-        "HIL accuracy targets": on["eps_current_mm"] <= 0.5 and on["eps_preview_mm"] <= 0.8
-        and max(on["eps_current_mm_max"], on["eps_preview_mm_max"]) <= 1.5 and all(h["daemon_aligned"] for h in on_all["holes"]),
-        "from home ≤ 0.05 / 0.05 mm at ≤ 1.15 × bound": home["eps_current_mm"] <= 0.05 and home["eps_preview_mm"] <= 0.05
-        and home["steps_ratio_to_bound_mean"] <= 1.15,
+    t, k = TARGETS, KINEMATIC_TARGETS  # the precision issue's (sim_bridge.hil_report)
+    checks = {  # each named by how it fails
+        "HIL steps / bound not below v7's": on["steps_ratio_to_bound_mean"] < base_on["steps_ratio_to_bound_mean"],
+        "face overshoot (keep-out off) not below v7's": off["face_overshoot_mm_max"] < base_off["face_overshoot_mm_max"],
+        "HIL accuracy targets missed": on["eps_current_mm"] <= t["eps_current_mm"] and on["eps_preview_mm"] <= t["eps_preview_mm"]
+        and max(on["eps_current_mm_max"], on["eps_preview_mm_max"]) <= t["worst_mm"] and all(h["daemon_aligned"] for h in on_all["holes"]),
+        "from home targets missed": home["eps_current_mm"] <= k["eps_current_mm"] and home["eps_preview_mm"] <= k["eps_preview_mm"]
+        and home["aligned_fraction"] >= k["aligned_fraction"] and home["steps_ratio_to_bound_mean"] <= k["steps_ratio_to_bound_mean"],
     }
     failed = [k for k, ok in checks.items() if not ok]
     print(f"- {r}, against v7: HIL steps / bound {base_on['steps_ratio_to_bound_mean']:.2f} → {on['steps_ratio_to_bound_mean']:.2f}, "
