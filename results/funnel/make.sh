@@ -12,9 +12,11 @@
 #   python -m learn.bptt --out runs/time/RUN --seed SEED --lr 2e-4 --domain-randomization --dr-fraction 0.75
 #     --compensation --previous-command --dr-deadband-gradient straight-through --precision-scale-mm 0.25
 #     --sequential-fraction 0.8 --distance-weight 30 --iterations 1500 --eval-every 500
-#     --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound
-#     --face-observation --face-weight 10.0 --funnel-weight W --funnel-slope S
-#   RUN bu-w30-f10-n05: SEED 430, W 0.5, S 0.1
+#     --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-per-move --time-goal bound
+#     --face-observation --face-weight 10.0 --funnel-weight W --funnel-slope S --time-weight T
+#   RUN bu-w30-f10-n05: SEED 430, W 0.5, S 0.1, T 30 (the first)
+#   RUN bu-w60-f10-n05: SEED 431, W 0.5, S 0.1, T 60 (the first was slower: twice the time cost)
+#   RUN bu-w30-f10-n025: SEED 432, W 0.25, S 0.05, T 30 (a milder cone)
 # Decided before their evaluations ran: a run replaces v7 only if, through HIL on the held-out plan with the packaged
 # output stage, its steps / bound and its face overshoot with the keep-out off both fall below v7's, the HIL accuracy
 # targets hold, and from home (100 held-out holes, kinematic) ε stays ≤ 0.05 / 0.05 mm at ≤ 1.15 × the bound.
@@ -24,7 +26,7 @@ PY=.venv/bin/python
 D=results/funnel
 PLAN=$D/sampled-seed8086-n60.yaml
 HELDOUT=results/hil/heldout-seed606-n30.yaml
-RUNS=${RUNS:-"bu-w30-f10-n05"}
+RUNS=${RUNS:-"bu-w30-f10-n05 bu-w60-f10-n05 bu-w30-f10-n025"}
 if [ "${1:-}" = "--rerun" ]; then
   export OMP_NUM_THREADS=1
   mkdir -p $D/eval $D/policies $D/training
@@ -198,6 +200,7 @@ for r in runs:
     print(f"- {r}, against v7: HIL steps / bound {base_on['steps_ratio_to_bound_mean']:.2f} → {on['steps_ratio_to_bound_mean']:.2f}, "
           f"face overshoot with the keep-out off {base_off['face_overshoot_mm_max']:.3g} → {off['face_overshoot_mm_max']:.3g} mm, "
           f"from home {home['eps_current_mm']:.3g} / {home['eps_preview_mm']:.3g} mm at {home['steps_ratio_to_bound_mean']:.2f} × bound. "
-          "The rule set before its evaluations ran is " + ("met." if not failed else "not met (" + "; ".join(failed) + "); v7 stays shipped."))
+          "The rule set before its evaluations ran is " + ("met: the candidate to replace v7 (shipping is its own step: the policy "
+          "file, the model card, results/hil regenerated)." if not failed else "not met (" + "; ".join(failed) + "); v7 stays shipped."))
 PYEOF
 echo "wrote $D/README.md" >&2
