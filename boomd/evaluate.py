@@ -19,7 +19,6 @@ from boomd.task import ALIGN_TOL_MM, HORIZON, KinematicBoom, episode_metrics, ho
 
 STARTS = ("home", "sequential")
 BACKENDS = ("kinematic", "limited", "mujoco")
-LIMIT_LAYER_SECTIONS = ("limits", "actuator")  # the daemon config sections boomd.limits.LimitParams is built from
 
 
 class LimitedKinematicBoom(KinematicBoom):
@@ -50,10 +49,13 @@ def make_backend(name: str, model: BoomModel, settings=()):
     """`settings`: daemon config changes for the `limited` backend's limit layer (`boomd eval --set`)."""
     if settings and name != "limited":
         raise BoomdError(f"--set changes the daemon config's limit layer, which only the limited backend runs (not {name})")
-    ignored = [s for s in settings if s.partition(".")[0] not in LIMIT_LAYER_SECTIONS]
+    from boomd.limits import LimitParams
+
+    sections = LimitParams.CONFIG_SECTIONS
+    ignored = [s for s in settings if s.partition(".")[0] not in sections]
     if ignored:
         raise BoomdError(f"--set {ignored[0]}: the limited backend runs the limit layer alone, built from "
-                         f"{' and '.join(LIMIT_LAYER_SECTIONS)}; this setting would have no effect there")
+                         f"{' and '.join(sections)}; this setting would have no effect there")
     if name == "kinematic":
         return KinematicBoom(model)
     if name == "limited":

@@ -106,6 +106,8 @@ class LimitParams:
                    dt=float(dt), lag_s=float(lag_s), dead_time_s=float(dead_time_s) + float(feedback_age_s),
                    gain=1.0 + float(gain_error), slew=slew)
 
+    CONFIG_SECTIONS = ("limits", "actuator")  # the daemon config sections from_config reads (and timing's rate)
+
     @classmethod
     def from_config(cls, config, model) -> "LimitParams":
         """The daemon config's limits (`limits:`) and valve assumptions (`actuator:`), at its control period."""
@@ -290,14 +292,15 @@ def ramp_down(p: LimitParams, compensation: "Compensation | None", u_prev) -> np
     this ramp through the valves (the finish stage's prediction)."""
     u = np.asarray(u_prev, float)
     step = p.slew_step
-    ratio = float(np.max(np.abs(u) / step)) if u.any() else 0.0
-    cycles = int(np.ceil(ratio - 1e-12))
-    k = np.arange(1, cycles + 1, dtype=float)[:, None]
+    if not u.any():
+        return np.zeros((0, u.shape[0]))
+    ratio = float(np.max(np.abs(u) / step))  # cycles the slowest joint needs, in slew steps
+    k = np.arange(1, int(np.ceil(ratio - 1e-12)) + 1, dtype=float)[:, None]
     if p.slew == "direction":  # every joint down together, in as many cycles as the slowest needs
-        slewed = u * np.maximum(1.0 - k / ratio, 0.0) if cycles else k * u
+        slewed = u * np.maximum(1.0 - k / ratio, 0.0)
     else:
         slewed = np.sign(u) * np.maximum(np.abs(u) - k * step, 0.0)
-    if compensation is None or cycles == 0:
+    if compensation is None:
         return slewed
     lifted, _ = compensate(compensation, slewed, np.broadcast_to(np.sign(u).astype(np.int64), slewed.shape), p.rate_limit)
     return np.where(lifted != 0.0, lifted, slewed)  # a released step keeps the bare slew (the final bound's floor)

@@ -252,7 +252,9 @@ def export_run(run_dir, out_path, model: BoomModel, evals: list | None = None, o
         "boom_fingerprint": run["boom_fingerprint"],
         "control_hz": run.get("control_hz", CONTROL_HZ),
         "actuator_fingerprint": run.get("actuator_fingerprint"),
-        "limits_slew": run.get("limits_slew"),  # the limit layer's slew mode it trained behind (learn.bptt), or None
+        # the limit layer's slew mode it trained behind (learn.bptt; null: none), only where the run records it:
+        # an older run's policy leaves it out, and the runtime infers it (PolicyController.trained_behind)
+        **({"limits_slew": run["limits_slew"]} if "limits_slew" in run else {}),
         "boom_name": model.name,
         "joint_names": list(model.joint_names),
         "activation": run["activation"],

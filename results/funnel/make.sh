@@ -69,9 +69,20 @@ load = lambda p: json.loads(Path(p).read_text())  # noqa: E731
 v7, rr = load(D / "eval/policy-default-limited.json"), load(D / "eval/resolved-rate-limited.json")
 
 
+controllers, traces = {}, {}
+
+
+def run(spec, hole_id, start_q):
+    """(hole, trace) of one seek behind the limit layer, run once per controller and hole for both tables."""
+    if (spec, hole_id) not in traces:
+        hole = next(h for h in plan.holes if h.id == hole_id)
+        controller = controllers.setdefault(spec, make_controller(spec, model))
+        traces[spec, hole_id] = hole, run_hole(model, controller, make_backend("limited", model), hole, np.array(start_q), 600)[2]
+    return traces[spec, hole_id]
+
+
 def trace(spec, hole_id, start_q):
-    hole = next(h for h in plan.holes if h.id == hole_id)
-    _, _, tr = run_hole(model, make_controller(spec, model), make_backend("limited", model), hole, np.array(start_q), 600)
+    hole, tr = run(spec, hole_id, start_q)
     cur, pre = np.asarray(tr["current_mm"]), np.asarray(tr["preview_mm"])
     toe = next((t for t in range(len(pre)) if pre[t] < 20.0), None)
     collar = next((t for t in range(len(cur)) if cur[t] < 20.0), None)
@@ -114,8 +125,7 @@ print("collar along the face, so that it comes in on a cone around the collar in
 def last_300(spec, hole_id, start_q):
     """Over the last 300 mm of collar error (first step under 300 mm to first under 20 mm): its steps and each
     joint's share of the bit's motion toward the collar (J·Δq projected on the direction to the collar), in mm."""
-    hole = next(h for h in plan.holes if h.id == hole_id)
-    _, _, tr = run_hole(model, make_controller(spec, model), make_backend("limited", model), hole, np.array(start_q), 600)
+    hole, tr = run(spec, hole_id, start_q)
     cur, q = np.asarray(tr["current_mm"]), np.asarray(tr["q"])
     t0 = next((t for t in range(len(cur)) if cur[t] < 300.0), None)
     t1 = next((t for t in range(len(cur)) if cur[t] < 20.0), None)
