@@ -68,9 +68,10 @@ def residuals(model: BoomModel, q, collar_mm, toe_mm):
 
 
 def task_error(frames_of_q, collar_mm, toe_mm, length_mm):
-    """Task error (K, 6) = (collar − tip, toe − preview point) from FK frames (K, 9, 4, 4)."""
+    """Task error (K, 6) = (collar − tip, toe − preview point) from FK frames (K, 9, 4, 4); collar, toe
+    and length one hole's or one per row ((K, 3), (K,))."""
     tip = frames_of_q[:, 8, :3, 3]
-    preview = tip + length_mm * frames_of_q[:, 8, :3, 2]
+    preview = tip + np.asarray(length_mm, float)[..., None] * frames_of_q[:, 8, :3, 2]
     return np.concatenate([collar_mm - tip, toe_mm - preview], -1)
 
 
@@ -79,7 +80,7 @@ def error_and_jacobian(model: BoomModel, q, collar_mm, toe_mm, length_mm, frames
     pass (`frames_of_q`, when the caller ran it)."""
     f = frames(model, q) if frames_of_q is None else frames_of_q
     err = task_error(f, collar_mm, toe_mm, length_mm)
-    return err, jacobian_from_frames(model, f, np.full(q.shape[0], float(length_mm)))
+    return err, jacobian_from_frames(model, f, np.broadcast_to(np.asarray(length_mm, float), q.shape[:1]))
 
 
 def _damped_solve(jw, rhs):

@@ -48,6 +48,7 @@ from torch import nn
 
 from boomd import actuator, ik
 from boomd.bound import UnreachableHole, time_optimal, travel_steps
+from boomd.controllers.resolved_rate import ResolvedRate
 from boomd.actuator import EncoderParams, ValveParams, ValveRanges
 from boomd.errors import BoomdError
 from boomd.limits import bound, compensate, packaged_output_stage
@@ -62,6 +63,7 @@ ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
 TIME_GOALS = ("nearest", "bound")  # the time cost's goal posture (BpttConfig.time_goal)
 DISTANCE_FORMS = ("sum", "max")  # BpttConfig.distance_form
 MIN_MOVE_STEPS = 10.0  # time_per_move: a move counts as at least this long (a 3-step move would weigh 30x)
+EXPERTS = ("resolved-rate",)  # BpttConfig.expert: controllers with a batched task_fraction
 EVAL_SEED_OFFSET = 1_000_003  # the in-training evaluation targets never overlap the training targets
 
 
@@ -95,6 +97,15 @@ class BpttConfig:
     imitate: str = ""
     imitate_weight: float = 0.0
     imitate_batch: int = 1024
+    # learn from a feedback controller on the rollouts' own states (DAgger's labels, not recorded moves):
+    # per step, expert_weight times the squared difference between the actor's requested rates and the
+    # expert's (both over a_max, summed over joints), where the collar is nearer than expert_radius_mm.
+    # "resolved-rate" is the task part of boomd.controllers.resolved_rate (no null-space push), asked at the
+    # encoder posture the actor sees: near the hole v7's boom and feed joints cancel and the bit creeps
+    # (results/funnel), where resolved-rate closes the last 300 mm straight
+    expert: str = ""
+    expert_weight: float = 0.0
+    expert_radius_mm: float = 300.0
     hidden: list = field(default_factory=lambda: [256, 256])
     activation: str = "relu"
     representation: str = "dh-preview"
@@ -465,6 +476,11 @@ class Trainer:
                     for k in keys:
                         parts[k].append(data[k])
             self.demos = {k: torch.as_tensor(np.concatenate(v), dtype=torch.float64) for k, v in parts.items()}
+        self.expert = None
+        if cfg.expert_weight > 0.0:
+            if cfg.expert not in EXPERTS:
+                raise BoomdError(f"expert {cfg.expert!r}: expected one of {', '.join(EXPERTS)}")
+            self.expert = ResolvedRate(model, control_hz=cfg.control_hz)
         self.critic = self.critic_opt = None
         self.value_scale = None  # fixed at the first window: the critic's output unit, in summed cost
         if cfg.value_weight > 0.0:
@@ -518,6 +534,15 @@ class Trainer:
                 toward = torch.where(low < high, -request, request) / r.a_max
                 cost = cost + self.cfg.range_push_weight * (depth.detach() * torch.relu(toward)).sum(-1)
         return cost
+
+    def expert_cost(self, q_seen, pose, collar, toe, request):
+        """expert_weight × ‖(request − expert's rates)/a_max‖² per rollout, where the collar (at the posture
+        before the step) is nearer than expert_radius_mm; the expert's rates are labels (no gradient)."""
+        near = (_norm(pose.tip_mm.detach() - collar) < self.cfg.expert_radius_mm).double()
+        length = _norm(toe - collar)
+        fraction = self.expert.task_fraction(q_seen.numpy(), collar.numpy(), toe.numpy(), length.numpy())[0]
+        wanted = torch.as_tensor(fraction, dtype=torch.float64)
+        return self.cfg.expert_weight * near * ((request / self.roll.a_max - wanted) ** 2).sum(-1)
 
     def funnel_gap(self, pose: Pose, collar):
         """mm by which the bit is nearer the collar's x than funnel_slope × its distance from the collar
@@ -603,6 +628,7 @@ class Trainer:
                 obs = self.layout.build(model, q_seen, collar, toe, xp=torch, pose=Pose(pose.frames.detach()),
                                         previous=prev_u.detach(), face_x_mm=face)
             request = self.actor(obs.float()).double() * a_max
+            expert_cost = self.expert_cost(q_seen, pose, collar, toe, request) if self.expert is not None else 0.0
             u, engaged = self.output_stage(request, q, flow, prev_u, engaged, dr)
             step = u * self.dt
             if cfg.domain_randomization:
@@ -616,7 +642,7 @@ class Trainer:
             q = torch.maximum(torch.minimum(q + step, q_max), q_min)
             pose = forward(model, q, xp=torch)
             cost, dc, dp = self.step_cost(pose, collar, toe, u)
-            cost = cost + self.extra_cost(pose, dc, u, prev_u, collar, r.start_x, q, request)
+            cost = cost + self.extra_cost(pose, dc, u, prev_u, collar, r.start_x, q, request) + expert_cost
             if cfg.time_weight > 0.0:
                 cost = cost + cfg.time_weight * self.time_to_go(q, dc, dp)
             if cfg.align_weight > 0.0:
@@ -1002,6 +1028,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--imitate", default=d.imitate, help="face-respecting moves to learn from (python -m learn.face_bound demos; several files comma-separated)")
     p.add_argument("--imitate-weight", type=float, default=d.imitate_weight)
     p.add_argument("--imitate-batch", type=int, default=d.imitate_batch)
+    p.add_argument("--expert", default=d.expert, choices=("",) + EXPERTS,
+                   help="a feedback controller whose rates the actor learns on its own states near the hole")
+    p.add_argument("--expert-weight", type=float, default=d.expert_weight)
+    p.add_argument("--expert-radius-mm", type=float, default=d.expert_radius_mm,
+                   help="the expert's rates count where the collar is nearer than this")
     p.add_argument("--value-weight", type=float, default=d.value_weight,
                    help="a learned critic's value at each window's end, times this (0: none; then set --terminal-weight 0)")
     p.add_argument("--value-gamma", type=float, default=d.value_gamma)

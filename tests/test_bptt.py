@@ -497,3 +497,32 @@ def test_funnel_costs_a_bit_nearer_the_face_than_the_cone_and_nothing_behind_it(
     # the cone is the collar's, even where the seek began further out (an uneven face): 100 mm inside the collar's
     # x, 500 mm along the face, is 150 mm nearer than the cone's 50 mm behind
     assert cost([-100.0, 500.0, 0.0], float(tip[0]) + 300.0) == pytest.approx(2.0 * 150.0)
+
+
+def test_expert_costs_the_difference_from_resolved_rates_own_rates_inside_the_radius_only(model, tmp_path):
+    """--expert resolved-rate: per step, expert_weight × ‖(request − resolved-rate's task rates)/a_max‖² where
+    the collar is nearer than expert_radius_mm, and nothing further out; the labels are resolved-rate's own
+    command (its null-space push off) at the posture the actor sees, and carry no gradient."""
+    from boomd.controllers.resolved_rate import ResolvedRate
+    from boomd.kinematics import forward
+    from boomd.plans import Hole
+
+    trainer = Trainer(tiny(expert="resolved-rate", expert_weight=3.0, expert_radius_mm=300.0), model, tmp_path / "e")
+    q = torch.as_tensor(np.stack([model.home, model.home]), dtype=torch.float64)
+    pose = forward(model, q, xp=torch)
+    tip = pose.tip_mm.detach()
+    collar = tip + torch.tensor([[100.0, 50.0, 0.0], [100.0, 400.0, 0.0]], dtype=torch.float64)  # near, far
+    toe = collar + torch.tensor([1500.0, 0.0, 100.0], dtype=torch.float64)
+    request = torch.zeros(2, model.n_joints, dtype=torch.float64, requires_grad=True)
+    cost = trainer.expert_cost(q, pose, collar, toe, request)
+    hole = Hole("near", collar[0].numpy(), toe[0].numpy())
+    wanted = ResolvedRate(model, limit_gain=0.0).command(model.home, hole) / model.a_max
+    value = cost.detach().numpy()
+    assert value[0] == pytest.approx(3.0 * float(np.sum(wanted ** 2)), rel=1e-9)
+    assert value[0] > 0.1 and value[1] == 0.0
+    cost.sum().backward()  # the gradient reaches the request and pulls it toward the expert's rates
+    assert np.allclose(-request.grad[0].numpy() * model.a_max, 2 * 3.0 * wanted, rtol=1e-9)
+    with pytest.raises(BoomdError, match="expert 'nope'"):
+        Trainer(tiny(expert="nope", expert_weight=1.0), model, tmp_path / "bad")
+    row = trainer.train_step()
+    assert np.isfinite(row["loss"])

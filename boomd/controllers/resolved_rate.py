@@ -48,28 +48,37 @@ class ResolvedRate(Controller):
     def describe(self):
         return {"name": self.name, "gain_per_s": self.gain, "damping": self.damping, "limit_gain": self.limit_gain}
 
-    def command(self, q, hole, pose=None, previous=None):
+    def task_fraction(self, q, collar_mm, toe_mm, length_mm, frames_of_q=None):
+        """The task's rates as fractions of a_max for postures q (K, 8), one hole or one per row, before
+        the null-space push: (fraction (K, 8), weighted Jacobian (K, 6, 8), blocked (K, 8), error (K, 6)).
+        Batched so that a trainer can ask it for a whole set of rollouts at once (learn.bptt --expert)."""
         q = np.asarray(q, dtype=float)
         # (collar − tip, toe − preview point) and their 6×8 Jacobian from one FK pass (the caller's)
-        error, jac = error_and_jacobian(self.model, q[None], hole.collar_mm, hole.toe_mm, hole.length_mm,
-                                        frames_of_q=None if pose is None else pose.frames[None])
-        error = error[0]
+        error, jac = error_and_jacobian(self.model, q, collar_mm, toe_mm, length_mm, frames_of_q=frames_of_q)
         # Weight columns by a_max: solve for rates as fractions of each joint's top speed.
-        weighted = jac[0] * self.model.a_max
+        weighted = jac * self.model.a_max
         # Never ask for more than one cycle's worth of motion toward the target.
         wanted = error * min(self.gain, 1.0 / self.dt)
-        jjt = weighted @ weighted.T
-        damping = (self.damping * np.sqrt(np.trace(jjt) / 6.0)) ** 2
-        fraction = weighted.T @ np.linalg.solve(jjt + damping * np.eye(6), wanted)
+        jjt = weighted @ weighted.swapaxes(-1, -2)
+        damping = (self.damping * np.sqrt(np.trace(jjt, axis1=-2, axis2=-1) / 6.0)) ** 2
+        regularised = jjt + damping[:, None, None] * np.eye(6)
+        fraction = (weighted.swapaxes(-1, -2) @ np.linalg.solve(regularised, wanted[..., None]))[..., 0]
         # A joint at a limit can't move further out: drop that component and resolve again.
         blocked = ((q <= self.model.q_min) & (fraction < 0)) | ((q >= self.model.q_max) & (fraction > 0))
-        if blocked.any():
-            weighted[:, blocked] = 0.0
-            jjt = weighted @ weighted.T
-            fraction = weighted.T @ np.linalg.solve(jjt + damping * np.eye(6), wanted)
-        peak = np.max(np.abs(fraction))
-        if peak > 1.0:
-            fraction = fraction / peak
+        rows = np.flatnonzero(blocked.any(-1))
+        if rows.size:
+            weighted[rows] = np.where(blocked[rows, None, :], 0.0, weighted[rows])
+            w = weighted[rows]
+            again = w @ w.swapaxes(-1, -2) + damping[rows, None, None] * np.eye(6)
+            fraction[rows] = (w.swapaxes(-1, -2) @ np.linalg.solve(again, wanted[rows, :, None]))[..., 0]
+        peak = np.max(np.abs(fraction), axis=-1, keepdims=True)
+        fraction = np.where(peak > 1.0, fraction / np.maximum(peak, 1e-300), fraction)
+        return fraction, weighted, blocked, error
+
+    def command(self, q, hole, pose=None, previous=None):
+        q = np.asarray(q, dtype=float)
+        fraction, weighted, blocked, error = (a[0] for a in self.task_fraction(
+            q[None], hole.collar_mm, hole.toe_mm, hole.length_mm, frames_of_q=None if pose is None else pose.frames[None]))
         if self.limit_gain > 0.0:
             fade = min(1.0, float(np.linalg.norm(error)) / self.limit_fade_mm)
             fraction = fraction + self._null_motion(weighted, q, fraction, blocked, fade)
