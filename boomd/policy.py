@@ -261,6 +261,18 @@ def load_policy(path, model: BoomModel, layout: ObservationLayout | None = None,
     return Policy(layers, str(meta["activation"]), file_layout, scale, meta, sha, source)
 
 
+def trained_slew(meta: dict) -> str | None:
+    """The limit layer's slew mode (`limits.slew`) a policy was trained behind, from its metadata; None where
+    it ran behind none (the RL trainers)."""
+    slew = meta.get("limits_slew")  # learn.bptt records it
+    if "limits_slew" not in meta and meta.get("algo") == "bptt" and (meta.get("config") or {}).get("limit_layer", True):
+        # exported before policies recorded it (v7 and earlier): the only slew the layer had then
+        from boomd.config import CONFIG_CHANGES
+
+        slew = CONFIG_CHANGES[3]["implied"]["limits.slew"]
+    return slew
+
+
 @register("policy", prefix=True)
 class PolicyController(Controller):
     """`policy:PATH` (or `policy:default`): the exported network, one forward pass per cycle."""
@@ -292,13 +304,7 @@ class PolicyController(Controller):
         return self.policy.rates(obs)
 
     def trained_behind(self) -> dict:
-        meta = self.policy.metadata
-        slew = meta.get("limits_slew")  # learn.bptt records it; RL trainers run no limit layer
-        if "limits_slew" not in meta and meta.get("algo") == "bptt" and (meta.get("config") or {}).get("limit_layer", True):
-            # exported before policies recorded it (v7 and earlier): the only slew the layer had then
-            from boomd.config import CONFIG_CHANGES
-
-            slew = CONFIG_CHANGES[3]["implied"]["limits.slew"]
+        slew = trained_slew(self.policy.metadata)
         return {"slew": slew} if slew is not None else {}
 
     def describe(self) -> dict:

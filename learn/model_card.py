@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from boomd import paper
-from boomd.policy import read_policy_file
+from boomd.policy import read_policy_file, trained_slew
 
 
 def _fmt(x, spec=".3f"):
@@ -31,6 +31,15 @@ def eval_row(label: str, path: Path) -> str:
             f"{_fmt(s['steps_to_align_mean'], '.1f')} | {_fmt(s.get('steps_ratio_to_bound_mean'), '.3f')} | "
             f"{_fmt(s['moving_steps_integrated_mean'], '.1f')} / {_fmt(s['moving_steps_hierarchical_mean'], '.1f')} | "
             f"{_fmt(s['decision_ms_per_step'], '.4f')} |")
+
+
+def _output_stage_line(meta: dict) -> str:
+    slew = trained_slew(meta)
+    if slew is None:
+        return "- Trained behind no limit layer; the daemon's limits apply at run time all the same."
+    how = "recorded in the file" if "limits_slew" in meta else "not recorded in the file: the only mode the layer had then, which the runtime infers"
+    return (f"- Trained behind the packaged limit layer with `limits.slew: {slew}` ({how}); the daemon warns at start-up "
+            "when its config's `limits.slew` differs.")
 
 
 def render(policy_path: Path, evals: list[tuple[str, Path]], commands: list[str], notes: list[str],
@@ -59,6 +68,7 @@ def render(policy_path: Path, evals: list[tuple[str, Path]], commands: list[str]
         + "). Action: a ∈ [−1, 1]⁸ × a_max "
         f"({', '.join(f'{a:g} {u}/s' for a, u in zip(meta['action_scale'], meta['action_units']))}).",
         f"- Boom: `{meta['boom_name']}`, fingerprint `{meta['boom_fingerprint']}`; the runtime refuses the file for any other boom or observation layout.",
+        _output_stage_line(meta),
         f"- File: `{policy_path.as_posix()}` (sha256 `{sha}`, weights sha256 `{meta['weights_sha256']}`), "
         "an `.npz` read without pickle by `boomd/policy.py` (numpy only); ONNX twin "
         f"`{policy_path.with_suffix('.onnx').as_posix()}` checked against it to 1e-5.",
