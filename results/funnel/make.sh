@@ -24,6 +24,8 @@
 #     --expert resolved-rate --expert-weight E --expert-radius-mm 300
 #   RUN be-w10-r300: SEED 440, E 10
 #   RUN be-w30-r300: SEED 441, E 30
+#   RUN be-w10-r1000: SEED 442, E 10, --expert-radius-mm 1000 (be-w10-r300 met the rule: a wider reach for the labels)
+#   RUN be-w10-rall: SEED 443, E 10, --expert-radius-mm 1e9 (the labels on every step of the move)
 # Decided before their evaluations ran: a run replaces v7 only if, through HIL on the held-out plan with the packaged
 # output stage, its steps / bound and its face overshoot with the keep-out off both fall below v7's, the HIL accuracy
 # targets hold, and from home (100 held-out holes, kinematic) ε stays ≤ 0.05 / 0.05 mm at ≤ 1.15 × the bound.
@@ -33,7 +35,7 @@ PY=.venv/bin/python
 D=results/funnel
 PLAN=$D/sampled-seed8086-n60.yaml
 HELDOUT=results/hil/heldout-seed606-n30.yaml
-RUNS=${RUNS:-"bu-w30-f10-n05 bu-w60-f10-n05 bu-w30-f10-n025 be-w10-r300 be-w30-r300"}
+RUNS=${RUNS:-"bu-w30-f10-n05 bu-w60-f10-n05 bu-w30-f10-n025 be-w10-r300 be-w30-r300 be-w10-r1000 be-w10-rall"}
 if [ "${1:-}" = "--rerun" ]; then
   export OMP_NUM_THREADS=1
   mkdir -p $D/eval $D/policies $D/training
