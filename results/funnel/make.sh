@@ -29,6 +29,12 @@
 # Decided before their evaluations ran: a run replaces v7 only if, through HIL on the held-out plan with the packaged
 # output stage, its steps / bound and its face overshoot with the keep-out off both fall below v7's, the HIL accuracy
 # targets hold, and from home (100 held-out holes, kinematic) ε stays ≤ 0.05 / 0.05 mm at ≤ 1.15 × the bound.
+# The held-out plan has now judged several fine-tunes, so a winner is confirmed on a plan none has seen (decided
+# before it was drawn): among the runs that meet the rule, the one with the lowest HIL steps / bound (keep-out on)
+# is run through HIL on fresh-seed1225-n30.yaml (`boomd plan sample --seed 1225 --holes 30`, sequential), beside
+# v7 and resolved-rate; it is confirmed if there too its steps / bound and its face overshoot with the keep-out
+# off fall below v7's and the HIL accuracy targets hold (the daemon ALIGNED at precision on every hole).
+#   results/funnel/make.sh --confirm RUN    those runs, then the page
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 PY=.venv/bin/python
@@ -54,6 +60,20 @@ if [ "${1:-}" = "--rerun" ]; then
     for ko in true false; do
       $PY -m boomd demo --plan $HELDOUT --controller $spec --set output.keep_out=$ko --log-dir /tmp/funnel-$r-$ko \
           --json $D/eval/$r-hil-keepout-$ko.json --quiet > /dev/null
+    done
+  done
+fi
+FRESH=$D/fresh-seed1225-n30.yaml
+if [ "${1:-}" = "--confirm" ]; then
+  export OMP_NUM_THREADS=1
+  mkdir -p $D/fresh
+  [ -f $FRESH ] || $PY -m boomd plan sample --seed 1225 --holes 30 --out $FRESH > /dev/null
+  echo "$2" > $D/fresh/candidate
+  for c in policy:default policy:$D/policies/$2.npz resolved-rate; do
+    name=$(basename "${c#policy:}" .npz)
+    for ko in true false; do
+      $PY -m boomd demo --plan $FRESH --controller $c --set output.keep_out=$ko --log-dir /tmp/funnel-fresh-$name-$ko \
+          --json $D/fresh/$name-keepout-$ko.json --quiet > /dev/null
     done
   done
 fi
@@ -211,6 +231,7 @@ for name, (on, off, home) in hil.items():
         row(name, "held-out 100 from home, kinematic", load(home))
 print()
 base_on, base_off = load(hil["v7 (shipped)"][0])["summary"], load(hil["v7 (shipped)"][1])["summary"]
+winners = {}  # the runs that meet the rule: their HIL steps / bound
 for r in runs:
     paths = hil[r]
     if not all(Path(p).exists() for p in paths):
@@ -234,7 +255,53 @@ for r in runs:
     print(f"- {r}, against v7: HIL steps / bound {base_on['steps_ratio_to_bound_mean']:.2f} → {on['steps_ratio_to_bound_mean']:.2f}, "
           f"face overshoot with the keep-out off {base_off['face_overshoot_mm_max']:.3g} → {off['face_overshoot_mm_max']:.3g} mm, "
           f"from home {home['eps_current_mm']:.3g} / {home['eps_preview_mm']:.3g} mm at {home['steps_ratio_to_bound_mean']:.2f} × bound.{paired} "
-          "The rule set before its evaluations ran is " + ("met: the candidate to replace v7 (shipping is its own step: the policy "
-          "file, the model card, results/hil regenerated)." if not failed else "not met (" + "; ".join(failed) + "); v7 stays shipped."))
+          "The rule set before its evaluations ran is " + ("met." if not failed else "not met (" + "; ".join(failed) + ")."))
+    if not failed:
+        winners[r] = on["steps_ratio_to_bound_mean"]
+
+print()
+fresh = D / "fresh"
+if not winners:
+    print("No run meets the rule; v7 stays shipped.")
+else:
+    pick = min(winners, key=winners.get)
+    print(f"Runs that meet the rule: {', '.join(winners)}; the lowest HIL steps / bound among them: {pick}, the one confirmed on a "
+          "fresh plan (`make.sh --confirm RUN`).\n")
+    ran = (fresh / "candidate").read_text().strip() if (fresh / "candidate").exists() else None
+    if ran is not None and ran != pick:
+        print(f"The fresh-plan runs here are of {ran}, not {pick}: rerun `results/funnel/make.sh --confirm {pick}`.\n")
+    elif ran is not None:
+        print("## Confirmation on a fresh plan\n")
+        print("`fresh-seed1225-n30.yaml` (`boomd plan sample --seed 1225 --holes 30`), drawn after the rule above was written and")
+        print("seen by no earlier comparison; each seek from where the last ended, HIL with the packaged output stage.\n")
+        print("| controller | keep-out | steps to align | steps / bound | ε_current / ε_preview mm | worst mm | ALIGNED (daemon) | face overshoot max mm |")
+        print("|---|---|---:|---:|---|---:|---:|---:|")
+        got = {}
+        for name, label in (("default", "v7 (shipped)"), (pick, pick), ("resolved-rate", "resolved-rate")):
+            for ko in ("true", "false"):
+                res = load(fresh / f"{name}-keepout-{ko}.json")
+                got[name, ko] = res
+                s = res["summary"]
+                aligned = sum(h["daemon_aligned"] for h in res["holes"])
+                print(f"| {label} | {'on' if ko == 'true' else 'off'} | {s['steps_to_align_mean']:.1f} | {s['steps_ratio_to_bound_mean']:.2f} | "
+                      f"{s['eps_current_mm']:.3g} / {s['eps_preview_mm']:.3g} | {max(s['eps_current_mm_max'], s['eps_preview_mm_max']):.3g} | "
+                      f"{aligned}/{len(res['holes'])} | {s['face_overshoot_mm_max']:.3g} |")
+        c_on, c_off = got[pick, "true"], got[pick, "false"]
+        b_on, b_off = got["default", "true"]["summary"], got["default", "false"]["summary"]
+        t = TARGETS
+        checks = {
+            "steps / bound not below v7's": c_on["summary"]["steps_ratio_to_bound_mean"] < b_on["steps_ratio_to_bound_mean"],
+            "face overshoot (keep-out off) not below v7's": c_off["summary"]["face_overshoot_mm_max"] < b_off["face_overshoot_mm_max"],
+            "HIL accuracy targets missed": c_on["summary"]["eps_current_mm"] <= t["eps_current_mm"]
+            and c_on["summary"]["eps_preview_mm"] <= t["eps_preview_mm"]
+            and max(c_on["summary"]["eps_current_mm_max"], c_on["summary"]["eps_preview_mm_max"]) <= t["worst_mm"]
+            and all(h["daemon_aligned"] for h in c_on["holes"]),
+        }
+        failed = [k for k, ok in checks.items() if not ok]
+        diff = paired_difference(with_ratio(c_on), with_ratio(got["default", "true"]), "ratio")
+        print(f"\nPer hole, {pick}'s steps / bound minus v7's (keep-out on): {diff[0]:+.2f} [{diff[1]:+.2f}, {diff[2]:+.2f}] "
+              f"(mean, 95 % bootstrap interval, {diff[3]} holes). " + (
+                  f"Confirmed: {pick} is the candidate to replace v7 (shipping is its own step: the policy file, the model card, "
+                  "results/hil regenerated)." if not failed else f"Not confirmed ({'; '.join(failed)}); v7 stays shipped."))
 PYEOF
 echo "wrote $D/README.md" >&2
