@@ -99,9 +99,10 @@ class BpttConfig:
     imitate_batch: int = 1024
     # learn from a feedback controller on the rollouts' own states (DAgger's labels, not recorded moves):
     # per step, expert_weight times the squared difference between the actor's requested rates and the
-    # expert's (both over a_max, summed over joints), where the collar is nearer than expert_radius_mm.
-    # "resolved-rate" is the task part of boomd.controllers.resolved_rate (no null-space push), asked at the
-    # encoder posture the actor sees: near the hole v7's boom and feed joints cancel and the bit creeps
+    # expert's (both over a_max, summed over joints), where the collar (the true tip's distance) is nearer
+    # than expert_radius_mm; like the other per-step costs it counts terminal_weight times more at the window's
+    # end. "resolved-rate" is the task part of boomd.controllers.resolved_rate (no null-space push), asked at
+    # the encoder posture the actor sees: near the hole v7's boom and feed joints cancel and the bit creeps
     # (results/funnel), where resolved-rate closes the last 300 mm straight
     expert: str = ""
     expert_weight: float = 0.0

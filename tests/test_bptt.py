@@ -501,27 +501,36 @@ def test_funnel_costs_a_bit_nearer_the_face_than_the_cone_and_nothing_behind_it(
 
 def test_expert_costs_the_difference_from_resolved_rates_own_rates_inside_the_radius_only(model, tmp_path):
     """--expert resolved-rate: per step, expert_weight × ‖(request − resolved-rate's task rates)/a_max‖² where
-    the collar is nearer than expert_radius_mm, and nothing further out; the labels are resolved-rate's own
-    command (its null-space push off) at the posture the actor sees, and carry no gradient."""
+    the collar is nearer than expert_radius_mm, and nothing further out; each rollout's label is resolved-rate's
+    own command (null-space push off) for its own posture and hole, a joint at its stop included, and carries
+    no gradient."""
     from boomd.controllers.resolved_rate import ResolvedRate
     from boomd.kinematics import forward
     from boomd.plans import Hole
 
     trainer = Trainer(tiny(expert="resolved-rate", expert_weight=3.0, expert_radius_mm=300.0), model, tmp_path / "e")
-    q = torch.as_tensor(np.stack([model.home, model.home]), dtype=torch.float64)
+    parked = model.home.copy()
+    parked[2] = model.q_min[2]  # the telescope at its stop: resolved-rate drops it and resolves again
+    postures = np.stack([model.home, parked, 0.5 * (model.home + model.q_max)])
+    q = torch.as_tensor(postures, dtype=torch.float64)
     pose = forward(model, q, xp=torch)
     tip = pose.tip_mm.detach()
-    collar = tip + torch.tensor([[100.0, 50.0, 0.0], [100.0, 400.0, 0.0]], dtype=torch.float64)  # near, far
-    toe = collar + torch.tensor([1500.0, 0.0, 100.0], dtype=torch.float64)
-    request = torch.zeros(2, model.n_joints, dtype=torch.float64, requires_grad=True)
+    collar = tip + torch.tensor([[100.0, 50.0, 0.0], [-150.0, 0.0, 120.0], [100.0, 400.0, 0.0]], dtype=torch.float64)
+    toe = collar + torch.tensor([[1500.0, 0.0, 100.0], [2500.0, 300.0, 0.0], [1500.0, 0.0, 0.0]], dtype=torch.float64)
+    request = torch.zeros(3, model.n_joints, dtype=torch.float64, requires_grad=True)
     cost = trainer.expert_cost(q, pose, collar, toe, request)
-    hole = Hole("near", collar[0].numpy(), toe[0].numpy())
-    wanted = ResolvedRate(model, limit_gain=0.0).command(model.home, hole) / model.a_max
     value = cost.detach().numpy()
-    assert value[0] == pytest.approx(3.0 * float(np.sum(wanted ** 2)), rel=1e-9)
-    assert value[0] > 0.1 and value[1] == 0.0
+    expert = ResolvedRate(model, limit_gain=0.0)
+    wanted = [expert.command(postures[i], Hole(f"H{i}", collar[i].numpy(), toe[i].numpy())) / model.a_max for i in range(3)]
+    for i in (0, 1):  # inside the radius, each with its own posture, hole and length
+        assert value[i] == pytest.approx(3.0 * float(np.sum(wanted[i] ** 2)), rel=1e-9)
+        assert value[i] > 0.1
+    assert wanted[1][2] == 0.0  # the parked telescope would be asked further in: dropped, the rest resolved again
+    assert value[2] == 0.0  # 400 mm from its collar: outside
     cost.sum().backward()  # the gradient reaches the request and pulls it toward the expert's rates
-    assert np.allclose(-request.grad[0].numpy() * model.a_max, 2 * 3.0 * wanted, rtol=1e-9)
+    for i in (0, 1):
+        assert np.allclose(-request.grad[i].numpy() * model.a_max, 2 * 3.0 * wanted[i], rtol=1e-9)
+    assert not request.grad[2].any()
     with pytest.raises(BoomdError, match="expert 'nope'"):
         Trainer(tiny(expert="nope", expert_weight=1.0), model, tmp_path / "bad")
     row = trainer.train_step()

@@ -34,25 +34,28 @@
 # is run through HIL on fresh-seed1225-n30.yaml (`boomd plan sample --seed 1225 --holes 30`, sequential), beside
 # v7 and resolved-rate; it is confirmed if there too its steps / bound and its face overshoot with the keep-out
 # off fall below v7's and the HIL accuracy targets hold (the daemon ALIGNED at precision on every hole).
-#   results/funnel/make.sh --confirm RUN    those runs, then the page
+#   results/funnel/make.sh --confirm        those runs (the page names the winner; it refuses before every run is judged)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 PY=.venv/bin/python
 D=results/funnel
 PLAN=$D/sampled-seed8086-n60.yaml
 HELDOUT=results/hil/heldout-seed606-n30.yaml
+V7=policies/bptt-dh-preview-hil-v7.npz  # the policy these runs start from (shipped when they were made), by path
 RUNS=${RUNS:-"bu-w30-f10-n05 bu-w60-f10-n05 bu-w30-f10-n025 be-w10-r300 be-w30-r300 be-w10-r1000 be-w10-rall"}
 if [ "${1:-}" = "--rerun" ]; then
   export OMP_NUM_THREADS=1
   mkdir -p $D/eval $D/policies $D/training
-  for c in policy:default resolved-rate; do
-    $PY -m boomd eval --plan $PLAN --controller $c --start sequential --backend limited --quiet --json $D/eval/${c/:/-}-limited.json > /dev/null
-  done
+  $PY -m boomd eval --plan $PLAN --controller policy:$V7 --start sequential --backend limited --quiet --json $D/eval/v7-limited.json > /dev/null
+  $PY -m boomd eval --plan $PLAN --controller resolved-rate --start sequential --backend limited --quiet --json $D/eval/resolved-rate-limited.json > /dev/null
   for r in $RUNS; do
-    if [ -d runs/time/$r ]; then
+    if [ -f runs/time/$r/run.json ]; then  # a finished run (one still training has no run.json)
       $PY -m boomd export runs/time/$r --out $D/policies/$r.npz > /dev/null
       cp runs/time/$r/log.csv $D/training/$r-log.csv
       cp runs/time/$r/run.json $D/training/$r-run.json
+    elif [ ! -f $D/policies/$r.npz ]; then
+      echo "$r: neither a finished runs/time/$r nor $D/policies/$r.npz; skipped" >&2
+      continue
     fi
     spec=policy:$D/policies/$r.npz
     $PY -m boomd eval --plan $PLAN --controller $spec --start sequential --backend limited --quiet --json $D/eval/$r-limited.json > /dev/null
@@ -64,20 +67,9 @@ if [ "${1:-}" = "--rerun" ]; then
   done
 fi
 FRESH=$D/fresh-seed1225-n30.yaml
-if [ "${1:-}" = "--confirm" ]; then
-  export OMP_NUM_THREADS=1
-  mkdir -p $D/fresh
-  [ -f $FRESH ] || $PY -m boomd plan sample --seed 1225 --holes 30 --out $FRESH > /dev/null
-  echo "$2" > $D/fresh/candidate
-  for c in policy:default policy:$D/policies/$2.npz resolved-rate; do
-    name=$(basename "${c#policy:}" .npz)
-    for ko in true false; do
-      $PY -m boomd demo --plan $FRESH --controller $c --set output.keep_out=$ko --log-dir /tmp/funnel-fresh-$name-$ko \
-          --json $D/fresh/$name-keepout-$ko.json --quiet > /dev/null
-    done
-  done
-fi
-$PY - "$D" $RUNS <<'PYEOF' > $D/README.md
+page() {  # the page, from the JSON files here; it writes $D/eval/winner (the run to confirm) once every run is judged
+$PY - "$D" "$V7" $RUNS <<'PYEOF' > $D/README.md.new
+
 import json
 import sys
 from pathlib import Path
@@ -91,11 +83,11 @@ from boomd.model import load_model
 from boomd.plans import load_plan
 from sim_bridge.hil_report import KINEMATIC_TARGETS, TARGETS, paired_difference
 
-D, runs = Path(sys.argv[1]), sys.argv[2:]
+D, V7, runs = Path(sys.argv[1]), "policy:" + sys.argv[2], sys.argv[3:]
 model = load_model(None)
 plan = load_plan(str(D / "sampled-seed8086-n60.yaml"), model)
 load = lambda p: json.loads(Path(p).read_text())  # noqa: E731
-v7, rr = load(D / "eval/policy-default-limited.json"), load(D / "eval/resolved-rate-limited.json")
+v7, rr = load(D / "eval/v7-limited.json"), load(D / "eval/resolved-rate-limited.json")
 
 
 controllers, traces = {}, {}
@@ -143,7 +135,7 @@ print("| hole | bound steps | v7 steps | resolved-rate steps | v7: toe < 20 mm a
 print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
 late = sliding = 0
 for a, b in slow:
-    toe, collar_then, collar, behind, along = trace("policy:default", a["id"], a["start_q"])
+    toe, collar_then, collar, behind, along = trace(V7, a["id"], a["start_q"])
     late += collar_then is not None and collar_then > 100.0
     sliding += collar_then is not None and collar_then > 100.0 and abs(behind) < 20.0
     fmt = lambda x: "-" if x is None else f"{x:.0f}"  # noqa: E731
@@ -181,7 +173,7 @@ print("|---|---|---:|---|---|---:|")
 gross_ratio, gross_rate = {}, {}
 names = [n for n in model.joint_names]
 for a, b in slow:
-    for spec, h in (("policy:default", a), ("resolved-rate", b)):
+    for spec, h in ((V7, a), ("resolved-rate", b)):
         n, toward = last_300(spec, a["id"], h["start_q"])
         if n is None:
             continue
@@ -189,18 +181,19 @@ for a, b in slow:
         gross_ratio.setdefault(spec, []).append((pos + neg) / max(pos - neg, 1e-9))
         gross_rate.setdefault(spec, []).append((pos + neg) / n)
         top = lambda sign: ", ".join(f"{names[j]} {toward[j]:+.0f}" for j in np.argsort(-sign * toward)[:3] if sign * toward[j] > 5)  # noqa: E731
-        print(f"| {a['id']} | `{spec}` | {n} | {pos:.0f} ({top(1)}) | {neg:.0f} ({top(-1)}) | {pos - neg:.0f} |")
+        print(f"| {a['id']} | {'v7' if spec == V7 else '`' + spec + '`'} | {n} | {pos:.0f} ({top(1)}) | {neg:.0f} ({top(-1)}) | {pos - neg:.0f} |")
 ratio = {k: float(np.median(v)) for k, v in gross_ratio.items()}
 rate = {k: float(np.median(v)) for k, v in gross_rate.items()}
-print(f"\nMedians over these moves: the joints' gross motion (toward + away) over the net, v7 {ratio['policy:default']:.1f}, "
-      f"resolved-rate {ratio['resolved-rate']:.1f}; the gross motion per step, v7 {rate['policy:default']:.1f} mm, resolved-rate "
+print(f"\nMedians over these moves: the joints' gross motion (toward + away) over the net, v7 {ratio[V7]:.1f}, "
+      f"resolved-rate {ratio['resolved-rate']:.1f}; the gross motion per step, v7 {rate[V7]:.1f} mm, resolved-rate "
       f"{rate['resolved-rate']:.1f} mm. In the last 300 mm, where v7 is slow, its boom joints mostly carry the bit toward the collar")
 print("while its feed joints carry it back, more of it cancelled than in resolved-rate's moves, and the bit's gross motion")
 print("per step is smaller. These runs have no valves and no keep-out; the limit layer is the same for both controllers,")
 print("and whether it cut v7's requests there is not measured here.\n")
-print("`--expert resolved-rate` (runs be-*) goes at the same moves from the other side: within `--expert-radius-mm` (300) of")
-print("the collar it costs, per step, the squared difference between the actor's requested rates and resolved-rate's task")
-print("rates (its null-space push off) at the posture the actor sees, on the rollouts' own states (DAgger's labels, not")
+print("`--expert resolved-rate` (runs be-*) goes at the same moves from the other side: within `--expert-radius-mm` of the")
+print("collar (300 mm for the -r300 runs, 1000 for -r1000, every step for -rall) it costs, per step, the squared difference")
+print("between the actor's requested rates and resolved-rate's task rates (its null-space push off) at the posture the actor")
+print("sees, on the rollouts' own states (DAgger's labels, not")
 print("recorded moves: the bi-* runs of results/time-cost imitated whole recorded moves and got slower). The other costs")
 print("stay, so the actor trades the labels against time, the face and smoothness.\n")
 
@@ -220,8 +213,7 @@ row("resolved-rate", "sampled 60, limited", rr)
 for r in runs:
     if (D / f"eval/{r}-limited.json").exists():
         row(r, "sampled 60, limited", load(D / f"eval/{r}-limited.json"), rr)
-hil = {"v7 (shipped)": ("results/hil/policy-default-hil.json", "results/hil/policy-default-nokeepout.json",
-                        "results/time-cost/eval/bf-w30-f10-home100.json")}
+hil = {"v7 (shipped)": tuple(str(D / f"eval/v7-{k}.json") for k in ("hil-keepout-true", "hil-keepout-false", "home100"))}
 for r in runs:
     hil[r] = tuple(str(D / f"eval/{r}-{k}.json") for k in ("hil-keepout-true", "hil-keepout-false", "home100"))
 for name, (on, off, home) in hil.items():
@@ -230,46 +222,65 @@ for name, (on, off, home) in hil.items():
         row(name, "held-out 30, HIL, keep-out off", load(off))
         row(name, "held-out 100 from home, kinematic", load(home))
 print()
-base_on, base_off = load(hil["v7 (shipped)"][0])["summary"], load(hil["v7 (shipped)"][1])["summary"]
-winners = {}  # the runs that meet the rule: their HIL steps / bound
+
+
+def hil_accurate(result):
+    """The precision issue's HIL accuracy targets (sim_bridge.hil_report.TARGETS), the daemon ALIGNED on every hole."""
+    s, t = result["summary"], TARGETS
+    return (s["eps_current_mm"] <= t["eps_current_mm"] and s["eps_preview_mm"] <= t["eps_preview_mm"]
+            and max(s["eps_current_mm_max"], s["eps_preview_mm_max"]) <= t["worst_mm"] and all(h["daemon_aligned"] for h in result["holes"]))
+
+
+def paired(result, base, what):
+    diff = paired_difference(with_ratio(result), with_ratio(base), "ratio")
+    if diff is None:
+        return f" No hole aligned by both, so no per-hole {what}."
+    verdict = "holds 0: this plan cannot tell the two apart" if diff[1] <= 0.0 <= diff[2] else "excludes 0"
+    return (f" Per hole, {what}: {diff[0]:+.2f} [{diff[1]:+.2f}, {diff[2]:+.2f}] (mean, 95 % bootstrap interval, {diff[3]} holes; "
+            f"it {verdict}).")
+
+
+v7_on, v7_off = load(hil["v7 (shipped)"][0]), load(hil["v7 (shipped)"][1])
+base_on, base_off = v7_on["summary"], v7_off["summary"]
+winners, judged = {}, True  # the runs that meet the rule (their HIL steps / bound); whether every run has its evaluations
 for r in runs:
     paths = hil[r]
     if not all(Path(p).exists() for p in paths):
+        judged = False
         continue
     on_all, off, home = (load(p) for p in paths)
     on, off, home = on_all["summary"], off["summary"], home["summary"]
-    t, k = TARGETS, KINEMATIC_TARGETS  # the precision issue's (sim_bridge.hil_report)
+    k = KINEMATIC_TARGETS  # the precision issue's (sim_bridge.hil_report)
     checks = {  # each named by how it fails
         "HIL steps / bound not below v7's": on["steps_ratio_to_bound_mean"] < base_on["steps_ratio_to_bound_mean"],
         "face overshoot (keep-out off) not below v7's": off["face_overshoot_mm_max"] < base_off["face_overshoot_mm_max"],
-        "HIL accuracy targets missed": on["eps_current_mm"] <= t["eps_current_mm"] and on["eps_preview_mm"] <= t["eps_preview_mm"]
-        and max(on["eps_current_mm_max"], on["eps_preview_mm_max"]) <= t["worst_mm"] and all(h["daemon_aligned"] for h in on_all["holes"]),
+        "HIL accuracy targets missed": hil_accurate(on_all),
         "from home targets missed": home["eps_current_mm"] <= k["eps_current_mm"] and home["eps_preview_mm"] <= k["eps_preview_mm"]
         and home["aligned_fraction"] >= k["aligned_fraction"] and home["steps_ratio_to_bound_mean"] <= k["steps_ratio_to_bound_mean"],
     }
     failed = [k for k, ok in checks.items() if not ok]
-    v7_on = load(hil["v7 (shipped)"][0])
-    diff = paired_difference(with_ratio(on_all), with_ratio(v7_on), "ratio")
-    paired = "" if diff is None else (f" Per hole through HIL, its steps / bound minus v7's: {diff[0]:+.2f} "
-                                      f"[{diff[1]:+.2f}, {diff[2]:+.2f}] (mean, 95 % bootstrap interval, {diff[3]} holes).")
     print(f"- {r}, against v7: HIL steps / bound {base_on['steps_ratio_to_bound_mean']:.2f} → {on['steps_ratio_to_bound_mean']:.2f}, "
           f"face overshoot with the keep-out off {base_off['face_overshoot_mm_max']:.3g} → {off['face_overshoot_mm_max']:.3g} mm, "
-          f"from home {home['eps_current_mm']:.3g} / {home['eps_preview_mm']:.3g} mm at {home['steps_ratio_to_bound_mean']:.2f} × bound.{paired} "
-          "The rule set before its evaluations ran is " + ("met." if not failed else "not met (" + "; ".join(failed) + ")."))
+          f"from home {home['eps_current_mm']:.3g} / {home['eps_preview_mm']:.3g} mm at {home['steps_ratio_to_bound_mean']:.2f} × bound."
+          + paired(on_all, v7_on, "its HIL steps / bound minus v7's")
+          + " The rule set before its evaluations ran is " + ("met." if not failed else "not met (" + "; ".join(failed) + ")."))
     if not failed:
         winners[r] = on["steps_ratio_to_bound_mean"]
 
 print()
 fresh = D / "fresh"
-if not winners:
+pick = min(winners, key=winners.get) if winners and judged else None
+(D / "eval/winner").write_text(pick + "\n" if pick else "")
+if not judged:
+    print("Not every run registered in make.sh has its evaluations yet; the winner is named once they all have.")
+elif pick is None:
     print("No run meets the rule; v7 stays shipped.")
 else:
-    pick = min(winners, key=winners.get)
-    print(f"Runs that meet the rule: {', '.join(winners)}; the lowest HIL steps / bound among them: {pick}, the one confirmed on a "
-          "fresh plan (`make.sh --confirm RUN`).\n")
+    print(f"Runs that meet the rule: {', '.join(winners)}; the lowest HIL steps / bound among them: {pick}, the one to confirm on a "
+          "fresh plan (`make.sh --confirm`).\n")
     ran = (fresh / "candidate").read_text().strip() if (fresh / "candidate").exists() else None
     if ran is not None and ran != pick:
-        print(f"The fresh-plan runs here are of {ran}, not {pick}: rerun `results/funnel/make.sh --confirm {pick}`.\n")
+        print(f"The fresh-plan runs here are of {ran}, not {pick}.\n")
     elif ran is not None:
         print("## Confirmation on a fresh plan\n")
         print("`fresh-seed1225-n30.yaml` (`boomd plan sample --seed 1225 --holes 30`), drawn after the rule above was written and")
@@ -277,7 +288,8 @@ else:
         print("| controller | keep-out | steps to align | steps / bound | ε_current / ε_preview mm | worst mm | ALIGNED (daemon) | face overshoot max mm |")
         print("|---|---|---:|---:|---|---:|---:|---:|")
         got = {}
-        for name, label in (("default", "v7 (shipped)"), (pick, pick), ("resolved-rate", "resolved-rate")):
+        v7_name = Path(V7.split(":", 1)[1]).stem
+        for name, label in ((v7_name, "v7 (shipped)"), (pick, pick), ("resolved-rate", "resolved-rate")):
             for ko in ("true", "false"):
                 res = load(fresh / f"{name}-keepout-{ko}.json")
                 got[name, ko] = res
@@ -287,21 +299,34 @@ else:
                       f"{s['eps_current_mm']:.3g} / {s['eps_preview_mm']:.3g} | {max(s['eps_current_mm_max'], s['eps_preview_mm_max']):.3g} | "
                       f"{aligned}/{len(res['holes'])} | {s['face_overshoot_mm_max']:.3g} |")
         c_on, c_off = got[pick, "true"], got[pick, "false"]
-        b_on, b_off = got["default", "true"]["summary"], got["default", "false"]["summary"]
-        t = TARGETS
+        b_on, b_off = got[v7_name, "true"], got[v7_name, "false"]
         checks = {
-            "steps / bound not below v7's": c_on["summary"]["steps_ratio_to_bound_mean"] < b_on["steps_ratio_to_bound_mean"],
-            "face overshoot (keep-out off) not below v7's": c_off["summary"]["face_overshoot_mm_max"] < b_off["face_overshoot_mm_max"],
-            "HIL accuracy targets missed": c_on["summary"]["eps_current_mm"] <= t["eps_current_mm"]
-            and c_on["summary"]["eps_preview_mm"] <= t["eps_preview_mm"]
-            and max(c_on["summary"]["eps_current_mm_max"], c_on["summary"]["eps_preview_mm_max"]) <= t["worst_mm"]
-            and all(h["daemon_aligned"] for h in c_on["holes"]),
+            "steps / bound not below v7's": c_on["summary"]["steps_ratio_to_bound_mean"] < b_on["summary"]["steps_ratio_to_bound_mean"],
+            "face overshoot (keep-out off) not below v7's": c_off["summary"]["face_overshoot_mm_max"] < b_off["summary"]["face_overshoot_mm_max"],
+            "HIL accuracy targets missed": hil_accurate(c_on),
         }
         failed = [k for k, ok in checks.items() if not ok]
-        diff = paired_difference(with_ratio(c_on), with_ratio(got["default", "true"]), "ratio")
-        print(f"\nPer hole, {pick}'s steps / bound minus v7's (keep-out on): {diff[0]:+.2f} [{diff[1]:+.2f}, {diff[2]:+.2f}] "
-              f"(mean, 95 % bootstrap interval, {diff[3]} holes). " + (
-                  f"Confirmed: {pick} is the candidate to replace v7 (shipping is its own step: the policy file, the model card, "
-                  "results/hil regenerated)." if not failed else f"Not confirmed ({'; '.join(failed)}); v7 stays shipped."))
+        print("\n" + paired(c_on, b_on, f"{pick}'s steps / bound minus v7's (keep-out on)").strip() + " " + (
+            f"Confirmed: {pick} is the candidate to replace v7 (shipping is its own step: the policy file, the model card, "
+            "results/hil regenerated)." if not failed else f"Not confirmed ({'; '.join(failed)}); v7 stays shipped."))
 PYEOF
+mv $D/README.md.new $D/README.md
+}
+page
+if [ "${1:-}" = "--confirm" ]; then
+  [ -s $D/eval/winner ] || { echo "--confirm: no winner yet (every registered run judged, one meeting the rule): see $D/README.md" >&2; exit 1; }
+  pick=$(cat $D/eval/winner)
+  export OMP_NUM_THREADS=1
+  mkdir -p $D/fresh
+  [ -f $FRESH ] || $PY -m boomd plan sample --seed 1225 --holes 30 --out $FRESH > /dev/null
+  for c in policy:$V7 policy:$D/policies/$pick.npz resolved-rate; do
+    name=$(basename "${c#policy:}" .npz)
+    for ko in true false; do
+      $PY -m boomd demo --plan $FRESH --controller $c --set output.keep_out=$ko --log-dir /tmp/funnel-fresh-$name-$ko \
+          --json $D/fresh/$name-keepout-$ko.json --quiet > /dev/null
+    done
+  done
+  echo "$pick" > $D/fresh/candidate  # after its runs: the JSONs beside it are this candidate's
+  page
+fi
 echo "wrote $D/README.md" >&2
