@@ -35,7 +35,7 @@ ACTIVATIONS = ("relu", "tanh", "elu")
 # The shipped policy; `policy:default` names it. It is package data (boomd/data/policies/, so a
 # plain `pip install .` carries it); the repository's policies/ holds a symlink to that one copy.
 MAX_POLICY_BYTES = 64 * 1024 ** 2  # file and unpacked arrays; the shipped policy is 0.3 MB
-DEFAULT_POLICY_NAME = "bptt-dh-preview-hil-v7.npz"
+DEFAULT_POLICY_NAME = "bptt-dh-preview-hil-v8.npz"
 POLICY_DIR_ENV = "BOOMD_POLICY_DIR"
 _LAYER_KEY = re.compile(r"^([Wb])(\d+)$")
 

@@ -25,16 +25,17 @@ held=$($PY - <<'PYEOF'
 import json
 def s(path):
     return json.load(open(path))["summary"]
-v7, v6, v4 = (s(f"policies/eval/{p}heldout-seed31415-home.json") for p in ("", "v6-", "v4-"))
+v8, v7, v6 = (s(f"policies/eval/{p}heldout-seed31415-home.json") for p in ("", "v7-", "v6-"))
 h4, rr = s("results/hil/policy-default-hil.json"), s("results/hil/resolved-rate-hil.json")
-print(f"kinematic, held-out plan from home: {v7['eps_current_mm']:.3g} / {v7['eps_preview_mm']:.3g} mm, {v7['steps_ratio_to_bound_mean']:.3g}× the bound "
-      f"(v6 {v6['eps_current_mm']:.3g} / {v6['eps_preview_mm']:.3g} mm, {v6['steps_ratio_to_bound_mean']:.3g}×; v4 {v4['eps_current_mm']:.3g} / "
-      f"{v4['eps_preview_mm']:.3g} mm, {v4['steps_ratio_to_bound_mean']:.3g}×); HIL on the 30-hole held-out plan (sequential, the packaged "
+print(f"kinematic, held-out plan from home: {v8['eps_current_mm']:.3g} / {v8['eps_preview_mm']:.3g} mm, {v8['steps_ratio_to_bound_mean']:.3g}× the bound "
+      f"(v7 {v7['eps_current_mm']:.3g} / {v7['eps_preview_mm']:.3g} mm, {v7['steps_ratio_to_bound_mean']:.3g}×; v6 {v6['eps_current_mm']:.3g} / "
+      f"{v6['eps_preview_mm']:.3g} mm, {v6['steps_ratio_to_bound_mean']:.3g}×); HIL on the 30-hole held-out plan (sequential, the packaged "
       f"output stage: finish stage, compensation, keep-out): {h4['eps_current_mm']:.3g} / {h4['eps_preview_mm']:.3g} mm, {100 * h4['aligned_fraction']:.0f} % within 10 mm, "
       f"{h4['steps_to_align_mean']:.0f} steps to align, against resolved-rate's {rr['eps_current_mm']:.3g} / {rr['eps_preview_mm']:.3g} mm, "
       f"{100 * rr['aligned_fraction']:.0f} %, {rr['steps_to_align_mean']:.0f} steps (same output stage; results/hil/README.md)")
 PYEOF
 )
+V7=policies/alt/bptt-dh-preview-hil-v7.npz
 V6=policies/alt/bptt-dh-preview-hil-v6.npz
 V5=policies/alt/bptt-dh-preview-hil-v5.npz
 V4=policies/alt/bptt-dh-preview-hil-v4.npz
@@ -71,7 +72,7 @@ p = paper.TABLE1["dsac-t"]
 print(f" The paper's DSAC at this budget: {paper.figure(p['current_mm'], 2)} / {paper.figure(p['preview_mm'], 2)} mm (results/paper-budget/, issue 14).")
 PYEOF
 )
-args=(--policy policies/bptt-dh-preview-hil-v7.npz --training-dir training/hil-v7
+args=(--policy policies/bptt-dh-preview-hil-v8.npz --training-dir training/hil-v8
   --eval "default plan, from home=policies/eval/default-plan-home.json"
   --eval "held-out plan (seed 31415, 100 holes), from home=policies/eval/heldout-seed31415-home.json"
   --eval "held-out plan (seed 606, 30 holes), sequential, HIL (bridge + daemon, packaged output stage: finish, compensation, keep-out)=results/hil/policy-default-hil.json"
@@ -80,7 +81,11 @@ args=(--policy policies/bptt-dh-preview-hil-v7.npz --training-dir training/hil-v
 args+=(--compare "resolved-rate (classical), held-out plan, from home=policies/eval/heldout-seed31415-home-resolved-rate.json"
   --compare "resolved-rate, held-out 30, sequential, HIL, packaged output stage=results/hil/resolved-rate-hil.json"
   --compare "resolved-rate, held-out 30, sequential, HIL, finish stage off=results/hil/resolved-rate-nofinish.json"
-  --compare "v6 $V6 (shipped before this one), held-out plan, from home=policies/eval/v6-heldout-seed31415-home.json"
+  --compare "v7 $V7 (shipped before this one), held-out plan, from home=policies/eval/v7-heldout-seed31415-home.json"
+  --compare "v7 $V7, default plan, from home=policies/eval/v7-default-plan-home.json"
+  --compare "v7 $V7, held-out 30, sequential, HIL, packaged output stage=results/funnel/eval/v7-hil-keepout-true.json"
+  --compare "v7 $V7, held-out 30, sequential, HIL, keep-out off=results/funnel/eval/v7-hil-keepout-false.json"
+  --compare "v6 $V6 (shipped before v7), held-out plan, from home=policies/eval/v6-heldout-seed31415-home.json"
   --compare "v6 $V6, default plan, from home=policies/eval/v6-default-plan-home.json"
   --compare "v6 $V6, held-out 30, sequential, HIL, packaged output stage=results/time-cost/eval/v6-hil-keepout-true.json"
   --compare "v6 $V6, held-out 30, sequential, HIL, keep-out off=results/time-cost/eval/v6-hil-keepout-false.json"
@@ -108,49 +113,60 @@ args+=(--bench policies/eval/bench-policy.json
   --command "V6ARGS='--domain-randomization --dr-fraction 0.75 --compensation --previous-command --dr-deadband-gradient straight-through --precision-scale-mm 0.25 --sequential-fraction 0.8 --distance-weight 30 --eval-every 500'   # v6's own options, below"
   --command "python -m learn.bptt --out runs/time/b-pm-w10 --seed 32 --lr 2e-4 --iterations 2000 \$V6ARGS --face-weight 2.0 --init-from $V6 --time-weight 10 --time-per-move --time-goal bound   # results/time-cost/policies/b-pm-w10.npz"
   --command "python -m learn.bptt --out runs/time/b-pm-w30 --seed 33 --lr 3e-4 --iterations 3000 \$V6ARGS --face-weight 2.0 --init-from results/time-cost/policies/b-pm-w10.npz --time-weight 30 --time-per-move --time-goal bound   # results/time-cost/policies/b-pm-w30.npz"
-  --command "python -m learn.bptt --out runs/time/bf-w30-f10 --seed 36 --lr 2e-4 --iterations 2000 \$V6ARGS --face-observation --face-weight 10.0 --init-from results/time-cost/policies/b-pm-w30.npz --time-weight 30 --time-per-move --time-goal bound   # this one (v7)"
-  --command "boomd export runs/time/bf-w30-f10 --out boomd/data/policies/bptt-dh-preview-hil-v7.npz   # package data; policies/ holds a symlink (the ONNX twin moved to policies/)"
+  --command "python -m learn.bptt --out runs/time/bf-w30-f10 --seed 36 --lr 2e-4 --iterations 2000 \$V6ARGS --face-observation --face-weight 10.0 --init-from results/time-cost/policies/b-pm-w30.npz --time-weight 30 --time-per-move --time-goal bound   # v7"
+  --command "boomd export runs/time/bf-w30-f10 --out $V7   # v7 (package data while it was shipped)"
+  --command "python -m learn.bptt --out runs/time/be-w10-r300 --seed 440 --lr 2e-4 --iterations 1500 \$V6ARGS --face-observation --face-weight 10.0 --init-from $V7 --time-weight 30 --time-per-move --time-goal bound --expert resolved-rate --expert-weight 10 --expert-radius-mm 300   # this one (v8; results/funnel; v7 was then package data, boomd/data/policies/)"
+  --command "boomd export runs/time/be-w10-r300 --out results/funnel/policies/be-w10-r300.npz   # copied to boomd/data/policies/bptt-dh-preview-hil-v8.npz (package data; policies/ holds a symlink and the ONNX twin)"
   --command "boomd eval --controller policy:default --json policies/eval/default-plan-home.json"
   --command "boomd eval --plan policies/heldout-seed31415-n100.yaml --controller policy:default --json policies/eval/heldout-seed31415-home.json"
   --command "results/hil/make-report.sh --rerun   # the HIL rows (results/hil/*.json)"
   --command "boomd sweep table1 table3 --seeds 5 --iterations 50000 --workers 1 --out runs/table1-5e4   # the paper-budget grid (DSAC-T first)"
   --command "policies/make-dsac-t.sh runs/table1-5e4 runs/table1-centimetre runs/table1-coarse runs/table1-coarse-near runs/table1-coarse-near-average runs/table1-coarse-near-window10k runs/table1-coarse-near-batch1024-window10k runs/table1-coarse-near-window20k-confirm   # the best DSAC-T run of the 5e4 grids: export to $DSAC, eval, HIL rows"
   --command "policies/make-card.sh   # this card")
-# Why v7 replaced v6, and what it still misses: figures read from the HIL JSONs (results/hil, results/time-cost).
+# Why v8 replaced v7, and what it still misses: figures read from the HIL JSONs (results/hil, results/funnel).
 why=$($PY - <<'PYEOF' | tr -d '\n'
 import json, statistics as st
 def j(path):
     return json.load(open(path))
 def ratio(r):
-    return st.mean(h["steps_to_align"] / h["time_optimal_steps"] for h in r["holes"] if h["steps_to_align"])
+    return st.mean(h["steps_to_align"] / h["time_optimal_steps"] for h in r["holes"] if h["steps_to_align"] and h["time_optimal_steps"])
 def aligned(r):
     return f"{sum(bool(h['daemon_aligned']) for h in r['holes'])}/{len(r['holes'])}"
 def face(r):
     return max(h["face_overshoot_mm"] for h in r["holes"])
-v7, v7off = j("results/hil/policy-default-hil.json"), j("results/hil/policy-default-nokeepout.json")
-v6, v6off = j("results/time-cost/eval/v6-hil-keepout-true.json"), j("results/time-cost/eval/v6-hil-keepout-false.json")
+v8, v8off = j("results/hil/policy-default-hil.json"), j("results/hil/policy-default-nokeepout.json")
+v7, v7off = j("results/funnel/eval/v7-hil-keepout-true.json"), j("results/funnel/eval/v7-hil-keepout-false.json")
+f8, f8off = j("results/funnel/fresh/be-w10-r300-keepout-true.json"), j("results/funnel/fresh/be-w10-r300-keepout-false.json")
+f7, f7off = j("results/funnel/fresh/bptt-dh-preview-hil-v7-keepout-true.json"), j("results/funnel/fresh/bptt-dh-preview-hil-v7-keepout-false.json")
 rr = j("results/hil/resolved-rate-hil.json")
-k7, k6 = j("results/time-cost/eval/bf-w30-f10-sequential.json"), j("results/face-trade/v6-sequential.json")
 steps = lambda r: r["summary"]["steps_to_align_mean"]  # noqa: E731
-moving = lambda r: r["summary"]["moving_steps_integrated_mean"]  # noqa: E731
-print(f"Why this one is shipped: in HIL (held-out 30, sequential, packaged output stage) it aligns a hole in {steps(v7):.1f} steps on "
-      f"average against v6's {steps(v6):.1f} (resolved-rate {steps(rr):.1f}), with {moving(v7):.1f} moving steps ({moving(v7) / moving(rr):.2f}× "
-      f"resolved-rate's; v6 {moving(v6) / moving(rr):.2f}×), the daemon ALIGNED on {aligned(v7)} (v6 {aligned(v6)}); without the keep-out "
-      f"(the policy alone at the face) its bit goes at most {face(v7off):.0f} mm past the face plane (v6 {face(v6off):.0f} mm; kinematic, "
-      f"sequential: {face(k7):.0f} against {face(k6):.0f} mm), {aligned(v7off)} ALIGNED. Its steps / bound, a mean of per-hole ratios, "
-      f"is higher: {ratio(v7):.2f} against v6's {ratio(v6):.2f} (the short moves; results/time-cost/README.md). ")
-print("It is v6 fine-tuned three times (results/time-cost): with the time-optimal problem's cost to go per move "
-      "(--time-weight 10, then 30, --time-per-move, --time-goal bound: the steps the slowest joint still needs to the bound's own "
-      "posture), then with the seek's face gap in its observation (--face-observation; the daemon supplies it) and the face cost "
-      "5× v6's (--face-weight 10). v6 is v4 fine-tuned with time pressure (--distance-weight 30), 80 % sequential starts and a 4× face "
-      "cost; v4 and v3 are v2 fine-tuned for the real loop: 75 % of the rollouts through the one actuator model (boomd/actuator.py, "
-      "randomised over boomd.actuator.ValveRanges) and the daemon's output stage (the limit layer and the deadband compensation), "
-      "with the previous command in the observation (the daemon supplies it), a smoothness cost and a face cost.")
+from sim_bridge.hil_report import paired_difference
+def interval(a, b):
+    per_hole = lambda r: {"holes": [dict(h, ratio=h["steps_to_align"] / h["time_optimal_steps"]) for h in r["holes"]  # noqa: E731
+                                    if h["steps_to_align"] and h["time_optimal_steps"]]}
+    m, lo, hi, n = paired_difference(per_hole(a), per_hole(b), "ratio")
+    return f"{m:+.2f} [{lo:+.2f}, {hi:+.2f}] ({'holds' if lo <= 0.0 <= hi else 'excludes'} 0, {n} holes)"
+print(f"Why this one is shipped: it met the rule results/funnel/make.sh set before its evaluations (through HIL on the held-out "
+      f"30, sequential, packaged output stage, steps / bound and the policy-alone face overshoot both below v7's, the accuracy "
+      f"targets kept, from home ≤ 0.05 mm at ≤ 1.15× the bound) and was confirmed on a plan drawn after the rule (seed 1225, 30 "
+      f"holes): steps / bound {ratio(v8):.2f} against v7's {ratio(v7):.2f} on the held-out plan ({ratio(f8):.2f} against "
+      f"{ratio(f7):.2f} on the fresh one), the bit at most {face(v8off):.1f} mm past the face plane without the keep-out "
+      f"(v7 {face(v7off):.0f}; fresh plan {face(f8off):.1f} against {face(f7off):.1f}), ALIGNED on {aligned(v8)} ({aligned(f8)} fresh). "
+      f"Per hole, its steps / bound minus v7's: {interval(v8, v7)} on the held-out plan, {interval(f8, f7)} on the fresh one "
+      f"(mean [95 % bootstrap interval]; results/funnel/README.md). Mean steps to align: {steps(v8):.1f} (v7 {steps(v7):.1f}, "
+      f"resolved-rate {steps(rr):.1f}). ")
+print("It is v7 fine-tuned (1500 steps) with resolved-rate's task rates as labels on the rollouts' own states within 300 mm "
+      "of the collar (--expert resolved-rate --expert-weight 10 --expert-radius-mm 300, DAgger-style), beside v7's own costs. "
+      "v7 is v6 fine-tuned with the time-optimal problem's cost to go per move and the seek's face gap in its observation "
+      "(results/time-cost); v6 and the earlier versions were trained for the real loop: 75 % of the rollouts through the one "
+      "actuator model (boomd/actuator.py, randomised over boomd.actuator.ValveRanges) and the daemon's output stage (the limit "
+      "layer and the deadband compensation), with the previous command in the observation (the daemon supplies it), a "
+      "smoothness cost and a face cost.")
 PYEOF
 )
 args+=(--note "$why $held."
   --note "The last millimetre is not the policy's: near the hole the daemon's finish stage (boomd/controllers/finish.py, config finish:) takes over from whatever controller runs and corrects with the joints whose smallest pulse through the valve deadband is worth sending, and repositions inside the braking margins where a joint the hole needs is parked at its stop. With it the HIL loop reaches sub-millimetre errors and the packaged ALIGNED tolerances are 0.5 / 0.8 mm; the rows with the finish stage off show the policy's own approach settling millimetres away. Not reached (issue 10): steps to align within 1.5× the time-optimal bound (the policy is slowest on the short moves the revolute joints make alone), without the keep-out, the bit behind the face plane within 0.5 mm, and the accuracy and steps-to-align comparisons with resolved-rate at each one's best output-stage setting (results/hil/README.md)."
-  --note "Training files: policies/training/hil-v7/ (its two steps from v6, b-pm-w10 and b-pm-w30: results/time-cost/training/; v6's, v5's, v4's and v3's in policies/training/hil-v6/, hil-v5/, hil-v4/, hil-v3/; log.csv's actuator_eval_* columns are the in-training evaluation through the nominal actuator model with the output stage, 600 steps from home, no daemon stop). v2's fine-tune and the v1 base run: policies/training/alt-dr-straight-through/ and policies/training/."
+  --note "Training files: policies/training/hil-v8/; v7's in policies/training/hil-v7/ (its two steps from v6, b-pm-w10 and b-pm-w30: results/time-cost/training/); v6's, v5's, v4's and v3's in policies/training/hil-v6/, hil-v5/, hil-v4/, hil-v3/; log.csv's actuator_eval_* columns are the in-training evaluation through the nominal actuator model with the output stage, 600 steps from home, no daemon stop). v2's fine-tune and the v1 base run: policies/training/alt-dr-straight-through/ and policies/training/."
   --note "$dsac"
   --note "$ablation"
   --note "Kinematic figures assume the exact, noise-free model; the HIL rows are the sim bridge's valves, encoders and MuJoCo physics with the real daemon, its limit layer, compensation and face keep-out.")

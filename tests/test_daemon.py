@@ -674,7 +674,7 @@ def test_reset_after_a_frozen_encoder_waits_for_the_encoder_to_read(tmp_path, mo
 def test_a_policy_trained_behind_another_slew_mode_is_warned_about(tmp_path, model, trained, warned):
     """A policy records the slew mode it trained behind (learn.bptt); the daemon says so at start
     when its own `limits.slew` differs. One that records null trained behind none (an RL trainer);
-    a learn.bptt policy exported before the record (the shipped v7: "absent") trained per joint."""
+    a learn.bptt policy exported before the record (v7 and earlier: "absent") trained per joint."""
     import json
 
     from boomd.policy import resolve_policy_path
@@ -682,7 +682,8 @@ def test_a_policy_trained_behind_another_slew_mode_is_warned_about(tmp_path, mod
     arrays = dict(np.load(resolve_policy_path("default"), allow_pickle=False))
     meta = json.loads(str(arrays["metadata"]))
     if trained == "absent":
-        assert meta["algo"] == "bptt" and "limits_slew" not in meta  # the shipped policy, as it is
+        assert meta["algo"] == "bptt"
+        meta.pop("limits_slew", None)
     else:
         meta["limits_slew"] = trained
     arrays["metadata"] = np.array(json.dumps(meta))

@@ -12,20 +12,23 @@ def test_the_card_quotes_the_papers_dsac_errors_as_table1_prints_them():
 
 
 def test_the_card_says_which_slew_mode_the_policy_was_trained_behind_and_whether_the_file_records_it(tmp_path):
-    """v7 predates the record: the card says per_joint, inferred; a policy that records direction says so."""
+    """A learn.bptt policy exported before the record (v7 and earlier): the card says per_joint, inferred; one
+    that records direction says so; an RL policy trained behind no limit layer."""
     import numpy as np
 
     from boomd.policy import trained_slew
 
-    path = resolve_policy_path("default")
-    text = render(path, evals=[], commands=[], notes=[])
-    assert "`limits.slew: per_joint` (not recorded in the file" in text
-    with np.load(path, allow_pickle=False) as data:
+    with np.load(resolve_policy_path("default"), allow_pickle=False) as data:
         arrays = {k: data[k] for k in data.files}
     meta = json.loads(str(arrays["metadata"]))
-    meta["limits_slew"] = "direction"
-    arrays["metadata"] = np.array(json.dumps(meta))
-    recorded = tmp_path / "recorded.npz"
-    np.savez(recorded, **arrays)
-    assert "`limits.slew: direction` (recorded in the file)" in render(recorded, evals=[], commands=[], notes=[])
+    assert meta["algo"] == "bptt"
+
+    def card(**change):
+        edited = {k: v for k, v in meta.items() if k != "limits_slew"} | change
+        path = tmp_path / f"policy-{len(change)}.npz"
+        np.savez(path, **(arrays | {"metadata": np.array(json.dumps(edited))}))
+        return render(path, evals=[], commands=[], notes=[])
+
+    assert "`limits.slew: per_joint` (not recorded in the file" in card()
+    assert "`limits.slew: direction` (recorded in the file)" in card(limits_slew="direction")
     assert trained_slew({"algo": "dsac-t", "config": {}}) is None

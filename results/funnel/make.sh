@@ -13,7 +13,7 @@
 #   python -m learn.bptt --out runs/time/RUN --seed SEED --lr 2e-4 --domain-randomization --dr-fraction 0.75
 #     --compensation --previous-command --dr-deadband-gradient straight-through --precision-scale-mm 0.25
 #     --sequential-fraction 0.8 --distance-weight 30 --iterations 1500 --eval-every 500
-#     --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-per-move --time-goal bound
+#     --init-from policies/alt/bptt-dh-preview-hil-v7.npz --time-per-move --time-goal bound
 #     --face-observation --face-weight 10.0 --funnel-weight W --funnel-slope S --time-weight T
 #   RUN bu-w30-f10-n05: SEED 430, W 0.5, S 0.1, T 30 (the first)
 #   RUN bu-w60-f10-n05: SEED 431, W 0.5, S 0.1, T 60 (the first was slower: twice the time cost)
@@ -41,7 +41,7 @@ PY=.venv/bin/python
 D=results/funnel
 PLAN=$D/sampled-seed8086-n60.yaml
 HELDOUT=results/hil/heldout-seed606-n30.yaml
-V7=policies/bptt-dh-preview-hil-v7.npz  # the policy these runs start from (shipped when they were made), by path
+V7=policies/alt/bptt-dh-preview-hil-v7.npz  # the policy these runs start from (shipped when they were made), by path
 RUNS=${RUNS:-"bu-w30-f10-n05 bu-w60-f10-n05 bu-w30-f10-n025 be-w10-r300 be-w30-r300 be-w10-r1000 be-w10-rall"}
 if [ "${1:-}" = "--rerun" ]; then
   export OMP_NUM_THREADS=1

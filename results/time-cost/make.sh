@@ -17,22 +17,22 @@
 #   python -m learn.bptt --out runs/time/b-pm-w30 --seed 33 --lr 3e-4 $V6 --iterations 3000 --init-from results/time-cost/policies/b-pm-w10.npz --time-weight 30 --time-per-move --time-goal bound
 #   python -m learn.bptt --out runs/time/b-pm-all --seed 34 --lr 3e-4 $V6 --init-from results/time-cost/policies/b-pm-w10.npz --time-weight 10 --time-every-joint 2.0 --time-per-move --time-goal bound
 #   python -m learn.bptt --out runs/time/b-pm-w30-range --seed 35 --lr 2e-4 $V6 --iterations 1500 --init-from results/time-cost/policies/b-pm-w30.npz --time-weight 30 --time-per-move --time-goal bound --range-weight 0.2 --range-push-weight 1.0
-#   (shipped as v7, policies/bptt-dh-preview-hil-v7.npz: the later --face-weight wins)
+#   (shipped as v7, now policies/alt/bptt-dh-preview-hil-v7.npz: the later --face-weight wins)
 #   python -m learn.bptt --out runs/time/bf-w30-f10 --seed 36 --lr 2e-4 $V6 --init-from results/time-cost/policies/b-pm-w30.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0
 #   python -m learn.bptt --out runs/time/bn-w30 --seed 37 --lr 2e-4 $V6 --iterations 1500 --init-from results/time-cost/policies/b-pm-w30.npz --time-weight 30 --time-per-move --time-goal bound --near-fraction 0.5
 #   (v7 again, at face weight 40 with the range costs: the face-gap study's f4 recipe on top of the time cost)
-#   python -m learn.bptt --out runs/time/bf-w30-f40 --seed 38 --lr 2e-4 $V6 --iterations 1500 --init-from policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 40.0 --range-weight 0.2 --range-push-weight 1.0
+#   python -m learn.bptt --out runs/time/bf-w30-f40 --seed 38 --lr 2e-4 $V6 --iterations 1500 --init-from policies/alt/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 40.0 --range-weight 0.2 --range-push-weight 1.0
 #   (v7 again, half of its sequential restarts replaying the slowest moves so far: learn.bptt --replay-fraction)
-#   python -m learn.bptt --out runs/time/br-w30-r50 --seed 37 --lr 2e-4 $V6 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --replay-fraction 0.5
+#   python -m learn.bptt --out runs/time/br-w30-r50 --seed 37 --lr 2e-4 $V6 --init-from policies/alt/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --replay-fraction 0.5
 #   (v7 again, learning from face-respecting moves near the bound beside its own cost: learn.face_bound demos, then --imitate;
 #    the demonstrations: python -m learn.face_bound demos --pairs 96 --seed 7001 --factor 1.1 --iterations 600 --out runs/demos/p96-s7001.npz,
 #    and the same with --seed 7002; each ~10 min, 82 of 96 moves found, ~11 500 steps)
-#   python -m learn.bptt --out runs/time/bi-w30-i10 --seed 410 --lr 2e-4 $V6 --iterations 1500 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --imitate runs/demos/p96-s7001.npz,runs/demos/p96-s7002.npz --imitate-weight 10
-#   python -m learn.bptt --out runs/time/bi-w30-i40 --seed 440 --lr 2e-4 $V6 --iterations 1500 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --imitate runs/demos/p96-s7001.npz,runs/demos/p96-s7002.npz --imitate-weight 40
+#   python -m learn.bptt --out runs/time/bi-w30-i10 --seed 410 --lr 2e-4 $V6 --iterations 1500 --init-from policies/alt/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --imitate runs/demos/p96-s7001.npz,runs/demos/p96-s7002.npz --imitate-weight 10
+#   python -m learn.bptt --out runs/time/bi-w30-i40 --seed 440 --lr 2e-4 $V6 --iterations 1500 --init-from policies/alt/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --imitate runs/demos/p96-s7001.npz,runs/demos/p96-s7002.npz --imitate-weight 40
 #   (v7 again, its distance cost twice the larger of the two errors instead of their sum: learn.bptt --distance-form max)
-#   python -m learn.bptt --out runs/time/bd-w30-max --seed 42 --lr 2e-4 $V6 --iterations 1500 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --distance-form max
+#   python -m learn.bptt --out runs/time/bd-w30-max --seed 42 --lr 2e-4 $V6 --iterations 1500 --init-from policies/alt/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --distance-form max
 #   (v7 again, with a cost per step outside the 10 mm metric: learn.bptt --align-weight)
-#   python -m learn.bptt --out runs/time/ba-w30-a100 --seed 43 --lr 2e-4 $V6 --iterations 1500 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --align-weight 100
+#   python -m learn.bptt --out runs/time/ba-w30-a100 --seed 43 --lr 2e-4 $V6 --iterations 1500 --init-from policies/alt/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --align-weight 100
 #   (v7 again, with a learned critic's value at each window's end: learn.bptt --value-weight. Both tries made v7
 #    worse within a few hundred steps of the critic's warm-up and were stopped; neither is evaluated here. Their
 #    logs: training/bv-w30-v1-stopped-log.csv, training/bv-w30-v2-stopped-log.csv.
@@ -41,8 +41,8 @@
 #    fine-tune there 0.05 / 0.07. Stopped at 630.
 #    v2, the value beside the terminal cost, gated at 20 mm, weight 0.3: episodes ending 24-38 mm off from step
 #    400; at 500: 2.1 / 0.43 mm, 272 steps to align against 213. Stopped at 560.)
-#   python -m learn.bptt --out runs/time/bv-w30-v1 --seed 50 --lr 2e-4 $V6 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --terminal-weight 0 --value-weight 1 --value-gate-mm 0
-#   python -m learn.bptt --out runs/time/bv-w30-v2 --seed 51 --lr 2e-4 $V6 --init-from boomd/data/policies/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --value-weight 0.3
+#   python -m learn.bptt --out runs/time/bv-w30-v1 --seed 50 --lr 2e-4 $V6 --init-from policies/alt/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --terminal-weight 0 --value-weight 1 --value-gate-mm 0
+#   python -m learn.bptt --out runs/time/bv-w30-v2 --seed 51 --lr 2e-4 $V6 --init-from policies/alt/bptt-dh-preview-hil-v7.npz --time-weight 30 --time-per-move --time-goal bound --face-observation --face-weight 10.0 --value-weight 0.3
 #
 # make.sh          export the runs (EVAL_RUNS: only these, default all), evaluate each (`boomd eval`: the 30-hole
 #                  held-out plan sequential behind the limit layer and on the kinematic model, the 100-hole plan
@@ -223,7 +223,7 @@ closest = min(tuned, key=lambda n: max(x["face_overshoot_mm"] for x in data[n]["
 print(f"- Without the keep-out, the bit stays nearest the face plane in HIL with {closest}: at most"
       f" {max(x['face_overshoot_mm'] for x in data[closest]['off']['holes']):.1f} mm past it (target 0.5 mm), at"
       f" {hs(closest, 'on')['steps_to_align_mean']:.1f} steps to align with the keep-out on and {hs(closest, 'on')['steps_ratio_to_bound_mean']:.2f}× the bound.")
-SHIPPED = "bf-w30-f10"  # policies/bptt-dh-preview-hil-v7.npz
+SHIPPED = "bf-w30-f10"  # v7, policies/alt/bptt-dh-preview-hil-v7.npz
 face = lambda r: max(x["face_overshoot_mm"] for x in r["holes"])  # noqa: E731
 if SHIPPED in data:
     s7, s6, rr_on = hs(SHIPPED, "on"), hs("v6", "on"), hs("resolved-rate", "on")
