@@ -20,7 +20,7 @@ print(f"Precision term: with SPEC §12's separate logs (`--precision-form separa
       "A single run each, so a direction, not a measured effect size.")
 PYEOF
 )
-# Figures the notes compare, read from the JSONs (shipped v3 vs v2 and resolved-rate; HIL from results/hil/).
+# Figures the notes compare, read from the JSONs (the shipped policy vs v7, v6 and resolved-rate; HIL from results/hil/).
 held=$($PY - <<'PYEOF'
 import json
 def s(path):
@@ -48,7 +48,7 @@ dsac=$($PY - <<'PYEOF' | tr -d '\n'
 import json
 def s(path):
     return json.load(open(path))["summary"]
-k, h, v6 = s("policies/eval/dsac-t-heldout-seed31415-home.json"), s("results/hil/dsac-t-hil.json"), s("policies/eval/heldout-seed31415-home.json")
+k, h, shipped = s("policies/eval/dsac-t-heldout-seed31415-home.json"), s("results/hil/dsac-t-hil.json"), s("policies/eval/heldout-seed31415-home.json")
 from learn.config import TrainConfig
 run = json.load(open("policies/training/dsac-t-dh-preview-5e4/run.json"))
 print(f"The paper's own learner, DSAC-T (DH + preview, the paper's reward, {run['iterations']} iterations, seed {run['seed']}, "
@@ -59,11 +59,11 @@ print(f"The paper's own learner, DSAC-T (DH + preview, the paper's reward, {run[
       + ": the best finished seed of the DSAC-T grids at this budget, "
       f"policies/make-dsac-t.sh), exported and run through the same pipeline: kinematic, held-out "
       f"plan from home, {k['eps_current_mm']:.3g} / {k['eps_preview_mm']:.3g} mm with {100 * k['aligned_fraction']:.0f} % within 10 mm "
-      f"(this policy: {v6['eps_current_mm']:.3g} / {v6['eps_preview_mm']:.3g} mm, {100 * v6['aligned_fraction']:.0f} %); HIL, held-out 30, "
+      f"(this policy: {shipped['eps_current_mm']:.3g} / {shipped['eps_preview_mm']:.3g} mm, {100 * shipped['aligned_fraction']:.0f} %); HIL, held-out 30, "
       f"sequential, packaged output stage: {h['eps_current_mm']:.3g} / {h['eps_preview_mm']:.3g} mm, {100 * h['aligned_fraction']:.0f} % within "
       "10 mm.")
-hv6 = s("results/hil/policy-default-hil.json")
-better = [f"{what} {key}" for what, a, b in (("kinematic", k, v6), ("HIL", h, hv6))
+hshipped = s("results/hil/policy-default-hil.json")
+better = [f"{what} {key}" for what, a, b in (("kinematic", k, shipped), ("HIL", h, hshipped))
           for key in ("eps_current_mm", "eps_preview_mm", "steps_to_align_mean")
           if a[key] is not None and b[key] is not None and a[key] < b[key]]
 print(" It beats this policy on: " + ", ".join(better) + "." if better else " It beats this policy nowhere (errors, steps to align; kinematic and HIL).")
@@ -108,7 +108,7 @@ args+=(--bench policies/eval/bench-policy.json
   --command "boomd export runs/bptt-hil-s3 --out $V4"
   --command "python -m learn.bptt --out runs/bptt-hil-s5 --seed 5 --iterations 2000 --lr 2e-4 --domain-randomization --dr-fraction 0.75 --compensation --previous-command --dr-deadband-gradient straight-through --precision-scale-mm 0.25 --face-weight 0.5 --sequential-fraction 0.8 --distance-weight 30 --init-from $V4 --eval-every 500   # v5 (v4 was then at boomd/data/policies/)"
   --command "boomd export runs/bptt-hil-s5 --out $V5"
-  --command "python -m learn.bptt --out runs/bptt-hil-s6 --seed 6 --iterations 2000 --lr 2e-4 --domain-randomization --dr-fraction 0.75 --compensation --previous-command --dr-deadband-gradient straight-through --precision-scale-mm 0.25 --face-weight 2.0 --sequential-fraction 0.8 --distance-weight 30 --init-from $V5 --eval-every 500   # this one (v6)"
+  --command "python -m learn.bptt --out runs/bptt-hil-s6 --seed 6 --iterations 2000 --lr 2e-4 --domain-randomization --dr-fraction 0.75 --compensation --previous-command --dr-deadband-gradient straight-through --precision-scale-mm 0.25 --face-weight 2.0 --sequential-fraction 0.8 --distance-weight 30 --init-from $V5 --eval-every 500   # v6"
   --command "boomd export runs/bptt-hil-s6 --out $V6   # v6 (then package data)"
   --command "V6ARGS='--domain-randomization --dr-fraction 0.75 --compensation --previous-command --dr-deadband-gradient straight-through --precision-scale-mm 0.25 --sequential-fraction 0.8 --distance-weight 30 --eval-every 500'   # v6's own options, below"
   --command "python -m learn.bptt --out runs/time/b-pm-w10 --seed 32 --lr 2e-4 --iterations 2000 \$V6ARGS --face-weight 2.0 --init-from $V6 --time-weight 10 --time-per-move --time-goal bound   # results/time-cost/policies/b-pm-w10.npz"
@@ -140,7 +140,12 @@ f8, f8off = j("results/funnel/fresh/be-w10-r300-keepout-true.json"), j("results/
 f7, f7off = j("results/funnel/fresh/bptt-dh-preview-hil-v7-keepout-true.json"), j("results/funnel/fresh/bptt-dh-preview-hil-v7-keepout-false.json")
 rr = j("results/hil/resolved-rate-hil.json")
 steps = lambda r: r["summary"]["steps_to_align_mean"]  # noqa: E731
-from sim_bridge.hil_report import paired_difference
+worst = lambda r: max(r["summary"]["eps_current_mm_max"], r["summary"]["eps_preview_mm_max"])  # noqa: E731
+home8, home7 = (j(f"policies/eval/{p}heldout-seed31415-home.json")["summary"] for p in ("", "v7-"))
+from sim_bridge.hil_report import KINEMATIC_TARGETS, TARGETS, paired_difference
+ok = (home8["eps_preview_mm"] <= KINEMATIC_TARGETS["eps_preview_mm"] and v8["summary"]["eps_preview_mm"] <= TARGETS["eps_preview_mm"]
+      and worst(v8) <= TARGETS["worst_mm"] and face(v8) <= TARGETS["face_overshoot_mm_max"])
+inside = "each still within the issue's target" if ok else "not all within the issue's targets"
 def interval(a, b):
     per_hole = lambda r: {"holes": [dict(h, ratio=h["steps_to_align"] / h["time_optimal_steps"]) for h in r["holes"]  # noqa: E731
                                     if h["steps_to_align"] and h["time_optimal_steps"]]}
@@ -154,7 +159,11 @@ print(f"Why this one is shipped: it met the rule results/funnel/make.sh set befo
       f"(v7 {face(v7off):.0f}; fresh plan {face(f8off):.1f} against {face(f7off):.1f}), ALIGNED on {aligned(v8)} ({aligned(f8)} fresh). "
       f"Per hole, its steps / bound minus v7's: {interval(v8, v7)} on the held-out plan, {interval(f8, f7)} on the fresh one "
       f"(mean [95 % bootstrap interval]; results/funnel/README.md). Mean steps to align: {steps(v8):.1f} (v7 {steps(v7):.1f}, "
-      f"resolved-rate {steps(rr):.1f}). ")
+      f"resolved-rate {steps(rr):.1f}). The cost of it ({inside}): from home ε_preview "
+      f"{home8['eps_preview_mm']:.3g} mm (v7 {home7['eps_preview_mm']:.3g}); HIL ε_preview {v8['summary']['eps_preview_mm']:.3g} mm "
+      f"(v7 {v7['summary']['eps_preview_mm']:.3g}), worst {worst(v8):.3g} (v7 {worst(v7):.3g}); the face with the keep-out on "
+      f"{face(v8):.3g} mm (v7 {face(v7):.3g}). (The training command above names v7 where it was then, boomd/data/policies/; it is "
+      "now policies/alt/bptt-dh-preview-hil-v7.npz.) ")
 print("It is v7 fine-tuned (1500 steps) with resolved-rate's task rates as labels on the rollouts' own states within 300 mm "
       "of the collar (--expert resolved-rate --expert-weight 10 --expert-radius-mm 300, DAgger-style), beside v7's own costs. "
       "v7 is v6 fine-tuned with the time-optimal problem's cost to go per move and the seek's face gap in its observation "

@@ -151,7 +151,7 @@ def test_face_observation_shows_the_rollouts_their_own_face_plane_and_v6_weights
     plane = face_plane_x_mm(r.collar[:, 0], r.start_x, xp=torch)
     obs = trainer.layout.build(model, r.q, r.collar, r.toe, xp=torch, previous=r.prev_u, face_x_mm=plane)
     torch.testing.assert_close(obs[:, -2], (plane - forward(model, r.q, xp=torch).tip_mm[:, 0]) / 1000.0)
-    # fine-tuning v6 (no face inputs; v7, shipped, was made so) with them: the first layer's new columns start at 0
+    # fine-tuning v6 (no face inputs; v7 was made so) with them: the first layer's new columns start at 0
     v6 = make_controller(f"policy:{V6}", model).policy
     shipped_cfg = dataclasses.replace(cfg, iterations=0, hidden=[256, 256])
     meta = train_bptt(shipped_cfg, tmp_path / "ft", model, progress=False, init_from=V6)

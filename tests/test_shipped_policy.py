@@ -26,7 +26,8 @@ def test_default_alias_is_the_shipped_file(shipped, model):
     assert Path(shipped.policy.path).resolve() == (ROOT / "policies" / DEFAULT_POLICY_NAME).resolve()
     meta = shipped.policy.metadata
     assert meta["boom_fingerprint"] == model.fingerprint
-    assert meta["algo"] == "bptt" and meta["seed"] == 440  # v8: v7 fine-tuned with resolved-rate's rates near the hole (seed 440)
+    assert meta["algo"] == "bptt" and meta["seed"] == 440  # v8: v7 fine-tuned with resolved-rate's rates near the hole
+    assert meta["config"]["expert"] == "resolved-rate" and meta["config"]["expert_radius_mm"] == 300.0
     assert "--init-from" in meta["command"] and meta["control_hz"] == CONTROL_HZ
     assert shipped.layout.representation == "dh-preview" and shipped.layout.scaling == "precision"
 

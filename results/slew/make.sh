@@ -127,7 +127,7 @@ def reversals(controller, where, mode):
 
 print("\nWhat it shows (per_joint → direction):\n")
 P, L, H, HO = "policy:default", "limited", "HIL", "HIL, keep-out off"
-print(f"- Behind the limit layer alone the shipped policy's face overshoot {went(P, L, 'face_overshoot_mm_max')} "
+print(f"- Behind the limit layer alone v7's face overshoot {went(P, L, 'face_overshoot_mm_max')} "
       f"({change(P, L, 'face_overshoot_mm_max')} mm) and its steps / bound {went(P, L, 'steps_ratio_to_bound_mean')} "
       f"({change(P, L, 'steps_ratio_to_bound_mean')}).")
 print(f"- Through the HIL loop, with the keep-out off, its face overshoot {went(P, HO, 'face_overshoot_mm_max')} "
@@ -157,7 +157,7 @@ if ("bs-w30-f10", "HIL", "direction") in got and ("bs-w30-f10", "HIL, keep-out o
           + ("met." if faster and safer and accurate else "not met" + "".join(
               f"; {what}" for ok, what in ((faster, "steps / bound not below v7's"), (safer, "face overshoot not below v7's"),
                                            (accurate, "HIL accuracy targets missed"))
-              if not ok) + "; v7 stays shipped."))
+              if not ok) + "; v7 stayed shipped."))
 print("\nThe packaged file keeps `slew: per_joint`; `direction` stays a configuration choice (`limits.slew`; the trainer runs")
 print("the same `boomd.limits.bound`, `learn.bptt --set limits.slew=direction`). Kinematic rows: `boomd eval` from home on")
 print("`policies/heldout-seed31415-n100.yaml`, no limit layer, so the slew mode does not enter.")

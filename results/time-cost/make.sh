@@ -159,7 +159,7 @@ print("Cartesian costs to say that the slow joints must run from the first step.
 print("time-optimal problem's own cost to go: per step, the steps the slowest joint still needs at a_max to a goal posture")
 print("fixed at each reset (`--time-goal nearest`: the bounded DLS answer nearest the start; `bound`: the time-optimal")
 print("bound's posture), a soft max over joints, off within 20 mm of the hole; `--time-per-move` divides it by the move's")
-print("length. Here v6 is fine-tuned with it (2000 steps each; make.sh lists the commands); bf-w30-f10 is shipped as v7 (below).\n")
+print("length. Here v6 is fine-tuned with it (2000 steps each; make.sh lists the commands); bf-w30-f10 was shipped as v7 (below).\n")
 print("Plans: `results/hil/heldout-seed606-n30.yaml` (30 held-out holes, each seek from where the last ended) and")
 print("`policies/heldout-seed31415-n100.yaml` (100, from home). `limited`: `boomd eval --backend limited` (the kinematic")
 print("model behind the packaged limit layer, no valves, no finish stage). HIL: `boomd demo`, the packaged output stage")
