@@ -26,6 +26,9 @@
 #   RUN be-w30-r300: SEED 441, E 30
 #   RUN be-w10-r1000: SEED 442, E 10, --expert-radius-mm 1000 (be-w10-r300 met the rule: a wider reach for the labels)
 #   RUN be-w10-rall: SEED 443, E 10, --expert-radius-mm 1e9 (the labels on every step of the move)
+# After be-w10-r300 was confirmed and shipped as v8 (registered then, before its evaluations; LATER below: judged by
+# the same rule against v7 and beside v8, but not a candidate here: a winner among them needs a fresh plan of its own):
+#   RUN be-w10-r150: SEED 444, E 10, --expert-radius-mm 150 (300 helped, 1000 did not: a narrower reach)
 # Decided before their evaluations ran: a run replaces v7 only if, through HIL on the held-out plan with the packaged
 # output stage, its steps / bound and its face overshoot with the keep-out off both fall below v7's, the HIL accuracy
 # targets hold, and from home (100 held-out holes, kinematic) ε stays ≤ 0.05 / 0.05 mm at ≤ 1.15 × the bound.
@@ -42,7 +45,8 @@ D=results/funnel
 PLAN=$D/sampled-seed8086-n60.yaml
 HELDOUT=results/hil/heldout-seed606-n30.yaml
 V7=policies/alt/bptt-dh-preview-hil-v7.npz  # the policy these runs start from (shipped when they were made), by path
-RUNS=${RUNS:-"bu-w30-f10-n05 bu-w60-f10-n05 bu-w30-f10-n025 be-w10-r300 be-w30-r300 be-w10-r1000 be-w10-rall"}
+LATER="be-w10-r150"
+RUNS=${RUNS:-"bu-w30-f10-n05 bu-w60-f10-n05 bu-w30-f10-n025 be-w10-r300 be-w30-r300 be-w10-r1000 be-w10-rall $LATER"}
 if [ "${1:-}" = "--rerun" ]; then
   export OMP_NUM_THREADS=1
   mkdir -p $D/eval $D/policies $D/training
@@ -68,9 +72,10 @@ if [ "${1:-}" = "--rerun" ]; then
 fi
 FRESH=$D/fresh-seed1225-n30.yaml
 page() {  # the page, from the JSON files here; it writes $D/eval/winner (the run to confirm) once every run is judged
-$PY - "$D" "$V7" $RUNS <<'PYEOF' > $D/README.md.new
+LATER="$LATER" $PY - "$D" "$V7" $RUNS <<'PYEOF' > $D/README.md.new
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -84,6 +89,7 @@ from boomd.plans import load_plan
 from sim_bridge.hil_report import KINEMATIC_TARGETS, TARGETS, paired_difference
 
 D, V7, runs = Path(sys.argv[1]), "policy:" + sys.argv[2], sys.argv[3:]
+later = set(os.environ.get("LATER", "").split())  # registered after the confirmation: judged, never the winner here
 model = load_model(None)
 plan = load_plan(str(D / "sampled-seed8086-n60.yaml"), model)
 load = lambda p: json.loads(Path(p).read_text())  # noqa: E731
@@ -242,11 +248,12 @@ def paired(result, base, what):
 
 v7_on, v7_off = load(hil["v7 (shipped then)"][0]), load(hil["v7 (shipped then)"][1])
 base_on, base_off = v7_on["summary"], v7_off["summary"]
+v8_on, v8_off = (load(D / f"eval/be-w10-r300-hil-keepout-{k}.json") for k in ("true", "false"))  # v8 is be-w10-r300
 winners, judged = {}, True  # the runs that meet the rule (their HIL steps / bound); whether every run has its evaluations
 for r in runs:
     paths = hil[r]
     if not all(Path(p).exists() for p in paths):
-        judged = False
+        judged = judged and r in later
         continue
     on_all, off, home = (load(p) for p in paths)
     on, off, home = on_all["summary"], off["summary"], home["summary"]
@@ -263,8 +270,12 @@ for r in runs:
           f"face overshoot with the keep-out off {base_off['face_overshoot_mm_max']:.3g} → {off['face_overshoot_mm_max']:.3g} mm, "
           f"from home {home['eps_current_mm']:.3g} / {home['eps_preview_mm']:.3g} mm at {home['steps_ratio_to_bound_mean']:.2f} × bound."
           + paired(on_all, v7_on, "its HIL steps / bound minus v7's")
-          + " The rule set before its evaluations ran is " + ("met." if not failed else "not met (" + "; ".join(failed) + ")."))
-    if not failed:
+          + " The rule set before its evaluations ran is " + ("met." if not failed else "not met (" + "; ".join(failed) + ").")
+          + (f" Registered after be-w10-r300 was shipped as v8: against v8, HIL steps / bound {v8_on['summary']['steps_ratio_to_bound_mean']:.2f}"
+             f" → {on['steps_ratio_to_bound_mean']:.2f}, face overshoot with the keep-out off {v8_off['summary']['face_overshoot_mm_max']:.3g}"
+             f" → {off['face_overshoot_mm_max']:.3g} mm." + paired(on_all, v8_on, "its HIL steps / bound minus v8's")
+             + " Not a candidate on this page (its fresh plan has judged v8)." if r in later else ""))
+    if not failed and r not in later:
         winners[r] = on["steps_ratio_to_bound_mean"]
 
 print()
