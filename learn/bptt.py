@@ -47,9 +47,9 @@ import torch
 from torch import nn
 
 from boomd import actuator, ik
+from boomd.actuator import EncoderParams, ValveParams, ValveRanges
 from boomd.bound import UnreachableHole, time_optimal, travel_steps
 from boomd.controllers.resolved_rate import ResolvedRate
-from boomd.actuator import EncoderParams, ValveParams, ValveRanges
 from boomd.errors import BoomdError
 from boomd.limits import bound, compensate, packaged_output_stage
 from boomd.kinematics import Pose, forward

@@ -142,14 +142,12 @@ rr = j("results/hil/resolved-rate-hil.json")
 steps = lambda r: r["summary"]["steps_to_align_mean"]  # noqa: E731
 worst = lambda r: max(r["summary"]["eps_current_mm_max"], r["summary"]["eps_preview_mm_max"])  # noqa: E731
 home8, home7 = (j(f"policies/eval/{p}heldout-seed31415-home.json")["summary"] for p in ("", "v7-"))
-from sim_bridge.hil_report import KINEMATIC_TARGETS, TARGETS, paired_difference
+from sim_bridge.hil_report import KINEMATIC_TARGETS, TARGETS, paired_difference, with_ratio
 ok = (home8["eps_preview_mm"] <= KINEMATIC_TARGETS["eps_preview_mm"] and v8["summary"]["eps_preview_mm"] <= TARGETS["eps_preview_mm"]
       and worst(v8) <= TARGETS["worst_mm"] and face(v8) <= TARGETS["face_overshoot_mm_max"])
 inside = "each still within the issue's target" if ok else "not all within the issue's targets"
 def interval(a, b):
-    per_hole = lambda r: {"holes": [dict(h, ratio=h["steps_to_align"] / h["time_optimal_steps"]) for h in r["holes"]  # noqa: E731
-                                    if h["steps_to_align"] and h["time_optimal_steps"]]}
-    m, lo, hi, n = paired_difference(per_hole(a), per_hole(b), "ratio")
+    m, lo, hi, n = paired_difference(with_ratio(a), with_ratio(b), "ratio")
     return f"{m:+.2f} [{lo:+.2f}, {hi:+.2f}] ({'holds' if lo <= 0.0 <= hi else 'excludes'} 0, {n} holes)"
 print(f"Why this one is shipped: it met the rule results/funnel/make.sh set before its evaluations (through HIL on the held-out "
       f"30, sequential, packaged output stage, steps / bound and the policy-alone face overshoot both below v7's, the accuracy "

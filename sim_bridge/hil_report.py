@@ -142,6 +142,13 @@ def verdict(result: dict) -> str:
     return "misses " + "; ".join(missed) + (" — meets " + "; ".join(met) if met else "")
 
 
+def with_ratio(result: dict) -> dict:
+    """The holes with each one's steps / bound as `ratio` (as boomd.evaluate's summary: aligned holes with a
+    bound; None otherwise), for paired_difference on the metric the issue's speed target is written in."""
+    ratio = lambda h: h["steps_to_align"] / h["time_optimal_steps"] if h.get("steps_to_align") is not None and h.get("time_optimal_steps") else None  # noqa: E731
+    return {"holes": [dict(h, ratio=ratio(h)) for h in result["holes"]]}
+
+
 def paired_difference(first: dict, second: dict, key: str, resamples: int = 10000) -> tuple[float, float, float, int] | None:
     """Per hole (matched by id), first's `key` minus second's: the mean and its 95 % bootstrap interval, and the
     number of holes. Why: 30 holes' means differ by noise too; an interval holding 0 means the plan cannot tell

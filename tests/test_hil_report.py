@@ -92,3 +92,21 @@ def test_a_row_made_with_another_policy_file_under_the_same_name_is_marked_stale
     write(second, "b")
     page = hil_report.build(tmp_path)
     assert "Stale rows" in page and f"`{second.stem}`" in page.split("Stale rows")[1].split("\n")[0]
+
+
+def test_with_ratio_gives_each_hole_the_ratio_the_summary_averages():
+    """sim_bridge.hil_report.with_ratio: per-hole steps / bound on the holes boomd.evaluate's summary uses."""
+    import json
+    from pathlib import Path
+
+    import numpy as np
+    import pytest
+
+    from sim_bridge.hil_report import with_ratio
+
+    result = json.loads((Path(__file__).resolve().parent.parent / "results/hil/policy-default-hil.json").read_text())
+    ratios = [h["ratio"] for h in with_ratio(result)["holes"] if h["ratio"] is not None]
+    assert len(ratios) == sum(h["aligned"] and bool(h["time_optimal_steps"]) for h in result["holes"])
+    assert np.mean(ratios) == pytest.approx(result["summary"]["steps_ratio_to_bound_mean"], rel=1e-12)
+    unaligned = dict(result["holes"][0], steps_to_align=None)
+    assert with_ratio({"holes": [unaligned]})["holes"][0]["ratio"] is None

@@ -87,7 +87,7 @@ from boomd.evaluate import make_backend, run_hole
 from boomd.kinematics import forward, jacobian
 from boomd.model import load_model
 from boomd.plans import load_plan
-from sim_bridge.hil_report import KINEMATIC_TARGETS, TARGETS, paired_difference
+from sim_bridge.hil_report import KINEMATIC_TARGETS, TARGETS, paired_difference, with_ratio
 
 D, V7, runs = Path(sys.argv[1]), "policy:" + sys.argv[2], sys.argv[3:]
 later = set(os.environ.get("LATER", "").split())  # registered after the confirmation: judged, never the winner here
@@ -118,12 +118,6 @@ def trace(spec, hole_id, start_q):
         return toe, None, collar, None, None
     tip = forward(model, tr["q"][toe]).tip_mm
     return toe, float(cur[toe]), collar, float(hole.collar_mm[0] - tip[0]), float(np.linalg.norm(tip[1:] - hole.collar_mm[1:]))
-
-
-def with_ratio(result):
-    """The holes with each one's steps / bound (as boomd.evaluate's summary: aligned holes with a bound)."""
-    ratio = lambda h: h["steps_to_align"] / h["time_optimal_steps"] if h["steps_to_align"] is not None and h.get("time_optimal_steps") else None  # noqa: E731
-    return {"holes": [dict(h, ratio=ratio(h)) for h in result["holes"]]}
 
 
 def steps(h):
