@@ -30,6 +30,13 @@
 # the same rule against v7 and beside v8, but not a candidate here: a winner among them needs a fresh plan of its own):
 #   RUN be-w10-r150: SEED 444, E 10, --expert-radius-mm 150 (300 helped, 1000 did not: a narrower reach)
 #   RUN be-w10-r300-s2: SEED 445, E 10, --expert-radius-mm 300 (v8's recipe, another seed: is its face figure the seed's?)
+# Then (session 19, registered before they trained; LATER as well): v8's recipe with the face cost raised, since the
+# face figure is the one v8 misses by most and the weight-30 expert gave it back:
+#   RUN be-w10-r300-f30: SEED 446, E 10, --expert-radius-mm 300, --face-weight 30
+#   RUN be-w10-r300-f100: SEED 447, E 10, --expert-radius-mm 300, --face-weight 100
+# For these two, the rule above is judged against v8 as well (a ship needs both): below v8's HIL steps / bound and
+# its keep-out-off face overshoot, the accuracy targets, from home as above; then a plan none has seen
+# (`boomd plan sample --seed 1226 --holes 30`, drawn only after both are judged) beside v8 and resolved-rate.
 # Decided before their evaluations ran: a run replaces v7 only if, through HIL on the held-out plan with the packaged
 # output stage, its steps / bound and its face overshoot with the keep-out off both fall below v7's, the HIL accuracy
 # targets hold, and from home (100 held-out holes, kinematic) ε stays ≤ 0.05 / 0.05 mm at ≤ 1.15 × the bound.
@@ -46,7 +53,7 @@ D=results/funnel
 PLAN=$D/sampled-seed8086-n60.yaml
 HELDOUT=results/hil/heldout-seed606-n30.yaml
 V7=policies/alt/bptt-dh-preview-hil-v7.npz  # the policy these runs start from (shipped when they were made), by path
-LATER="be-w10-r150 be-w10-r300-s2"
+LATER="be-w10-r150 be-w10-r300-s2 be-w10-r300-f30 be-w10-r300-f100"
 RUNS=${RUNS:-"bu-w30-f10-n05 bu-w60-f10-n05 bu-w30-f10-n025 be-w10-r300 be-w30-r300 be-w10-r1000 be-w10-rall $LATER"}
 if [ "${1:-}" = "--rerun" ]; then
   export OMP_NUM_THREADS=1
