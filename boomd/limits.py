@@ -22,8 +22,9 @@ Order per cycle, per joint:
    Where the joint is already unable to stop in time (a state the layer never leads into),
    braking wins over the slew limit: the command drops as far as it must;
 5. face keep-out (while seeking, before the collar is reached): the command's motion toward the
-   face is removed (the least change) so the bit's predicted x stays behind the face plane, and
-   the whole command scaled where the limits keep that from being enough;
+   face is removed (the least change) so the bit's predicted x stays behind the face plane at the
+   worst of each joint's own gain error (`face_rate_bound`), and the whole command scaled where
+   the limits keep that from being enough;
 6. deadband compensation (the output stage of a hydraulic valve driver): the standard inverse
    deadband u → sign(u)·(d + |u|·(u_max − d)/u_max), engaged with hysteresis so it does not
    chatter at zero; then the final bound of 2–4 again, so no frame exceeds a_max, the slew
@@ -181,11 +182,22 @@ class KeepOut:
     jacobian_x: np.ndarray
 
 
+def face_rate_bound(p: LimitParams, jacobian_x, u) -> float:
+    """The fastest the bit's x can move under rates u (mm/s), over every draw of the joints' flow gains
+    within 1 ± gain error, each joint's its own: Σ J·u + e·Σ|J·u|. During a sweep along the face the
+    joints' x motions cancel (100–180 mm/s of them to ~0 at the plane); one gain for all, as braking
+    may assume for a single joint, leaves a few per cent of that uncancelled, and the bit crept up
+    to 0.8 mm past the plane with the keep-out acting."""
+    along = jacobian_x * u
+    return float(along.sum() + (p.gain - 1.0) * np.abs(along).sum())
+
+
 def keep_out_scale(p: LimitParams, k: KeepOut, u, v) -> float:
     """The largest s in [0, 1] such that the bit's predicted x under s·u stays behind the plane: the
-    bit coasts τ·ẋ on the current velocity and travels (dt + T_d + τ)·gain·ẋ(u) on the command."""
-    coast = p.lag_s * max(float(k.jacobian_x @ v), 0.0)
-    push = (p.dt + p.dead_time_s + p.lag_s) * p.gain * float(k.jacobian_x @ u)
+    bit coasts τ·ẋ on the current velocity and travels (dt + T_d + τ)·ẋ(u) on the command, ẋ at
+    the worst of the gains (`face_rate_bound`, positively homogeneous in u, so scaling is exact)."""
+    coast = p.lag_s * max(face_rate_bound(p, k.jacobian_x, v), 0.0)
+    push = (p.dt + p.dead_time_s + p.lag_s) * face_rate_bound(p, k.jacobian_x, u)
     room = k.x_limit_mm - k.tip_x_mm - coast
     if push <= 0.0 or room >= push - KEEP_OUT_TOLERANCE_MM:
         return 1.0
@@ -193,21 +205,30 @@ def keep_out_scale(p: LimitParams, k: KeepOut, u, v) -> float:
 
 
 def keep_out_project(p: LimitParams, k: KeepOut, u, v, free=None):
-    """The command with only its excess motion toward the face removed (the least change in units
-    of a_max): sideways motion along the face goes on, so a seek that starts on the plane (the
-    last hole's collar) is not frozen, as scaling the whole command would freeze it."""
-    horizon = (p.dt + p.dead_time_s + p.lag_s) * p.gain
-    allowed = (k.x_limit_mm - k.tip_x_mm - p.lag_s * max(float(k.jacobian_x @ v), 0.0)) / horizon
-    jn = k.jacobian_x * p.rate_limit  # ∂x/∂(u / rate_limit)
-    if free is not None:
-        jn = np.where(free, jn, 0.0)  # only these joints may change
+    """The command with only its excess motion toward the face removed (a least change in units of
+    a_max): sideways motion along the face goes on, so a seek that starts on the plane (the last
+    hole's collar) is not frozen, as scaling the whole command would freeze it. The bound is linear
+    once each joint's worst gain is chosen (1 + e where it moves the bit toward the face, 1 − e where
+    away); a projection only moves joints away from the face, so a joint's choice changes at most once
+    (toward → away, where the linear bound was too low): re-projected then, at most once per joint."""
+    horizon = p.dt + p.dead_time_s + p.lag_s
+    allowed = (k.x_limit_mm - k.tip_x_mm - p.lag_s * max(face_rate_bound(p, k.jacobian_x, v), 0.0)) / horizon
     # Past the plane already (allowed < 0: noise, gravity, a seek that began there): back toward it.
     # Aim a hair inside (KEEP_OUT_TOLERANCE_MM) so that clipping to the limits rarely pushes it back out.
-    excess = float(k.jacobian_x @ u) - (allowed - KEEP_OUT_TOLERANCE_MM / horizon)
-    reach = float(jn @ jn)
-    if excess <= 0.0 or reach <= 1e-18:  # nothing to remove, or no free joint moves the bit along x
-        return u
-    return u - excess * jn * p.rate_limit / reach
+    target = allowed - KEEP_OUT_TOLERANCE_MM / horizon
+    e = p.gain - 1.0
+    projected = u
+    for _ in range(u.shape[0] + 1):
+        worst = k.jacobian_x * np.where(k.jacobian_x * projected > 0.0, 1.0 + e, 1.0 - e)  # ∂(bound)/∂u here
+        jn = worst * p.rate_limit  # ∂(bound)/∂(u / rate_limit)
+        if free is not None:
+            jn = np.where(free, jn, 0.0)  # only these joints may change
+        excess = float(worst @ projected) - target
+        reach = float(jn @ jn)
+        if excess <= 1e-12 * (abs(target) + 1.0) or reach <= 1e-18:  # within the bound, or no free joint moves x
+            break
+        projected = projected - excess * jn * p.rate_limit / reach
+    return projected
 
 
 def packaged_output_stage(model, dt: float, settings=()) -> "tuple[LimitParams, Compensation | None]":

@@ -203,9 +203,24 @@ def test_compensation_lifts_small_requests_past_the_deadband_with_hysteresis(par
     assert np.all(res.acted & COMPENSATED) and np.all(res.rates > 0.02 * rate)
 
 
+def worst_gains(params, jx, u):
+    """The draw of per-joint flow gains (each within 1 ± the gain error) that carries the bit furthest
+    toward the face under u: the corner of the box the keep-out must hold at."""
+    e = params.gain - 1.0
+    return np.where(jx * u > 0.0, 1.0 + e, 1.0 - e)
+
+
+def travel_mm(params, jx, u, v, gains):
+    """The bit's travel toward the face with these gains: coasting τ·ẋ on v, then (dt + T_d + τ)·ẋ on u."""
+    coast = params.lag_s * max(float(jx @ (gains * v)), 0.0)
+    return coast, (params.dt + params.dead_time_s + params.lag_s) * float(jx @ (gains * u))
+
+
 @settings(max_examples=300, deadline=None)
 @given(data=st.data())
 def test_keep_out_keeps_the_predicted_bit_behind_the_face(params, model, data):
+    """For every draw of the joints' own gains (the worst corner and random ones), not just one gain
+    for all: a sweep whose joints cancel along x must not creep past on a few per cent of mismatch."""
     n = model.n_joints
     jx = np.array(data.draw(st.lists(st.floats(-3000.0, 3000.0), min_size=n, max_size=n)))
     u = np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=n, max_size=n))) * params.rate_limit
@@ -214,13 +229,17 @@ def test_keep_out_keeps_the_predicted_bit_behind_the_face(params, model, data):
     k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - gap, jacobian_x=jx)
     s = keep_out_scale(params, k, u, v)
     assert 0.0 <= s <= 1.0
-    coast = params.lag_s * max(float(jx @ v), 0.0)
-    predicted = k.tip_x_mm + coast + (params.dt + params.dead_time_s + params.lag_s) * params.gain * float(jx @ (s * u))
-    if gap - coast >= 0:
-        assert predicted <= k.x_limit_mm + KEEP_OUT_TOLERANCE_MM + 1e-9 * abs(predicted)
-    else:  # already past (or coasting past): nothing more toward the face (beyond the tolerance)
-        push = (params.dt + params.dead_time_s + params.lag_s) * params.gain * float(jx @ (s * u))
-        assert s == 0.0 or push <= KEEP_OUT_TOLERANCE_MM + 1e-9
+    e = params.gain - 1.0
+    rng = np.random.default_rng(data.draw(st.integers(0, 2 ** 32 - 1)))
+    draws = [worst_gains(params, jx, s * u), worst_gains(params, jx, v)] + list(rng.uniform(1 - e, 1 + e, (5, n)))
+    worst_coast = max(travel_mm(params, jx, u, v, g)[0] for g in draws)
+    for g in draws:
+        coast, push = travel_mm(params, jx, s * u, v, g)
+        scale_tol = 1e-9 * (abs(k.tip_x_mm) + abs(push) + coast)
+        if gap - worst_coast >= 0:
+            assert k.tip_x_mm + coast + push <= k.x_limit_mm + KEEP_OUT_TOLERANCE_MM + scale_tol
+        else:  # already past (or coasting past): nothing more toward the face (beyond the tolerance)
+            assert s == 0.0 or push <= KEEP_OUT_TOLERANCE_MM + scale_tol
 
 
 def test_keep_out_removes_only_the_motion_toward_the_face(params):
@@ -246,10 +265,43 @@ def test_keep_out_through_enforce_never_pushes_the_predicted_bit_past(params, mo
     gap = data.draw(st.floats(0.0, 200.0))
     k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - gap, jacobian_x=jx)
     u = enforce(params, request, q, np.zeros(n), u_prev, keep_out=k).rates
-    coast = params.lag_s * max(float(jx @ u_prev), 0.0)  # the layer's coast: on the last sent rates
-    predicted = k.tip_x_mm + (params.dt + params.dead_time_s + params.lag_s) * params.gain * float(jx @ u)
+    # The layer's coast is on the last sent rates; both at their own worst gains.
+    coast = travel_mm(params, jx, u, u_prev, worst_gains(params, jx, u_prev))[0]
+    push = travel_mm(params, jx, u, u_prev, worst_gains(params, jx, u))[1]
     if gap - coast >= 0:
-        assert predicted + coast <= k.x_limit_mm + KEEP_OUT_TOLERANCE_MM + 1e-9 * abs(predicted)
+        assert k.tip_x_mm + coast + push <= k.x_limit_mm + KEEP_OUT_TOLERANCE_MM + 1e-9 * (abs(k.tip_x_mm) + abs(push))
+
+
+def test_keep_out_holds_a_sweep_along_the_face_with_mismatched_gains(params):
+    """Closed loop, the joint node's own valve model (boomd.actuator) with each joint's gain at the
+    corner that pushes the bit out: two joints sweep the bit along the face, their x motions (±40 mm/s
+    at the bit) cancelling to a slight push, from the plane. With one gain for every joint assumed,
+    5 % of mismatch left ~4 mm/s uncancelled and the bit settled ~1 mm past the plane."""
+    from boomd import actuator
+
+    n = 8
+    jx = np.zeros(n)
+    jx[0], jx[1] = 4000.0, -4000.0  # mm of bit x per rad
+    request = np.zeros(n)
+    request[0] = request[1] = 0.01  # rad/s: each alone 40 mm/s toward (joint 0) and away from (joint 1) the face
+    request[0] *= 1.02  # a net push of 0.8 mm/s, as a controller's sweep would ask
+    e = params.gain - 1.0
+    valves = actuator.ValveDraw(gain=np.where(jx * request > 0, 1.0 + e, 1.0 - e), deadband=np.zeros(n),
+                                limit=np.asarray(params.rate_limit, float) * 10.0, lag_s=np.full(1, params.lag_s),
+                                dead_time_s=np.full(1, params.dead_time_s))
+    q = (params.q_min + params.q_max) / 2
+    plane, x = 6800.0, 6800.0
+    u_prev, flow, furthest = np.zeros(n), np.zeros(n), 0.0
+    for _ in range(300):
+        k = KeepOut(x_limit_mm=plane, tip_x_mm=x, jacobian_x=jx)
+        u = enforce(params, request, q, flow, u_prev, keep_out=k).rates
+        moved, flow = actuator.control_step(u, u_prev, flow, valves, params.dt)
+        x += float(jx @ moved)
+        q = q + moved
+        u_prev = u
+        furthest = max(furthest, x - plane)
+    assert abs(u[0]) > 0.5 * request[0]  # still sweeping, not frozen
+    assert furthest <= 2 * KEEP_OUT_TOLERANCE_MM
 
 
 def test_bound_is_the_same_in_numpy_and_torch(params, model):
@@ -277,8 +329,7 @@ def test_keep_out_on_the_plane_from_rest_still_moves_sideways(params):
         k = KeepOut(x_limit_mm=6852.8, tip_x_mm=6852.8, jacobian_x=jx)
         sent = enforce(params, request, q, np.zeros(8), np.zeros(8), keep_out=k).rates
         assert np.any(sent != 0)  # it moves
-        horizon = (params.dt + params.dead_time_s + params.lag_s) * params.gain
-        assert horizon * (jx @ sent) <= 0.011  # nothing toward the face beyond the tolerance (mm)
+        assert travel_mm(params, jx, sent, np.zeros(8), worst_gains(params, jx, sent))[1] <= 0.011  # nothing toward the face beyond the tolerance (mm)
 
 
 def test_the_keep_outs_jacobian_row_is_the_full_jacobians_bit_for_bit(model, rng):
