@@ -22,7 +22,7 @@ Order per cycle, per joint:
    Where the joint is already unable to stop in time (a state the layer never leads into),
    braking wins over the slew limit: the command drops as far as it must;
 5. face keep-out (while seeking, before the collar is reached): the command's motion toward the
-   face is removed (the least change) so the bit's predicted x stays behind the face plane at the
+   face is removed (close to the least change) so the bit's predicted x stays behind the face plane at the
    worst of each joint's own gain error (`face_rate_bound`), and the whole command scaled where
    the limits keep that from being enough;
 6. deadband compensation (the output stage of a hydraulic valve driver): the standard inverse
@@ -205,8 +205,8 @@ def keep_out_scale(p: LimitParams, k: KeepOut, u, v) -> float:
 
 
 def keep_out_project(p: LimitParams, k: KeepOut, u, v, free=None):
-    """The command with only its excess motion toward the face removed (a least change in units of
-    a_max): sideways motion along the face goes on, so a seek that starts on the plane (the last
+    """The command with only its excess motion toward the face removed (close to the least change in
+    units of a_max; exactly that while no joint's direction along x flips): sideways motion along the face goes on, so a seek that starts on the plane (the last
     hole's collar) is not frozen, as scaling the whole command would freeze it. The bound is linear
     once each joint's worst gain is chosen (1 + e where it moves the bit toward the face, 1 − e where
     away); a projection only moves joints away from the face, so a joint's choice changes at most once
@@ -227,7 +227,10 @@ def keep_out_project(p: LimitParams, k: KeepOut, u, v, free=None):
         reach = float(jn @ jn)
         if excess <= 1e-12 * (abs(target) + 1.0) or reach <= 1e-18:  # within the bound, or no free joint moves x
             break
-        projected = projected - excess * jn * p.rate_limit / reach
+        step = projected - excess * jn * p.rate_limit / reach
+        if np.array_equal(step, projected):  # the excess is rounding at this size of J·u: nothing left to remove
+            break
+        projected = step
     return projected
 
 

@@ -203,11 +203,12 @@ def test_compensation_lifts_small_requests_past_the_deadband_with_hysteresis(par
     assert np.all(res.acted & COMPENSATED) and np.all(res.rates > 0.02 * rate)
 
 
-def worst_gains(params, jx, u):
-    """The draw of per-joint flow gains (each within 1 ± the gain error) that carries the bit furthest
-    toward the face under u: the corner of the box the keep-out must hold at."""
+def gain_corners(params, n=8):
+    """Every corner of the box of per-joint flow gains (each 1 ± the gain error): 2^n draws, among
+    them the one that carries the bit furthest toward the face under any command."""
     e = params.gain - 1.0
-    return np.where(jx * u > 0.0, 1.0 + e, 1.0 - e)
+    bits = (np.arange(2 ** n)[:, None] >> np.arange(n)) & 1
+    return 1.0 + e * (2.0 * bits - 1.0)
 
 
 def travel_mm(params, jx, u, v, gains):
@@ -229,9 +230,7 @@ def test_keep_out_keeps_the_predicted_bit_behind_the_face(params, model, data):
     k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - gap, jacobian_x=jx)
     s = keep_out_scale(params, k, u, v)
     assert 0.0 <= s <= 1.0
-    e = params.gain - 1.0
-    rng = np.random.default_rng(data.draw(st.integers(0, 2 ** 32 - 1)))
-    draws = [worst_gains(params, jx, s * u), worst_gains(params, jx, v)] + list(rng.uniform(1 - e, 1 + e, (5, n)))
+    draws = gain_corners(params, n)
     worst_coast = max(travel_mm(params, jx, u, v, g)[0] for g in draws)
     for g in draws:
         coast, push = travel_mm(params, jx, s * u, v, g)
@@ -257,19 +256,28 @@ def test_keep_out_removes_only_the_motion_toward_the_face(params):
 @settings(max_examples=300, deadline=None)
 @given(data=st.data())
 def test_keep_out_through_enforce_never_pushes_the_predicted_bit_past(params, model, data):
+    """Through the whole layer (limits, then the keep-out, then compensation's lift and the final
+    bound), with the boom moving and the bit on either side of the plane, at every gain corner."""
     n = model.n_joints
-    q = params.q_min + np.array(data.draw(st.lists(st.floats(0.0, 1.0), min_size=n, max_size=n))) * (params.q_max - params.q_min)
+    unit = st.lists(st.floats(-1.0, 1.0), min_size=n, max_size=n)
+    q = params.q_min + (np.array(data.draw(unit)) + 1.0) / 2.0 * (params.q_max - params.q_min)
     jx = np.array(data.draw(st.lists(st.floats(-3000.0, 3000.0), min_size=n, max_size=n)))
-    u_prev = np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=n, max_size=n))) * params.rate_limit
-    request = np.array(data.draw(st.lists(st.floats(-1.5, 1.5), min_size=n, max_size=n))) * params.rate_limit
-    gap = data.draw(st.floats(0.0, 200.0))
+    u_prev = np.array(data.draw(unit)) * params.rate_limit
+    v = np.array(data.draw(unit)) * params.rate_limit
+    request = np.array(data.draw(unit)) * 1.5 * params.rate_limit
+    gap = data.draw(st.floats(-5.0, 200.0))
+    compensation = data.draw(st.sampled_from([None, Compensation.from_calibration(0.02 * params.rate_limit, 0.1, 0.5, 0.25)]))
     k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - gap, jacobian_x=jx)
-    u = enforce(params, request, q, np.zeros(n), u_prev, keep_out=k).rates
-    # The layer's coast is on the last sent rates; both at their own worst gains.
-    coast = travel_mm(params, jx, u, u_prev, worst_gains(params, jx, u_prev))[0]
-    push = travel_mm(params, jx, u, u_prev, worst_gains(params, jx, u))[1]
-    if gap - coast >= 0:
-        assert k.tip_x_mm + coast + push <= k.x_limit_mm + KEEP_OUT_TOLERANCE_MM + 1e-9 * (abs(k.tip_x_mm) + abs(push))
+    engaged = np.array(data.draw(st.lists(st.sampled_from([-1, 0, 1]), min_size=n, max_size=n)))
+    u = enforce(params, request, q, v, u_prev, keep_out=k, compensation=compensation, engaged=engaged).rates
+    corners = gain_corners(params, n)
+    coast = max(travel_mm(params, jx, u, u_prev, g)[0] for g in corners)  # the layer coasts on the last sent rates
+    for g in corners:
+        push = travel_mm(params, jx, u, u_prev, g)[1]
+        if gap - coast >= 0:
+            assert k.tip_x_mm + coast + push <= k.x_limit_mm + KEEP_OUT_TOLERANCE_MM + 1e-9 * (abs(k.tip_x_mm) + abs(push))
+        else:  # already past: nothing more toward the face than the tolerance
+            assert push <= KEEP_OUT_TOLERANCE_MM + 1e-9 * (abs(k.tip_x_mm) + abs(push))
 
 
 def test_keep_out_holds_a_sweep_along_the_face_with_mismatched_gains(params):
@@ -329,7 +337,7 @@ def test_keep_out_on_the_plane_from_rest_still_moves_sideways(params):
         k = KeepOut(x_limit_mm=6852.8, tip_x_mm=6852.8, jacobian_x=jx)
         sent = enforce(params, request, q, np.zeros(8), np.zeros(8), keep_out=k).rates
         assert np.any(sent != 0)  # it moves
-        assert travel_mm(params, jx, sent, np.zeros(8), worst_gains(params, jx, sent))[1] <= 0.011  # nothing toward the face beyond the tolerance (mm)
+        assert max(travel_mm(params, jx, sent, np.zeros(8), g)[1] for g in gain_corners(params)) <= 0.011  # nothing toward the face beyond the tolerance (mm)
 
 
 def test_the_keep_outs_jacobian_row_is_the_full_jacobians_bit_for_bit(model, rng):
