@@ -54,7 +54,7 @@ from boomd.errors import BoomdError
 from boomd.feedback import FeedbackParams
 from boomd.kinematics import forward
 from boomd.kinematics import tip_x_jacobian_from_frames
-from boomd.limits import Compensation, KeepOut, LimitParams, enforce
+from boomd.limits import Compensation, KeepOut, LimitParams, committed_travel, enforce, nominal_valves, valve_flow_after
 from boomd.mcaplog import EventThrottle
 from boomd.notify import Notifier
 from boomd.task import face_plane_x_mm, hole_errors, seek_start_tip_x_mm
@@ -112,6 +112,9 @@ class Daemon:
         self.limit_params = LimitParams.from_config(config, self.model)
         self.compensation = Compensation.from_config(config, self.model)
         self.engaged = np.zeros(self.model.n_joints, dtype=np.int64)  # the compensation's hysteresis state
+        # The valves' flow as the valve model has it from the rates sent (the face keep-out's coast).
+        self.valves = nominal_valves(self.limit_params, self.model.n_joints)
+        self.valve_flow = np.zeros(self.model.n_joints)
         self.seek_t = -math.inf  # when the current seek started (the precision time limit)
         self.start_tip_x_mm = -math.inf  # the bit's x when it started (the face keep-out plane)
         self._recent_q: deque = deque(maxlen=int(round(1.0 / self.dt)) + 1)  # one second of postures (stall report)
@@ -480,6 +483,7 @@ class Daemon:
         if not c.enable:
             c.rates = np.zeros(self.n)
             self.engaged[:] = 0
+        self.valve_flow = valve_flow_after(self.limit_params, self.valves, c.rates, self.u_prev, self.valve_flow)
         self.u_prev = c.rates.copy()
         feedback.note_command(self.feedback_params, self.tracks, c.rates, c.enable, c.now)
 
@@ -495,7 +499,7 @@ class Daemon:
         """The limit layer alone decides the rates sent; a non-finite request faults."""
         keep_out = None
         if self.state == S.SEEKING and c.errors is not None:
-            keep_out = self.keep_out_for(c.hole, c.pose, c.errors[2], self.start_tip_x_mm)
+            keep_out = self.keep_out_for(c.hole, c.pose, c.errors[2], self.start_tip_x_mm, self.valve_flow, self.u_prev)
         res = self.output_stage(c.request, c.q, c.qd, self.u_prev, self.engaged, keep_out)
         self.engaged = res.engaged
         c.acted = res.acted_names()
@@ -506,18 +510,20 @@ class Daemon:
 
     def output_stage(self, request, q, qd, u_prev, engaged, keep_out: KeepOut | None):
         """The limit layer with this config's compensation: what `_output` runs, and `boomd replay
-        --rerun` with the logged state (u_prev, engaged, keep-out plane)."""
+        --rerun` with the logged state (u_prev, engaged, keep-out plane and valve flow)."""
         return enforce(self.limit_params, request, q, qd, u_prev, keep_out=keep_out, compensation=self.compensation,
                        engaged=engaged)
 
-    def keep_out_for(self, hole, pose, collar_error_mm: float, start_tip_x_mm: float) -> KeepOut | None:
+    def keep_out_for(self, hole, pose, collar_error_mm: float, start_tip_x_mm: float, valve_flow, u_prev) -> KeepOut | None:
         """While seeking and still away from the collar: the face plane x = collar x (or the bit's x at
-        the start of the seek, if it began past it), which the limit layer keeps the bit behind."""
+        the start of the seek, if it began past it), which the limit layer keeps the bit behind,
+        counting the travel the valves' flow and the last rates sent still owe."""
         out = self.cfg.output
         if not out["keep_out"] or pose is None or collar_error_mm <= out["keep_out_until_mm"]:
             return None
         return KeepOut(x_limit_mm=float(face_plane_x_mm(float(hole.collar_mm[0]), start_tip_x_mm)), tip_x_mm=float(pose.tip_mm[0]),
-                       jacobian_x=tip_x_jacobian_from_frames(self.model, pose.frames))
+                       jacobian_x=tip_x_jacobian_from_frames(self.model, pose.frames),
+                       committed=committed_travel(self.limit_params, valve_flow, u_prev))
 
     def _align(self, c: Cycle) -> None:
         """SEEKING → ALIGNED once both errors are within the precision tolerances and the boom has
@@ -592,7 +598,7 @@ class Daemon:
             "faults": list(self._cycle_faults), "drops": dict(self.stats.drops), "step_count": self.step_count,
             # the output stage's state after this cycle (the compensation's hysteresis; sent rates = next u_prev)
             "output_state": {"engaged": self.engaged.tolist(), "start_tip_x_mm": self.start_tip_x_mm,
-                             "seek_t": self.seek_t},
+                             "seek_t": self.seek_t, "valve_flow": self.valve_flow.tolist()},
         }
 
     def _log(self, record: dict, rx_log: dict, tx_log: list, c: Cycle) -> None:

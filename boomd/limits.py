@@ -23,7 +23,8 @@ Order per cycle, per joint:
    braking wins over the slew limit: the command drops as far as it must;
 5. face keep-out (while seeking, before the collar is reached): the command's motion toward the
    face is removed (close to the least change) so the bit's predicted x stays behind the face plane at the
-   worst of each joint's own gain error (`face_rate_bound`), and the whole command scaled where
+   worst of each joint's own gain error (`toward_face_bound`), coasting on the valves' flow
+   as the valve model has it from the rates sent (`committed_travel`), and the whole command scaled where
    the limits keep that from being enough;
 6. deadband compensation (the output stage of a hydraulic valve driver): the standard inverse
    deadband u → sign(u)·(d + |u|·(u_max − d)/u_max), engaged with hysteresis so it does not
@@ -175,44 +176,78 @@ def bound(p: LimitParams, u, q, v, u_prev, xp=np, band=None):
 @dataclass(frozen=True)
 class KeepOut:
     """The face plane for this cycle: the bit's x must stay ≤ x_limit_mm (SEEKING, collar not reached).
-    `tip_x_mm` and `jacobian_x` (∂x/∂q, per joint) are the bit's at the measured posture."""
+    `tip_x_mm` and `jacobian_x` (∂x/∂q, per joint) are the bit's at the measured posture; `committed`
+    each joint's travel still to come from the rates already sent (`committed_travel`)."""
 
     x_limit_mm: float
     tip_x_mm: float
     jacobian_x: np.ndarray
+    committed: np.ndarray
 
 
-def face_rate_bound(p: LimitParams, jacobian_x, u) -> float:
-    """The fastest the bit's x can move under rates u (mm/s), over every draw of the joints' flow gains
-    within 1 ± gain error, each joint's its own: Σ J·u + e·Σ|J·u|. During a sweep along the face the
-    joints' x motions cancel (100–180 mm/s of them to ~0 at the plane); one gain for all, as braking
-    may assume for a single joint, leaves a few per cent of that uncancelled, and the bit crept up
-    to 0.8 mm past the plane with the keep-out acting."""
-    along = jacobian_x * u
+def toward_face_bound(p: LimitParams, jacobian_x, d) -> float:
+    """The most the bit's x can grow for joint motions d (or rates: then mm/s), over every draw of the
+    joints' flow gains within 1 ± gain error, each joint's its own: Σ J·d + e·Σ|J·d|. During a sweep
+    along the face the joints' x motions cancel (100–180 mm/s of them to ~0 at the plane); one gain
+    for all, as braking may assume for a single joint, leaves a few per cent of that uncancelled, and
+    the bit crept up to 0.8 mm past the plane with the keep-out acting."""
+    along = jacobian_x * d
     return float(along.sum() + (p.gain - 1.0) * np.abs(along).sum())
 
 
-def keep_out_scale(p: LimitParams, k: KeepOut, u, v) -> float:
+def nominal_valves(p: LimitParams, n: int):
+    """The joint node's valve model (boomd.actuator) as the daemon assumes it: its lag and dead time
+    (+ feedback age), unit gain (the gain error is the bound's), no deadband, no saturation."""
+    from boomd import actuator
+
+    return actuator.ValveDraw(gain=np.ones(n), deadband=np.zeros(n), limit=np.full(n, np.inf),
+                              lag_s=np.full(1, p.lag_s), dead_time_s=np.full(1, p.dead_time_s))
+
+
+def valve_flow_after(p: LimitParams, valves, sent, u_prev, flow) -> np.ndarray:
+    """The valves' flow one period after `sent` arrived (u_prev drove them before): what the next
+    cycle's keep-out coasts on. The rates sent, not the encoders' velocities, which carry noise of
+    several mm/s at the bit and would hold a seek still."""
+    from boomd import actuator
+
+    return actuator.control_step(np.asarray(sent, float), np.asarray(u_prev, float), flow, valves, p.dt)[1]
+
+
+def committed_travel(p: LimitParams, flow, u_prev) -> np.ndarray:
+    """Each joint's travel still to come were every later command zero: τ·flow + T_d·u_prev (exact for
+    the valve model's first-order lag behind its dead time: the last rate sent still drives the
+    spool for T_d, and a lag travels τ times its flow beyond its input). While the keep-out cuts a
+    seek's rates the flow lags above the last rate sent; coasting on that rate let the bit past."""
+    return p.lag_s * np.asarray(flow, float) + p.dead_time_s * np.asarray(u_prev, float)
+
+
+def keep_out_horizon_s(p: LimitParams) -> float:
+    """How long the keep-out counts this cycle's command as acting: its period (exact, were every
+    later command zero), plus T_d + τ for the later commands the slew limit lets down only gradually."""
+    return p.dt + p.dead_time_s + p.lag_s
+
+
+def keep_out_scale(p: LimitParams, k: KeepOut, u) -> float:
     """The largest s in [0, 1] such that the bit's predicted x under s·u stays behind the plane: the
-    bit coasts τ·ẋ on the current velocity and travels (dt + T_d + τ)·ẋ(u) on the command, ẋ at
-    the worst of the gains (`face_rate_bound`, positively homogeneous in u, so scaling is exact)."""
-    coast = p.lag_s * max(face_rate_bound(p, k.jacobian_x, v), 0.0)
-    push = (p.dt + p.dead_time_s + p.lag_s) * face_rate_bound(p, k.jacobian_x, u)
+    bit travels its committed motion and keep_out_horizon_s · ẋ(u), each at the worst of the gains
+    (`toward_face_bound`, positively homogeneous in u, so scaling is exact)."""
+    coast = max(toward_face_bound(p, k.jacobian_x, k.committed), 0.0)
+    push = keep_out_horizon_s(p) * toward_face_bound(p, k.jacobian_x, u)
     room = k.x_limit_mm - k.tip_x_mm - coast
     if push <= 0.0 or room >= push - KEEP_OUT_TOLERANCE_MM:
         return 1.0
     return max(room, 0.0) / push
 
 
-def keep_out_project(p: LimitParams, k: KeepOut, u, v, free=None):
+def keep_out_project(p: LimitParams, k: KeepOut, u, free=None):
     """The command with only its excess motion toward the face removed (close to the least change in
     units of a_max; exactly that while no joint's direction along x flips): sideways motion along the face goes on, so a seek that starts on the plane (the last
     hole's collar) is not frozen, as scaling the whole command would freeze it. The bound is linear
     once each joint's worst gain is chosen (1 + e where it moves the bit toward the face, 1 − e where
     away); a projection only moves joints away from the face, so a joint's choice changes at most once
     (toward → away, where the linear bound was too low): re-projected then, at most once per joint."""
-    horizon = p.dt + p.dead_time_s + p.lag_s
-    allowed = (k.x_limit_mm - k.tip_x_mm - p.lag_s * max(face_rate_bound(p, k.jacobian_x, v), 0.0)) / horizon
+    horizon = keep_out_horizon_s(p)
+    allowed = (k.x_limit_mm - k.tip_x_mm - max(toward_face_bound(p, k.jacobian_x, k.committed), 0.0)) / horizon
     # Past the plane already (allowed < 0: noise, gravity, a seek that began there): back toward it.
     # Aim a hair inside (KEEP_OUT_TOLERANCE_MM) so that clipping to the limits rarely pushes it back out.
     target = allowed - KEEP_OUT_TOLERANCE_MM / horizon
@@ -364,26 +399,24 @@ def enforce(p: LimitParams, request, q, v, u_prev, keep_out: KeepOut | None = No
     acted[rated != request] |= RATE
     acted[slewed != rated] |= SLEW
     acted[u != slewed] |= POSITION
-    # The bit coasts on what the valves were last told (u_prev through the lag): the measured joint
-    # velocities carry encoder noise of several mm/s at the bit, which would hold a seek still.
-    if keep_out is not None and keep_out_scale(p, keep_out, u, u_prev) < 1.0:
+    if keep_out is not None and keep_out_scale(p, keep_out, u) < 1.0:
         # Off the face, then back inside the limits; a joint the limits clip keeps its bound and the
         # others take the rest of the correction (an active set: at most one pass per joint).
         kept, free = u, np.ones(n, bool)
         for _ in range(n + 1):
-            wanted = keep_out_project(p, keep_out, kept, u_prev, free)
+            wanted = keep_out_project(p, keep_out, kept, free)
             if wanted is kept:
                 break
             clipped = bound(p, wanted, q, v, u_prev, band=band)[2]
             free &= clipped == wanted
             kept = clipped
-        kept = kept * keep_out_scale(p, keep_out, kept, u_prev)  # ... and scaled where that is not enough
+        kept = kept * keep_out_scale(p, keep_out, kept)  # ... and scaled where that is not enough
         acted[kept != u] |= KEEP_OUT
         u = kept
     if compensation is not None:
         lifted, engaged = compensate(compensation, u, engaged, p.rate_limit)
         _, _, final = bound(p, lifted, q, v, u_prev, band=band)
-        if keep_out is not None and keep_out_scale(p, keep_out, final, u_prev) < 1.0:
+        if keep_out is not None and keep_out_scale(p, keep_out, final) < 1.0:
             final, engaged = u, np.zeros(n, dtype=np.int64)  # the lift may not push the bit into the face
         acted[final != u] |= COMPENSATED
         u = final

@@ -9,7 +9,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from boomd.limits import (COMPENSATED, KEEP_OUT, KEEP_OUT_TOLERANCE_MM, NONFINITE, POSITION, RATE, SLEW, SLEW_MODES, Compensation, KeepOut,
-                          LimitParams, bound, compensate, enforce, keep_out_scale, ramp_down)
+                          LimitParams, bound, committed_travel, compensate, enforce, keep_out_horizon_s, keep_out_scale,
+                          nominal_valves, ramp_down, valve_flow_after)
 
 DT = 0.1
 LAG = 0.15
@@ -211,29 +212,31 @@ def gain_corners(params, n=8):
     return 1.0 + e * (2.0 * bits - 1.0)
 
 
-def travel_mm(params, jx, u, v, gains):
-    """The bit's travel toward the face with these gains: coasting τ·ẋ on v, then (dt + T_d + τ)·ẋ on u."""
-    coast = params.lag_s * max(float(jx @ (gains * v)), 0.0)
-    return coast, (params.dt + params.dead_time_s + params.lag_s) * float(jx @ (gains * u))
+def travel_mm(params, jx, u, committed, gains):
+    """The bit's travel toward the face with these gains: the joints' committed travel, then
+    keep_out_horizon_s · ẋ on u."""
+    coast = max(float(jx @ (gains * committed)), 0.0)
+    return coast, keep_out_horizon_s(params) * float(jx @ (gains * u))
 
 
 @settings(max_examples=300, deadline=None)
 @given(data=st.data())
 def test_keep_out_keeps_the_predicted_bit_behind_the_face(params, model, data):
-    """For every draw of the joints' own gains (the worst corner and random ones), not just one gain
-    for all: a sweep whose joints cancel along x must not creep past on a few per cent of mismatch."""
+    """For every draw of the joints' own gains (every corner of the box), not just one gain for all:
+    a sweep whose joints cancel along x must not creep past on a few per cent of mismatch."""
     n = model.n_joints
+    unit = st.lists(st.floats(-1.0, 1.0), min_size=n, max_size=n)
     jx = np.array(data.draw(st.lists(st.floats(-3000.0, 3000.0), min_size=n, max_size=n)))
-    u = np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=n, max_size=n))) * params.rate_limit
-    v = np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=n, max_size=n))) * params.rate_limit
+    u = np.array(data.draw(unit)) * params.rate_limit
+    committed = committed_travel(params, np.array(data.draw(unit)) * params.rate_limit, np.array(data.draw(unit)) * params.rate_limit)
     gap = data.draw(st.floats(-5.0, 200.0))  # mm behind the plane (negative: already past it)
-    k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - gap, jacobian_x=jx)
-    s = keep_out_scale(params, k, u, v)
+    k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - gap, jacobian_x=jx, committed=committed)
+    s = keep_out_scale(params, k, u)
     assert 0.0 <= s <= 1.0
     draws = gain_corners(params, n)
-    worst_coast = max(travel_mm(params, jx, u, v, g)[0] for g in draws)
+    worst_coast = max(travel_mm(params, jx, u, committed, g)[0] for g in draws)
     for g in draws:
-        coast, push = travel_mm(params, jx, s * u, v, g)
+        coast, push = travel_mm(params, jx, s * u, committed, g)
         scale_tol = 1e-9 * (abs(k.tip_x_mm) + abs(push) + coast)
         if gap - worst_coast >= 0:
             assert k.tip_x_mm + coast + push <= k.x_limit_mm + KEEP_OUT_TOLERANCE_MM + scale_tol
@@ -246,11 +249,11 @@ def test_keep_out_removes_only_the_motion_toward_the_face(params):
     jx = np.zeros(8)
     jx[2] = 1.0  # the telescope pushes the bit straight at the face; the other joints move it sideways
     u = 0.1 * params.rate_limit
-    k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - 0.1, jacobian_x=jx)
+    k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - 0.1, jacobian_x=jx, committed=committed_travel(params, u, u))
     res = enforce(params, u, q, np.zeros(8), u, keep_out=k)
     assert res.acted[2] & KEEP_OUT and res.rates[2] < u[2]
     np.testing.assert_allclose(np.delete(res.rates, 2), np.delete(u, 2))  # sideways motion goes on
-    assert keep_out_scale(params, k, res.rates, np.zeros(8)) == pytest.approx(1.0)
+    assert keep_out_scale(params, k, res.rates) == pytest.approx(1.0)
 
 
 @settings(max_examples=300, deadline=None)
@@ -264,29 +267,55 @@ def test_keep_out_through_enforce_never_pushes_the_predicted_bit_past(params, mo
     jx = np.array(data.draw(st.lists(st.floats(-3000.0, 3000.0), min_size=n, max_size=n)))
     u_prev = np.array(data.draw(unit)) * params.rate_limit
     v = np.array(data.draw(unit)) * params.rate_limit
+    flow = np.array(data.draw(unit)) * params.rate_limit
     request = np.array(data.draw(unit)) * 1.5 * params.rate_limit
     gap = data.draw(st.floats(-5.0, 200.0))
     compensation = data.draw(st.sampled_from([None, Compensation.from_calibration(0.02 * params.rate_limit, 0.1, 0.5, 0.25)]))
-    k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - gap, jacobian_x=jx)
+    committed = committed_travel(params, flow, u_prev)
+    k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - gap, jacobian_x=jx, committed=committed)
     engaged = np.array(data.draw(st.lists(st.sampled_from([-1, 0, 1]), min_size=n, max_size=n)))
     u = enforce(params, request, q, v, u_prev, keep_out=k, compensation=compensation, engaged=engaged).rates
     corners = gain_corners(params, n)
-    coast = max(travel_mm(params, jx, u, u_prev, g)[0] for g in corners)  # the layer coasts on the last sent rates
+    coast = max(travel_mm(params, jx, u, committed, g)[0] for g in corners)
     for g in corners:
-        push = travel_mm(params, jx, u, u_prev, g)[1]
+        push = travel_mm(params, jx, u, committed, g)[1]
         if gap - coast >= 0:
             assert k.tip_x_mm + coast + push <= k.x_limit_mm + KEEP_OUT_TOLERANCE_MM + 1e-9 * (abs(k.tip_x_mm) + abs(push))
         else:  # already past: nothing more toward the face than the tolerance
             assert push <= KEEP_OUT_TOLERANCE_MM + 1e-9 * (abs(k.tip_x_mm) + abs(push))
 
 
-def test_keep_out_holds_a_sweep_along_the_face_with_mismatched_gains(params):
-    """Closed loop, the joint node's own valve model (boomd.actuator) with each joint's gain at the
-    corner that pushes the bit out: two joints sweep the bit along the face, their x motions (±40 mm/s
-    at the bit) cancelling to a slight push, from the plane. With one gain for every joint assumed,
-    5 % of mismatch left ~4 mm/s uncancelled and the bit settled ~1 mm past the plane."""
+def closed_loop_furthest_past_mm(params, jx, request, gains, behind_mm: float, cycles: int = 300):
+    """The daemon's loop on a straight boom (constant ∂x/∂q): each cycle the keep-out sees the bit's
+    true x, coasts on its own valve-flow estimate (valve_flow_after, as the daemon keeps it) and the
+    joint node's valve model (boomd.actuator) moves the boom with these gains. Returns (the furthest
+    the bit went past the plane, mm; the last rates sent)."""
     from boomd import actuator
 
+    n = len(jx)
+    plant = actuator.ValveDraw(gain=gains, deadband=np.zeros(n), limit=np.full(n, np.inf), lag_s=np.full(1, params.lag_s),
+                               dead_time_s=np.full(1, params.dead_time_s))
+    estimate = nominal_valves(params, n)
+    q = (params.q_min + params.q_max) / 2
+    plane, x = 6800.0, 6800.0 - behind_mm
+    u_prev, flow, flow_seen, furthest = np.zeros(n), np.zeros(n), np.zeros(n), -np.inf
+    for _ in range(cycles):
+        k = KeepOut(x_limit_mm=plane, tip_x_mm=x, jacobian_x=jx, committed=committed_travel(params, flow_seen, u_prev))
+        u = enforce(params, request, q, flow, u_prev, keep_out=k).rates
+        moved, flow = actuator.control_step(u, u_prev, flow, plant, params.dt)
+        flow_seen = valve_flow_after(params, estimate, u, u_prev, flow_seen)
+        x += float(jx @ moved)
+        q = q + moved
+        u_prev = u
+        furthest = max(furthest, x - plane)
+    return furthest, u
+
+
+def test_keep_out_holds_a_sweep_along_the_face_with_mismatched_gains(params):
+    """Each joint's gain at the corner that pushes the bit out: two joints sweep the bit along the
+    face, their x motions (±40 mm/s at the bit) cancelling to a slight push, from the plane. With one
+    gain for every joint assumed, 5 % of mismatch left ~4 mm/s uncancelled and the bit settled ~1 mm
+    past the plane."""
     n = 8
     jx = np.zeros(n)
     jx[0], jx[1] = 4000.0, -4000.0  # mm of bit x per rad
@@ -294,22 +323,22 @@ def test_keep_out_holds_a_sweep_along_the_face_with_mismatched_gains(params):
     request[0] = request[1] = 0.01  # rad/s: each alone 40 mm/s toward (joint 0) and away from (joint 1) the face
     request[0] *= 1.02  # a net push of 0.8 mm/s, as a controller's sweep would ask
     e = params.gain - 1.0
-    valves = actuator.ValveDraw(gain=np.where(jx * request > 0, 1.0 + e, 1.0 - e), deadband=np.zeros(n),
-                                limit=np.asarray(params.rate_limit, float) * 10.0, lag_s=np.full(1, params.lag_s),
-                                dead_time_s=np.full(1, params.dead_time_s))
-    q = (params.q_min + params.q_max) / 2
-    plane, x = 6800.0, 6800.0
-    u_prev, flow, furthest = np.zeros(n), np.zeros(n), 0.0
-    for _ in range(300):
-        k = KeepOut(x_limit_mm=plane, tip_x_mm=x, jacobian_x=jx)
-        u = enforce(params, request, q, flow, u_prev, keep_out=k).rates
-        moved, flow = actuator.control_step(u, u_prev, flow, valves, params.dt)
-        x += float(jx @ moved)
-        q = q + moved
-        u_prev = u
-        furthest = max(furthest, x - plane)
+    furthest, u = closed_loop_furthest_past_mm(params, jx, request, np.where(jx * request > 0, 1.0 + e, 1.0 - e), 0.0)
     assert abs(u[0]) > 0.5 * request[0]  # still sweeping, not frozen
     assert furthest <= 2 * KEEP_OUT_TOLERANCE_MM
+
+
+@pytest.mark.parametrize("rate_mm_s", [15.0, 60.0, 200.0])
+def test_keep_out_stops_an_approach_straight_at_the_face(params, rate_mm_s):
+    """The telescope drives the bit straight at the face from 60 mm behind, its valve 5 % fast. While
+    the keep-out cuts the rate each cycle the valve's flow lags above the last rate sent: coasting
+    on that rate (not on the flow the valve model gives) let the bit 0.2 mm past at 15 mm/s."""
+    jx = np.zeros(8)
+    jx[2] = 1.0
+    request = np.zeros(8)
+    request[2] = min(rate_mm_s, float(params.rate_limit[2]))
+    furthest, u = closed_loop_furthest_past_mm(params, jx, request, np.full(8, params.gain), 60.0)
+    assert -1.0 < furthest <= KEEP_OUT_TOLERANCE_MM  # it arrives (within a millimetre), and not past
 
 
 def test_bound_is_the_same_in_numpy_and_torch(params, model):
@@ -334,7 +363,7 @@ def test_keep_out_on_the_plane_from_rest_still_moves_sideways(params):
         request = rng.uniform(-1, 1, 8) * params.rate_limit
         if jx @ request <= 0:
             request = -request
-        k = KeepOut(x_limit_mm=6852.8, tip_x_mm=6852.8, jacobian_x=jx)
+        k = KeepOut(x_limit_mm=6852.8, tip_x_mm=6852.8, jacobian_x=jx, committed=np.zeros(8))
         sent = enforce(params, request, q, np.zeros(8), np.zeros(8), keep_out=k).rates
         assert np.any(sent != 0)  # it moves
         assert max(travel_mm(params, jx, sent, np.zeros(8), g)[1] for g in gain_corners(params)) <= 0.011  # nothing toward the face beyond the tolerance (mm)

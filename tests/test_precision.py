@@ -146,7 +146,7 @@ def test_keep_out_lets_a_seek_slide_along_the_plane_it_started_on(params=None):
     p = LimitParams.from_model(model, 0.1)
     q = (p.q_min + p.q_max) / 2
     jx = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-    k = KeepOut(x_limit_mm=6765.4, tip_x_mm=6765.6, jacobian_x=jx)  # 0.2 mm past (noise)
+    k = KeepOut(x_limit_mm=6765.4, tip_x_mm=6765.6, jacobian_x=jx, committed=np.zeros(8))  # 0.2 mm past (noise), at rest
     request = 0.2 * p.rate_limit
     sent = enforce(p, request, q, np.zeros(8), request, keep_out=k).rates
     assert sent[2] <= 0.0 < request[2]  # no more push (back toward the plane as fast as the slew limit allows)
