@@ -340,7 +340,11 @@ def parse_config(data: Any, source: str, base_dir: Path | None = None) -> Config
     if o["release_fraction"] > o["engage_fraction"]:
         raise ValidationError(f"{source}.output.release_fraction", f"{o['release_fraction']:g} is above engage_fraction "
                               f"({o['engage_fraction']:g}): the hysteresis needs release ≤ engage")
-    t = sections["timing"]
+    t, a = sections["timing"], sections["actuator"]
+    if a["dead_time_s"] + a["feedback_age_s"] > 1.0 / t["rate_hz"]:
+        raise ValidationError(f"{source}.actuator.dead_time_s", f"{a['dead_time_s']:g} s + feedback_age_s {a['feedback_age_s']:g} s "
+                              f"is longer than the control period ({1.0 / t['rate_hz']:g} s at timing.rate_hz {t['rate_hz']:g}): "
+                              "braking and the face keep-out take the command in flight to be the last one sent")
     if t["sched_fifo"] and t["time_scale"] != 1.0:
         raise ValidationError(f"{source}.timing.time_scale", "must be 1.0 when sched_fifo is on (a real-time run)")
     v.string(t["clock"], f"{source}.timing.clock", CLOCKS)

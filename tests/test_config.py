@@ -53,6 +53,7 @@ BAD = [
     ({"bus": {"interface": "virtual"}}, "boomd.yaml: bus.channel", "missing key"),
     ({"controller": "magic"}, "boomd.yaml: controller", "unknown controller"),
     ({"timing": {"sched_fifo": True, "time_scale": 2.0}}, "boomd.yaml: timing.time_scale", "must be 1.0"),
+    ({"timing": {"rate_hz": 50}}, "boomd.yaml: actuator.dead_time_s", "longer than the control period"),
 ]
 
 
