@@ -8,7 +8,8 @@
 # `learn.bptt --funnel-weight W --funnel-slope S` (a cost per mm of the bit nearer the collar's x than S × its
 # distance from the collar along the face), evaluated here, through HIL on the held-out plan, and from home.
 #   results/funnel/make.sh            the page from the JSON files here
-#   results/funnel/make.sh --rerun    first the evaluations (and the exports of runs/time/RUN when there)
+#   results/funnel/make.sh --rerun    first the evaluations (and the exports of runs/time/RUN when there); STAGES="hil-true"
+#                                     (say) reruns only those (limited, home, hil-true, hil-false), RERUN="v7 RUN…" only these
 # Training (~13 min each on one torch thread, shared with a sweep):
 #   python -m learn.bptt --out runs/time/RUN --seed SEED --lr 2e-4 --domain-randomization --dr-fraction 0.75
 #     --compensation --previous-command --dr-deadband-gradient straight-through --precision-scale-mm 0.25
@@ -34,6 +35,11 @@
 # face figure is the one v8 misses by most and the weight-30 expert gave it back:
 #   RUN be-w10-r300-f30: SEED 446, E 10, --expert-radius-mm 300, --face-weight 30
 #   RUN be-w10-r300-f100: SEED 447, E 10, --expert-radius-mm 300, --face-weight 100
+# Then (session 19, after those two: the face cost bought its figure back at speed, 16.7 -> 10 -> 5.1 mm, 2.01 -> 2.11
+# -> 2.20 x bound), v8 itself fine-tuned the same way, in case a start that is already fast keeps more of its speed
+# (same rule, against v7 and v8; LATER):
+#   RUN be-v8-f100: SEED 448, E 10, --expert-radius-mm 300, --face-weight 100, --init-from boomd/data/policies/bptt-dh-preview-hil-v8.npz
+#   RUN be-v8-f300: SEED 449, E 10, --expert-radius-mm 300, --face-weight 300, --init-from boomd/data/policies/bptt-dh-preview-hil-v8.npz
 # For these two, the rule above is judged against v8 as well (a ship needs both): below v8's HIL steps / bound and
 # its keep-out-off face overshoot, the accuracy targets, from home as above; then a plan none has seen
 # (`boomd plan sample --seed 1226 --holes 30`, drawn only after both are judged) beside v8 and resolved-rate.
@@ -53,34 +59,48 @@ D=results/funnel
 PLAN=$D/sampled-seed8086-n60.yaml
 HELDOUT=results/hil/heldout-seed606-n30.yaml
 V7=policies/alt/bptt-dh-preview-hil-v7.npz  # the policy these runs start from (shipped when they were made), by path
-LATER="be-w10-r150 be-w10-r300-s2 be-w10-r300-f30 be-w10-r300-f100"
+LATER="be-w10-r150 be-w10-r300-s2 be-w10-r300-f30 be-w10-r300-f100 be-v8-f100 be-v8-f300"
+ROUND2="be-w10-r300-f30 be-w10-r300-f100 be-v8-f100 be-v8-f300"  # judged against v8 too (session 19's rule above)
 RUNS=${RUNS:-"bu-w30-f10-n05 bu-w60-f10-n05 bu-w30-f10-n025 be-w10-r300 be-w30-r300 be-w10-r1000 be-w10-rall $LATER"}
 if [ "${1:-}" = "--rerun" ]; then
+  # STAGES: which evaluations to rerun (default all), RERUN: of which policies (default v7, by path, and every run).
+  STAGES=${STAGES:-"limited home hil-true hil-false"}
   export OMP_NUM_THREADS=1
   mkdir -p $D/eval $D/policies $D/training
-  $PY -m boomd eval --plan $PLAN --controller policy:$V7 --start sequential --backend limited --quiet --json $D/eval/v7-limited.json > /dev/null
-  $PY -m boomd eval --plan $PLAN --controller resolved-rate --start sequential --backend limited --quiet --json $D/eval/resolved-rate-limited.json > /dev/null
-  for r in $RUNS; do
-    if [ -f runs/time/$r/run.json ]; then  # a finished run (one still training has no run.json)
-      $PY -m boomd export runs/time/$r --out $D/policies/$r.npz > /dev/null
-      cp runs/time/$r/log.csv $D/training/$r-log.csv
-      cp runs/time/$r/run.json $D/training/$r-run.json
-    elif [ ! -f $D/policies/$r.npz ]; then
-      echo "$r: neither a finished runs/time/$r nor $D/policies/$r.npz; skipped" >&2
-      continue
+  case " $STAGES " in *" limited "*)
+    $PY -m boomd eval --plan $PLAN --controller resolved-rate --start sequential --backend limited --quiet --json $D/eval/resolved-rate-limited.json > /dev/null ;;
+  esac
+  for r in ${RERUN:-v7 $RUNS}; do
+    if [ $r = v7 ]; then
+      spec=policy:$V7
+    else
+      if [ -f $D/policies/$r.npz ]; then
+        :  # exported already (a second export differs only in its time stamp; remove the file to export again)
+      elif [ -f runs/time/$r/run.json ]; then  # a finished run (one still training has no run.json)
+        $PY -m boomd export runs/time/$r --out $D/policies/$r.npz > /dev/null
+        cp runs/time/$r/log.csv $D/training/$r-log.csv
+        cp runs/time/$r/run.json $D/training/$r-run.json
+      else
+        echo "$r: neither a finished runs/time/$r nor $D/policies/$r.npz; skipped" >&2
+        continue
+      fi
+      spec=policy:$D/policies/$r.npz
     fi
-    spec=policy:$D/policies/$r.npz
-    $PY -m boomd eval --plan $PLAN --controller $spec --start sequential --backend limited --quiet --json $D/eval/$r-limited.json > /dev/null
-    $PY -m boomd eval --plan policies/heldout-seed31415-n100.yaml --controller $spec --start home --quiet --json $D/eval/$r-home100.json > /dev/null
-    for ko in true false; do
-      $PY -m boomd demo --plan $HELDOUT --controller $spec --set output.keep_out=$ko --log-dir /tmp/funnel-$r-$ko \
-          --json $D/eval/$r-hil-keepout-$ko.json --quiet > /dev/null
+    for stage in $STAGES; do
+      case $stage in
+        limited) $PY -m boomd eval --plan $PLAN --controller $spec --start sequential --backend limited --quiet --json $D/eval/$r-limited.json > /dev/null ;;
+        home) $PY -m boomd eval --plan policies/heldout-seed31415-n100.yaml --controller $spec --start home --quiet --json $D/eval/$r-home100.json > /dev/null ;;
+        hil-true|hil-false) ko=${stage#hil-}
+          $PY -m boomd demo --plan $HELDOUT --controller $spec --set output.keep_out=$ko --log-dir /tmp/funnel-$r-$ko \
+              --json $D/eval/$r-hil-keepout-$ko.json --quiet > /dev/null ;;
+        *) echo "STAGES: unknown stage $stage (limited, home, hil-true, hil-false)" >&2; exit 2 ;;
+      esac
     done
   done
 fi
 FRESH=$D/fresh-seed1225-n30.yaml
 page() {  # the page, from the JSON files here; it writes $D/eval/winner (the run to confirm) once every run is judged
-LATER="$LATER" $PY - "$D" "$V7" $RUNS <<'PYEOF' > $D/README.md.new
+LATER="$LATER" ROUND2="$ROUND2" $PY - "$D" "$V7" $RUNS <<'PYEOF' > $D/README.md.new
 
 import json
 import os
@@ -98,6 +118,7 @@ from sim_bridge.hil_report import KINEMATIC_TARGETS, TARGETS, paired_difference,
 
 D, V7, runs = Path(sys.argv[1]), "policy:" + sys.argv[2], sys.argv[3:]
 later = set(os.environ.get("LATER", "").split())  # registered after the confirmation: judged, never the winner here
+round2 = os.environ.get("ROUND2", "").split()  # registered after v8 shipped, to be judged against v8 as well
 model = load_model(None)
 plan = load_plan(str(D / "sampled-seed8086-n60.yaml"), model)
 load = lambda p: json.loads(Path(p).read_text())  # noqa: E731
@@ -132,7 +153,10 @@ def steps(h):
 
 
 print("# v7's slow moves, the funnel cost, and resolved-rate's rates near the hole\n")
-print("Generated by `results/funnel/make.sh` from the JSON files in `eval/` (and traces rerun from the committed policy); no figure is typed.\n")
+print("Generated by `results/funnel/make.sh` from the JSON files in `eval/` (and traces rerun from the committed policy); no figure is typed.")
+print("Every HIL run with the keep-out on (here and on the fresh plan) was rerun with the keep-out of session 19 (each joint's own worst")
+print("gain, coasting on the valves' modelled flow: docs/precision.md); the judgements of earlier sessions were made on the earlier")
+print("keep-out's runs (in this page's git history).\n")
 print("Plan `sampled-seed8086-n60.yaml`: 60 targets drawn from the training distribution (not a held-out plan), each seek from")
 print("where the last ended, behind the packaged limit layer (`boomd eval --backend limited`: no valves, no finish stage).\n")
 slow = [(a, b) for a, b in zip(v7["holes"], rr["holes"]) if steps(a) > 1.5 * steps(b)]
@@ -251,7 +275,7 @@ def paired(result, base, what):
 v7_on, v7_off = load(hil["v7 (shipped then)"][0]), load(hil["v7 (shipped then)"][1])
 base_on, base_off = v7_on["summary"], v7_off["summary"]
 v8_on, v8_off = (load(D / f"eval/be-w10-r300-hil-keepout-{k}.json") for k in ("true", "false"))  # v8 is be-w10-r300
-winners, judged = {}, True  # the runs that meet the rule (their HIL steps / bound); whether every run has its evaluations
+winners, winners2, judged = {}, {}, True  # the runs that meet the rule (their HIL steps / bound); whether every run has its evaluations
 for r in runs:
     paths = hil[r]
     if not all(Path(p).exists() for p in paths):
@@ -279,7 +303,18 @@ for r in runs:
              + " Not a candidate on this page (its fresh plan has judged v8)." if r in later else ""))
     if not failed and r not in later:
         winners[r] = on["steps_ratio_to_bound_mean"]
+    if r in round2:
+        beats_v8 = {"HIL steps / bound not below v8's": on["steps_ratio_to_bound_mean"] < v8_on["summary"]["steps_ratio_to_bound_mean"],
+                    "face overshoot (keep-out off) not below v8's": off["face_overshoot_mm_max"] < v8_off["summary"]["face_overshoot_mm_max"]}
+        failed2 = failed + [k for k, ok in beats_v8.items() if not ok]
+        print(f"  Session 19's rule for {r} (the rule above against v7 and against v8): "
+              + ("met; the next step is a plan none has seen (seed 1226)." if not failed2 else "not met (" + "; ".join(failed2) + ")."))
+        if not failed2:
+            winners2[r] = on["steps_ratio_to_bound_mean"]
 
+if all(all(Path(p).exists() for p in hil[r]) for r in round2):
+    print("\nSession 19's runs: " + (f"{', '.join(winners2)} meet the rule against v7 and v8 (lowest HIL steps / bound: "
+          f"{min(winners2, key=winners2.get)}), to be confirmed on a fresh plan." if winners2 else "none meets the rule against v7 and v8; v8 stays shipped."))
 print()
 fresh = D / "fresh"
 pick = min(winners, key=winners.get) if winners and judged else None
@@ -338,7 +373,7 @@ if [ "${1:-}" = "--confirm" ]; then
   [ -f $FRESH ] || $PY -m boomd plan sample --seed 1225 --holes 30 --out $FRESH > /dev/null
   for c in policy:$V7 policy:$D/policies/$pick.npz resolved-rate; do
     name=$(basename "${c#policy:}" .npz)
-    for ko in true false; do
+    for ko in ${KO:-true false}; do  # KO=true: only the keep-out-on runs
       $PY -m boomd demo --plan $FRESH --controller $c --set output.keep_out=$ko --log-dir /tmp/funnel-fresh-$name-$ko \
           --json $D/fresh/$name-keepout-$ko.json --quiet > /dev/null
     done
