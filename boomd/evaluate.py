@@ -18,7 +18,7 @@ from boomd.progress import Progress
 from boomd.task import ALIGN_TOL_MM, HORIZON, KinematicBoom, episode_metrics, hole_errors
 
 STARTS = ("home", "sequential")
-BACKENDS = ("kinematic", "limited", "mujoco")
+BACKENDS = ("kinematic", "limited", "guarded", "mujoco")
 
 
 class LimitedKinematicBoom(KinematicBoom):
@@ -45,21 +45,68 @@ class LimitedKinematicBoom(KinematicBoom):
         return super().step(self.applied)
 
 
+class GuardedKinematicBoom(LimitedKinematicBoom):
+    """`limited` plus the daemon's face keep-out (its `output.keep_out` and `keep_out_until_mm`), on the
+    daemon's own valve-flow estimate of the rates sent: the kinematic model with the keep-out on, so a
+    policy's approach to the face is judged with the guard as well as without it. No valves, so no
+    deadband compensation (`limited`'s other output-stage difference from the daemon)."""
+
+    SECTIONS = ("limits", "actuator", "output")
+
+    def __init__(self, model: BoomModel, settings=()):
+        from boomd.config import load_config, with_settings
+        from boomd.limits import nominal_valves
+
+        super().__init__(model, settings)
+        config = load_config(None)
+        self.output = (with_settings(config, list(settings)) if settings else config).output
+        self.valves = nominal_valves(self.limits, model.n_joints)
+        self.flow = np.zeros(model.n_joints)
+        self.hole, self.start_tip_x_mm = None, -np.inf
+
+    def reset(self, q) -> np.ndarray:
+        self.flow = np.zeros(self.model.n_joints)
+        return super().reset(q)
+
+    def seek(self, hole) -> None:
+        """The hole about to be sought from the current posture (its face plane, as the daemon's)."""
+        self.hole, self.start_tip_x_mm = hole, float(forward(self.model, self.q).tip_mm[0])
+
+    def step(self, rates) -> np.ndarray:
+        from boomd.kinematics import tip_x_jacobian_from_frames
+        from boomd.limits import KeepOut, committed_travel, enforce, valve_flow_after
+        from boomd.task import face_plane_x_mm
+
+        keep_out = None
+        if self.output["keep_out"] and self.hole is not None:
+            pose = forward(self.model, self.q)
+            if np.linalg.norm(pose.tip_mm - self.hole.collar_mm) > self.output["keep_out_until_mm"]:
+                keep_out = KeepOut(x_limit_mm=float(face_plane_x_mm(float(self.hole.collar_mm[0]), self.start_tip_x_mm)),
+                                   tip_x_mm=float(pose.tip_mm[0]), jacobian_x=tip_x_jacobian_from_frames(self.model, pose.frames),
+                                   committed=committed_travel(self.limits, self.flow, self.applied))
+        sent = enforce(self.limits, np.asarray(rates, float), self.q, self.applied, self.applied, keep_out=keep_out).rates
+        self.flow = valve_flow_after(self.limits, self.valves, sent, self.applied, self.flow)
+        self.applied = sent
+        return KinematicBoom.step(self, sent)
+
+
 def make_backend(name: str, model: BoomModel, settings=()):
     """`settings`: daemon config changes for the `limited` backend's limit layer (`boomd eval --set`)."""
-    if settings and name != "limited":
-        raise BoomdError(f"--set changes the daemon config's limit layer, which only the limited backend runs (not {name})")
+    if settings and name not in ("limited", "guarded"):
+        raise BoomdError(f"--set changes the daemon config's limit layer, which only the limited and guarded backends run (not {name})")
     from boomd.limits import LimitParams
 
-    sections = LimitParams.CONFIG_SECTIONS
+    sections = GuardedKinematicBoom.SECTIONS if name == "guarded" else LimitParams.CONFIG_SECTIONS
     ignored = [s for s in settings if s.partition(".")[0] not in sections]
     if ignored:
-        raise BoomdError(f"--set {ignored[0]}: the limited backend runs the limit layer alone, built from "
-                         f"{' and '.join(sections)}; this setting would have no effect there")
+        raise BoomdError(f"--set {ignored[0]}: the {name} backend runs the limit layer{' and keep-out' if name == 'guarded' else ' alone'}, "
+                         f"built from {' and '.join(sections)}; this setting would have no effect there")
     if name == "kinematic":
         return KinematicBoom(model)
     if name == "limited":
         return LimitedKinematicBoom(model, settings)
+    if name == "guarded":
+        return GuardedKinematicBoom(model, settings)
     if name == "mujoco":
         from sim_bridge.mujoco_boom import MujocoBoom  # the simulator is an optional extra
 
@@ -106,6 +153,8 @@ def run_hole(model: BoomModel, controller: Controller, backend, hole, q_start, m
              tol_mm: float = ALIGN_TOL_MM) -> tuple[HoleResult, float, dict]:
     """One episode; returns its result, the controller's total decision time (s) and the trace."""
     q = backend.reset(q_start)
+    if hasattr(backend, "seek"):  # a backend that guards the face needs the hole's plane
+        backend.seek(hole)
     controller.reset(q, hole)
     current = np.empty(max_steps)
     preview = np.empty(max_steps)

@@ -89,6 +89,51 @@ RUNS = (
 )
 
 
+@dataclass(frozen=True)
+class KinematicRun:
+    """A `boomd eval` on the held-out plan, sequential starts, on a kinematic backend: the policy alone at
+    the face, with the daemon's keep-out (`guarded`) and without it (`limited`), no valves."""
+
+    stem: str
+    controller: str
+    backend: str  # "guarded" (limit layer and keep-out) or "limited" (limit layer only)
+
+    def command(self) -> str:
+        return (f"boomd eval --plan {PLAN} --controller {self.controller} --start sequential --backend {self.backend} "
+                f"--quiet --json {RESULTS_DIR / self.stem}.json > {RESULTS_DIR / self.stem}.txt")
+
+
+KINEMATIC_RUNS = tuple(KinematicRun(f"{stem}-kinematic-{backend}", controller, backend)
+                       for stem, controller in (("policy-default", "policy:default"), ("resolved-rate", "resolved-rate"),
+                                                ("ik-synchronized", "ik-synchronized"))
+                       for backend in ("guarded", "limited"))
+
+
+def kinematic_face(results_dir: Path) -> list[str]:
+    """The face must-show on the kinematic model (the policy alone, no valves): keep-out on and off."""
+    rows = [(run, json.loads((results_dir / f"{run.stem}.json").read_text())) for run in KINEMATIC_RUNS
+            if (results_dir / f"{run.stem}.json").exists()]
+    if not rows:
+        return []
+    t = TARGETS["face_overshoot_mm_max"]
+    out = ["", "Kinematic (`boomd eval`, held-out plan, sequential starts, no valves): the face with the daemon's keep-out "
+           "(`--backend guarded`: the packaged limit layer and keep-out, on the daemon's own valve-flow estimate) and without "
+           f"it (`--backend limited`); face overshoot target ≤ {t:g} mm:", "",
+           "| controller | backend | ε_current / ε_preview mm | aligned (≤ 10 mm) | steps / bound | face overshoot max mm | met |",
+           "|---|---|---|---:|---:|---:|---|"]
+    for run, r in rows:
+        s = r["summary"]
+        face = s.get("face_overshoot_mm_max") or 0.0
+        out.append(f"| `{run.controller}` | {run.backend} (`{run.stem}.*`) | {s['eps_current_mm']:.3g} / {s['eps_preview_mm']:.3g} | "
+                   f"{_pct(s['aligned_fraction'])} | {_g(s.get('steps_ratio_to_bound_mean'))} | {face:.3g} | "
+                   f"{'yes' if face <= t else '**no**'} |")
+    return out
+
+
+def all_commands() -> list[str]:
+    return [run.command() for run in RUNS] + [run.command() for run in KINEMATIC_RUNS]
+
+
 def _pm(s, key):
     return f"{s[key]:.3g} ± {s[key + '_std']:.3g}"
 
@@ -288,6 +333,7 @@ def build(results_dir: Path = RESULTS_DIR) -> str:
             line += f"; the daemon never reported ALIGNED (the operator moved on): {', '.join(timed_out)}"
         out.append(line + ".")
     out += comparison(loaded)
+    out += kinematic_face(results_dir)
     with_kin = [(run, r) for run, r in loaded if "ratio_to_kinematic" in r]
     if with_kin:
         out += ["", "Ratios HIL / kinematic (`ratio_to_kinematic` in the JSON files):", "",
@@ -312,7 +358,7 @@ def build(results_dir: Path = RESULTS_DIR) -> str:
             "", "Commands (from the repository root; `results/hil/make-report.sh --rerun` runs them, then writes "
             "this page):", "", "```sh",
             f"boomd plan sample --seed 606 --holes 30 --out {PLAN}"]
-    out += [run.command() for run in RUNS]
+    out += all_commands()
     out += ["results/hil/make-report.sh", "```", "",
             "The runs are in lock step (`--time-scale max`, the demo's default): bridge and daemon advance "
             "alternately, so the figures are deterministic and do not depend on the machine's load. The `.txt` "
@@ -326,7 +372,7 @@ def main(argv=None) -> int:
     p.add_argument("--commands", action="store_true", help="print the run commands, one a line, and exit")
     args = p.parse_args(argv)
     if args.commands:
-        print("\n".join(run.command() for run in RUNS))
+        print("\n".join(all_commands()))
         return 0
     text = build()
     if args.out:

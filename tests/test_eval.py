@@ -108,7 +108,7 @@ def test_set_changes_the_limited_backends_limit_layer_and_is_refused_where_it_wo
 
     assert make_backend("limited", model, ["limits.slew=direction"]).limits.slew == "direction"
     assert make_backend("limited", model).limits.slew == "per_joint"
-    with pytest.raises(BoomdError, match="only the limited backend"):
+    with pytest.raises(BoomdError, match="only the limited and guarded backends"):
         make_backend("kinematic", model, ["limits.slew=direction"])
     with pytest.raises(BoomdError, match="output.keep_out=false.*no effect"):
         make_backend("limited", model, ["output.keep_out=false"])
@@ -116,3 +116,25 @@ def test_set_changes_the_limited_backends_limit_layer_and_is_refused_where_it_wo
     result = evaluate(model, plan, make_controller("resolved-rate", model), backend="limited", max_steps=20,
                       progress=False, bound=False, settings=["limits.slew=direction"])
     assert result["settings"] == ["limits.slew=direction"]
+
+
+def test_the_guarded_backend_keeps_the_bit_behind_the_face_where_the_limit_layer_alone_does_not(model):
+    """`--backend guarded`: the limit layer and the daemon's face keep-out on the kinematic model.
+    Resolved-rate, sequential from held-out T008 to T009 (the seek starts on T008's collar, 68 mm out
+    from T009's): behind the limit layer alone it cuts through the face plane on the way; guarded, the
+    bit stays behind it and the hole is still reached."""
+    from pathlib import Path
+
+    from boomd.evaluate import make_backend
+
+    held_out = load_plan(str(Path(__file__).resolve().parent.parent / "results/hil/heldout-seed606-n30.yaml"))
+    plan = Plan("t8t9", [h for h in held_out.holes if h.id in ("T008", "T009")])
+    rr = make_controller("resolved-rate", model)
+    got = {b: evaluate(model, plan, rr, start="sequential", backend=b, max_steps=400, progress=False, bound=False)
+           for b in ("limited", "guarded")}
+    limited, guarded = (got[b]["holes"][1] for b in ("limited", "guarded"))
+    assert limited["face_overshoot_mm"] > 10.0
+    assert guarded["face_overshoot_mm"] <= 0.5 and guarded["steps_to_align"] is not None
+    assert make_backend("guarded", model, ["output.keep_out=false"]).output["keep_out"] is False
+    with pytest.raises(BoomdError, match="finish.enabled=false.*no effect"):
+        make_backend("guarded", model, ["finish.enabled=false"])

@@ -20,7 +20,9 @@ def add_parser(sub):
     p.add_argument("--plan", help="drill plan YAML (default: the packaged default plan)")
     p.add_argument("--controller", default=DEFAULT_CONTROLLER, help=f"one of: {', '.join(available())} (default: %(default)s)")
     p.add_argument("--start", choices=STARTS, default="home", help="each hole from home, or from the last hole's posture")
-    p.add_argument("--backend", choices=BACKENDS, default="kinematic")
+    p.add_argument("--backend", choices=BACKENDS, default="kinematic",
+                   help="kinematic: the paper's transition; limited: behind the packaged limit layer; guarded: that "
+                        "and the daemon's face keep-out; mujoco: the simulator (default: %(default)s)")
     p.add_argument("--max-steps", type=int, default=HORIZON)
     p.add_argument("--tol-mm", type=float, default=ALIGN_TOL_MM)
     p.add_argument("--json", metavar="OUT", help="write the full result as JSON")
@@ -28,8 +30,8 @@ def add_parser(sub):
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-bound", action="store_true", help="skip the per-hole time-optimal bound (faster)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="with --backend limited: a change to the packaged daemon config's limit layer, e.g. "
-                        "limits.slew=direction (repeatable; as `boomd demo --set`)")
+                   help="with --backend limited or guarded: a change to the packaged daemon config's limit layer "
+                        "(guarded: and keep-out), e.g. limits.slew=direction (repeatable; as `boomd demo --set`)")
     p.set_defaults(handler=run)
 
 
