@@ -52,6 +52,7 @@ class GuardedKinematicBoom(LimitedKinematicBoom):
     deadband compensation (`limited`'s other output-stage difference from the daemon)."""
 
     SECTIONS = ("limits", "actuator", "output")
+    OUTPUT_KEYS = ("keep_out", "keep_out_until_mm")  # of `output:`, the keep-out's (no valves: no compensation)
 
     def __init__(self, model: BoomModel, settings=()):
         from boomd.config import load_config, with_settings
@@ -65,7 +66,7 @@ class GuardedKinematicBoom(LimitedKinematicBoom):
         self.hole, self.start_tip_x_mm = None, -np.inf
 
     def reset(self, q) -> np.ndarray:
-        self.flow = np.zeros(self.model.n_joints)
+        self.flow, self.hole = np.zeros(self.model.n_joints), None  # seek(hole) names the next one
         return super().reset(q)
 
     def seek(self, hole) -> None:
@@ -77,8 +78,10 @@ class GuardedKinematicBoom(LimitedKinematicBoom):
         from boomd.limits import KeepOut, committed_travel, enforce, valve_flow_after
         from boomd.task import face_plane_x_mm
 
+        if self.hole is None:
+            raise BoomdError("the guarded backend guards a seek's face: call seek(hole) after reset (boomd.evaluate.run_hole does)")
         keep_out = None
-        if self.output["keep_out"] and self.hole is not None:
+        if self.output["keep_out"]:
             pose = forward(self.model, self.q)
             if np.linalg.norm(pose.tip_mm - self.hole.collar_mm) > self.output["keep_out_until_mm"]:
                 keep_out = KeepOut(x_limit_mm=float(face_plane_x_mm(float(self.hole.collar_mm[0]), self.start_tip_x_mm)),
@@ -97,10 +100,13 @@ def make_backend(name: str, model: BoomModel, settings=()):
     from boomd.limits import LimitParams
 
     sections = GuardedKinematicBoom.SECTIONS if name == "guarded" else LimitParams.CONFIG_SECTIONS
-    ignored = [s for s in settings if s.partition(".")[0] not in sections]
+    ignored = [s for s in settings if s.partition(".")[0] not in sections
+               or (name == "guarded" and s.partition(".")[0] == "output"
+                   and s.partition("=")[0].partition(".")[2] not in GuardedKinematicBoom.OUTPUT_KEYS)]
     if ignored:
+        built = " and ".join(sections) + (f" (of output: {', '.join(GuardedKinematicBoom.OUTPUT_KEYS)})" if name == "guarded" else "")
         raise BoomdError(f"--set {ignored[0]}: the {name} backend runs the limit layer{' and keep-out' if name == 'guarded' else ' alone'}, "
-                         f"built from {' and '.join(sections)}; this setting would have no effect there")
+                         f"built from {built}; this setting would have no effect there")
     if name == "kinematic":
         return KinematicBoom(model)
     if name == "limited":

@@ -1,6 +1,7 @@
 """The limit layer: the one place that decides which rates are sent (like ros2_control's
-joint_limits). Pure: the same inputs give the same output; the only state (the deadband
-compensation's hysteresis) is passed in and handed back, so a log can replay it.
+joint_limits). Pure: the same inputs give the same output; its state (the deadband compensation's
+hysteresis, handed back; the valves' modelled flow the keep-out coasts on, which the daemon keeps
+with `valve_flow_after`) is passed in and logged, so a log can replay it.
 
 Order per cycle, per joint:
 1. any non-finite request → all zero and `fault` (the daemon goes to FAULT, enable off);

@@ -109,12 +109,14 @@ KINEMATIC_RUNS = tuple(KinematicRun(f"{stem}-kinematic-{backend}", controller, b
                        for backend in ("guarded", "limited"))
 
 
-def kinematic_face(results_dir: Path) -> list[str]:
-    """The face must-show on the kinematic model (the policy alone, no valves): keep-out on and off."""
+def kinematic_face(results_dir: Path, loaded=()) -> list[str]:
+    """The face must-show on the kinematic model (the policy alone, no valves): keep-out on and off; a
+    row whose policy weights differ from the HIL rows' of the same spec is marked stale."""
     rows = [(run, json.loads((results_dir / f"{run.stem}.json").read_text())) for run in KINEMATIC_RUNS
             if (results_dir / f"{run.stem}.json").exists()]
     if not rows:
         return []
+    stale = _stale_rows(list(loaded) + rows)
     t = TARGETS["face_overshoot_mm_max"]
     out = ["", "Kinematic (`boomd eval`, held-out plan, sequential starts, no valves): the face with the daemon's keep-out "
            "(`--backend guarded`: the packaged limit layer and keep-out, on the daemon's own valve-flow estimate) and without "
@@ -124,7 +126,8 @@ def kinematic_face(results_dir: Path) -> list[str]:
     for run, r in rows:
         s = r["summary"]
         face = s.get("face_overshoot_mm_max") or 0.0
-        out.append(f"| `{run.controller}` | {run.backend} (`{run.stem}.*`) | {s['eps_current_mm']:.3g} / {s['eps_preview_mm']:.3g} | "
+        out.append(f"| `{run.controller}` | {run.backend} (`{run.stem}.*`){' **stale: rerun**' if run.stem in stale else ''} | "
+                   f"{s['eps_current_mm']:.3g} / {s['eps_preview_mm']:.3g} | "
                    f"{_pct(s['aligned_fraction'])} | {_g(s.get('steps_ratio_to_bound_mean'))} | {face:.3g} | "
                    f"{'yes' if face <= t else '**no**'} |")
     return out
@@ -333,7 +336,7 @@ def build(results_dir: Path = RESULTS_DIR) -> str:
             line += f"; the daemon never reported ALIGNED (the operator moved on): {', '.join(timed_out)}"
         out.append(line + ".")
     out += comparison(loaded)
-    out += kinematic_face(results_dir)
+    out += kinematic_face(results_dir, loaded)
     with_kin = [(run, r) for run, r in loaded if "ratio_to_kinematic" in r]
     if with_kin:
         out += ["", "Ratios HIL / kinematic (`ratio_to_kinematic` in the JSON files):", "",

@@ -138,3 +138,5 @@ def test_the_guarded_backend_keeps_the_bit_behind_the_face_where_the_limit_layer
     assert make_backend("guarded", model, ["output.keep_out=false"]).output["keep_out"] is False
     with pytest.raises(BoomdError, match="finish.enabled=false.*no effect"):
         make_backend("guarded", model, ["finish.enabled=false"])
+    with pytest.raises(BoomdError, match="deadband_compensation=false.*no effect"):
+        make_backend("guarded", model, ["output.deadband_compensation=false"])  # no valves, no compensation

@@ -92,6 +92,14 @@ def test_a_row_made_with_another_policy_file_under_the_same_name_is_marked_stale
     write(second, "b")
     page = hil_report.build(tmp_path)
     assert "Stale rows" in page and f"`{second.stem}`" in page.split("Stale rows")[1].split("\n")[0]
+    # The kinematic face rows (boomd eval) are checked against the HIL rows of the same spec as well.
+    kin = next(k for k in hil_report.KINEMATIC_RUNS if k.controller == first.controller)
+    write(kin, "a")
+    row = next(line for line in hil_report.build(tmp_path).splitlines() if f"`{kin.stem}.*`" in line)
+    assert "stale" not in row
+    write(kin, "c")
+    row = next(line for line in hil_report.build(tmp_path).splitlines() if f"`{kin.stem}.*`" in line)
+    assert "stale: rerun" in row
 
 
 def test_with_ratio_gives_each_hole_the_ratio_the_summary_averages():

@@ -65,6 +65,9 @@ RUNS=${RUNS:-"bu-w30-f10-n05 bu-w60-f10-n05 bu-w30-f10-n025 be-w10-r300 be-w30-r
 if [ "${1:-}" = "--rerun" ]; then
   # STAGES: which evaluations to rerun (default all), RERUN: of which policies (default v7, by path, and every run).
   STAGES=${STAGES:-"limited home hil-true hil-false"}
+  for stage in $STAGES; do
+    case $stage in limited|home|hil-true|hil-false) ;; *) echo "STAGES: unknown stage $stage (limited, home, hil-true, hil-false)" >&2; exit 2 ;; esac
+  done
   export OMP_NUM_THREADS=1
   mkdir -p $D/eval $D/policies $D/training
   case " $STAGES " in *" limited "*)
@@ -93,7 +96,6 @@ if [ "${1:-}" = "--rerun" ]; then
         hil-true|hil-false) ko=${stage#hil-}
           $PY -m boomd demo --plan $HELDOUT --controller $spec --set output.keep_out=$ko --log-dir /tmp/funnel-$r-$ko \
               --json $D/eval/$r-hil-keepout-$ko.json --quiet > /dev/null ;;
-        *) echo "STAGES: unknown stage $stage (limited, home, hil-true, hil-false)" >&2; exit 2 ;;
       esac
     done
   done
@@ -312,7 +314,8 @@ for r in runs:
         if not failed2:
             winners2[r] = on["steps_ratio_to_bound_mean"]
 
-if all(all(Path(p).exists() for p in hil[r]) for r in round2):
+round2 = [r for r in round2 if r in hil]  # those of this page's RUNS
+if round2 and all(all(Path(p).exists() for p in hil[r]) for r in round2):
     print("\nSession 19's runs: " + (f"{', '.join(winners2)} meet the rule against v7 and v8 (lowest HIL steps / bound: "
           f"{min(winners2, key=winners2.get)}), to be confirmed on a fresh plan." if winners2 else "none meets the rule against v7 and v8; v8 stays shipped."))
 print()
