@@ -40,6 +40,10 @@
 # (same rule, against v7 and v8; LATER):
 #   RUN be-v8-f100: SEED 448, E 10, --expert-radius-mm 300, --face-weight 100, --init-from boomd/data/policies/bptt-dh-preview-hil-v8.npz
 #   RUN be-v8-f300: SEED 449, E 10, --expert-radius-mm 300, --face-weight 300, --init-from boomd/data/policies/bptt-dh-preview-hil-v8.npz
+# Then (session 19, after those: be-v8-f100 kept v8's speed best, 2.05, and the face at 4.4 mm, but its from-home error
+# rose to 0.045 / 0.066 mm): the same fine-tune shorter, so it drifts less from v8's accuracy (same rule; LATER):
+#   RUN be-v8-f100-i500: SEED 450, as be-v8-f100 with --iterations 500 --eval-every 250
+#   RUN be-v8-f100-i750: SEED 451, as be-v8-f100 with --iterations 750 --eval-every 250
 # For these two, the rule above is judged against v8 as well (a ship needs both): below v8's HIL steps / bound and
 # its keep-out-off face overshoot, the accuracy targets, from home as above; then a plan none has seen
 # (`boomd plan sample --seed 1226 --holes 30`, drawn only after both are judged) beside v8 and resolved-rate.
@@ -59,8 +63,8 @@ D=results/funnel
 PLAN=$D/sampled-seed8086-n60.yaml
 HELDOUT=results/hil/heldout-seed606-n30.yaml
 V7=policies/alt/bptt-dh-preview-hil-v7.npz  # the policy these runs start from (shipped when they were made), by path
-LATER="be-w10-r150 be-w10-r300-s2 be-w10-r300-f30 be-w10-r300-f100 be-v8-f100 be-v8-f300"
-ROUND2="be-w10-r300-f30 be-w10-r300-f100 be-v8-f100 be-v8-f300"  # judged against v8 too (session 19's rule above)
+LATER="be-w10-r150 be-w10-r300-s2 be-w10-r300-f30 be-w10-r300-f100 be-v8-f100 be-v8-f300 be-v8-f100-i500 be-v8-f100-i750"
+ROUND2="be-w10-r300-f30 be-w10-r300-f100 be-v8-f100 be-v8-f300 be-v8-f100-i500 be-v8-f100-i750"  # judged against v8 too (session 19's rule above)
 RUNS=${RUNS:-"bu-w30-f10-n05 bu-w60-f10-n05 bu-w30-f10-n025 be-w10-r300 be-w30-r300 be-w10-r1000 be-w10-rall $LATER"}
 if [ "${1:-}" = "--rerun" ]; then
   # STAGES: which evaluations to rerun (default all), RERUN: of which policies (default v7, by path, and every run).
