@@ -53,11 +53,10 @@ from boomd.config import Config, Resolved, resolve
 from boomd.errors import BoomdError
 from boomd.feedback import FeedbackParams
 from boomd.kinematics import forward
-from boomd.kinematics import tip_x_jacobian_from_frames
-from boomd.limits import Compensation, KeepOut, LimitParams, committed_travel, enforce, nominal_valves, valve_flow_after
+from boomd.limits import Compensation, KeepOut, LimitParams, enforce, face_keep_out, nominal_valves, valve_flow_after
 from boomd.mcaplog import EventThrottle
 from boomd.notify import Notifier
-from boomd.task import face_plane_x_mm, hole_errors, seek_start_tip_x_mm
+from boomd.task import hole_errors, seek_start_tip_x_mm
 
 
 S = DaemonState
@@ -515,15 +514,9 @@ class Daemon:
                        engaged=engaged)
 
     def keep_out_for(self, hole, pose, collar_error_mm: float, start_tip_x_mm: float, valve_flow, u_prev) -> KeepOut | None:
-        """While seeking and still away from the collar: the face plane x = collar x (or the bit's x at
-        the start of the seek, if it began past it), which the limit layer keeps the bit behind,
-        counting the travel the valves' flow and the last rates sent still owe."""
-        out = self.cfg.output
-        if not out["keep_out"] or pose is None or collar_error_mm <= out["keep_out_until_mm"]:
-            return None
-        return KeepOut(x_limit_mm=float(face_plane_x_mm(float(hole.collar_mm[0]), start_tip_x_mm)), tip_x_mm=float(pose.tip_mm[0]),
-                       jacobian_x=tip_x_jacobian_from_frames(self.model, pose.frames),
-                       committed=committed_travel(self.limit_params, valve_flow, u_prev))
+        """This cycle's face keep-out from this config (`_output`, and `boomd replay --rerun` with the logged state)."""
+        return face_keep_out(self.limit_params, self.cfg.output, self.model, hole, pose, collar_error_mm, start_tip_x_mm,
+                             valve_flow, u_prev)
 
     def _align(self, c: Cycle) -> None:
         """SEEKING → ALIGNED once both errors are within the precision tolerances and the boom has

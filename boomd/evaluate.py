@@ -74,19 +74,13 @@ class GuardedKinematicBoom(LimitedKinematicBoom):
         self.hole, self.start_tip_x_mm = hole, float(forward(self.model, self.q).tip_mm[0])
 
     def step(self, rates) -> np.ndarray:
-        from boomd.kinematics import tip_x_jacobian_from_frames
-        from boomd.limits import KeepOut, committed_travel, enforce, valve_flow_after
-        from boomd.task import face_plane_x_mm
+        from boomd.limits import enforce, face_keep_out, valve_flow_after
 
         if self.hole is None:
             raise BoomdError("the guarded backend guards a seek's face: call seek(hole) after reset (boomd.evaluate.run_hole does)")
-        keep_out = None
-        if self.output["keep_out"]:
-            pose = forward(self.model, self.q)
-            if np.linalg.norm(pose.tip_mm - self.hole.collar_mm) > self.output["keep_out_until_mm"]:
-                keep_out = KeepOut(x_limit_mm=float(face_plane_x_mm(float(self.hole.collar_mm[0]), self.start_tip_x_mm)),
-                                   tip_x_mm=float(pose.tip_mm[0]), jacobian_x=tip_x_jacobian_from_frames(self.model, pose.frames),
-                                   committed=committed_travel(self.limits, self.flow, self.applied))
+        pose = forward(self.model, self.q)
+        keep_out = face_keep_out(self.limits, self.output, self.model, self.hole, pose,
+                                 float(np.linalg.norm(pose.tip_mm - self.hole.collar_mm)), self.start_tip_x_mm, self.flow, self.applied)
         sent = enforce(self.limits, np.asarray(rates, float), self.q, self.applied, self.applied, keep_out=keep_out).rates
         self.flow = valve_flow_after(self.limits, self.valves, sent, self.applied, self.flow)
         self.applied = sent

@@ -186,6 +186,21 @@ class KeepOut:
     committed: np.ndarray
 
 
+def face_keep_out(p: LimitParams, output: dict, model, hole, pose, collar_error_mm: float, start_tip_x_mm: float,
+                  valve_flow, u_prev) -> KeepOut | None:
+    """This cycle's keep-out (the daemon's, and `boomd eval --backend guarded`'s): while still farther than
+    `output.keep_out_until_mm` from the collar, the face plane x = collar x (or the bit's x at the start
+    of the seek, if it began past it), counting the travel the valves' flow and the last rates sent
+    still owe; None when `output.keep_out` is off or the posture is unknown."""
+    from boomd.kinematics import tip_x_jacobian_from_frames
+    from boomd.task import face_plane_x_mm
+
+    if not output["keep_out"] or pose is None or collar_error_mm <= output["keep_out_until_mm"]:
+        return None
+    return KeepOut(x_limit_mm=float(face_plane_x_mm(float(hole.collar_mm[0]), start_tip_x_mm)), tip_x_mm=float(pose.tip_mm[0]),
+                   jacobian_x=tip_x_jacobian_from_frames(model, pose.frames), committed=committed_travel(p, valve_flow, u_prev))
+
+
 def toward_face_bound(p: LimitParams, jacobian_x, d) -> float:
     """The most the bit's x can grow for joint motions d (or rates: then mm/s), over every draw of the
     joints' flow gains within 1 ± gain error, each joint's its own: Σ J·d + e·Σ|J·d|. During a sweep

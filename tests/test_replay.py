@@ -165,3 +165,29 @@ def test_rerun_of_another_controller_diverges_and_says_where(demo, tmp_path, cap
     top = r["largest"][0]
     assert top["of_a_max"] == r["max_sent_divergence_of_a_max"] and top["logged_sent"] != top["rerun_sent"]
     assert "re-run of ik-synchronized" in capsys.readouterr().out
+
+
+def test_rerun_is_exact_where_the_keep_out_acts_on_the_logged_valve_flow(tmp_path, capsys):
+    """Held-out T008 → T009 (a sweep along the face plane T008 left it on): the keep-out cuts
+    resolved-rate's rates on many cycles, coasting on the daemon's modelled valve flow, which the log
+    carries (`output_state.valve_flow`); the rerun rebuilds the same keep-out from it, to the bit."""
+    from pathlib import Path
+
+    import yaml
+
+    from boomd.mcaplog import read_log
+
+    held_out = yaml.safe_load((Path(__file__).resolve().parent.parent / "results/hil/heldout-seed606-n30.yaml").read_text())
+    held_out["holes"] = [h for h in held_out["holes"] if h["id"] in ("T008", "T009")]
+    plan = tmp_path / "t8t9.yaml"
+    plan.write_text(yaml.safe_dump(held_out))
+    out = tmp_path / "demo"
+    assert main(["demo", "--plan", str(plan), "--log-dir", str(out), "--json", str(out / "demo.json"),
+                 "--controller", "resolved-rate", "--quiet"]) == 0
+    log = json.loads((out / "demo.json").read_text())["log"]
+    cycles = list(read_log(log, topics={"/boomd/cycle"}).topic("/boomd/cycle"))
+    assert sum(any("keep_out" in a for a in c["limits_acted"]) for c in cycles) > 50
+    assert any(any(c["output_state"]["valve_flow"]) for c in cycles)
+    assert main(["replay", log, "--rerun", "--json", str(tmp_path / "r.json")]) == 0
+    r = json.loads((tmp_path / "r.json").read_text())["rerun"]
+    assert r["cycles_differing"] == 0 and set(r["max_sent_divergence"].values()) == {0.0}
