@@ -147,6 +147,13 @@ class BpttConfig:
     # Cartesian approach does, rather than reaching the collar's x early and sliding along it (v7's slow moves)
     funnel_weight: float = 0.0
     funnel_slope: float = 0.1
+    # cost per step and mm of the bit nearer the seek's face plane than a margin, min(face_margin_mm,
+    # face_margin_slope × its distance from the collar along the face), before the collar is reached: on a long
+    # move the joints' swing carries the bit's x forward by tens of mm at full rate (v8: 14.7 mm past on held-out
+    # T010, in the first second), and a margin kept while far off leaves room for it; it tapers to 0 at the collar
+    face_margin_weight: float = 0.0
+    face_margin_mm: float = 0.0
+    face_margin_slope: float = 0.1
     # cost per step and joint of how deep it is into the last range_margin of its range (0 outside, 1 at
     # the end): a joint parked at a limit is lost to the daemon's finish stage (it never pushes a joint
     # into its braking band), and a parked telescope or feed extension leaves no axial correction
@@ -524,6 +531,8 @@ class Trainer:
         cost = self.cfg.smooth_weight * jerk + self.cfg.face_weight * past
         if self.cfg.funnel_weight > 0.0:
             cost = cost + self.cfg.funnel_weight * self.funnel_gap(pose, collar) * seeking
+        if self.cfg.face_margin_weight > 0.0:
+            cost = cost + self.cfg.face_margin_weight * self.margin_gap(pose, collar, plane) * seeking
         push = request is not None and self.cfg.range_push_weight > 0.0
         if q is not None and (self.cfg.range_weight > 0.0 or push):
             r = self.roll
@@ -551,6 +560,15 @@ class Trainer:
         starts further out than its collar (an uneven face) still comes in on the cone around the collar."""
         along_face = _norm(pose.tip_mm[:, 1:] - collar[:, 1:])
         return torch.relu(pose.tip_mm[:, 0] - (collar[:, 0] - self.cfg.funnel_slope * along_face))
+
+    def margin_gap(self, pose: Pose, collar, plane):
+        """mm by which the bit is nearer the seek's face plane than its margin, min(face_margin_mm,
+        face_margin_slope × its distance from the collar along the face) (0 further back). The seek's plane,
+        not the collar's x as the funnel's: a seek that starts past the collar's x keeps its margin behind
+        where it began, not hundreds of mm behind the collar."""
+        along_face = _norm(pose.tip_mm[:, 1:] - collar[:, 1:])
+        margin = torch.clamp(self.cfg.face_margin_slope * along_face, max=self.cfg.face_margin_mm)
+        return torch.relu(pose.tip_mm[:, 0] - (plane - margin))
 
     def time_to_go(self, q, dc, dp):
         """Steps the slowest joint still needs to the rollout's goal posture (a soft max), where the time
@@ -992,6 +1010,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="cost per mm of the bit nearer the collar's x than --funnel-slope × its distance from the collar "
                         "along the face, while seeking (default %(default)s: off)")
     p.add_argument("--funnel-slope", type=float, default=d.funnel_slope)
+    p.add_argument("--face-margin-weight", type=float, default=d.face_margin_weight,
+                   help="cost per mm of the bit nearer the seek's face plane than min(--face-margin-mm, --face-margin-slope × "
+                        "its distance from the collar along the face), while seeking (default %(default)s: off)")
+    p.add_argument("--face-margin-mm", type=float, default=d.face_margin_mm)
+    p.add_argument("--face-margin-slope", type=float, default=d.face_margin_slope)
     p.add_argument("--range-weight", type=float, default=d.range_weight,
                    help="cost per step and joint deep in its range's last --range-margin (no joint parked at a limit; default %(default)s)")
     p.add_argument("--range-margin", type=float, default=d.range_margin)

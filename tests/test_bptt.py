@@ -499,6 +499,34 @@ def test_funnel_costs_a_bit_nearer_the_face_than_the_cone_and_nothing_behind_it(
     assert cost([-100.0, 500.0, 0.0], float(tip[0]) + 300.0) == pytest.approx(2.0 * 150.0)
 
 
+def test_face_margin_costs_the_bit_inside_a_tapered_margin_behind_the_seeks_plane(model, tmp_path):
+    """--face-margin-weight: per mm by which the bit is nearer the seek's face plane than min(face_margin_mm,
+    face_margin_slope × its distance from the collar along the face); the seek's plane, so a seek that began
+    past the collar's x keeps its margin behind where it began; nothing once at the collar."""
+    from boomd.kinematics import Pose, forward
+
+    trainer = Trainer(tiny(face_margin_weight=3.0, face_margin_mm=25.0, face_margin_slope=0.1, smooth_weight=0.0,
+                           face_weight=0.0), model, tmp_path / "m")
+    q = torch.as_tensor(model.home, dtype=torch.float64).unsqueeze(0)
+    pose = forward(model, q, xp=torch)
+    tip = pose.tip_mm[0]
+    u = torch.zeros(1, model.n_joints, dtype=torch.float64)
+
+    def cost(collar_offset, start_x):
+        collar = (tip + torch.tensor(collar_offset, dtype=torch.float64)).unsqueeze(0)
+        dc = torch.linalg.norm(pose.tip_mm - collar, dim=-1)
+        return float(trainer.extra_cost(Pose(pose.frames), dc, u, u, collar, torch.tensor([start_x], dtype=torch.float64)))
+
+    # 2 m along the face and 10 mm behind the plane: the margin is its full 25 mm, 15 are missing
+    assert cost([10.0, 2000.0, 0.0], -1e9) == pytest.approx(3.0 * 15.0)
+    # 100 mm along the face: the margin tapers to 10 mm, which 10 mm behind the plane keeps
+    assert cost([10.0, 0.0, 100.0], -1e9) == pytest.approx(0.0, abs=1e-9)
+    assert cost([0.0, 5.0, 0.0], -1e9) == 0.0  # within 10 mm of the collar: aligned, no margin
+    # the seek began 300 mm past the collar's x: the margin is behind that plane (the bit 300 mm inside the
+    # collar's x, on its start plane, misses the whole 25 mm), not 325 mm behind the collar
+    assert cost([-300.0, 2000.0, 0.0], float(tip[0])) == pytest.approx(3.0 * 25.0)
+
+
 def test_expert_costs_the_difference_from_resolved_rates_own_rates_inside_the_radius_only(model, tmp_path):
     """--expert resolved-rate: per step, expert_weight × ‖(request − resolved-rate's task rates)/a_max‖² where
     the collar is nearer than expert_radius_mm, and nothing further out; each rollout's label is resolved-rate's

@@ -44,7 +44,14 @@
 # rose to 0.045 / 0.066 mm): the same fine-tune shorter, so it drifts less from v8's accuracy (same rule; LATER):
 #   RUN be-v8-f100-i500: SEED 450, as be-v8-f100 with --iterations 500 --eval-every 250
 #   RUN be-v8-f100-i750: SEED 451, as be-v8-f100 with --iterations 750 --eval-every 250
-# For these two, the rule above is judged against v8 as well (a ship needs both): below v8's HIL steps / bound and
+# Then (session 20, registered before they trained; same rule, against v7 and v8; LATER): every run that moved the face
+# figure below v8's was slower. Traced, v8's worst overshoots (held-out T010, T029 behind the limit layer) come on long moves
+# (3-4 m to go), the bit swung 15-60 mm forward at full rate in the first seconds; a margin behind the seek's face plane
+# while far off (`learn.bptt --face-margin-weight W --face-margin-mm M`, tapering as 0.1 x the distance along the face),
+# beside v8's face weight 10, so the plane itself is left alone by the swing:
+#   RUN be-v8-m25: SEED 452, as be-v8-f100 with --face-weight 10 --face-margin-weight 10 --face-margin-mm 25 --iterations 1000 --eval-every 250
+#   RUN be-v8-m50: SEED 453, as be-v8-m25 with --face-margin-mm 50
+# For these, the rule above is judged against v8 as well (a ship needs both): below v8's HIL steps / bound and
 # its keep-out-off face overshoot, the accuracy targets, from home as above; then a plan none has seen
 # (`boomd plan sample --seed 1226 --holes 30`, drawn only after both are judged) beside v8 and resolved-rate.
 # Decided before their evaluations ran: a run replaces v7 only if, through HIL on the held-out plan with the packaged
@@ -63,8 +70,8 @@ D=results/funnel
 PLAN=$D/sampled-seed8086-n60.yaml
 HELDOUT=results/hil/heldout-seed606-n30.yaml
 V7=policies/alt/bptt-dh-preview-hil-v7.npz  # the policy these runs start from (shipped when they were made), by path
-LATER="be-w10-r150 be-w10-r300-s2 be-w10-r300-f30 be-w10-r300-f100 be-v8-f100 be-v8-f300 be-v8-f100-i500 be-v8-f100-i750"
-ROUND2="be-w10-r300-f30 be-w10-r300-f100 be-v8-f100 be-v8-f300 be-v8-f100-i500 be-v8-f100-i750"  # judged against v8 too (session 19's rule above)
+LATER="be-w10-r150 be-w10-r300-s2 be-w10-r300-f30 be-w10-r300-f100 be-v8-f100 be-v8-f300 be-v8-f100-i500 be-v8-f100-i750 be-v8-m25 be-v8-m50"
+ROUND2="be-w10-r300-f30 be-w10-r300-f100 be-v8-f100 be-v8-f300 be-v8-f100-i500 be-v8-f100-i750 be-v8-m25 be-v8-m50"  # judged against v8 too (sessions 19-20's rule above)
 RUNS=${RUNS:-"bu-w30-f10-n05 bu-w60-f10-n05 bu-w30-f10-n025 be-w10-r300 be-w30-r300 be-w10-r1000 be-w10-rall $LATER"}
 if [ "${1:-}" = "--rerun" ]; then
   # STAGES: which evaluations to rerun (default all), RERUN: of which policies (default v7, by path, and every run).
@@ -320,7 +327,7 @@ for r in runs:
 
 round2 = [r for r in round2 if r in hil]  # those of this page's RUNS
 if round2 and all(all(Path(p).exists() for p in hil[r]) for r in round2):
-    print("\nSession 19's runs: " + (f"{', '.join(winners2)} meet the rule against v7 and v8 (lowest HIL steps / bound: "
+    print("\nSessions 19-20's runs: " + (f"{', '.join(winners2)} meet the rule against v7 and v8 (lowest HIL steps / bound: "
           f"{min(winners2, key=winners2.get)}), to be confirmed on a fresh plan." if winners2 else "none meets the rule against v7 and v8; v8 stays shipped."))
 print()
 fresh = D / "fresh"
