@@ -53,7 +53,8 @@ from boomd.config import Config, Resolved, resolve
 from boomd.errors import BoomdError
 from boomd.feedback import FeedbackParams
 from boomd.kinematics import forward
-from boomd.limits import Compensation, KeepOut, LimitParams, enforce, face_keep_out, nominal_valves, valve_flow_after
+from boomd.limits import (Compensation, KeepOut, LimitParams, enforce, face_keep_out, keep_out_deadband, nominal_valves,
+                          valve_flow_after)
 from boomd.mcaplog import EventThrottle
 from boomd.notify import Notifier
 from boomd.task import hole_errors, seek_start_tip_x_mm
@@ -114,6 +115,7 @@ class Daemon:
         # The valves' flow as the valve model has it from the rates sent (the face keep-out's coast).
         self.valves = nominal_valves(self.limit_params, self.model.n_joints)
         self.valve_flow = np.zeros(self.model.n_joints)
+        self.keep_out_deadband = keep_out_deadband(config, self.model)  # what the keep-out counts on a valve to pass
         self.seek_t = -math.inf  # when the current seek started (the precision time limit)
         self.start_tip_x_mm = -math.inf  # the bit's x when it started (the face keep-out plane)
         self._recent_q: deque = deque(maxlen=int(round(1.0 / self.dt)) + 1)  # one second of postures (stall report)
@@ -516,7 +518,7 @@ class Daemon:
     def keep_out_for(self, hole, pose, collar_error_mm: float, start_tip_x_mm: float, valve_flow, u_prev) -> KeepOut | None:
         """This cycle's face keep-out from this config (`_output`, and `boomd replay --rerun` with the logged state)."""
         return face_keep_out(self.limit_params, self.cfg.output, self.model, hole, pose, collar_error_mm, start_tip_x_mm,
-                             valve_flow, u_prev)
+                             valve_flow, u_prev, self.keep_out_deadband)
 
     def _align(self, c: Cycle) -> None:
         """SEEKING → ALIGNED once both errors are within the precision tolerances and the boom has

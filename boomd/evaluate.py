@@ -52,15 +52,18 @@ class GuardedKinematicBoom(LimitedKinematicBoom):
     deadband compensation (`limited`'s other output-stage difference from the daemon)."""
 
     SECTIONS = ("limits", "actuator", "output")
-    OUTPUT_KEYS = ("keep_out", "keep_out_until_mm")  # of `output:`, the keep-out's (no valves: no compensation)
+    # of `output:`, the keep-out's (no valves: no compensation; its margin sets the deadband the keep-out allows for)
+    OUTPUT_KEYS = ("keep_out", "keep_out_until_mm", "compensation_margin")
 
     def __init__(self, model: BoomModel, settings=()):
         from boomd.config import load_config, with_settings
-        from boomd.limits import nominal_valves
+        from boomd.limits import keep_out_deadband, nominal_valves
 
         super().__init__(model, settings)
         config = load_config(None)
-        self.output = (with_settings(config, list(settings)) if settings else config).output
+        config = with_settings(config, list(settings)) if settings else config
+        self.output = config.output
+        self.deadband = keep_out_deadband(config, model)  # the daemon's keep-out's, though these joints have no valves
         self.valves = nominal_valves(self.limits, model.n_joints)
         self.flow = np.zeros(model.n_joints)
         self.hole, self.start_tip_x_mm = None, -np.inf
@@ -80,7 +83,8 @@ class GuardedKinematicBoom(LimitedKinematicBoom):
             raise BoomdError("the guarded backend guards a seek's face: call seek(hole) after reset (boomd.evaluate.run_hole does)")
         pose = forward(self.model, self.q)
         keep_out = face_keep_out(self.limits, self.output, self.model, self.hole, pose,
-                                 float(np.linalg.norm(pose.tip_mm - self.hole.collar_mm)), self.start_tip_x_mm, self.flow, self.applied)
+                                 float(np.linalg.norm(pose.tip_mm - self.hole.collar_mm)), self.start_tip_x_mm, self.flow, self.applied,
+                                 self.deadband)
         sent = enforce(self.limits, np.asarray(rates, float), self.q, self.applied, self.applied, keep_out=keep_out).rates
         self.flow = valve_flow_after(self.limits, self.valves, sent, self.applied, self.flow)
         self.applied = sent

@@ -25,8 +25,9 @@ Order per cycle, per joint:
 5. face keep-out (while seeking, before the collar is reached): the command's motion toward the
    face is removed (close to the least change) so the bit's predicted x stays behind the face plane at the
    worst of each joint's own gain error (`toward_face_bound`), coasting on the valves' flow
-   as the valve model has it from the rates sent (`committed_travel`), and the whole command scaled where
-   the limits keep that from being enough;
+   as the valve model has it from the rates sent (`committed_travel`), motion away from the face
+   counted only from rates sure to pass the valves' deadband (`keep_out_deadband`), and the whole
+   command scaled where the limits keep that from being enough;
 6. deadband compensation (the output stage of a hydraulic valve driver): the standard inverse
    deadband u → sign(u)·(d + |u|·(u_max − d)/u_max), engaged with hysteresis so it does not
    chatter at zero; then the final bound of 2–4 again, so no frame exceeds a_max, the slew
@@ -184,30 +185,53 @@ class KeepOut:
     tip_x_mm: float
     jacobian_x: np.ndarray
     committed: np.ndarray
+    # Each joint's largest residual valve deadband (joint units per s; None: every command passes): a rate
+    # below it may pass nothing, so it cannot be counted on to move the bit away from the face.
+    deadband: np.ndarray | None = None
+    committed_passes: np.ndarray | None = None  # per joint, whether the travel still to come is sure to flow
+
+    def passes(self, u):
+        """Per joint, whether rates u are sure to pass the valve (all where no deadband is assumed)."""
+        return None if self.deadband is None else np.abs(u) >= self.deadband
 
 
 def face_keep_out(p: LimitParams, output: dict, model, hole, pose, collar_error_mm: float, start_tip_x_mm: float,
-                  valve_flow, u_prev) -> KeepOut | None:
+                  valve_flow, u_prev, deadband=None) -> KeepOut | None:
     """This cycle's keep-out (the daemon's, and `boomd eval --backend guarded`'s): while still farther than
     `output.keep_out_until_mm` from the collar, the face plane x = collar x (or the bit's x at the start
     of the seek, if it began past it), counting the travel the valves' flow and the last rates sent
-    still owe; None when `output.keep_out` is off or the posture is unknown."""
+    still owe, with the valves' largest deadband (`keep_out_deadband`); None when `output.keep_out` is
+    off or the posture is unknown."""
     from boomd.kinematics import tip_x_jacobian_from_frames
     from boomd.task import face_plane_x_mm
 
     if not output["keep_out"] or pose is None or collar_error_mm <= output["keep_out_until_mm"]:
         return None
+    u_prev = np.asarray(u_prev, float)
     return KeepOut(x_limit_mm=float(face_plane_x_mm(float(hole.collar_mm[0]), start_tip_x_mm)), tip_x_mm=float(pose.tip_mm[0]),
-                   jacobian_x=tip_x_jacobian_from_frames(model, pose.frames), committed=committed_travel(p, valve_flow, u_prev))
+                   jacobian_x=tip_x_jacobian_from_frames(model, pose.frames), committed=committed_travel(p, valve_flow, u_prev),
+                   deadband=deadband, committed_passes=None if deadband is None else np.abs(u_prev) >= deadband)
 
 
-def toward_face_bound(p: LimitParams, jacobian_x, d) -> float:
+def keep_out_deadband(config, model) -> np.ndarray:
+    """The largest residual deadband the keep-out allows each valve (joint units per s): the calibration
+    (`actuator.deadband_fraction`) off by as much as the compensation's margin covers
+    (`output.compensation_margin`), i.e. the compensation's floor, whether compensation is on or not."""
+    return calibrated_deadband(config, model) * (1.0 + float(config.output["compensation_margin"]))
+
+
+def toward_face_bound(p: LimitParams, jacobian_x, d, passes=None) -> float:
     """The most the bit's x can grow for joint motions d (or rates: then mm/s), over every draw of the
     joints' flow gains within 1 ± gain error, each joint's its own: Σ J·d + e·Σ|J·d|. During a sweep
     along the face the joints' x motions cancel (100–180 mm/s of them to ~0 at the plane); one gain
     for all, as braking may assume for a single joint, leaves a few per cent of that uncancelled, and
-    the bit crept up to 0.8 mm past the plane with the keep-out acting."""
+    the bit crept up to 0.8 mm past the plane with the keep-out acting. Motion away from the face
+    counts only where `passes` (a valve's deadband may swallow a small rate: nothing moves then,
+    while the joint pushing toward the face moves on; a sweep slowing down through the deadbands
+    took the bit 1.1 mm past that way)."""
     along = jacobian_x * d
+    if passes is not None:
+        along = np.where((along > 0.0) | passes, along, 0.0)
     return float(along.sum() + (p.gain - 1.0) * np.abs(along).sum())
 
 
@@ -243,16 +267,40 @@ def keep_out_horizon_s(p: LimitParams) -> float:
     return p.dt + p.dead_time_s + p.lag_s
 
 
+def keep_out_room_mm(p: LimitParams, k: KeepOut) -> float:
+    """How far the bit may still go toward the plane this cycle once it has coasted its committed travel."""
+    return k.x_limit_mm - k.tip_x_mm - max(toward_face_bound(p, k.jacobian_x, k.committed, k.committed_passes), 0.0)
+
+
 def keep_out_scale(p: LimitParams, k: KeepOut, u) -> float:
     """The largest s in [0, 1] such that the bit's predicted x under s·u stays behind the plane: the
     bit travels its committed motion and keep_out_horizon_s · ẋ(u), each at the worst of the gains
-    (`toward_face_bound`, positively homogeneous in u, so scaling is exact)."""
-    coast = max(toward_face_bound(p, k.jacobian_x, k.committed), 0.0)
-    push = keep_out_horizon_s(p) * toward_face_bound(p, k.jacobian_x, u)
-    room = k.x_limit_mm - k.tip_x_mm - coast
+    (`toward_face_bound`). Positively homogeneous in u between the rates at which a joint moving away
+    drops into its deadband (s·|u_j| = deadband_j, its motion then no longer counted): exact on each
+    piece, from s = 1 down."""
+    horizon = keep_out_horizon_s(p)
+    room = keep_out_room_mm(p, k)
+    u = np.asarray(u, float)
+    push = horizon * toward_face_bound(p, k.jacobian_x, u, k.passes(u))
     if push <= 0.0 or room >= push - KEEP_OUT_TOLERANCE_MM:
         return 1.0
-    return max(room, 0.0) / push
+    if room <= 0.0:
+        return 0.0
+    if k.deadband is None:
+        return room / push
+    away = (k.jacobian_x * u < 0.0) & (np.abs(u) >= k.deadband)  # counted at s = 1
+    drops = np.sort(np.unique(k.deadband[away] / np.abs(u[away])))[::-1]  # where each stops counting, s < 1
+    top = 1.0
+    for low in list(drops) + [0.0]:
+        # on [low, top) the joints counted are those counted at its middle: push = s · slope there. A
+        # lower piece counts fewer joints away, so where the piece above failed this one fails at top
+        slope = horizon * toward_face_bound(p, k.jacobian_x, u, k.passes(0.5 * (low + top) * u))
+        if slope <= 0.0 or room / slope >= top:
+            return float(top)
+        if room / slope >= low:
+            return float(room / slope)
+        top = low
+    return 0.0
 
 
 def keep_out_project(p: LimitParams, k: KeepOut, u, free=None):
@@ -263,18 +311,20 @@ def keep_out_project(p: LimitParams, k: KeepOut, u, free=None):
     away); a projection only moves joints away from the face, so a joint's choice changes at most once
     (toward → away, where the linear bound was too low): re-projected then, at most once per joint."""
     horizon = keep_out_horizon_s(p)
-    allowed = (k.x_limit_mm - k.tip_x_mm - max(toward_face_bound(p, k.jacobian_x, k.committed), 0.0)) / horizon
+    allowed = keep_out_room_mm(p, k) / horizon
     # Past the plane already (allowed < 0: noise, gravity, a seek that began there): back toward it.
     # Aim a hair inside (KEEP_OUT_TOLERANCE_MM) so that clipping to the limits rarely pushes it back out.
     target = allowed - KEEP_OUT_TOLERANCE_MM / horizon
     e = p.gain - 1.0
     projected = u
-    for _ in range(u.shape[0] + 1):
+    # With deadbands a joint moved away from the face counts only once past its deadband: the step
+    # is the linear one (as if it counted), repeated while it does not; enforce scales what is left.
+    for _ in range(2 * u.shape[0] + 2):
         worst = k.jacobian_x * np.where(k.jacobian_x * projected > 0.0, 1.0 + e, 1.0 - e)  # ∂(bound)/∂u here
         jn = worst * p.rate_limit  # ∂(bound)/∂(u / rate_limit)
         if free is not None:
             jn = np.where(free, jn, 0.0)  # only these joints may change
-        excess = float(worst @ projected) - target
+        excess = toward_face_bound(p, k.jacobian_x, projected, k.passes(projected)) - target
         reach = float(jn @ jn)
         if excess <= 1e-12 * (abs(target) + 1.0) or reach <= 1e-18:  # within the bound, or no free joint moves x
             break

@@ -212,11 +212,25 @@ def gain_corners(params, n=8):
     return 1.0 + e * (2.0 * bits - 1.0)
 
 
-def travel_mm(params, jx, u, committed, gains):
+def travel_mm(params, jx, u, committed, gains, k=None):
     """The bit's travel toward the face with these gains: the joints' committed travel, then
-    keep_out_horizon_s · ẋ on u."""
+    keep_out_horizon_s · ẋ on u. With the keep-out `k`'s deadbands, at their worst: every rate
+    below its joint's deadband that would move the bit away passes nothing (one toward it passes)."""
+    if k is not None and k.deadband is not None:
+        u = np.where((jx * u < 0) & (np.abs(u) < k.deadband), 0.0, u)
+        committed = np.where((jx * committed < 0) & ~k.committed_passes, 0.0, committed)
     coast = max(float(jx @ (gains * committed)), 0.0)
     return coast, keep_out_horizon_s(params) * float(jx @ (gains * u))
+
+
+def drawn_deadband(data, params, u_prev):
+    """None (every rate passes) or a deadband per joint up to 3 % of the rate limit, and whether the
+    last rates sent pass it (the keep-out's inputs, as face_keep_out builds them)."""
+    if not data.draw(st.booleans()):
+        return {}
+    n = len(params.rate_limit)
+    deadband = np.array(data.draw(st.lists(st.floats(0.0, 0.03), min_size=n, max_size=n))) * params.rate_limit
+    return {"deadband": deadband, "committed_passes": np.abs(u_prev) >= deadband}
 
 
 @settings(max_examples=300, deadline=None)
@@ -228,15 +242,17 @@ def test_keep_out_keeps_the_predicted_bit_behind_the_face(params, model, data):
     unit = st.lists(st.floats(-1.0, 1.0), min_size=n, max_size=n)
     jx = np.array(data.draw(st.lists(st.floats(-3000.0, 3000.0), min_size=n, max_size=n)))
     u = np.array(data.draw(unit)) * params.rate_limit
-    committed = committed_travel(params, np.array(data.draw(unit)) * params.rate_limit, np.array(data.draw(unit)) * params.rate_limit)
+    u_prev = np.array(data.draw(unit)) * params.rate_limit
+    committed = committed_travel(params, np.array(data.draw(unit)) * params.rate_limit, u_prev)
     gap = data.draw(st.floats(-5.0, 200.0))  # mm behind the plane (negative: already past it)
-    k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - gap, jacobian_x=jx, committed=committed)
+    k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - gap, jacobian_x=jx, committed=committed,
+                **drawn_deadband(data, params, u_prev))
     s = keep_out_scale(params, k, u)
     assert 0.0 <= s <= 1.0
     draws = gain_corners(params, n)
-    worst_coast = max(travel_mm(params, jx, u, committed, g)[0] for g in draws)
+    worst_coast = max(travel_mm(params, jx, u, committed, g, k)[0] for g in draws)
     for g in draws:
-        coast, push = travel_mm(params, jx, s * u, committed, g)
+        coast, push = travel_mm(params, jx, s * u, committed, g, k)
         scale_tol = 1e-9 * (abs(k.tip_x_mm) + abs(push) + coast)
         if gap - worst_coast >= 0:
             assert k.tip_x_mm + coast + push <= k.x_limit_mm + KEEP_OUT_TOLERANCE_MM + scale_tol
@@ -272,35 +288,40 @@ def test_keep_out_through_enforce_never_pushes_the_predicted_bit_past(params, mo
     gap = data.draw(st.floats(-5.0, 200.0))
     compensation = data.draw(st.sampled_from([None, Compensation.from_calibration(0.02 * params.rate_limit, 0.1, 0.5, 0.25)]))
     committed = committed_travel(params, flow, u_prev)
-    k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - gap, jacobian_x=jx, committed=committed)
+    k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - gap, jacobian_x=jx, committed=committed,
+                **drawn_deadband(data, params, u_prev))
     engaged = np.array(data.draw(st.lists(st.sampled_from([-1, 0, 1]), min_size=n, max_size=n)))
     u = enforce(params, request, q, v, u_prev, keep_out=k, compensation=compensation, engaged=engaged).rates
     corners = gain_corners(params, n)
-    coast = max(travel_mm(params, jx, u, committed, g)[0] for g in corners)
+    coast = max(travel_mm(params, jx, u, committed, g, k)[0] for g in corners)
     for g in corners:
-        push = travel_mm(params, jx, u, committed, g)[1]
+        push = travel_mm(params, jx, u, committed, g, k)[1]
         if gap - coast >= 0:
             assert k.tip_x_mm + coast + push <= k.x_limit_mm + KEEP_OUT_TOLERANCE_MM + 1e-9 * (abs(k.tip_x_mm) + abs(push))
         else:  # already past: nothing more toward the face than the tolerance
             assert push <= KEEP_OUT_TOLERANCE_MM + 1e-9 * (abs(k.tip_x_mm) + abs(push))
 
 
-def closed_loop_furthest_past_mm(params, jx, request, gains, behind_mm: float, cycles: int = 300):
+def closed_loop_furthest_past_mm(params, jx, request, gains, behind_mm: float, cycles: int = 300, deadband=None,
+                                 assumed=None):
     """The daemon's loop on a straight boom (constant ∂x/∂q): each cycle the keep-out sees the bit's
     true x, coasts on its own valve-flow estimate (valve_flow_after, as the daemon keeps it) and the
-    joint node's valve model (boomd.actuator) moves the boom with these gains. Returns (the furthest
-    the bit went past the plane, mm; the last rates sent)."""
+    joint node's valve model (boomd.actuator) moves the boom with these gains (and `deadband`s; the
+    keep-out allows for `assumed` ones). Returns (the furthest the bit went past the plane, mm; the
+    last rates sent)."""
     from boomd import actuator
 
     n = len(jx)
-    plant = actuator.ValveDraw(gain=gains, deadband=np.zeros(n), limit=np.full(n, np.inf), lag_s=np.full(1, params.lag_s),
-                               dead_time_s=np.full(1, params.dead_time_s))
+    plant = actuator.ValveDraw(gain=gains, deadband=np.zeros(n) if deadband is None else deadband, limit=np.full(n, np.inf),
+                               lag_s=np.full(1, params.lag_s), dead_time_s=np.full(1, params.dead_time_s))
     estimate = nominal_valves(params, n)
     q = (params.q_min + params.q_max) / 2
     plane, x = 6800.0, 6800.0 - behind_mm
     u_prev, flow, flow_seen, furthest = np.zeros(n), np.zeros(n), np.zeros(n), -np.inf
     for _ in range(cycles):
-        k = KeepOut(x_limit_mm=plane, tip_x_mm=x, jacobian_x=jx, committed=committed_travel(params, flow_seen, u_prev))
+        passes = None if assumed is None else np.abs(u_prev) >= assumed
+        k = KeepOut(x_limit_mm=plane, tip_x_mm=x, jacobian_x=jx, committed=committed_travel(params, flow_seen, u_prev),
+                    deadband=assumed, committed_passes=passes)
         u = enforce(params, request, q, flow, u_prev, keep_out=k).rates
         moved, flow = actuator.control_step(u, u_prev, flow, plant, params.dt)
         flow_seen = valve_flow_after(params, estimate, u, u_prev, flow_seen)
@@ -311,7 +332,8 @@ def closed_loop_furthest_past_mm(params, jx, request, gains, behind_mm: float, c
     return furthest, u
 
 
-def test_keep_out_holds_a_sweep_along_the_face_with_mismatched_gains(params):
+@pytest.mark.parametrize("deadband_fraction", [0.0, 0.02])
+def test_keep_out_holds_a_sweep_along_the_face_with_mismatched_gains(params, deadband_fraction):
     """Each joint's gain at the corner that pushes the bit out: two joints sweep the bit along the
     face, their x motions (±40 mm/s at the bit) cancelling to a slight push, from the plane. With one
     gain for every joint assumed, 5 % of mismatch left ~4 mm/s uncancelled and the bit settled ~1 mm
@@ -323,9 +345,35 @@ def test_keep_out_holds_a_sweep_along_the_face_with_mismatched_gains(params):
     request[0] = request[1] = 0.01  # rad/s: each alone 40 mm/s toward (joint 0) and away from (joint 1) the face
     request[0] *= 1.02  # a net push of 0.8 mm/s, as a controller's sweep would ask
     e = params.gain - 1.0
-    furthest, u = closed_loop_furthest_past_mm(params, jx, request, np.where(jx * request > 0, 1.0 + e, 1.0 - e), 0.0)
+    calibration = deadband_fraction * params.rate_limit  # with deadbands (each valve's calibration), allowed for
+    furthest, u = closed_loop_furthest_past_mm(params, jx, request, np.where(jx * request > 0, 1.0 + e, 1.0 - e), 0.0,
+                                               deadband=calibration, assumed=1.3 * calibration if deadband_fraction else None)
     assert abs(u[0]) > 0.5 * request[0]  # still sweeping, not frozen
     assert furthest <= 2 * KEEP_OUT_TOLERANCE_MM
+
+
+@pytest.mark.parametrize("assumed", [False, True])
+def test_keep_out_holds_a_sweep_slowing_down_through_the_valves_deadbands(params, assumed):
+    """A fast sweep along the face (120 mm/s each way at the bit) runs into the joints' range ends, and
+    braking slows both joints down through their deadbands: the one moving the bit away has the wider
+    deadband (the bridge draws each within ±25 % of the calibration) and stops first while the one
+    moving it toward the face still passes. Counting every small rate away from the face as motion
+    took the bit 1.1 mm past; the keep-out that allows for the deadband the compensation's margin
+    covers (keep_out_deadband: calibration × 1.3) does not count it and stays behind."""
+    n = 8
+    jx = np.zeros(n)
+    jx[0], jx[1] = 4000.0, -4000.0
+    request = np.zeros(n)
+    request[0], request[1] = 0.03 * 1.02, 0.03
+    e = params.gain - 1.0
+    calibration = 0.02 * params.rate_limit
+    deadband = np.where(jx * request > 0, 0.75, 1.25) * calibration
+    furthest, _ = closed_loop_furthest_past_mm(params, jx, request, np.where(jx * request > 0, 1.0 + e, 1.0 - e), 0.0,
+                                               deadband=deadband, assumed=1.3 * calibration if assumed else None)
+    if assumed:
+        assert furthest <= 2 * KEEP_OUT_TOLERANCE_MM
+    else:  # the failure the deadband allowance removes (so this loop can show it)
+        assert furthest > 0.5
 
 
 @pytest.mark.parametrize("rate_mm_s", [15.0, 60.0, 200.0])
