@@ -185,32 +185,40 @@ class KeepOut:
     tip_x_mm: float
     jacobian_x: np.ndarray
     committed: np.ndarray
-    # Each joint's largest residual valve deadband (joint units per s; None: every command passes): a rate
+    # Each joint's largest residual valve deadband (joint units per s; None: every rate passes): a rate
     # below it may pass nothing, so it cannot be counted on to move the bit away from the face.
     deadband: np.ndarray | None = None
-    committed_passes: np.ndarray | None = None  # per joint, whether the travel still to come is sure to flow
+    # (low, high) per joint: the travel still to come, wherever each valve's deadband lies up to
+    # `deadband` (`committed_travel_range`); None: exactly `committed`
+    committed_range: tuple | None = None
 
     def passes(self, u):
-        """Per joint, whether rates u are sure to pass the valve (all where no deadband is assumed)."""
+        """Per joint, whether rates u are sure to pass the valve; None where no deadband is assumed
+        (every rate passes)."""
         return None if self.deadband is None else np.abs(u) >= self.deadband
 
 
 def face_keep_out(p: LimitParams, output: dict, model, hole, pose, collar_error_mm: float, start_tip_x_mm: float,
-                  valve_flow, u_prev, deadband=None) -> KeepOut | None:
+                  valve_flow, u_prev, deadband=None, flow_below=None) -> KeepOut | None:
     """This cycle's keep-out (the daemon's, and `boomd eval --backend guarded`'s): while still farther than
     `output.keep_out_until_mm` from the collar, the face plane x = collar x (or the bit's x at the start
     of the seek, if it began past it), counting the travel the valves' flow and the last rates sent
-    still owe, with the valves' largest deadband (`keep_out_deadband`); None when `output.keep_out` is
-    off or the posture is unknown."""
+    still owe, with the valves' largest deadband (`keep_out_deadband`; `flow_below`: the part of the
+    flow owed to rates below it, `flow_below_deadband_after`); None when `output.keep_out` is off or
+    the posture is unknown."""
     from boomd.kinematics import tip_x_jacobian_from_frames
     from boomd.task import face_plane_x_mm
 
     if not output["keep_out"] or pose is None or collar_error_mm <= output["keep_out_until_mm"]:
         return None
     u_prev = np.asarray(u_prev, float)
+    spread = None
+    if deadband is not None:
+        below = np.zeros((2, u_prev.shape[0])) if flow_below is None else np.asarray(flow_below, float)
+        spread = committed_travel_range(p, valve_flow, below, u_prev, deadband)
     return KeepOut(x_limit_mm=float(face_plane_x_mm(float(hole.collar_mm[0]), start_tip_x_mm)), tip_x_mm=float(pose.tip_mm[0]),
                    jacobian_x=tip_x_jacobian_from_frames(model, pose.frames), committed=committed_travel(p, valve_flow, u_prev),
-                   deadband=deadband, committed_passes=None if deadband is None else np.abs(u_prev) >= deadband)
+                   deadband=deadband, committed_range=spread)
 
 
 def keep_out_deadband(config, model) -> np.ndarray:
@@ -253,6 +261,35 @@ def valve_flow_after(p: LimitParams, valves, sent, u_prev, flow) -> np.ndarray:
     return actuator.control_step(np.asarray(sent, float), np.asarray(u_prev, float), flow, valves, p.dt)[1]
 
 
+def below_deadband(u, deadband):
+    """(the positive rates of u below the deadband, the negative ones), each zero elsewhere: (2, n)."""
+    u = np.asarray(u, float)
+    small = np.abs(u) < deadband
+    return np.stack([np.where(small & (u > 0.0), u, 0.0), np.where(small & (u < 0.0), u, 0.0)])
+
+
+def flow_below_deadband_after(p: LimitParams, valves, sent, u_prev, below, deadband) -> np.ndarray:
+    """The part of `valve_flow_after`'s flow owed to rates below `deadband` (positive rates', negative
+    rates'): (2, n), carried like the flow. The valve model is linear in its set-points once a rate's
+    passing is known, so the real flow, with each valve's deadband anywhere up to `deadband`, lies in
+    [flow − positive part, flow − negative part]: a rate the flow estimate counts may never have
+    passed (a joint held just under its deadband, then sent past it)."""
+    from boomd import actuator
+
+    now, before = below_deadband(sent, deadband), below_deadband(u_prev, deadband)
+    return np.stack([actuator.control_step(now[i], before[i], np.asarray(below[i], float), valves, p.dt)[1] for i in (0, 1)])
+
+
+def committed_travel_range(p: LimitParams, flow, below, u_prev, deadband):
+    """(low, high) per joint: `committed_travel` with each valve's deadband anywhere up to `deadband`:
+    the sub-deadband part of the flow (`below`) and of the last rate sent may or may not have passed."""
+    u_below = below_deadband(u_prev, deadband)
+    flow = np.asarray(flow, float)
+    low = p.lag_s * (flow - below[0]) + p.dead_time_s * (np.asarray(u_prev, float) - u_below[0])
+    high = p.lag_s * (flow - below[1]) + p.dead_time_s * (np.asarray(u_prev, float) - u_below[1])
+    return low, high
+
+
 def committed_travel(p: LimitParams, flow, u_prev) -> np.ndarray:
     """Each joint's travel still to come were every later command zero: τ·flow + T_d·u_prev (exact for
     the valve model's first-order lag behind its dead time: the last rate sent still drives the
@@ -267,9 +304,19 @@ def keep_out_horizon_s(p: LimitParams) -> float:
     return p.dt + p.dead_time_s + p.lag_s
 
 
+def keep_out_coast_mm(p: LimitParams, k: KeepOut) -> float:
+    """The most the bit's x can grow on the travel the valves still owe (`toward_face_bound` of it; with
+    deadbands, each joint at the end of its committed range that is worse for the face)."""
+    if k.committed_range is None:
+        return toward_face_bound(p, k.jacobian_x, k.committed)
+    low, high = k.committed_range
+    along = np.maximum(k.jacobian_x * low, k.jacobian_x * high)
+    return float(along.sum() + (p.gain - 1.0) * np.abs(along).sum())
+
+
 def keep_out_room_mm(p: LimitParams, k: KeepOut) -> float:
     """How far the bit may still go toward the plane this cycle once it has coasted its committed travel."""
-    return k.x_limit_mm - k.tip_x_mm - max(toward_face_bound(p, k.jacobian_x, k.committed, k.committed_passes), 0.0)
+    return k.x_limit_mm - k.tip_x_mm - max(keep_out_coast_mm(p, k), 0.0)
 
 
 def keep_out_scale(p: LimitParams, k: KeepOut, u) -> float:
@@ -289,16 +336,17 @@ def keep_out_scale(p: LimitParams, k: KeepOut, u) -> float:
     if k.deadband is None:
         return room / push
     away = (k.jacobian_x * u < 0.0) & (np.abs(u) >= k.deadband)  # counted at s = 1
-    drops = np.sort(np.unique(k.deadband[away] / np.abs(u[away])))[::-1]  # where each stops counting, s < 1
+    drops = np.unique(k.deadband[away] / np.abs(u[away]))[::-1]  # where each stops counting, s < 1
     top = 1.0
     for low in list(drops) + [0.0]:
-        # on [low, top) the joints counted are those counted at its middle: push = s · slope there. A
-        # lower piece counts fewer joints away, so where the piece above failed this one fails at top
+        # on [low, top) the joints counted are those counted at its middle: push = s · slope there (a
+        # lower piece counts fewer joints away: its slope is only larger, and the first piece from
+        # the top that holds room/slope gives the largest s). Checked at s itself: where room/slope
+        # rounds onto `low`, s·|u| may round below a deadband, and that joint no longer counts.
         slope = horizon * toward_face_bound(p, k.jacobian_x, u, k.passes(0.5 * (low + top) * u))
-        if slope <= 0.0 or room / slope >= top:
-            return float(top)
-        if room / slope >= low:
-            return float(room / slope)
+        s = top if slope <= 0.0 else min(room / slope, top)
+        if s >= low and horizon * toward_face_bound(p, k.jacobian_x, s * u, k.passes(s * u)) <= room + KEEP_OUT_TOLERANCE_MM:
+            return float(s)
         top = low
     return 0.0
 
@@ -309,7 +357,10 @@ def keep_out_project(p: LimitParams, k: KeepOut, u, free=None):
     hole's collar) is not frozen, as scaling the whole command would freeze it. The bound is linear
     once each joint's worst gain is chosen (1 + e where it moves the bit toward the face, 1 − e where
     away); a projection only moves joints away from the face, so a joint's choice changes at most once
-    (toward → away, where the linear bound was too low): re-projected then, at most once per joint."""
+    (toward → away, where the linear bound was too low): re-projected then, at most once per joint.
+    With deadbands, a joint moved away counts only once past its deadband: one a step leaves moving
+    away inside it goes out to its edge (the least rate that counts), and what the steps leave over,
+    enforce's final scaling removes."""
     horizon = keep_out_horizon_s(p)
     allowed = keep_out_room_mm(p, k) / horizon
     # Past the plane already (allowed < 0: noise, gravity, a seek that began there): back toward it.
@@ -317,9 +368,7 @@ def keep_out_project(p: LimitParams, k: KeepOut, u, free=None):
     target = allowed - KEEP_OUT_TOLERANCE_MM / horizon
     e = p.gain - 1.0
     projected = u
-    # With deadbands a joint moved away from the face counts only once past its deadband: the step
-    # is the linear one (as if it counted), repeated while it does not; enforce scales what is left.
-    for _ in range(2 * u.shape[0] + 2):
+    for _ in range(u.shape[0] + 1):
         worst = k.jacobian_x * np.where(k.jacobian_x * projected > 0.0, 1.0 + e, 1.0 - e)  # ∂(bound)/∂u here
         jn = worst * p.rate_limit  # ∂(bound)/∂(u / rate_limit)
         if free is not None:
@@ -329,6 +378,10 @@ def keep_out_project(p: LimitParams, k: KeepOut, u, free=None):
         if excess <= 1e-12 * (abs(target) + 1.0) or reach <= 1e-18:  # within the bound, or no free joint moves x
             break
         step = projected - excess * jn * p.rate_limit / reach
+        if k.deadband is not None:
+            # a joint this step leaves moving away inside its deadband would not count (nor move): out to its edge
+            stuck = (step != projected) & (k.jacobian_x * step < 0.0) & (np.abs(step) < k.deadband)
+            step = np.where(stuck, -np.sign(k.jacobian_x) * k.deadband, step)
         if np.array_equal(step, projected):  # the excess is rounding at this size of J·u: nothing left to remove
             break
         projected = step

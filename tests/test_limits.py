@@ -10,7 +10,8 @@ from hypothesis import strategies as st
 
 from boomd.limits import (COMPENSATED, KEEP_OUT, KEEP_OUT_TOLERANCE_MM, NONFINITE, POSITION, RATE, SLEW, SLEW_MODES, Compensation, KeepOut,
                           LimitParams, bound, committed_travel, compensate, enforce, keep_out_horizon_s, keep_out_scale,
-                          nominal_valves, ramp_down, valve_flow_after)
+                          nominal_valves, ramp_down, valve_flow_after, committed_travel_range,
+                          flow_below_deadband_after)
 
 DT = 0.1
 LAG = 0.15
@@ -218,19 +219,23 @@ def travel_mm(params, jx, u, committed, gains, k=None):
     below its joint's deadband that would move the bit away passes nothing (one toward it passes)."""
     if k is not None and k.deadband is not None:
         u = np.where((jx * u < 0) & (np.abs(u) < k.deadband), 0.0, u)
-        committed = np.where((jx * committed < 0) & ~k.committed_passes, 0.0, committed)
+        low, high = k.committed_range  # each joint at the end of its range worse for the face
+        committed = np.where(jx * high > jx * low, high, low)
     coast = max(float(jx @ (gains * committed)), 0.0)
     return coast, keep_out_horizon_s(params) * float(jx @ (gains * u))
 
 
-def drawn_deadband(data, params, u_prev):
-    """None (every rate passes) or a deadband per joint up to 3 % of the rate limit, and whether the
-    last rates sent pass it (the keep-out's inputs, as face_keep_out builds them)."""
+def drawn_deadband(data, params, flow, u_prev):
+    """None (every rate passes) or a deadband per joint up to 3 % of the rate limit, with the part of
+    the flow owed to rates below it (any share of the flow up to the deadband, of either sign) and the
+    committed range that gives (the keep-out's inputs, as face_keep_out builds them)."""
     if not data.draw(st.booleans()):
         return {}
     n = len(params.rate_limit)
+    unit = st.lists(st.floats(0.0, 1.0), min_size=n, max_size=n)
     deadband = np.array(data.draw(st.lists(st.floats(0.0, 0.03), min_size=n, max_size=n))) * params.rate_limit
-    return {"deadband": deadband, "committed_passes": np.abs(u_prev) >= deadband}
+    below = np.stack([np.array(data.draw(unit)) * deadband, -np.array(data.draw(unit)) * deadband])
+    return {"deadband": deadband, "committed_range": committed_travel_range(params, flow, below, u_prev, deadband)}
 
 
 @settings(max_examples=300, deadline=None)
@@ -243,10 +248,11 @@ def test_keep_out_keeps_the_predicted_bit_behind_the_face(params, model, data):
     jx = np.array(data.draw(st.lists(st.floats(-3000.0, 3000.0), min_size=n, max_size=n)))
     u = np.array(data.draw(unit)) * params.rate_limit
     u_prev = np.array(data.draw(unit)) * params.rate_limit
-    committed = committed_travel(params, np.array(data.draw(unit)) * params.rate_limit, u_prev)
+    flow = np.array(data.draw(unit)) * params.rate_limit
+    committed = committed_travel(params, flow, u_prev)
     gap = data.draw(st.floats(-5.0, 200.0))  # mm behind the plane (negative: already past it)
     k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - gap, jacobian_x=jx, committed=committed,
-                **drawn_deadband(data, params, u_prev))
+                **drawn_deadband(data, params, flow, u_prev))
     s = keep_out_scale(params, k, u)
     assert 0.0 <= s <= 1.0
     draws = gain_corners(params, n)
@@ -289,7 +295,7 @@ def test_keep_out_through_enforce_never_pushes_the_predicted_bit_past(params, mo
     compensation = data.draw(st.sampled_from([None, Compensation.from_calibration(0.02 * params.rate_limit, 0.1, 0.5, 0.25)]))
     committed = committed_travel(params, flow, u_prev)
     k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - gap, jacobian_x=jx, committed=committed,
-                **drawn_deadband(data, params, u_prev))
+                **drawn_deadband(data, params, flow, u_prev))
     engaged = np.array(data.draw(st.lists(st.sampled_from([-1, 0, 1]), min_size=n, max_size=n)))
     u = enforce(params, request, q, v, u_prev, keep_out=k, compensation=compensation, engaged=engaged).rates
     corners = gain_corners(params, n)
@@ -318,12 +324,15 @@ def closed_loop_furthest_past_mm(params, jx, request, gains, behind_mm: float, c
     q = (params.q_min + params.q_max) / 2
     plane, x = 6800.0, 6800.0 - behind_mm
     u_prev, flow, flow_seen, furthest = np.zeros(n), np.zeros(n), np.zeros(n), -np.inf
+    below = np.zeros((2, n))
     for _ in range(cycles):
-        passes = None if assumed is None else np.abs(u_prev) >= assumed
+        spread = None if assumed is None else committed_travel_range(params, flow_seen, below, u_prev, assumed)
         k = KeepOut(x_limit_mm=plane, tip_x_mm=x, jacobian_x=jx, committed=committed_travel(params, flow_seen, u_prev),
-                    deadband=assumed, committed_passes=passes)
+                    deadband=assumed, committed_range=spread)
         u = enforce(params, request, q, flow, u_prev, keep_out=k).rates
         moved, flow = actuator.control_step(u, u_prev, flow, plant, params.dt)
+        if assumed is not None:
+            below = flow_below_deadband_after(params, estimate, u, u_prev, below, assumed)
         flow_seen = valve_flow_after(params, estimate, u, u_prev, flow_seen)
         x += float(jx @ moved)
         q = q + moved
@@ -350,6 +359,39 @@ def test_keep_out_holds_a_sweep_along_the_face_with_mismatched_gains(params, dea
                                                deadband=calibration, assumed=1.3 * calibration if deadband_fraction else None)
     assert abs(u[0]) > 0.5 * request[0]  # still sweeping, not frozen
     assert furthest <= 2 * KEEP_OUT_TOLERANCE_MM
+
+
+@settings(max_examples=200, deadline=None)
+@given(data=st.data())
+def test_committed_travel_range_holds_what_valves_with_any_deadband_up_to_the_assumed_still_owe(params, data):
+    """Rates sent through valves whose deadbands lie anywhere up to the keep-out's (the valve model of
+    boomd.actuator: nothing below a deadband, the set-point above it), then nothing: the travel still to
+    come lies in committed_travel_range, which the daemon builds from its own flow estimate (no
+    deadband) and that estimate's part owed to rates below the assumed deadband. The flow estimate
+    alone counted a joint held just under its deadband, then sent past it, as already flowing."""
+    from boomd import actuator
+
+    n = 8
+    assumed = 0.026 * params.rate_limit
+    true = actuator.ValveDraw(gain=np.ones(n), deadband=assumed * np.array(data.draw(st.lists(st.floats(0.0, 1.0), min_size=n, max_size=n))),
+                              limit=np.full(n, np.inf), lag_s=np.full(1, params.lag_s), dead_time_s=np.full(1, params.dead_time_s))
+    estimate = nominal_valves(params, n)
+    scale = np.array([0.02, 0.05, 1.5])  # rates of a few deadbands, and well past them
+    steps = data.draw(st.lists(st.tuples(st.sampled_from(list(range(3))), st.lists(st.floats(-1.0, 1.0), min_size=n, max_size=n)),
+                               min_size=1, max_size=12))
+    u_prev, flow_true, flow_seen, below = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros((2, n))
+    for size, unit in steps:
+        u = np.array(unit) * scale[size] * params.rate_limit
+        flow_true = actuator.control_step(u, u_prev, flow_true, true, params.dt)[1]
+        below = flow_below_deadband_after(params, estimate, u, u_prev, below, assumed)
+        flow_seen = valve_flow_after(params, estimate, u, u_prev, flow_seen)
+        u_prev = u
+    # what is still to come when every later set-point is zero: the dead time on u_prev, then the lag's coast
+    d1, v1 = actuator.lag(flow_true, actuator.target_flow(u_prev, true), params.dead_time_s, params.lag_s)
+    owed = d1 + v1 * params.lag_s
+    low, high = committed_travel_range(params, flow_seen, below, u_prev, assumed)
+    slack = 1e-9 * (1.0 + np.abs(owed))
+    assert np.all(low - slack <= owed) and np.all(owed <= high + slack)
 
 
 @pytest.mark.parametrize("assumed", [False, True])
