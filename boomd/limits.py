@@ -25,7 +25,8 @@ Order per cycle, per joint:
 5. face keep-out (while seeking, before the collar is reached): the command's motion toward the
    face is removed (close to the least change) so the bit's predicted x stays behind the face plane at the
    worst of each joint's own gain error (`toward_face_bound`), coasting on the valves' flow
-   as the valve model has it from the rates sent (`committed_travel`), motion away from the face
+   as the valve model has it from the rates sent (`committed_travel`; with the valves' deadbands
+   allowed for, a range per joint: `committed_travel_range`), motion away from the face
    counted only from rates sure to pass the valves' deadband (`keep_out_deadband`), and the whole
    command scaled where the limits keep that from being enough;
 6. deadband compensation (the output stage of a hydraulic valve driver): the standard inverse
@@ -179,7 +180,8 @@ def bound(p: LimitParams, u, q, v, u_prev, xp=np, band=None):
 class KeepOut:
     """The face plane for this cycle: the bit's x must stay ≤ x_limit_mm (SEEKING, collar not reached).
     `tip_x_mm` and `jacobian_x` (∂x/∂q, per joint) are the bit's at the measured posture; `committed`
-    each joint's travel still to come from the rates already sent (`committed_travel`)."""
+    each joint's travel still to come from the rates already sent (`committed_travel`), and where
+    deadbands are allowed for, `committed_range` its range (which the coast then uses instead)."""
 
     x_limit_mm: float
     tip_x_mm: float
@@ -276,8 +278,8 @@ def flow_below_deadband_after(p: LimitParams, valves, sent, u_prev, below, deadb
     passed (a joint held just under its deadband, then sent past it)."""
     from boomd import actuator
 
-    now, before = below_deadband(sent, deadband), below_deadband(u_prev, deadband)
-    return np.stack([actuator.control_step(now[i], before[i], np.asarray(below[i], float), valves, p.dt)[1] for i in (0, 1)])
+    return actuator.control_step(below_deadband(sent, deadband), below_deadband(u_prev, deadband), np.asarray(below, float),
+                                 valves, p.dt)[1]
 
 
 def committed_travel_range(p: LimitParams, flow, below, u_prev, deadband):
@@ -358,9 +360,9 @@ def keep_out_project(p: LimitParams, k: KeepOut, u, free=None):
     once each joint's worst gain is chosen (1 + e where it moves the bit toward the face, 1 − e where
     away); a projection only moves joints away from the face, so a joint's choice changes at most once
     (toward → away, where the linear bound was too low): re-projected then, at most once per joint.
-    With deadbands, a joint moved away counts only once past its deadband: one a step leaves moving
-    away inside it goes out to its edge (the least rate that counts), and what the steps leave over,
-    enforce's final scaling removes."""
+    With deadbands, a joint moved away counts only once past its deadband: one a step would leave
+    moving away inside it keeps its own rate (or stops) and the other joints take its share; what
+    the steps leave over, enforce's final scaling removes."""
     horizon = keep_out_horizon_s(p)
     allowed = keep_out_room_mm(p, k) / horizon
     # Past the plane already (allowed < 0: noise, gravity, a seek that began there): back toward it.
@@ -379,9 +381,14 @@ def keep_out_project(p: LimitParams, k: KeepOut, u, free=None):
             break
         step = projected - excess * jn * p.rate_limit / reach
         if k.deadband is not None:
-            # a joint this step leaves moving away inside its deadband would not count (nor move): out to its edge
+            # A joint this step leaves moving away inside its deadband would count for nothing (nor
+            # surely move): it keeps what it had if that was away already, else stops, and is left
+            # out of the later steps (the others take its share). Not sent out to its deadband's
+            # edge: a joint at rest whose ∂x/∂q is rounding noise would be sent 2.6 % of a_max.
             stuck = (step != projected) & (k.jacobian_x * step < 0.0) & (np.abs(step) < k.deadband)
-            step = np.where(stuck, -np.sign(k.jacobian_x) * k.deadband, step)
+            if stuck.any():
+                step = np.where(stuck, np.where(k.jacobian_x * projected < 0.0, projected, 0.0), step)
+                free = ~stuck if free is None else free & ~stuck
         if np.array_equal(step, projected):  # the excess is rounding at this size of J·u: nothing left to remove
             break
         projected = step

@@ -9,9 +9,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from boomd.limits import (COMPENSATED, KEEP_OUT, KEEP_OUT_TOLERANCE_MM, NONFINITE, POSITION, RATE, SLEW, SLEW_MODES, Compensation, KeepOut,
-                          LimitParams, bound, committed_travel, compensate, enforce, keep_out_horizon_s, keep_out_scale,
-                          nominal_valves, ramp_down, valve_flow_after, committed_travel_range,
-                          flow_below_deadband_after)
+                          LimitParams, bound, committed_travel, committed_travel_range, compensate, enforce,
+                          flow_below_deadband_after, keep_out_horizon_s, keep_out_scale, nominal_valves, ramp_down,
+                          toward_face_bound, valve_flow_after)
 
 DT = 0.1
 LAG = 0.15
@@ -392,6 +392,53 @@ def test_committed_travel_range_holds_what_valves_with_any_deadband_up_to_the_as
     low, high = committed_travel_range(params, flow_seen, below, u_prev, assumed)
     slack = 1e-9 * (1.0 + np.abs(owed))
     assert np.all(low - slack <= owed) and np.all(owed <= high + slack)
+
+
+def test_keep_out_scale_checks_its_answer_where_a_joint_drops_below_its_deadband(params):
+    """Where room / slope rounds onto the scale at which an away-moving joint reaches its deadband,
+    s·|u| may round just below it and that joint no longer counts (a review's case: 1.9 mm over the
+    room through enforce). Built at exactly such boundaries, the returned s always holds."""
+    n = 8
+    horizon = keep_out_horizon_s(params)
+    rng = np.random.default_rng(0)
+    tried = 0
+    for _ in range(20000):
+        jx = np.zeros(n)
+        jx[0], jx[1] = 4000.0, -4000.0
+        u, d = np.zeros(n), np.zeros(n)
+        u[1], d[1] = rng.uniform(0.002, 0.03), rng.uniform(0.0005, 0.002)
+        low = d[1] / u[1]
+        if low * u[1] >= d[1]:  # only the boundaries that round below the deadband
+            continue
+        u[0] = rng.uniform(1.2, 2.0) * u[1]
+        slope = horizon * toward_face_bound(params, jx, u, np.abs(u) >= d)
+        room = low * slope
+        if room / slope != low:
+            continue
+        tried += 1
+        k = KeepOut(x_limit_mm=room, tip_x_mm=0.0, jacobian_x=jx, committed=np.zeros(n), deadband=d)
+        s = keep_out_scale(params, k, u)
+        assert horizon * toward_face_bound(params, jx, s * u, k.passes(s * u)) <= room + KEEP_OUT_TOLERANCE_MM
+    assert tried > 100
+
+
+def test_keep_out_with_deadbands_leaves_joints_that_do_not_move_the_bit_alone(params):
+    """The telescope drives the bit at the face; the other joints are at rest with a ∂x/∂q of rounding
+    noise (as at a real posture). With deadbands allowed for, a projection that nudges them away from
+    the face inside their deadbands (counting for nothing) must leave them at rest, not send them
+    out to the deadband's edge (2.6 % of a_max of motion nobody asked for)."""
+    q = (params.q_min + params.q_max) / 2
+    jx = np.full(8, 1e-13)
+    jx[2] = 1.0
+    u = np.zeros(8)
+    u[2] = 0.5 * params.rate_limit[2]
+    deadband = 0.026 * params.rate_limit
+    k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - 0.5, jacobian_x=jx, committed=np.zeros(8), deadband=deadband,
+                committed_range=(np.zeros(8), np.zeros(8)))
+    sent = enforce(params, u, q, np.zeros(8), np.zeros(8), keep_out=k).rates
+    assert sent[2] < u[2]  # the telescope is cut
+    np.testing.assert_array_equal(np.delete(sent, 2), 0.0)  # and nothing else moves
+    assert keep_out_scale(params, k, sent) == pytest.approx(1.0)
 
 
 @pytest.mark.parametrize("assumed", [False, True])

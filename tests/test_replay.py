@@ -191,3 +191,50 @@ def test_rerun_is_exact_where_the_keep_out_acts_on_the_logged_valve_flow(tmp_pat
     assert main(["replay", log, "--rerun", "--json", str(tmp_path / "r.json")]) == 0
     r = json.loads((tmp_path / "r.json").read_text())["rerun"]
     assert r["cycles_differing"] == 0 and set(r["max_sent_divergence"].values()) == {0.0}
+
+
+def test_the_rerun_keep_out_coasts_on_the_logged_flow_below_the_deadband():
+    """`boomd replay --rerun` rebuilds the keep-out from the previous record's state, the part of the
+    valves' flow owed to rates below the keep-out's deadband (`valve_flow_below_deadband`) included:
+    a joint whose modelled flow away from the face is all that part is credited with none of it
+    against another's coast toward the face, and the rerun must send what the daemon would have, not
+    what the flow estimate alone gives."""
+    import numpy as np
+
+    from boomd import replay
+    from boomd.clock import ManualClock
+    from boomd.config import load_config, resolve
+    from boomd.daemon import Daemon
+    from boomd.kinematics import forward, tip_x_jacobian_from_frames
+    from boomd.notify import Notifier
+    from boomd.plans import Hole
+
+    config = load_config(None)
+    daemon = Daemon(config, resolve(config), clock=ManualClock(), notifier=Notifier(enabled=False), enable_log=False)
+    model = daemon.model
+    q = np.asarray(model.home, float)
+    pose = forward(model, q)
+    jx = tip_x_jacobian_from_frames(model, pose.frames)
+    j = int(np.argmax(np.abs(jx) * model.a_max))  # the joint that moves the bit's x most
+    collar = pose.tip_mm + np.array([1.0, 1500.0, 0.0])  # the plane 1 mm ahead, the collar far along the face
+    hole = Hole("R1", collar, collar + np.array([3000.0, 0.0, 0.0]))
+    request = np.zeros(model.n_joints)
+    request[j] = np.sign(jx[j]) * 0.5 * model.a_max[j]  # straight at the face
+    u_prev = np.zeros(model.n_joints)
+    flow = np.zeros(model.n_joints)
+    flow[j] = -np.sign(jx[j]) * 0.8 * daemon.keep_out_deadband[j]  # away from the face, owed to a sub-deadband rate
+    t = int(np.argmax(model.prismatic & (np.abs(jx) > 0.5)))  # a prismatic joint still coasting toward it
+    flow[t] = np.sign(jx[t]) * 5.0
+    below = np.zeros((2, model.n_joints))
+    below[0 if flow[j] > 0 else 1, j] = flow[j]
+    record = {"delta_current_mm": (collar - pose.tip_mm).tolist(), "output_state": {"start_tip_x_mm": float(pose.tip_mm[0])}}
+
+    def rerun(state):
+        prev = {"output_state": {"engaged": [0] * model.n_joints, "valve_flow": flow.tolist(), **state}}
+        return replay.output_stage(daemon, request, q, np.zeros(model.n_joints), u_prev, prev, record, hole, pose, True).rates
+
+    keep_out = daemon.keep_out_for(hole, pose, float(np.linalg.norm(collar - pose.tip_mm)), float(pose.tip_mm[0]), flow, u_prev, below)
+    daemons = daemon.output_stage(request, q, np.zeros(model.n_joints), u_prev, np.zeros(model.n_joints, dtype=np.int64), keep_out).rates
+    logged = rerun({"valve_flow_below_deadband": below.tolist()})
+    np.testing.assert_array_equal(logged, daemons)
+    assert abs(rerun({})[j]) > abs(logged[j])  # without that part (an older log) the away flow is credited
