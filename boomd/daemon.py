@@ -53,8 +53,7 @@ from boomd.config import Config, Resolved, resolve
 from boomd.errors import BoomdError
 from boomd.feedback import FeedbackParams
 from boomd.kinematics import forward
-from boomd.limits import (Compensation, KeepOut, LimitParams, enforce, face_keep_out, flow_below_deadband_after,
-                          keep_out_deadband, nominal_valves, valve_flow_after)
+from boomd.limits import Compensation, KeepOut, LimitParams, enforce, face_keep_out, nominal_valves, valve_flow_after
 from boomd.mcaplog import EventThrottle
 from boomd.notify import Notifier
 from boomd.task import hole_errors, seek_start_tip_x_mm
@@ -115,8 +114,6 @@ class Daemon:
         # The valves' flow as the valve model has it from the rates sent (the face keep-out's coast).
         self.valves = nominal_valves(self.limit_params, self.model.n_joints)
         self.valve_flow = np.zeros(self.model.n_joints)
-        self.keep_out_deadband = keep_out_deadband(config, self.model)  # what the keep-out counts on a valve to pass
-        self.valve_flow_below = np.zeros((2, self.model.n_joints))  # the flow's part owed to rates below it (+, −)
         self.seek_t = -math.inf  # when the current seek started (the precision time limit)
         self.start_tip_x_mm = -math.inf  # the bit's x when it started (the face keep-out plane)
         self._recent_q: deque = deque(maxlen=int(round(1.0 / self.dt)) + 1)  # one second of postures (stall report)
@@ -486,8 +483,6 @@ class Daemon:
             c.rates = np.zeros(self.n)
             self.engaged[:] = 0
         self.valve_flow = valve_flow_after(self.limit_params, self.valves, c.rates, self.u_prev, self.valve_flow)
-        self.valve_flow_below = flow_below_deadband_after(self.limit_params, self.valves, c.rates, self.u_prev,
-                                                          self.valve_flow_below, self.keep_out_deadband)
         self.u_prev = c.rates.copy()
         feedback.note_command(self.feedback_params, self.tracks, c.rates, c.enable, c.now)
 
@@ -503,8 +498,7 @@ class Daemon:
         """The limit layer alone decides the rates sent; a non-finite request faults."""
         keep_out = None
         if self.state == S.SEEKING and c.errors is not None:
-            keep_out = self.keep_out_for(c.hole, c.pose, c.errors[2], self.start_tip_x_mm, self.valve_flow, self.u_prev,
-                                         self.valve_flow_below)
+            keep_out = self.keep_out_for(c.hole, c.pose, c.errors[2], self.start_tip_x_mm, self.valve_flow, self.u_prev)
         res = self.output_stage(c.request, c.q, c.qd, self.u_prev, self.engaged, keep_out)
         self.engaged = res.engaged
         c.acted = res.acted_names()
@@ -519,11 +513,10 @@ class Daemon:
         return enforce(self.limit_params, request, q, qd, u_prev, keep_out=keep_out, compensation=self.compensation,
                        engaged=engaged)
 
-    def keep_out_for(self, hole, pose, collar_error_mm: float, start_tip_x_mm: float, valve_flow, u_prev,
-                     valve_flow_below=None) -> KeepOut | None:
+    def keep_out_for(self, hole, pose, collar_error_mm: float, start_tip_x_mm: float, valve_flow, u_prev) -> KeepOut | None:
         """This cycle's face keep-out from this config (`_output`, and `boomd replay --rerun` with the logged state)."""
         return face_keep_out(self.limit_params, self.cfg.output, self.model, hole, pose, collar_error_mm, start_tip_x_mm,
-                             valve_flow, u_prev, self.keep_out_deadband, valve_flow_below)
+                             valve_flow, u_prev)
 
     def _align(self, c: Cycle) -> None:
         """SEEKING → ALIGNED once both errors are within the precision tolerances and the boom has
@@ -598,8 +591,7 @@ class Daemon:
             "faults": list(self._cycle_faults), "drops": dict(self.stats.drops), "step_count": self.step_count,
             # the output stage's state after this cycle (the compensation's hysteresis; sent rates = next u_prev)
             "output_state": {"engaged": self.engaged.tolist(), "start_tip_x_mm": self.start_tip_x_mm,
-                             "seek_t": self.seek_t, "valve_flow": self.valve_flow.tolist(),
-                             "valve_flow_below_deadband": self.valve_flow_below.tolist()},
+                             "seek_t": self.seek_t, "valve_flow": self.valve_flow.tolist()},
         }
 
     def _log(self, record: dict, rx_log: dict, tx_log: list, c: Cycle) -> None:

@@ -46,33 +46,27 @@ class LimitedKinematicBoom(KinematicBoom):
 
 
 class GuardedKinematicBoom(LimitedKinematicBoom):
-    """`limited` plus the daemon's face keep-out (its `output.keep_out` and `keep_out_until_mm`, and the
-    deadband it allows for: `limits.keep_out_deadband`), on the daemon's own valve-flow estimate of the
-    rates sent: the kinematic model with the keep-out on, so a policy's approach to the face is judged
-    with the guard as well as without it. No valves, so no deadband compensation (`limited`'s other
-    output-stage difference from the daemon)."""
+    """`limited` plus the daemon's face keep-out (its `output.keep_out` and `keep_out_until_mm`), on the
+    daemon's own valve-flow estimate of the rates sent: the kinematic model with the keep-out on, so a
+    policy's approach to the face is judged with the guard as well as without it. No valves, so no
+    deadband compensation (`limited`'s other output-stage difference from the daemon)."""
 
     SECTIONS = ("limits", "actuator", "output")
-    # of `output:`, the keep-out's (no valves: no compensation; its margin sets the deadband the keep-out allows for)
-    OUTPUT_KEYS = ("keep_out", "keep_out_until_mm", "compensation_margin")
+    OUTPUT_KEYS = ("keep_out", "keep_out_until_mm")  # of `output:`, the keep-out's (no valves: no compensation)
 
     def __init__(self, model: BoomModel, settings=()):
         from boomd.config import load_config, with_settings
-        from boomd.limits import keep_out_deadband, nominal_valves
+        from boomd.limits import nominal_valves
 
         super().__init__(model, settings)
         config = load_config(None)
-        config = with_settings(config, list(settings)) if settings else config
-        self.output = config.output
-        self.deadband = keep_out_deadband(config, model)  # the daemon's keep-out's, though these joints have no valves
+        self.output = (with_settings(config, list(settings)) if settings else config).output
         self.valves = nominal_valves(self.limits, model.n_joints)
         self.flow = np.zeros(model.n_joints)
-        self.flow_below = np.zeros((2, model.n_joints))
         self.hole, self.start_tip_x_mm = None, -np.inf
 
     def reset(self, q) -> np.ndarray:
         self.flow, self.hole = np.zeros(self.model.n_joints), None  # seek(hole) names the next one
-        self.flow_below = np.zeros((2, self.model.n_joints))
         return super().reset(q)
 
     def seek(self, hole) -> None:
@@ -80,17 +74,15 @@ class GuardedKinematicBoom(LimitedKinematicBoom):
         self.hole, self.start_tip_x_mm = hole, float(forward(self.model, self.q).tip_mm[0])
 
     def step(self, rates) -> np.ndarray:
-        from boomd.limits import enforce, face_keep_out, flow_below_deadband_after, valve_flow_after
+        from boomd.limits import enforce, face_keep_out, valve_flow_after
 
         if self.hole is None:
             raise BoomdError("the guarded backend guards a seek's face: call seek(hole) after reset (boomd.evaluate.run_hole does)")
         pose = forward(self.model, self.q)
         keep_out = face_keep_out(self.limits, self.output, self.model, self.hole, pose,
-                                 float(np.linalg.norm(pose.tip_mm - self.hole.collar_mm)), self.start_tip_x_mm, self.flow, self.applied,
-                                 self.deadband, self.flow_below)
+                                 float(np.linalg.norm(pose.tip_mm - self.hole.collar_mm)), self.start_tip_x_mm, self.flow, self.applied)
         sent = enforce(self.limits, np.asarray(rates, float), self.q, self.applied, self.applied, keep_out=keep_out).rates
         self.flow = valve_flow_after(self.limits, self.valves, sent, self.applied, self.flow)
-        self.flow_below = flow_below_deadband_after(self.limits, self.valves, sent, self.applied, self.flow_below, self.deadband)
         self.applied = sent
         return KinematicBoom.step(self, sent)
 

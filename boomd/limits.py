@@ -25,10 +25,8 @@ Order per cycle, per joint:
 5. face keep-out (while seeking, before the collar is reached): the command's motion toward the
    face is removed (close to the least change) so the bit's predicted x stays behind the face plane at the
    worst of each joint's own gain error (`toward_face_bound`), coasting on the valves' flow
-   as the valve model has it from the rates sent (`committed_travel`; with the valves' deadbands
-   allowed for, a range per joint: `committed_travel_range`), motion away from the face
-   counted only from rates sure to pass the valves' deadband (`keep_out_deadband`), and the whole
-   command scaled where the limits keep that from being enough;
+   as the valve model has it from the rates sent (`committed_travel`), and the whole command scaled where
+   the limits keep that from being enough;
 6. deadband compensation (the output stage of a hydraulic valve driver): the standard inverse
    deadband u → sign(u)·(d + |u|·(u_max − d)/u_max), engaged with hysteresis so it does not
    chatter at zero; then the final bound of 2–4 again, so no frame exceeds a_max, the slew
@@ -180,68 +178,36 @@ def bound(p: LimitParams, u, q, v, u_prev, xp=np, band=None):
 class KeepOut:
     """The face plane for this cycle: the bit's x must stay ≤ x_limit_mm (SEEKING, collar not reached).
     `tip_x_mm` and `jacobian_x` (∂x/∂q, per joint) are the bit's at the measured posture; `committed`
-    each joint's travel still to come from the rates already sent (`committed_travel`), and where
-    deadbands are allowed for, `committed_range` its range (which the coast then uses instead)."""
+    each joint's travel still to come from the rates already sent (`committed_travel`)."""
 
     x_limit_mm: float
     tip_x_mm: float
     jacobian_x: np.ndarray
     committed: np.ndarray
-    # Each joint's largest residual valve deadband (joint units per s; None: every rate passes): a rate
-    # below it may pass nothing, so it cannot be counted on to move the bit away from the face.
-    deadband: np.ndarray | None = None
-    # (low, high) per joint: the travel still to come, wherever each valve's deadband lies up to
-    # `deadband` (`committed_travel_range`); None: exactly `committed`
-    committed_range: tuple | None = None
-
-    def passes(self, u):
-        """Per joint, whether rates u are sure to pass the valve; None where no deadband is assumed
-        (every rate passes)."""
-        return None if self.deadband is None else np.abs(u) >= self.deadband
 
 
 def face_keep_out(p: LimitParams, output: dict, model, hole, pose, collar_error_mm: float, start_tip_x_mm: float,
-                  valve_flow, u_prev, deadband=None, flow_below=None) -> KeepOut | None:
+                  valve_flow, u_prev) -> KeepOut | None:
     """This cycle's keep-out (the daemon's, and `boomd eval --backend guarded`'s): while still farther than
     `output.keep_out_until_mm` from the collar, the face plane x = collar x (or the bit's x at the start
     of the seek, if it began past it), counting the travel the valves' flow and the last rates sent
-    still owe, with the valves' largest deadband (`keep_out_deadband`; `flow_below`: the part of the
-    flow owed to rates below it, `flow_below_deadband_after`); None when `output.keep_out` is off or
-    the posture is unknown."""
+    still owe; None when `output.keep_out` is off or the posture is unknown."""
     from boomd.kinematics import tip_x_jacobian_from_frames
     from boomd.task import face_plane_x_mm
 
     if not output["keep_out"] or pose is None or collar_error_mm <= output["keep_out_until_mm"]:
         return None
-    u_prev = np.asarray(u_prev, float)
-    spread = None
-    if deadband is not None:
-        below = np.zeros((2, u_prev.shape[0])) if flow_below is None else np.asarray(flow_below, float)
-        spread = committed_travel_range(p, valve_flow, below, u_prev, deadband)
     return KeepOut(x_limit_mm=float(face_plane_x_mm(float(hole.collar_mm[0]), start_tip_x_mm)), tip_x_mm=float(pose.tip_mm[0]),
-                   jacobian_x=tip_x_jacobian_from_frames(model, pose.frames), committed=committed_travel(p, valve_flow, u_prev),
-                   deadband=deadband, committed_range=spread)
+                   jacobian_x=tip_x_jacobian_from_frames(model, pose.frames), committed=committed_travel(p, valve_flow, u_prev))
 
 
-def keep_out_deadband(config, model) -> np.ndarray:
-    """The largest residual deadband the keep-out allows each valve (joint units per s): the calibration
-    (`actuator.deadband_fraction`) off by as much as the compensation's margin covers
-    (`output.compensation_margin`), i.e. the compensation's floor, whether compensation is on or not."""
-    return calibrated_deadband(config, model) * (1.0 + float(config.output["compensation_margin"]))
-
-
-def toward_face_bound(p: LimitParams, jacobian_x, d, passes=None) -> float:
+def toward_face_bound(p: LimitParams, jacobian_x, d) -> float:
     """The most the bit's x can grow for joint motions d (or rates: then mm/s), over every draw of the
     joints' flow gains within 1 ± gain error, each joint's its own: Σ J·d + e·Σ|J·d|. During a sweep
     along the face the joints' x motions cancel (100–180 mm/s of them to ~0 at the plane); one gain
     for all, as braking may assume for a single joint, leaves a few per cent of that uncancelled, and
-    the bit crept up to 0.8 mm past the plane with the keep-out acting. Motion away from the face
-    counts only where `passes` (a valve's deadband may swallow a small rate: nothing moves then,
-    while the joint pushing toward the face moves on; a sweep slowing down through the deadbands
-    took the bit 1.1 mm past that way)."""
+    the bit crept up to 0.8 mm past the plane with the keep-out acting."""
     along = jacobian_x * d
-    if passes is not None:
-        along = np.where((along > 0.0) | passes, along, 0.0)
     return float(along.sum() + (p.gain - 1.0) * np.abs(along).sum())
 
 
@@ -263,35 +229,6 @@ def valve_flow_after(p: LimitParams, valves, sent, u_prev, flow) -> np.ndarray:
     return actuator.control_step(np.asarray(sent, float), np.asarray(u_prev, float), flow, valves, p.dt)[1]
 
 
-def below_deadband(u, deadband):
-    """(the positive rates of u below the deadband, the negative ones), each zero elsewhere: (2, n)."""
-    u = np.asarray(u, float)
-    small = np.abs(u) < deadband
-    return np.stack([np.where(small & (u > 0.0), u, 0.0), np.where(small & (u < 0.0), u, 0.0)])
-
-
-def flow_below_deadband_after(p: LimitParams, valves, sent, u_prev, below, deadband) -> np.ndarray:
-    """The part of `valve_flow_after`'s flow owed to rates below `deadband` (positive rates', negative
-    rates'): (2, n), carried like the flow. The valve model is linear in its set-points once a rate's
-    passing is known, so the real flow, with each valve's deadband anywhere up to `deadband`, lies in
-    [flow − positive part, flow − negative part]: a rate the flow estimate counts may never have
-    passed (a joint held just under its deadband, then sent past it)."""
-    from boomd import actuator
-
-    return actuator.control_step(below_deadband(sent, deadband), below_deadband(u_prev, deadband), np.asarray(below, float),
-                                 valves, p.dt)[1]
-
-
-def committed_travel_range(p: LimitParams, flow, below, u_prev, deadband):
-    """(low, high) per joint: `committed_travel` with each valve's deadband anywhere up to `deadband`:
-    the sub-deadband part of the flow (`below`) and of the last rate sent may or may not have passed."""
-    u_below = below_deadband(u_prev, deadband)
-    flow = np.asarray(flow, float)
-    low = p.lag_s * (flow - below[0]) + p.dead_time_s * (np.asarray(u_prev, float) - u_below[0])
-    high = p.lag_s * (flow - below[1]) + p.dead_time_s * (np.asarray(u_prev, float) - u_below[1])
-    return low, high
-
-
 def committed_travel(p: LimitParams, flow, u_prev) -> np.ndarray:
     """Each joint's travel still to come were every later command zero: τ·flow + T_d·u_prev (exact for
     the valve model's first-order lag behind its dead time: the last rate sent still drives the
@@ -306,51 +243,16 @@ def keep_out_horizon_s(p: LimitParams) -> float:
     return p.dt + p.dead_time_s + p.lag_s
 
 
-def keep_out_coast_mm(p: LimitParams, k: KeepOut) -> float:
-    """The most the bit's x can grow on the travel the valves still owe (`toward_face_bound` of it; with
-    deadbands, each joint at the end of its committed range that is worse for the face)."""
-    if k.committed_range is None:
-        return toward_face_bound(p, k.jacobian_x, k.committed)
-    low, high = k.committed_range
-    along = np.maximum(k.jacobian_x * low, k.jacobian_x * high)
-    return float(along.sum() + (p.gain - 1.0) * np.abs(along).sum())
-
-
-def keep_out_room_mm(p: LimitParams, k: KeepOut) -> float:
-    """How far the bit may still go toward the plane this cycle once it has coasted its committed travel."""
-    return k.x_limit_mm - k.tip_x_mm - max(keep_out_coast_mm(p, k), 0.0)
-
-
 def keep_out_scale(p: LimitParams, k: KeepOut, u) -> float:
     """The largest s in [0, 1] such that the bit's predicted x under s·u stays behind the plane: the
     bit travels its committed motion and keep_out_horizon_s · ẋ(u), each at the worst of the gains
-    (`toward_face_bound`). Positively homogeneous in u between the rates at which a joint moving away
-    drops into its deadband (s·|u_j| = deadband_j, its motion then no longer counted): exact on each
-    piece, from s = 1 down."""
-    horizon = keep_out_horizon_s(p)
-    room = keep_out_room_mm(p, k)
-    u = np.asarray(u, float)
-    push = horizon * toward_face_bound(p, k.jacobian_x, u, k.passes(u))
+    (`toward_face_bound`, positively homogeneous in u, so scaling is exact)."""
+    coast = max(toward_face_bound(p, k.jacobian_x, k.committed), 0.0)
+    push = keep_out_horizon_s(p) * toward_face_bound(p, k.jacobian_x, u)
+    room = k.x_limit_mm - k.tip_x_mm - coast
     if push <= 0.0 or room >= push - KEEP_OUT_TOLERANCE_MM:
         return 1.0
-    if room <= 0.0:
-        return 0.0
-    if k.deadband is None:
-        return room / push
-    away = (k.jacobian_x * u < 0.0) & (np.abs(u) >= k.deadband)  # counted at s = 1
-    drops = np.unique(k.deadband[away] / np.abs(u[away]))[::-1]  # where each stops counting, s < 1
-    top = 1.0
-    for low in list(drops) + [0.0]:
-        # on [low, top) the joints counted are those counted at its middle: push = s · slope there (a
-        # lower piece counts fewer joints away: its slope is only larger, and the first piece from
-        # the top that holds room/slope gives the largest s). Checked at s itself: where room/slope
-        # rounds onto `low`, s·|u| may round below a deadband, and that joint no longer counts.
-        slope = horizon * toward_face_bound(p, k.jacobian_x, u, k.passes(0.5 * (low + top) * u))
-        s = top if slope <= 0.0 else min(room / slope, top)
-        if s >= low and horizon * toward_face_bound(p, k.jacobian_x, s * u, k.passes(s * u)) <= room + KEEP_OUT_TOLERANCE_MM:
-            return float(s)
-        top = low
-    return 0.0
+    return max(room, 0.0) / push
 
 
 def keep_out_project(p: LimitParams, k: KeepOut, u, free=None):
@@ -359,12 +261,9 @@ def keep_out_project(p: LimitParams, k: KeepOut, u, free=None):
     hole's collar) is not frozen, as scaling the whole command would freeze it. The bound is linear
     once each joint's worst gain is chosen (1 + e where it moves the bit toward the face, 1 − e where
     away); a projection only moves joints away from the face, so a joint's choice changes at most once
-    (toward → away, where the linear bound was too low): re-projected then, at most once per joint.
-    With deadbands, a joint moved away counts only once past its deadband: one a step would leave
-    moving away inside it keeps its own rate (or stops) and the other joints take its share; what
-    the steps leave over, enforce's final scaling removes."""
+    (toward → away, where the linear bound was too low): re-projected then, at most once per joint."""
     horizon = keep_out_horizon_s(p)
-    allowed = keep_out_room_mm(p, k) / horizon
+    allowed = (k.x_limit_mm - k.tip_x_mm - max(toward_face_bound(p, k.jacobian_x, k.committed), 0.0)) / horizon
     # Past the plane already (allowed < 0: noise, gravity, a seek that began there): back toward it.
     # Aim a hair inside (KEEP_OUT_TOLERANCE_MM) so that clipping to the limits rarely pushes it back out.
     target = allowed - KEEP_OUT_TOLERANCE_MM / horizon
@@ -375,20 +274,11 @@ def keep_out_project(p: LimitParams, k: KeepOut, u, free=None):
         jn = worst * p.rate_limit  # ∂(bound)/∂(u / rate_limit)
         if free is not None:
             jn = np.where(free, jn, 0.0)  # only these joints may change
-        excess = toward_face_bound(p, k.jacobian_x, projected, k.passes(projected)) - target
+        excess = float(worst @ projected) - target
         reach = float(jn @ jn)
         if excess <= 1e-12 * (abs(target) + 1.0) or reach <= 1e-18:  # within the bound, or no free joint moves x
             break
         step = projected - excess * jn * p.rate_limit / reach
-        if k.deadband is not None:
-            # A joint this step leaves moving away inside its deadband would count for nothing (nor
-            # surely move): it keeps what it had if that was away already, else stops, and is left
-            # out of the later steps (the others take its share). Not sent out to its deadband's
-            # edge: a joint at rest whose ∂x/∂q is rounding noise would be sent 2.6 % of a_max.
-            stuck = (step != projected) & (k.jacobian_x * step < 0.0) & (np.abs(step) < k.deadband)
-            if stuck.any():
-                step = np.where(stuck, np.where(k.jacobian_x * projected < 0.0, projected, 0.0), step)
-                free = ~stuck if free is None else free & ~stuck
         if np.array_equal(step, projected):  # the excess is rounding at this size of J·u: nothing left to remove
             break
         projected = step

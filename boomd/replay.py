@@ -505,21 +505,18 @@ def _diff(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def output_stage(daemon, request, q, qd, u_prev, prev_record, record, hole, pose, seeking: bool):
     """The daemon's own output stage (Daemon.output_stage, built from the logged config) with the
-    state the log holds: the previous cycle's sent rates, compensation hysteresis and valve flow
-    (and its part owed to rates below the keep-out's deadband), and this seek's face keep-out plane.
-    A log from before the flow was logged coasts on the last rates sent (the flow were they held);
-    one from before its sub-deadband part was, on none."""
+    state the log holds: the previous cycle's sent rates, compensation hysteresis and valve flow,
+    and this seek's face keep-out plane. A log from before the flow was logged coasts on the last
+    rates sent (the flow were they held)."""
     n = len(u_prev)
     before = (prev_record or {}).get("output_state") or {}
     engaged = np.array(before.get("engaged") or [0] * n, dtype=np.int64)
     flow = np.array(before["valve_flow"], dtype=float) if before.get("valve_flow") else np.asarray(u_prev, float)
-    below = before.get("valve_flow_below_deadband")
-    below = np.array(below, dtype=float) if below else np.zeros((2, n))
     keep_out = None
     if seeking and record.get("delta_current_mm"):
         start_x = (record.get("output_state") or {}).get("start_tip_x_mm")
         keep_out = daemon.keep_out_for(hole, pose, float(np.linalg.norm(record["delta_current_mm"])),
-                                       -math.inf if start_x is None else float(start_x), flow, u_prev, below)
+                                       -math.inf if start_x is None else float(start_x), flow, u_prev)
     return daemon.output_stage(request, q, qd, u_prev, engaged, keep_out)
 
 

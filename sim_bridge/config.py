@@ -15,7 +15,7 @@ import numpy as np
 from boomd import validate as v
 from boomd.actuator import ENCODER_SCHEMA, VALVE_SCHEMA, EncoderParams, ValveParams
 from boomd.errors import ValidationError
-from boomd.limits import Compensation, keep_out_deadband
+from boomd.limits import Compensation
 from boomd.model import load_model
 from boomd.yamlfile import load_yaml_file
 
@@ -141,16 +141,10 @@ def actuator_assumption_warnings(daemon_config, bridge: BridgeConfig, model=None
     if model is None:
         model = load_model(daemon_config.path(daemon_config.model))
     compensation = Compensation.from_config(daemon_config, model)
-    worst = v.deadband_fraction * (1.0 + v.deadband_spread)
     if compensation is not None:
         lifted = float(np.min(compensation.floor / np.asarray(model.a_max, float)))
+        worst = v.deadband_fraction * (1.0 + v.deadband_spread)
         if lifted < worst - 1e-12:
             out.append(f"the daemon's compensation lifts to {lifted:.4g} of a_max but the bridge's deadband reaches "
                        f"{worst:.4g} (valve.deadband_fraction · (1 + deadband_spread)): small commands may stall")
-    if daemon_config.output["keep_out"]:
-        allowed = float(np.min(keep_out_deadband(daemon_config, model) / np.asarray(model.a_max, float)))
-        if allowed < worst - 1e-12:
-            out.append(f"the daemon's face keep-out allows for a deadband of {allowed:.4g} of a_max (actuator.deadband_fraction"
-                       f" · (1 + output.compensation_margin)) but the bridge's reaches {worst:.4g}: a small rate it counts"
-                       " on to move the bit away from the face may not pass")
     return out

@@ -9,9 +9,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from boomd.limits import (COMPENSATED, KEEP_OUT, KEEP_OUT_TOLERANCE_MM, NONFINITE, POSITION, RATE, SLEW, SLEW_MODES, Compensation, KeepOut,
-                          LimitParams, bound, committed_travel, committed_travel_range, compensate, enforce,
-                          flow_below_deadband_after, keep_out_horizon_s, keep_out_scale, nominal_valves, ramp_down,
-                          toward_face_bound, valve_flow_after)
+                          LimitParams, bound, committed_travel, compensate, enforce, keep_out_horizon_s, keep_out_scale,
+                          nominal_valves, ramp_down, valve_flow_after)
 
 DT = 0.1
 LAG = 0.15
@@ -213,29 +212,11 @@ def gain_corners(params, n=8):
     return 1.0 + e * (2.0 * bits - 1.0)
 
 
-def travel_mm(params, jx, u, committed, gains, k=None):
+def travel_mm(params, jx, u, committed, gains):
     """The bit's travel toward the face with these gains: the joints' committed travel, then
-    keep_out_horizon_s · ẋ on u. With the keep-out `k`'s deadbands, at their worst: every rate
-    below its joint's deadband that would move the bit away passes nothing (one toward it passes)."""
-    if k is not None and k.deadband is not None:
-        u = np.where((jx * u < 0) & (np.abs(u) < k.deadband), 0.0, u)
-        low, high = k.committed_range  # each joint at the end of its range worse for the face
-        committed = np.where(jx * high > jx * low, high, low)
+    keep_out_horizon_s · ẋ on u."""
     coast = max(float(jx @ (gains * committed)), 0.0)
     return coast, keep_out_horizon_s(params) * float(jx @ (gains * u))
-
-
-def drawn_deadband(data, params, flow, u_prev):
-    """None (every rate passes) or a deadband per joint up to 3 % of the rate limit, with the part of
-    the flow owed to rates below it (any share of the flow up to the deadband, of either sign) and the
-    committed range that gives (the keep-out's inputs, as face_keep_out builds them)."""
-    if not data.draw(st.booleans()):
-        return {}
-    n = len(params.rate_limit)
-    unit = st.lists(st.floats(0.0, 1.0), min_size=n, max_size=n)
-    deadband = np.array(data.draw(st.lists(st.floats(0.0, 0.03), min_size=n, max_size=n))) * params.rate_limit
-    below = np.stack([np.array(data.draw(unit)) * deadband, -np.array(data.draw(unit)) * deadband])
-    return {"deadband": deadband, "committed_range": committed_travel_range(params, flow, below, u_prev, deadband)}
 
 
 @settings(max_examples=300, deadline=None)
@@ -247,18 +228,15 @@ def test_keep_out_keeps_the_predicted_bit_behind_the_face(params, model, data):
     unit = st.lists(st.floats(-1.0, 1.0), min_size=n, max_size=n)
     jx = np.array(data.draw(st.lists(st.floats(-3000.0, 3000.0), min_size=n, max_size=n)))
     u = np.array(data.draw(unit)) * params.rate_limit
-    u_prev = np.array(data.draw(unit)) * params.rate_limit
-    flow = np.array(data.draw(unit)) * params.rate_limit
-    committed = committed_travel(params, flow, u_prev)
+    committed = committed_travel(params, np.array(data.draw(unit)) * params.rate_limit, np.array(data.draw(unit)) * params.rate_limit)
     gap = data.draw(st.floats(-5.0, 200.0))  # mm behind the plane (negative: already past it)
-    k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - gap, jacobian_x=jx, committed=committed,
-                **drawn_deadband(data, params, flow, u_prev))
+    k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - gap, jacobian_x=jx, committed=committed)
     s = keep_out_scale(params, k, u)
     assert 0.0 <= s <= 1.0
     draws = gain_corners(params, n)
-    worst_coast = max(travel_mm(params, jx, u, committed, g, k)[0] for g in draws)
+    worst_coast = max(travel_mm(params, jx, u, committed, g)[0] for g in draws)
     for g in draws:
-        coast, push = travel_mm(params, jx, s * u, committed, g, k)
+        coast, push = travel_mm(params, jx, s * u, committed, g)
         scale_tol = 1e-9 * (abs(k.tip_x_mm) + abs(push) + coast)
         if gap - worst_coast >= 0:
             assert k.tip_x_mm + coast + push <= k.x_limit_mm + KEEP_OUT_TOLERANCE_MM + scale_tol
@@ -294,45 +272,37 @@ def test_keep_out_through_enforce_never_pushes_the_predicted_bit_past(params, mo
     gap = data.draw(st.floats(-5.0, 200.0))
     compensation = data.draw(st.sampled_from([None, Compensation.from_calibration(0.02 * params.rate_limit, 0.1, 0.5, 0.25)]))
     committed = committed_travel(params, flow, u_prev)
-    k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - gap, jacobian_x=jx, committed=committed,
-                **drawn_deadband(data, params, flow, u_prev))
+    k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - gap, jacobian_x=jx, committed=committed)
     engaged = np.array(data.draw(st.lists(st.sampled_from([-1, 0, 1]), min_size=n, max_size=n)))
     u = enforce(params, request, q, v, u_prev, keep_out=k, compensation=compensation, engaged=engaged).rates
     corners = gain_corners(params, n)
-    coast = max(travel_mm(params, jx, u, committed, g, k)[0] for g in corners)
+    coast = max(travel_mm(params, jx, u, committed, g)[0] for g in corners)
     for g in corners:
-        push = travel_mm(params, jx, u, committed, g, k)[1]
+        push = travel_mm(params, jx, u, committed, g)[1]
         if gap - coast >= 0:
             assert k.tip_x_mm + coast + push <= k.x_limit_mm + KEEP_OUT_TOLERANCE_MM + 1e-9 * (abs(k.tip_x_mm) + abs(push))
         else:  # already past: nothing more toward the face than the tolerance
             assert push <= KEEP_OUT_TOLERANCE_MM + 1e-9 * (abs(k.tip_x_mm) + abs(push))
 
 
-def closed_loop_furthest_past_mm(params, jx, request, gains, behind_mm: float, cycles: int = 300, deadband=None,
-                                 assumed=None):
+def closed_loop_furthest_past_mm(params, jx, request, gains, behind_mm: float, cycles: int = 300):
     """The daemon's loop on a straight boom (constant ∂x/∂q): each cycle the keep-out sees the bit's
     true x, coasts on its own valve-flow estimate (valve_flow_after, as the daemon keeps it) and the
-    joint node's valve model (boomd.actuator) moves the boom with these gains (and `deadband`s; the
-    keep-out allows for `assumed` ones). Returns (the furthest the bit went past the plane, mm; the
-    last rates sent)."""
+    joint node's valve model (boomd.actuator) moves the boom with these gains. Returns (the furthest
+    the bit went past the plane, mm; the last rates sent)."""
     from boomd import actuator
 
     n = len(jx)
-    plant = actuator.ValveDraw(gain=gains, deadband=np.zeros(n) if deadband is None else deadband, limit=np.full(n, np.inf),
-                               lag_s=np.full(1, params.lag_s), dead_time_s=np.full(1, params.dead_time_s))
+    plant = actuator.ValveDraw(gain=gains, deadband=np.zeros(n), limit=np.full(n, np.inf), lag_s=np.full(1, params.lag_s),
+                               dead_time_s=np.full(1, params.dead_time_s))
     estimate = nominal_valves(params, n)
     q = (params.q_min + params.q_max) / 2
     plane, x = 6800.0, 6800.0 - behind_mm
     u_prev, flow, flow_seen, furthest = np.zeros(n), np.zeros(n), np.zeros(n), -np.inf
-    below = np.zeros((2, n))
     for _ in range(cycles):
-        spread = None if assumed is None else committed_travel_range(params, flow_seen, below, u_prev, assumed)
-        k = KeepOut(x_limit_mm=plane, tip_x_mm=x, jacobian_x=jx, committed=committed_travel(params, flow_seen, u_prev),
-                    deadband=assumed, committed_range=spread)
+        k = KeepOut(x_limit_mm=plane, tip_x_mm=x, jacobian_x=jx, committed=committed_travel(params, flow_seen, u_prev))
         u = enforce(params, request, q, flow, u_prev, keep_out=k).rates
         moved, flow = actuator.control_step(u, u_prev, flow, plant, params.dt)
-        if assumed is not None:
-            below = flow_below_deadband_after(params, estimate, u, u_prev, below, assumed)
         flow_seen = valve_flow_after(params, estimate, u, u_prev, flow_seen)
         x += float(jx @ moved)
         q = q + moved
@@ -341,8 +311,7 @@ def closed_loop_furthest_past_mm(params, jx, request, gains, behind_mm: float, c
     return furthest, u
 
 
-@pytest.mark.parametrize("deadband_fraction", [0.0, 0.02])
-def test_keep_out_holds_a_sweep_along_the_face_with_mismatched_gains(params, deadband_fraction):
+def test_keep_out_holds_a_sweep_along_the_face_with_mismatched_gains(params):
     """Each joint's gain at the corner that pushes the bit out: two joints sweep the bit along the
     face, their x motions (±40 mm/s at the bit) cancelling to a slight push, from the plane. With one
     gain for every joint assumed, 5 % of mismatch left ~4 mm/s uncancelled and the bit settled ~1 mm
@@ -354,115 +323,9 @@ def test_keep_out_holds_a_sweep_along_the_face_with_mismatched_gains(params, dea
     request[0] = request[1] = 0.01  # rad/s: each alone 40 mm/s toward (joint 0) and away from (joint 1) the face
     request[0] *= 1.02  # a net push of 0.8 mm/s, as a controller's sweep would ask
     e = params.gain - 1.0
-    calibration = deadband_fraction * params.rate_limit  # with deadbands (each valve's calibration), allowed for
-    furthest, u = closed_loop_furthest_past_mm(params, jx, request, np.where(jx * request > 0, 1.0 + e, 1.0 - e), 0.0,
-                                               deadband=calibration, assumed=1.3 * calibration if deadband_fraction else None)
+    furthest, u = closed_loop_furthest_past_mm(params, jx, request, np.where(jx * request > 0, 1.0 + e, 1.0 - e), 0.0)
     assert abs(u[0]) > 0.5 * request[0]  # still sweeping, not frozen
     assert furthest <= 2 * KEEP_OUT_TOLERANCE_MM
-
-
-@settings(max_examples=200, deadline=None)
-@given(data=st.data())
-def test_committed_travel_range_holds_what_valves_with_any_deadband_up_to_the_assumed_still_owe(params, data):
-    """Rates sent through valves whose deadbands lie anywhere up to the keep-out's (the valve model of
-    boomd.actuator: nothing below a deadband, the set-point above it), then nothing: the travel still to
-    come lies in committed_travel_range, which the daemon builds from its own flow estimate (no
-    deadband) and that estimate's part owed to rates below the assumed deadband. The flow estimate
-    alone counted a joint held just under its deadband, then sent past it, as already flowing."""
-    from boomd import actuator
-
-    n = 8
-    assumed = 0.026 * params.rate_limit
-    true = actuator.ValveDraw(gain=np.ones(n), deadband=assumed * np.array(data.draw(st.lists(st.floats(0.0, 1.0), min_size=n, max_size=n))),
-                              limit=np.full(n, np.inf), lag_s=np.full(1, params.lag_s), dead_time_s=np.full(1, params.dead_time_s))
-    estimate = nominal_valves(params, n)
-    scale = np.array([0.02, 0.05, 1.5])  # rates of a few deadbands, and well past them
-    steps = data.draw(st.lists(st.tuples(st.sampled_from(list(range(3))), st.lists(st.floats(-1.0, 1.0), min_size=n, max_size=n)),
-                               min_size=1, max_size=12))
-    u_prev, flow_true, flow_seen, below = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros((2, n))
-    for size, unit in steps:
-        u = np.array(unit) * scale[size] * params.rate_limit
-        flow_true = actuator.control_step(u, u_prev, flow_true, true, params.dt)[1]
-        below = flow_below_deadband_after(params, estimate, u, u_prev, below, assumed)
-        flow_seen = valve_flow_after(params, estimate, u, u_prev, flow_seen)
-        u_prev = u
-    # what is still to come when every later set-point is zero: the dead time on u_prev, then the lag's coast
-    d1, v1 = actuator.lag(flow_true, actuator.target_flow(u_prev, true), params.dead_time_s, params.lag_s)
-    owed = d1 + v1 * params.lag_s
-    low, high = committed_travel_range(params, flow_seen, below, u_prev, assumed)
-    slack = 1e-9 * (1.0 + np.abs(owed))
-    assert np.all(low - slack <= owed) and np.all(owed <= high + slack)
-
-
-def test_keep_out_scale_checks_its_answer_where_a_joint_drops_below_its_deadband(params):
-    """Where room / slope rounds onto the scale at which an away-moving joint reaches its deadband,
-    s·|u| may round just below it and that joint no longer counts (a review's case: 1.9 mm over the
-    room through enforce). Built at exactly such boundaries, the returned s always holds."""
-    n = 8
-    horizon = keep_out_horizon_s(params)
-    rng = np.random.default_rng(0)
-    tried = 0
-    for _ in range(20000):
-        jx = np.zeros(n)
-        jx[0], jx[1] = 4000.0, -4000.0
-        u, d = np.zeros(n), np.zeros(n)
-        u[1], d[1] = rng.uniform(0.002, 0.03), rng.uniform(0.0005, 0.002)
-        low = d[1] / u[1]
-        if low * u[1] >= d[1]:  # only the boundaries that round below the deadband
-            continue
-        u[0] = rng.uniform(1.2, 2.0) * u[1]
-        slope = horizon * toward_face_bound(params, jx, u, np.abs(u) >= d)
-        room = low * slope
-        if room / slope != low:
-            continue
-        tried += 1
-        k = KeepOut(x_limit_mm=room, tip_x_mm=0.0, jacobian_x=jx, committed=np.zeros(n), deadband=d)
-        s = keep_out_scale(params, k, u)
-        assert horizon * toward_face_bound(params, jx, s * u, k.passes(s * u)) <= room + KEEP_OUT_TOLERANCE_MM
-    assert tried > 100
-
-
-def test_keep_out_with_deadbands_leaves_joints_that_do_not_move_the_bit_alone(params):
-    """The telescope drives the bit at the face; the other joints are at rest with a ∂x/∂q of rounding
-    noise (as at a real posture). With deadbands allowed for, a projection that nudges them away from
-    the face inside their deadbands (counting for nothing) must leave them at rest, not send them
-    out to the deadband's edge (2.6 % of a_max of motion nobody asked for)."""
-    q = (params.q_min + params.q_max) / 2
-    jx = np.full(8, 1e-13)
-    jx[2] = 1.0
-    u = np.zeros(8)
-    u[2] = 0.5 * params.rate_limit[2]
-    deadband = 0.026 * params.rate_limit
-    k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - 0.5, jacobian_x=jx, committed=np.zeros(8), deadband=deadband,
-                committed_range=(np.zeros(8), np.zeros(8)))
-    sent = enforce(params, u, q, np.zeros(8), np.zeros(8), keep_out=k).rates
-    assert sent[2] < u[2]  # the telescope is cut
-    np.testing.assert_array_equal(np.delete(sent, 2), 0.0)  # and nothing else moves
-    assert keep_out_scale(params, k, sent) == pytest.approx(1.0)
-
-
-@pytest.mark.parametrize("assumed", [False, True])
-def test_keep_out_holds_a_sweep_slowing_down_through_the_valves_deadbands(params, assumed):
-    """A fast sweep along the face (120 mm/s each way at the bit) runs into the joints' range ends, and
-    braking slows both joints down through their deadbands: the one moving the bit away has the wider
-    deadband (the bridge draws each within ±25 % of the calibration) and stops first while the one
-    moving it toward the face still passes. Counting every small rate away from the face as motion
-    took the bit 1.1 mm past; the keep-out that allows for the deadband the compensation's margin
-    covers (keep_out_deadband: calibration × 1.3) does not count it and stays behind."""
-    n = 8
-    jx = np.zeros(n)
-    jx[0], jx[1] = 4000.0, -4000.0
-    request = np.zeros(n)
-    request[0], request[1] = 0.03 * 1.02, 0.03
-    e = params.gain - 1.0
-    calibration = 0.02 * params.rate_limit
-    deadband = np.where(jx * request > 0, 0.75, 1.25) * calibration
-    furthest, _ = closed_loop_furthest_past_mm(params, jx, request, np.where(jx * request > 0, 1.0 + e, 1.0 - e), 0.0,
-                                               deadband=deadband, assumed=1.3 * calibration if assumed else None)
-    if assumed:
-        assert furthest <= 2 * KEEP_OUT_TOLERANCE_MM
-    else:  # the failure the deadband allowance removes (so this loop can show it)
-        assert furthest > 0.5
 
 
 @pytest.mark.parametrize("rate_mm_s", [15.0, 60.0, 200.0])

@@ -151,21 +151,3 @@ def test_keep_out_lets_a_seek_slide_along_the_plane_it_started_on(params=None):
     sent = enforce(p, request, q, np.zeros(8), request, keep_out=k).rates
     assert sent[2] <= 0.0 < request[2]  # no more push (back toward the plane as fast as the slew limit allows)
     assert np.allclose(np.delete(sent, 2), np.delete(request, 2))  # the rest goes on
-
-
-def test_the_session_warns_when_the_keep_out_allows_for_less_deadband_than_the_bridge_draws(tmp_path):
-    """The keep-out counts a rate away from the face only from the deadband it allows for
-    (limits.keep_out_deadband: calibration · (1 + compensation_margin)), with compensation on or off:
-    a margin under the bridge's spread is warned about even with compensation off."""
-    pytest.importorskip("mujoco")
-    from sim_bridge.config import actuator_assumption_warnings, load_bridge_config
-
-    bridge = load_bridge_config(None)
-    path = tmp_path / "boomd.yaml"
-    path.write_text(yaml.safe_dump(config_dict(output={"deadband_compensation": False, "compensation_margin": 0.0})))
-    lines = actuator_assumption_warnings(load_config(path), bridge)
-    assert [line for line in lines if "face keep-out allows for a deadband of 0.02 of a_max" in line]
-    assert not [line for line in lines if "compensation lifts" in line]  # compensation off: no lift to warn about
-    path.write_text(yaml.safe_dump(config_dict(output={"deadband_compensation": False, "compensation_margin": 0.0,
-                                                       "keep_out": False})))
-    assert not [line for line in actuator_assumption_warnings(load_config(path), bridge) if "keep-out" in line]
