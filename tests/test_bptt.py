@@ -474,12 +474,11 @@ def test_output_settings_train_behind_the_limit_layer_they_name(model, tmp_path)
         Trainer(tiny(output_settings=["limits.jerk=1"]), model, tmp_path / "bad")
 
 
-def test_funnel_costs_a_bit_nearer_the_face_than_the_cone_and_nothing_behind_it(model, tmp_path):
-    """--funnel-weight: per mm by which the bit is nearer the collar's x than funnel_slope × its distance
-    from the collar along the face (y, z); nothing on or behind that cone, nothing once at the collar."""
+def extra_cost_at_home(trainer, model):
+    """(cost(collar offset from the bit, seek's start x) → the trainer's extra cost with the boom at home and
+    at rest, the bit's position): the face-side costs as a function of where the collar is."""
     from boomd.kinematics import Pose, forward
 
-    trainer = Trainer(tiny(funnel_weight=2.0, funnel_slope=0.1, smooth_weight=0.0, face_weight=0.0), model, tmp_path / "f")
     q = torch.as_tensor(model.home, dtype=torch.float64).unsqueeze(0)
     pose = forward(model, q, xp=torch)
     tip = pose.tip_mm[0]
@@ -489,6 +488,15 @@ def test_funnel_costs_a_bit_nearer_the_face_than_the_cone_and_nothing_behind_it(
         collar = (tip + torch.tensor(collar_offset, dtype=torch.float64)).unsqueeze(0)
         dc = torch.linalg.norm(pose.tip_mm - collar, dim=-1)
         return float(trainer.extra_cost(Pose(pose.frames), dc, u, u, collar, torch.tensor([start_x], dtype=torch.float64)))
+
+    return cost, tip
+
+
+def test_funnel_costs_a_bit_nearer_the_face_than_the_cone_and_nothing_behind_it(model, tmp_path):
+    """--funnel-weight: per mm by which the bit is nearer the collar's x than funnel_slope × its distance
+    from the collar along the face (y, z); nothing on or behind that cone, nothing once at the collar."""
+    trainer = Trainer(tiny(funnel_weight=2.0, funnel_slope=0.1, smooth_weight=0.0, face_weight=0.0), model, tmp_path / "f")
+    cost, tip = extra_cost_at_home(trainer, model)
 
     # the collar 500 mm along the face and 20 mm in front of the bit: the cone wants 50 mm, 30 are missing
     assert cost([20.0, 500.0, 0.0], -1e9) == pytest.approx(2.0 * 30.0)
@@ -503,19 +511,9 @@ def test_face_margin_costs_the_bit_inside_a_tapered_margin_behind_the_seeks_plan
     """--face-margin-weight: per mm by which the bit is nearer the seek's face plane than min(face_margin_mm,
     face_margin_slope × its distance from the collar along the face); the seek's plane, so a seek that began
     past the collar's x keeps its margin behind where it began; nothing once at the collar."""
-    from boomd.kinematics import Pose, forward
-
     trainer = Trainer(tiny(face_margin_weight=3.0, face_margin_mm=25.0, face_margin_slope=0.1, smooth_weight=0.0,
                            face_weight=0.0), model, tmp_path / "m")
-    q = torch.as_tensor(model.home, dtype=torch.float64).unsqueeze(0)
-    pose = forward(model, q, xp=torch)
-    tip = pose.tip_mm[0]
-    u = torch.zeros(1, model.n_joints, dtype=torch.float64)
-
-    def cost(collar_offset, start_x):
-        collar = (tip + torch.tensor(collar_offset, dtype=torch.float64)).unsqueeze(0)
-        dc = torch.linalg.norm(pose.tip_mm - collar, dim=-1)
-        return float(trainer.extra_cost(Pose(pose.frames), dc, u, u, collar, torch.tensor([start_x], dtype=torch.float64)))
+    cost, tip = extra_cost_at_home(trainer, model)
 
     # 2 m along the face and 10 mm behind the plane: the margin is its full 25 mm, 15 are missing
     assert cost([10.0, 2000.0, 0.0], -1e9) == pytest.approx(3.0 * 15.0)
