@@ -36,6 +36,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import math
 import os
 import sys
 import time
@@ -150,7 +151,7 @@ class BpttConfig:
     # cost per step and mm of the bit nearer the seek's face plane than a margin, min(face_margin_mm,
     # face_margin_slope × its distance from the collar along the face), before the collar is reached: on a long
     # move the joints' swing carries the bit's x forward by tens of mm at full rate (v8: 14.7 mm past on held-out
-    # T010, in the first second), and a margin kept while far off leaves room for it; it tapers to 0 at the collar
+    # T010, within its first 1.5 s), and a margin kept while far off leaves room for it; it tapers to 0 at the collar
     face_margin_weight: float = 0.0
     face_margin_mm: float = 0.0
     face_margin_slope: float = 0.1
@@ -530,9 +531,10 @@ class Trainer:
         past = torch.relu(pose.tip_mm[:, 0] - plane) * seeking
         cost = self.cfg.smooth_weight * jerk + self.cfg.face_weight * past
         if self.cfg.funnel_weight > 0.0:
-            cost = cost + self.cfg.funnel_weight * self.funnel_gap(pose, collar) * seeking
+            cost = cost + self.cfg.funnel_weight * self.cone_gap(pose, collar, collar[:, 0], self.cfg.funnel_slope) * seeking
         if self.cfg.face_margin_weight > 0.0:
-            cost = cost + self.cfg.face_margin_weight * self.margin_gap(pose, collar, plane) * seeking
+            margin = self.cone_gap(pose, collar, plane, self.cfg.face_margin_slope, self.cfg.face_margin_mm)
+            cost = cost + self.cfg.face_margin_weight * margin * seeking
         push = request is not None and self.cfg.range_push_weight > 0.0
         if q is not None and (self.cfg.range_weight > 0.0 or push):
             r = self.roll
@@ -554,21 +556,16 @@ class Trainer:
         wanted = torch.as_tensor(fraction, dtype=torch.float64)
         return self.cfg.expert_weight * near * ((request / self.roll.a_max - wanted) ** 2).sum(-1)
 
-    def funnel_gap(self, pose: Pose, collar):
-        """mm by which the bit is nearer the collar's x than funnel_slope × its distance from the collar
-        along the face (0 on or behind that cone). The collar's, not the seek's face plane: a seek that
-        starts further out than its collar (an uneven face) still comes in on the cone around the collar."""
+    @staticmethod
+    def cone_gap(pose: Pose, collar, reference_x, slope: float, depth_mm: float = math.inf):
+        """mm by which the bit is nearer `reference_x` than min(depth_mm, slope × its distance from the
+        collar along the face) (0 further back): the funnel's cone (around the collar's x, unbounded) and
+        the face margin (behind the seek's plane, at most face_margin_mm). The funnel takes the collar's x,
+        not the seek's plane: a seek that starts further out than its collar (an uneven face) still comes
+        in on the cone around the collar; the margin takes the seek's plane, so such a seek keeps its
+        margin behind where it began, not hundreds of mm behind the collar."""
         along_face = _norm(pose.tip_mm[:, 1:] - collar[:, 1:])
-        return torch.relu(pose.tip_mm[:, 0] - (collar[:, 0] - self.cfg.funnel_slope * along_face))
-
-    def margin_gap(self, pose: Pose, collar, plane):
-        """mm by which the bit is nearer the seek's face plane than its margin, min(face_margin_mm,
-        face_margin_slope × its distance from the collar along the face) (0 further back). The seek's plane,
-        not the collar's x as the funnel's: a seek that starts past the collar's x keeps its margin behind
-        where it began, not hundreds of mm behind the collar."""
-        along_face = _norm(pose.tip_mm[:, 1:] - collar[:, 1:])
-        margin = torch.clamp(self.cfg.face_margin_slope * along_face, max=self.cfg.face_margin_mm)
-        return torch.relu(pose.tip_mm[:, 0] - (plane - margin))
+        return torch.relu(pose.tip_mm[:, 0] - (reference_x - torch.clamp(slope * along_face, max=depth_mm)))
 
     def time_to_go(self, q, dc, dp):
         """Steps the slowest joint still needs to the rollout's goal posture (a soft max), where the time
