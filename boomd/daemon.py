@@ -515,8 +515,8 @@ class Daemon:
 
     def keep_out_for(self, hole, pose, collar_error_mm: float, start_tip_x_mm: float, valve_flow, u_prev) -> KeepOut | None:
         """This cycle's face keep-out from this config (`_output`, and `boomd replay --rerun` with the logged state)."""
-        return face_keep_out(self.limit_params, self.cfg.output, self.model, hole, pose, collar_error_mm, start_tip_x_mm,
-                             valve_flow, u_prev)
+        return face_keep_out(self.limit_params, self.cfg.output, self.model, hole.collar_mm[0], pose, collar_error_mm,
+                             start_tip_x_mm, valve_flow, u_prev)
 
     def _align(self, c: Cycle) -> None:
         """SEEKING → ALIGNED once both errors are within the precision tolerances and the boom has

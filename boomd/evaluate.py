@@ -79,7 +79,7 @@ class GuardedKinematicBoom(LimitedKinematicBoom):
         if self.hole is None:
             raise BoomdError("the guarded backend guards a seek's face: call seek(hole) after reset (boomd.evaluate.run_hole does)")
         pose = forward(self.model, self.q)
-        keep_out = face_keep_out(self.limits, self.output, self.model, self.hole, pose,
+        keep_out = face_keep_out(self.limits, self.output, self.model, self.hole.collar_mm[0], pose,
                                  float(np.linalg.norm(pose.tip_mm - self.hole.collar_mm)), self.start_tip_x_mm, self.flow, self.applied)
         sent = enforce(self.limits, np.asarray(rates, float), self.q, self.applied, self.applied, keep_out=keep_out).rates
         self.flow = valve_flow_after(self.limits, self.valves, sent, self.applied, self.flow)

@@ -120,12 +120,12 @@ def jacobian_from_frames(model: BoomModel, f: np.ndarray, length_mm) -> np.ndarr
 
 
 def tip_x_jacobian_from_frames(model: BoomModel, f: np.ndarray) -> np.ndarray:
-    """Row 0 of `jacobian_from_frames` (∂ tip x / ∂q) for one posture's frames (9, 4, 4), alone and
+    """Row 0 of `jacobian_from_frames` (∂ tip x / ∂q) for postures' frames (..., 9, 4, 4), alone and
     with the same arithmetic (the same bits): the face keep-out needs only it, every cycle, and
     the whole Jacobian cost ~6x as much."""
-    z = f[:-1, :3, 2]
-    arm = f[8, :3, 3] - f[:-1, :3, 3]
-    return np.where(~model.prismatic, z[:, 1] * arm[:, 2] - z[:, 2] * arm[:, 1], z[:, 0])
+    z = f[..., :-1, :3, 2]
+    arm = f[..., 8:9, :3, 3] - f[..., :-1, :3, 3]
+    return np.where(~model.prismatic, z[..., 1] * arm[..., 2] - z[..., 2] * arm[..., 1], z[..., 0])
 
 
 def _cross(a, b):

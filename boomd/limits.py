@@ -186,9 +186,10 @@ class KeepOut:
     committed: np.ndarray
 
 
-def face_keep_out(p: LimitParams, output: dict, model, hole, pose, collar_error_mm: float, start_tip_x_mm: float,
+def face_keep_out(p: LimitParams, output: dict, model, collar_x_mm: float, pose, collar_error_mm: float, start_tip_x_mm: float,
                   valve_flow, u_prev) -> KeepOut | None:
-    """This cycle's keep-out (the daemon's, and `boomd eval --backend guarded`'s): while still farther than
+    """This cycle's keep-out (the daemon's, `boomd eval --backend guarded`'s, and the labels of `learn.bptt
+    --keep-out-weight`): while still farther than
     `output.keep_out_until_mm` from the collar, the face plane x = collar x (or the bit's x at the start
     of the seek, if it began past it), counting the travel the valves' flow and the last rates sent
     still owe; None when `output.keep_out` is off or the posture is unknown."""
@@ -197,7 +198,7 @@ def face_keep_out(p: LimitParams, output: dict, model, hole, pose, collar_error_
 
     if not output["keep_out"] or pose is None or collar_error_mm <= output["keep_out_until_mm"]:
         return None
-    return KeepOut(x_limit_mm=float(face_plane_x_mm(float(hole.collar_mm[0]), start_tip_x_mm)), tip_x_mm=float(pose.tip_mm[0]),
+    return KeepOut(x_limit_mm=float(face_plane_x_mm(float(collar_x_mm), start_tip_x_mm)), tip_x_mm=float(pose.tip_mm[0]),
                    jacobian_x=tip_x_jacobian_from_frames(model, pose.frames), committed=committed_travel(p, valve_flow, u_prev))
 
 
@@ -241,6 +242,15 @@ def keep_out_horizon_s(p: LimitParams) -> float:
     """How long the keep-out counts this cycle's command as acting: its period (exact, were every
     later command zero), plus T_d + τ for the later commands the slew limit lets down only gradually."""
     return p.dt + p.dead_time_s + p.lag_s
+
+
+def keep_out_reach_mm(p: LimitParams, jacobian_x, u, committed):
+    """An upper bound on how far toward the face the keep-out predicts the bit to travel (its coast
+    and its horizon under u, at the worst gains), over leading batch axes: where the room to the
+    plane is larger the keep-out leaves u alone, so the trainer's labels skip those rollouts."""
+    coast = np.abs(jacobian_x * committed).sum(-1)
+    push = keep_out_horizon_s(p) * np.abs(jacobian_x * u).sum(-1)
+    return p.gain * (coast + push)
 
 
 def keep_out_scale(p: LimitParams, k: KeepOut, u) -> float:

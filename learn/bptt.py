@@ -108,6 +108,13 @@ class BpttConfig:
     expert: str = ""
     expert_weight: float = 0.0
     expert_radius_mm: float = 300.0
+    # learn what the runtime's guard would let through: per step, keep_out_weight times the squared difference
+    # (over a_max, summed over joints) between the rates after the limit layer and those the daemon's face
+    # keep-out (boomd.limits.face_keep_out and enforce, the packaged output config) makes of them, on the
+    # rollouts' own states, where it acts; labels, no gradient. Through HIL the guard holds v8's bit behind the
+    # face at its speed (215.7 steps with it, 215.4 without), while a larger face cost made every fine-tune
+    # slower: the guard removes only the motion toward the face, within its horizon, on the cycles that need it
+    keep_out_weight: float = 0.0
     hidden: list = field(default_factory=lambda: [256, 256])
     activation: str = "relu"
     representation: str = "dh-preview"
@@ -490,6 +497,15 @@ class Trainer:
             if cfg.expert not in EXPERTS:
                 raise BoomdError(f"expert {cfg.expert!r}: expected one of {', '.join(EXPERTS)}")
             self.expert = ResolvedRate(model, control_hz=cfg.control_hz)
+        self.guard = None  # (numpy limits, output section): the keep-out labels
+        if cfg.keep_out_weight > 0.0:
+            from boomd.config import load_config, with_settings
+
+            config = load_config(None)
+            output = (with_settings(config, list(cfg.output_settings)) if cfg.output_settings else config).output
+            if not output["keep_out"]:
+                raise BoomdError("keep_out_weight: the output config's keep-out is off (output.keep_out), so there are no labels")
+            self.guard = (packaged_output_stage(model, self.dt, cfg.output_settings)[0], output)
         self.critic = self.critic_opt = None
         self.value_scale = None  # fixed at the first window: the critic's output unit, in summed cost
         if cfg.value_weight > 0.0:
@@ -555,6 +571,35 @@ class Trainer:
         fraction = self.expert.task_fraction(q_seen.numpy(), collar.numpy(), toe.numpy(), length.numpy())[0]
         wanted = torch.as_tensor(fraction, dtype=torch.float64)
         return self.cfg.expert_weight * near * ((request / self.roll.a_max - wanted) ** 2).sum(-1)
+
+    def keep_out_cost(self, q, pose, flow, prev_u, collar, start_x, request):
+        """keep_out_weight × ‖(rates − the daemon's keep-out of them)/a_max‖² per rollout, the rates those
+        of the limit layer (before the compensation, as the daemon's keep-out takes them), the keep-out's
+        from the exact posture and the rollout's valve flow; zero where it does not act."""
+        from boomd.kinematics import tip_x_jacobian_from_frames
+        from boomd.limits import KEEP_OUT, KEEP_OUT_TOLERANCE_MM, committed_travel, enforce, face_keep_out, keep_out_reach_mm
+
+        limits, output = self.guard
+        q, flow, prev_u = q.detach(), flow.detach(), prev_u.detach()
+        u = bound(self.limits, request, q, flow, prev_u, xp=torch)[2]
+        frames, tips = pose.frames.detach().numpy(), pose.tip_mm.detach().numpy()
+        qn, fn, pn, un = q.numpy(), flow.numpy(), prev_u.numpy(), u.detach().numpy()
+        collar_n, start_n = collar.numpy(), start_x.numpy()
+        labels, acted = un.copy(), np.zeros(un.shape[0], dtype=bool)
+        reach = keep_out_reach_mm(limits, tip_x_jacobian_from_frames(self.model, frames), un,
+                                  committed_travel(limits, fn, pn))
+        room = face_plane_x_mm(collar_n[:, 0], start_n) - tips[:, 0]
+        for i in np.nonzero(room <= reach + KEEP_OUT_TOLERANCE_MM)[0]:
+            k = face_keep_out(limits, output, self.model, collar_n[i, 0], Pose(frames[i]),
+                              float(np.linalg.norm(tips[i] - collar_n[i])), float(start_n[i]), fn[i], pn[i])
+            if k is None:
+                continue
+            res = enforce(limits, un[i], qn[i], fn[i], pn[i], keep_out=k)
+            if (res.acted & KEEP_OUT).any():
+                labels[i], acted[i] = res.rates, True
+        wanted = torch.as_tensor(labels, dtype=u.dtype)
+        mask = torch.as_tensor(acted, dtype=u.dtype)
+        return self.cfg.keep_out_weight * mask * (((u - wanted) / self.roll.a_max) ** 2).sum(-1)
 
     @staticmethod
     def cone_gap(pose: Pose, collar, reference_x, slope: float, depth_mm: float = math.inf):
@@ -645,6 +690,8 @@ class Trainer:
                                         previous=prev_u.detach(), face_x_mm=face)
             request = self.actor(obs.float()).double() * a_max
             expert_cost = self.expert_cost(q_seen, pose, collar, toe, request) if self.expert is not None else 0.0
+            if self.guard is not None:
+                expert_cost = expert_cost + self.keep_out_cost(q, pose, flow, prev_u, collar, r.start_x, request)
             u, engaged = self.output_stage(request, q, flow, prev_u, engaged, dr)
             step = u * self.dt
             if cfg.domain_randomization:
@@ -1054,6 +1101,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--expert-weight", type=float, default=d.expert_weight)
     p.add_argument("--expert-radius-mm", type=float, default=d.expert_radius_mm,
                    help="the expert's rates count where the collar is nearer than this")
+    p.add_argument("--keep-out-weight", type=float, default=d.keep_out_weight,
+                   help="cost per step of the difference between the rates and the daemon's face keep-out of them (labels)")
     p.add_argument("--value-weight", type=float, default=d.value_weight,
                    help="a learned critic's value at each window's end, times this (0: none; then set --terminal-weight 0)")
     p.add_argument("--value-gamma", type=float, default=d.value_gamma)

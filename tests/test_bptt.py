@@ -525,6 +525,43 @@ def test_face_margin_costs_the_bit_inside_a_tapered_margin_behind_the_seeks_plan
     assert cost([-300.0, 2000.0, 0.0], float(tip[0])) == pytest.approx(3.0 * 25.0)
 
 
+def test_keep_out_weight_costs_the_difference_from_the_daemons_keep_out_where_it_acts(model, tmp_path):
+    """--keep-out-weight: per step, keep_out_weight × ‖(rates after the limit layer − the daemon's keep-out of
+    them)/a_max‖², the keep-out the daemon's own (face_keep_out, enforce, the packaged config) on each rollout's
+    posture, valve flow and seek's plane; nothing where it leaves the rates alone; the label carries no gradient."""
+    from boomd.kinematics import Pose, forward, tip_x_jacobian_from_frames
+    from boomd.limits import enforce, face_keep_out
+
+    trainer = Trainer(tiny(keep_out_weight=4.0), model, tmp_path / "k")
+    limits, output = trainer.guard
+    q = torch.as_tensor(np.stack([model.home] * 3), dtype=torch.float64)
+    pose = forward(model, q, xp=torch)
+    tip = pose.tip_mm.detach()
+    jx = tip_x_jacobian_from_frames(model, pose.frames[0].numpy())
+    toward = 0.15 * np.sign(jx) * model.a_max  # every joint toward the face, within a slew step from rest
+    # the collar 1 m along the face on the bit's own x plane (0), 40 mm behind it (1: out of reach), and 1 m
+    # along the face with the bit 5 mm from it in x but its seek begun further out (2: the plane is the start's)
+    collar = tip + torch.tensor([[0.0, 1000.0, 0.0], [40.0 + 1000.0, 1000.0, 0.0], [5.0, 1000.0, 0.0]], dtype=torch.float64)
+    start_x = torch.tensor([-1e9, -1e9, float(tip[2, 0]) + 500.0], dtype=torch.float64)
+    flow = prev = torch.zeros(3, model.n_joints, dtype=torch.float64)
+    request = torch.as_tensor(np.stack([toward] * 3), dtype=torch.float64).requires_grad_(True)
+    cost = trainer.keep_out_cost(q, pose, flow, prev, collar, start_x, request)
+    value = cost.detach().numpy()
+    k = face_keep_out(limits, output, model, float(collar[0, 0]), Pose(pose.frames[0].detach().numpy()),
+                      1000.0, -1e9, np.zeros(model.n_joints), np.zeros(model.n_joints))
+    sent = enforce(limits, toward, model.home, np.zeros(model.n_joints), np.zeros(model.n_joints)).rates
+    label = enforce(limits, toward, model.home, np.zeros(model.n_joints), np.zeros(model.n_joints), keep_out=k).rates
+    assert value[0] == pytest.approx(4.0 * float(np.sum(((sent - label) / model.a_max) ** 2)), rel=1e-9)
+    assert value[0] > 0.1
+    assert value[1] == 0.0 and value[2] == 0.0  # out of its reach; behind the plane the seek began at
+    cost.sum().backward()  # the gradient pulls the rates toward the label
+    np.testing.assert_allclose(-request.grad[0].numpy() * model.a_max ** 2 / (2 * 4.0), label - sent, rtol=1e-9, atol=1e-12)
+    assert not request.grad[1].any()
+    with pytest.raises(BoomdError, match="keep-out is off"):
+        Trainer(tiny(keep_out_weight=1.0, output_settings=["output.keep_out=false"]), model, tmp_path / "off")
+    assert np.isfinite(trainer.train_step()["loss"])
+
+
 def test_expert_costs_the_difference_from_resolved_rates_own_rates_inside_the_radius_only(model, tmp_path):
     """--expert resolved-rate: per step, expert_weight × ‖(request − resolved-rate's task rates)/a_max‖² where
     the collar is nearer than expert_radius_mm, and nothing further out; each rollout's label is resolved-rate's

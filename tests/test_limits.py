@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from boomd.limits import (COMPENSATED, KEEP_OUT, KEEP_OUT_TOLERANCE_MM, NONFINITE, POSITION, RATE, SLEW, SLEW_MODES, Compensation, KeepOut,
-                          LimitParams, bound, committed_travel, compensate, enforce, keep_out_horizon_s, keep_out_scale,
+                          LimitParams, bound, committed_travel, compensate, enforce, keep_out_horizon_s, keep_out_reach_mm, keep_out_scale,
                           nominal_valves, ramp_down, valve_flow_after)
 
 DT = 0.1
@@ -371,12 +371,38 @@ def test_keep_out_on_the_plane_from_rest_still_moves_sideways(params):
 
 def test_the_keep_outs_jacobian_row_is_the_full_jacobians_bit_for_bit(model, rng):
     """The daemon's keep-out takes ∂x/∂q from tip_x_jacobian_from_frames (one row, for speed): the
-    very numbers of jacobian_from_frames' first row, so the keep-out decides as before."""
+    very numbers of jacobian_from_frames' first row, so the keep-out decides as before; batched (the
+    trainer's labels), each posture's row the same bits as alone."""
     from boomd.kinematics import forward, jacobian_from_frames, tip_x_jacobian_from_frames
 
-    for q in rng.uniform(model.q_min, model.q_max, (300, model.n_joints)):
+    postures = rng.uniform(model.q_min, model.q_max, (300, model.n_joints))
+    for q in postures:
         f = forward(model, q).frames
         assert np.array_equal(tip_x_jacobian_from_frames(model, f), jacobian_from_frames(model, f, 0.0)[0])
+    batch = tip_x_jacobian_from_frames(model, forward(model, postures).frames)
+    assert batch.shape == postures.shape
+    assert np.array_equal(batch, np.stack([tip_x_jacobian_from_frames(model, forward(model, q).frames) for q in postures]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_keep_out_leaves_the_command_alone_beyond_its_reach(params, model, data):
+    """keep_out_reach_mm bounds what the keep-out predicts: with more room to the plane than it (plus the
+    tolerance) the command passes unscaled, so the trainer may skip such rollouts; and it holds the travel
+    at every joint's worst gain."""
+    n = model.n_joints
+    unit = st.lists(st.floats(-1.0, 1.0), min_size=n, max_size=n)
+    jx = np.array(data.draw(st.lists(st.floats(-3000.0, 3000.0), min_size=n, max_size=n)))
+    u = np.array(data.draw(unit)) * params.rate_limit
+    committed = committed_travel(params, np.array(data.draw(unit)) * params.rate_limit, np.array(data.draw(unit)) * params.rate_limit)
+    reach = float(keep_out_reach_mm(params, jx, u, committed))
+    extra = data.draw(st.floats(0.0, 100.0))
+    k = KeepOut(x_limit_mm=6800.0, tip_x_mm=6800.0 - reach - KEEP_OUT_TOLERANCE_MM - extra, jacobian_x=jx, committed=committed)
+    assert keep_out_scale(params, k, u) == 1.0
+    worst = np.where(jx * u > 0, params.gain, 2.0 - params.gain)  # each joint's gain that pushes toward the face
+    coast_gains = np.where(jx * committed > 0, params.gain, 2.0 - params.gain)
+    pushed = keep_out_horizon_s(params) * float(jx @ (worst * u)) + float(jx @ (coast_gains * committed))
+    assert pushed <= reach + 1e-9 * (1.0 + reach)
 
 
 # --- the slew modes (`limits.slew`) ---------------------------------------------------------
