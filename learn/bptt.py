@@ -64,6 +64,7 @@ ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
 TIME_GOALS = ("nearest", "bound")  # the time cost's goal posture (BpttConfig.time_goal)
 DISTANCE_FORMS = ("sum", "max")  # BpttConfig.distance_form
 MIN_MOVE_STEPS = 10.0  # time_per_move: a move counts as at least this long (a 3-step move would weigh 30x)
+LIMIT_GRADIENTS = ("exact", "straight-through")  # BpttConfig.limit_gradient
 EXPERTS = ("resolved-rate",)  # BpttConfig.expert: controllers with a batched task_fraction
 EVAL_SEED_OFFSET = 1_000_003  # the in-training evaluation targets never overlap the training targets
 
@@ -211,6 +212,12 @@ class BpttConfig:
     # stuck just short of the target learns nothing; "straight-through" keeps the forward model
     # exact but back-propagates as if the deadband were not there (it says: push harder).
     dr_deadband_gradient: str = "exact"
+    # The limit layer's clips (rate, slew, braking) pass no gradient to a request they cut, so while the
+    # joints ramp out of rest (the slew limit, ~5 cycles to full rate) nothing the costs say reaches the
+    # requests: held-out T008 and T010's overshoots of the face come in exactly those cycles (every joint
+    # requested at full rate, the ramp's net motion toward the face). "straight-through" keeps the forward
+    # model exact and back-propagates as if the layer passed the request unchanged.
+    limit_gradient: str = "exact"
     # --- a learned value at each window's end (short-horizon actor-critic, SHAC: Xu et al., ICLR 2022) ---
     # The window (2 s) sees only its own 20 steps of cost; terminal_weight times the last step's cost is a
     # crude stand-in for the rest of the move, and the time cost a hand-made one. With value_weight > 0 a
@@ -497,6 +504,8 @@ class Trainer:
             if cfg.expert not in EXPERTS:
                 raise BoomdError(f"expert {cfg.expert!r}: expected one of {', '.join(EXPERTS)}")
             self.expert = ResolvedRate(model, control_hz=cfg.control_hz)
+        if cfg.limit_gradient not in LIMIT_GRADIENTS:
+            raise BoomdError(f"limit_gradient {cfg.limit_gradient!r}: expected one of {', '.join(LIMIT_GRADIENTS)}")
         self.guard = None  # (numpy limits, output section): the keep-out labels
         if cfg.keep_out_weight > 0.0:
             from boomd.config import load_config, with_settings
@@ -580,8 +589,8 @@ class Trainer:
         from boomd.limits import KEEP_OUT, KEEP_OUT_TOLERANCE_MM, committed_travel, enforce, face_keep_out, keep_out_reach_mm
 
         limits, output = self.guard
+        u = self.limited(request, q, flow, prev_u)
         q, flow, prev_u = q.detach(), flow.detach(), prev_u.detach()
-        u = bound(self.limits, request, q, flow, prev_u, xp=torch)[2]
         frames, tips = pose.frames.detach().numpy(), pose.tip_mm.detach().numpy()
         qn, fn, pn, un = q.numpy(), flow.numpy(), prev_u.numpy(), u.detach().numpy()
         collar_n, start_n = collar.numpy(), start_x.numpy()
@@ -648,18 +657,24 @@ class Trainer:
     def value(self, features):
         return self.critic(features) * self.value_scale
 
+    def limited(self, request, q, flow, prev_u):
+        """The limit layer's bound of the requests (`boomd.limits.bound`), its gradient per `limit_gradient`."""
+        u = bound(self.limits, request, q.detach(), flow.detach(), prev_u.detach(), xp=torch)[2]
+        if self.cfg.limit_gradient == "straight-through":
+            return u.detach() + (request - request.detach())  # the forward value exactly u
+        return u
+
     def output_stage(self, u, q, flow, prev_u, engaged, through):
         """The daemon's output stage on the rollouts: the limit layer for all, the deadband compensation
         (then the final bound) for those `through` the valves. Returns (rates, engaged')."""
         if not self.cfg.limit_layer:
             return u, engaged
-        q, flow, prev_u = q.detach(), flow.detach(), prev_u.detach()
-        u = bound(self.limits, u, q, flow, prev_u, xp=torch)[2]
+        u = self.limited(u, q, flow, prev_u)
         if self.compensation is None:
             return u, engaged
         st = self.cfg.dr_deadband_gradient == "straight-through"
         lifted, new = compensate(self.compensation, u, engaged, self.limits.rate_limit, xp=torch, straight_through=st)
-        lifted = bound(self.limits, lifted, q, flow, prev_u, xp=torch)[2]
+        lifted = self.limited(lifted, q, flow, prev_u)
         through = through[:, None]
         return torch.where(through, lifted, u), torch.where(through, new, engaged * 0)
 
@@ -1043,6 +1058,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--domain-randomization", action="store_true", help="train part of the rollouts through the bridge's actuator model")
     p.add_argument("--dr-fraction", type=float, default=d.dr_fraction)
     p.add_argument("--dr-deadband-gradient", choices=("exact", "straight-through"), default=d.dr_deadband_gradient)
+    p.add_argument("--limit-gradient", choices=LIMIT_GRADIENTS, default=d.limit_gradient,
+                   help="the limit layer's gradient: exact (none through a clipped request) or as if it passed the request")
     p.add_argument("--smooth-weight", type=float, default=d.smooth_weight)
     p.add_argument("--compensation", action="store_true", help="randomised rollouts through the daemon's deadband compensation")
     p.add_argument("--previous-command", action="store_true", help="the observation carries the last sent rates")

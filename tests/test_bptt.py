@@ -474,6 +474,31 @@ def test_output_settings_train_behind_the_limit_layer_they_name(model, tmp_path)
         Trainer(tiny(output_settings=["limits.jerk=1"]), model, tmp_path / "bad")
 
 
+def test_limit_gradient_straight_through_reaches_a_request_the_slew_limit_cuts(model, tmp_path):
+    """--limit-gradient straight-through: the rates sent are the limit layer's exactly (out of rest, the slew
+    step, through the compensation's final bound as well), but the gradient reaches the whole request, where
+    the exact gradient of a request the slew limit cuts is zero; an unknown value is refused by name."""
+    q = torch.as_tensor((model.q_min + model.q_max) / 2, dtype=torch.float64).repeat(2, 1)
+    zero = torch.zeros_like(q)
+    through = torch.tensor([False, True])
+    sent, grads = {}, {}
+    for mode in ("exact", "straight-through"):
+        trainer = Trainer(tiny(limit_gradient=mode, compensation=True), model, tmp_path / mode)
+        request = torch.as_tensor(np.stack([model.a_max] * 2), dtype=torch.float64).requires_grad_(True)  # full rate, from rest
+        u, _ = trainer.output_stage(request, q, zero, zero, torch.zeros_like(q, dtype=torch.long), through)
+        (u * torch.arange(1.0, model.n_joints + 1, dtype=torch.float64)).sum().backward()
+        sent[mode], grads[mode] = u.detach().numpy(), request.grad.numpy()
+    np.testing.assert_array_equal(sent["exact"], sent["straight-through"])
+    assert np.all(sent["exact"] < 0.5 * model.a_max)  # the slew step out of rest cut every joint
+    assert not grads["exact"].any()
+    weights = np.arange(1.0, model.n_joints + 1)
+    np.testing.assert_allclose(grads["straight-through"][0], weights)
+    slope = grads["straight-through"][1] / weights  # through the compensation: its inverse deadband's own slope
+    assert np.all((slope > 0.9) & (slope <= 1.0))
+    with pytest.raises(BoomdError, match="limit_gradient 'soft'"):
+        Trainer(tiny(limit_gradient="soft"), model, tmp_path / "bad")
+
+
 def extra_cost_at_home(trainer, model):
     """(cost(collar offset from the bit, seek's start x) → the trainer's extra cost with the boom at home and
     at rest, the bit's position): the face-side costs as a function of where the collar is."""
