@@ -512,6 +512,8 @@ class Trainer:
 
             config = load_config(None)
             output = (with_settings(config, list(cfg.output_settings)) if cfg.output_settings else config).output
+            if not cfg.limit_layer:
+                raise BoomdError("keep_out_weight: the keep-out's labels are of the limit layer's rates (drop --no-limit-layer)")
             if not output["keep_out"]:
                 raise BoomdError("keep_out_weight: the output config's keep-out is off (output.keep_out), so there are no labels")
             self.guard = (packaged_output_stage(model, self.dt, cfg.output_settings)[0], output)
@@ -592,7 +594,7 @@ class Trainer:
         u = self.limited(request, q, flow, prev_u)
         q, flow, prev_u = q.detach(), flow.detach(), prev_u.detach()
         frames, tips = pose.frames.detach().numpy(), pose.tip_mm.detach().numpy()
-        qn, fn, pn, un = q.numpy(), flow.numpy(), prev_u.numpy(), u.detach().numpy()
+        qn, fn, pn, un, asked = q.numpy(), flow.numpy(), prev_u.numpy(), u.detach().numpy(), request.detach().numpy()
         collar_n, start_n = collar.numpy(), start_x.numpy()
         labels, acted = un.copy(), np.zeros(un.shape[0], dtype=bool)
         reach = keep_out_reach_mm(limits, tip_x_jacobian_from_frames(self.model, frames), un,
@@ -603,7 +605,7 @@ class Trainer:
                               float(np.linalg.norm(tips[i] - collar_n[i])), float(start_n[i]), fn[i], pn[i])
             if k is None:
                 continue
-            res = enforce(limits, un[i], qn[i], fn[i], pn[i], keep_out=k)
+            res = enforce(limits, asked[i], qn[i], fn[i], pn[i], keep_out=k)  # the request, as the daemon's (its bound once)
             if (res.acted & KEEP_OUT).any():
                 labels[i], acted[i] = res.rates, True
         wanted = torch.as_tensor(labels, dtype=u.dtype)

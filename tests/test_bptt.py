@@ -553,37 +553,51 @@ def test_face_margin_costs_the_bit_inside_a_tapered_margin_behind_the_seeks_plan
 def test_keep_out_weight_costs_the_difference_from_the_daemons_keep_out_where_it_acts(model, tmp_path):
     """--keep-out-weight: per step, keep_out_weight × ‖(rates after the limit layer − the daemon's keep-out of
     them)/a_max‖², the keep-out the daemon's own (face_keep_out, enforce, the packaged config) on each rollout's
-    posture, valve flow and seek's plane; nothing where it leaves the rates alone; the label carries no gradient."""
+    posture, valve flow, last rates and seek's plane; nothing where it leaves the rates alone (out of its reach,
+    behind the plane the seek began at, within keep_out_until_mm of the collar); the label carries no gradient."""
     from boomd.kinematics import Pose, forward, tip_x_jacobian_from_frames
-    from boomd.limits import enforce, face_keep_out
+    from boomd.limits import committed_travel, enforce, face_keep_out, keep_out_reach_mm
 
     trainer = Trainer(tiny(keep_out_weight=4.0), model, tmp_path / "k")
     limits, output = trainer.guard
-    q = torch.as_tensor(np.stack([model.home] * 3), dtype=torch.float64)
+    n = 4
+    q = torch.as_tensor(np.stack([model.home] * n), dtype=torch.float64)
     pose = forward(model, q, xp=torch)
     tip = pose.tip_mm.detach()
     jx = tip_x_jacobian_from_frames(model, pose.frames[0].numpy())
-    toward = 0.15 * np.sign(jx) * model.a_max  # every joint toward the face, within a slew step from rest
-    # the collar 1 m along the face on the bit's own x plane (0), 40 mm behind it (1: out of reach), and 1 m
-    # along the face with the bit 5 mm from it in x but its seek begun further out (2: the plane is the start's)
-    collar = tip + torch.tensor([[0.0, 1000.0, 0.0], [40.0 + 1000.0, 1000.0, 0.0], [5.0, 1000.0, 0.0]], dtype=torch.float64)
-    start_x = torch.tensor([-1e9, -1e9, float(tip[2, 0]) + 500.0], dtype=torch.float64)
-    flow = prev = torch.zeros(3, model.n_joints, dtype=torch.float64)
-    request = torch.as_tensor(np.stack([toward] * 3), dtype=torch.float64).requires_grad_(True)
+    toward = np.sign(jx) * model.a_max  # each joint's direction toward the face, at a_max
+    flow_n, prev_n = 0.12 * toward, 0.1 * toward  # moving toward it already: the coast counts (flow ≠ last rates)
+    asked = 0.25 * toward  # within a slew step of the last rates
+    sent = enforce(limits, asked, model.home, flow_n, prev_n).rates
+    reach = float(keep_out_reach_mm(limits, jx, sent, committed_travel(limits, flow_n, prev_n)))
+    # 0: the collar 1 m along the face, its x half the keep-out's reach ahead of the bit (the rates cut, not
+    # stopped); 1: its x just beyond the reach; 2: on the bit's x, but the seek began 500 mm further out;
+    # 3: on the bit's x, 5 mm from the collar
+    collar = tip + torch.tensor([[0.5 * reach, 1000.0, 0.0], [reach + 0.5, 1000.0, 0.0], [0.0, 1000.0, 0.0],
+                                 [0.0, 5.0, 0.0]], dtype=torch.float64)
+    start_x = torch.tensor([-1e9, -1e9, float(tip[2, 0]) + 500.0, -1e9], dtype=torch.float64)
+    flow = torch.as_tensor(np.stack([flow_n] * n), dtype=torch.float64)
+    prev = torch.as_tensor(np.stack([prev_n] * n), dtype=torch.float64)
+    request = torch.as_tensor(np.stack([asked] * n), dtype=torch.float64).requires_grad_(True)
     cost = trainer.keep_out_cost(q, pose, flow, prev, collar, start_x, request)
     value = cost.detach().numpy()
     k = face_keep_out(limits, output, model, float(collar[0, 0]), Pose(pose.frames[0].detach().numpy()),
-                      1000.0, -1e9, np.zeros(model.n_joints), np.zeros(model.n_joints))
-    sent = enforce(limits, toward, model.home, np.zeros(model.n_joints), np.zeros(model.n_joints)).rates
-    label = enforce(limits, toward, model.home, np.zeros(model.n_joints), np.zeros(model.n_joints), keep_out=k).rates
+                      1000.0, -1e9, flow_n, prev_n)
+    label = enforce(limits, asked, model.home, flow_n, prev_n, keep_out=k).rates
     assert value[0] == pytest.approx(4.0 * float(np.sum(((sent - label) / model.a_max) ** 2)), rel=1e-9)
-    assert value[0] > 0.1
-    assert value[1] == 0.0 and value[2] == 0.0  # out of its reach; behind the plane the seek began at
+    assert value[0] > 0.01
+    assert np.abs(label).sum() > 0.1 * np.abs(sent).sum()  # cut, not stopped: the coast (flow, last rates) decides how far
+    k_beyond = face_keep_out(limits, output, model, float(collar[1, 0]), Pose(pose.frames[1].detach().numpy()),
+                             1000.0, -1e9, flow_n, prev_n)
+    assert np.array_equal(enforce(limits, asked, model.home, flow_n, prev_n, keep_out=k_beyond).rates, sent)
+    assert value[1] == 0.0 and value[2] == 0.0 and value[3] == 0.0
     cost.sum().backward()  # the gradient pulls the rates toward the label
     np.testing.assert_allclose(-request.grad[0].numpy() * model.a_max ** 2 / (2 * 4.0), label - sent, rtol=1e-9, atol=1e-12)
-    assert not request.grad[1].any()
+    assert not request.grad[1:].any()
     with pytest.raises(BoomdError, match="keep-out is off"):
         Trainer(tiny(keep_out_weight=1.0, output_settings=["output.keep_out=false"]), model, tmp_path / "off")
+    with pytest.raises(BoomdError, match="no-limit-layer"):
+        Trainer(tiny(keep_out_weight=1.0, limit_layer=False), model, tmp_path / "free")
     assert np.isfinite(trainer.train_step()["loss"])
 
 
