@@ -218,6 +218,10 @@ class BpttConfig:
     # requested at full rate, the ramp's net motion toward the face). "straight-through" keeps the forward
     # model exact and back-propagates as if the layer passed the request unchanged.
     limit_gradient: str = "exact"
+    # tanh's derivative in the actor's backward pass at least this (0: tanh's own): v8's long moves run
+    # most joints at full rate (the outputs at ±1.00, tanh's derivative ~0.002), and the face cost of
+    # held-out T010's swing (cycles 6-16, 21 mm past) cannot turn a saturated joint down
+    tanh_gradient_floor: float = 0.0
     # --- a learned value at each window's end (short-horizon actor-critic, SHAC: Xu et al., ICLR 2022) ---
     # The window (2 s) sees only its own 20 steps of cost; terminal_weight times the last step's cost is a
     # crude stand-in for the rest of the move, and the time cost a hand-made one. With value_weight > 0 a
@@ -257,8 +261,26 @@ class BpttConfig:
         return cls(**data)
 
 
+class _TanhFloor(torch.autograd.Function):
+    """tanh, with its derivative at least `floor` in the backward pass (the forward value is tanh's)."""
+
+    @staticmethod
+    def forward(ctx, z, floor):
+        a = torch.tanh(z)
+        ctx.save_for_backward(a)
+        ctx.floor = floor
+        return a
+
+    @staticmethod
+    def backward(ctx, grad):
+        (a,) = ctx.saved_tensors
+        return grad * torch.clamp(1.0 - a * a, min=ctx.floor), None
+
+
 class Actor(nn.Module):
-    """a = tanh(MLP(obs)) ∈ [−1, 1]^8, the contract's deterministic actor."""
+    """a = tanh(MLP(obs)) ∈ [−1, 1]^8, the contract's deterministic actor. `gradient_floor` (training only,
+    BpttConfig.tanh_gradient_floor): tanh's derivative in the backward pass at least this, so an output
+    at full rate still hears the costs (at 0.999 tanh passes 0.2 % of the gradient)."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden, activation: str):
         super().__init__()
@@ -269,11 +291,14 @@ class Actor(nn.Module):
         layers.append(nn.Linear(last, act_dim))
         self.net = nn.Sequential(*layers)
         self.activation = activation
+        self.gradient_floor = 0.0
         with torch.no_grad():  # start near zero rates: a calm boom, not a random full-speed one
             self.net[-1].weight.mul_(0.1)
             self.net[-1].bias.zero_()
 
     def forward(self, obs):
+        if self.gradient_floor > 0.0:
+            return _TanhFloor.apply(self.net(obs), self.gradient_floor)
         return torch.tanh(self.net(obs))
 
     def export_layers(self):
@@ -504,6 +529,7 @@ class Trainer:
             if cfg.expert not in EXPERTS:
                 raise BoomdError(f"expert {cfg.expert!r}: expected one of {', '.join(EXPERTS)}")
             self.expert = ResolvedRate(model, control_hz=cfg.control_hz)
+        self.actor.gradient_floor = float(cfg.tanh_gradient_floor)
         if cfg.limit_gradient not in LIMIT_GRADIENTS:
             raise BoomdError(f"limit_gradient {cfg.limit_gradient!r}: expected one of {', '.join(LIMIT_GRADIENTS)}")
         self.guard = None  # (numpy limits, output section): the keep-out labels
@@ -1060,6 +1086,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--domain-randomization", action="store_true", help="train part of the rollouts through the bridge's actuator model")
     p.add_argument("--dr-fraction", type=float, default=d.dr_fraction)
     p.add_argument("--dr-deadband-gradient", choices=("exact", "straight-through"), default=d.dr_deadband_gradient)
+    p.add_argument("--tanh-gradient-floor", type=float, default=d.tanh_gradient_floor,
+                   help="tanh's derivative in the actor's backward pass at least this (training only; 0: tanh's own)")
     p.add_argument("--limit-gradient", choices=LIMIT_GRADIENTS, default=d.limit_gradient,
                    help="the limit layer's gradient: exact (none through a clipped request) or as if it passed the request")
     p.add_argument("--smooth-weight", type=float, default=d.smooth_weight)

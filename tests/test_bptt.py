@@ -499,6 +499,26 @@ def test_limit_gradient_straight_through_reaches_a_request_the_slew_limit_cuts(m
         Trainer(tiny(limit_gradient="soft"), model, tmp_path / "bad")
 
 
+def test_tanh_gradient_floor_lets_a_saturated_output_hear_the_cost_and_leaves_the_actor_as_it_is(model, tmp_path):
+    """--tanh-gradient-floor: the actor's outputs are tanh's exactly, the backward pass takes tanh's derivative
+    at least the floor (a saturated output's gradient ~1e-9 of the cost's becomes the floor's share)."""
+    exact = Trainer(tiny(), model, tmp_path / "e")
+    floored = Trainer(tiny(tanh_gradient_floor=0.1), model, tmp_path / "f")
+    floored.actor.load_state_dict(exact.actor.state_dict())
+    obs = torch.zeros(2, exact.layout.dim)
+    grads = []
+    for trainer in (exact, floored):
+        with torch.no_grad():  # one output far into saturation, one near zero
+            trainer.actor.net[-1].bias.copy_(torch.tensor([10.0, 0.0] + [0.0] * (model.n_joints - 2)))
+        a = trainer.actor(obs)
+        assert torch.equal(a, torch.tanh(trainer.actor.net(obs)))
+        a[0].sum().backward()
+        grads.append(trainer.actor.net[-1].bias.grad.numpy().copy())  # ∂a/∂(the output's pre-activation)
+    assert grads[0][0] < 1e-7 and grads[1][0] == pytest.approx(0.1)
+    assert grads[1][1] == pytest.approx(grads[0][1]) and grads[0][1] > 0.9  # unsaturated: tanh's own derivative
+    assert floored.actor.export_layers()[0][0].shape == exact.actor.export_layers()[0][0].shape
+
+
 def extra_cost_at_home(trainer, model):
     """(cost(collar offset from the bit, seek's start x) → the trainer's extra cost with the boom at home and
     at rest, the bit's position): the face-side costs as a function of where the collar is."""
