@@ -70,6 +70,11 @@
 # (`learn.bptt --tanh-gradient-floor F`; the actor's outputs unchanged):
 #   RUN be-v8-st-k30-tf10: SEED 458, as be-v8-st-k30 with --tanh-gradient-floor 0.1
 #   RUN be-v8-st-k30-tf30: SEED 459, as be-v8-st-k30 with --tanh-gradient-floor 0.3
+# Then (session 21, after those: the floor made everything worse): be-v8-st-k30's recipe is the fastest yet (206.5 steps
+# through HIL, 1.94 x bound, from home within target) and a higher face weight bought v8's face back at some speed
+# (be-v8-f100: 4.4 mm, 2.05 x): the two together, in case the speed pays for the face:
+#   RUN be-v8-st-k30-f100: SEED 460, as be-v8-st-k30 with --face-weight 100
+#   RUN be-v8-st-k30-f30: SEED 461, as be-v8-st-k30 with --face-weight 30
 # For these, the rule above is judged against v8 as well (a ship needs both): below v8's HIL steps / bound and
 # its keep-out-off face overshoot, the accuracy targets, from home as above; then a plan none has seen
 # (`boomd plan sample --seed 1226 --holes 30`, drawn only after both are judged) beside v8 and resolved-rate.
@@ -89,8 +94,8 @@ D=results/funnel
 PLAN=$D/sampled-seed8086-n60.yaml
 HELDOUT=results/hil/heldout-seed606-n30.yaml
 V7=policies/alt/bptt-dh-preview-hil-v7.npz  # the policy these runs start from (shipped when they were made), by path
-LATER="be-w10-r150 be-w10-r300-s2 be-w10-r300-f30 be-w10-r300-f100 be-v8-f100 be-v8-f300 be-v8-f100-i500 be-v8-f100-i750 be-v8-m25 be-v8-m50 be-v8-k30 be-v8-k100 be-v8-st be-v8-st-k30 be-v8-st-k30-tf10 be-v8-st-k30-tf30"
-ROUND2="be-w10-r300-f30 be-w10-r300-f100 be-v8-f100 be-v8-f300 be-v8-f100-i500 be-v8-f100-i750 be-v8-m25 be-v8-m50 be-v8-k30 be-v8-k100 be-v8-st be-v8-st-k30 be-v8-st-k30-tf10 be-v8-st-k30-tf30"  # judged against v8 too (sessions 19-21's rule above)
+LATER="be-w10-r150 be-w10-r300-s2 be-w10-r300-f30 be-w10-r300-f100 be-v8-f100 be-v8-f300 be-v8-f100-i500 be-v8-f100-i750 be-v8-m25 be-v8-m50 be-v8-k30 be-v8-k100 be-v8-st be-v8-st-k30 be-v8-st-k30-tf10 be-v8-st-k30-tf30 be-v8-st-k30-f100 be-v8-st-k30-f30"
+ROUND2="be-w10-r300-f30 be-w10-r300-f100 be-v8-f100 be-v8-f300 be-v8-f100-i500 be-v8-f100-i750 be-v8-m25 be-v8-m50 be-v8-k30 be-v8-k100 be-v8-st be-v8-st-k30 be-v8-st-k30-tf10 be-v8-st-k30-tf30 be-v8-st-k30-f100 be-v8-st-k30-f30"  # judged against v8 too (sessions 19-21's rule above)
 RUNS=${RUNS:-"bu-w30-f10-n05 bu-w60-f10-n05 bu-w30-f10-n025 be-w10-r300 be-w30-r300 be-w10-r1000 be-w10-rall $LATER"}
 if [ "${1:-}" = "--rerun" ]; then
   # STAGES: which evaluations to rerun (default all), RERUN: of which policies (default v7, by path, and every run).
