@@ -87,6 +87,7 @@
 # v7 and resolved-rate; it is confirmed if there too its steps / bound and its face overshoot with the keep-out
 # off fall below v7's and the HIL accuracy targets hold (the daemon ALIGNED at precision on every hole).
 #   results/funnel/make.sh --confirm        those runs (the page names the winner; it refuses before every run is judged)
+#   results/funnel/make.sh --confirm2       sessions 19-21's round: its winner beside v8 and resolved-rate on seed 1226's plan
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 PY=.venv/bin/python
@@ -136,6 +137,8 @@ if [ "${1:-}" = "--rerun" ]; then
   done
 fi
 FRESH=$D/fresh-seed1225-n30.yaml
+FRESH2=$D/fresh-seed1226-n30.yaml
+V8=boomd/data/policies/bptt-dh-preview-hil-v8.npz  # sessions 19-21's round is judged against v8, by path
 page() {  # the page, from the JSON files here; it writes $D/eval/winner (the run to confirm) once every run is judged
 LATER="$LATER" ROUND2="$ROUND2" $PY - "$D" "$V7" $RUNS <<'PYEOF' > $D/README.md.new
 
@@ -351,7 +354,7 @@ for r in runs:
 
 round2 = [r for r in round2 if r in hil]  # those of this page's RUNS
 if round2 and all(all(Path(p).exists() for p in hil[r]) for r in round2):
-    print("\nSessions 19-20's runs: " + (f"{', '.join(winners2)} meet the rule against v7 and v8 (lowest HIL steps / bound: "
+    print("\nSessions 19-21's runs: " + (f"{', '.join(winners2)} {'meets' if len(winners2) == 1 else 'meet'} the rule against v7 and v8 (lowest HIL steps / bound: "
           f"{min(winners2, key=winners2.get)}), to be confirmed on a fresh plan." if winners2 else "none meets the rule against v7 and v8; v8 stays shipped."))
 print()
 fresh = D / "fresh"
@@ -364,41 +367,60 @@ elif pick is None:
 else:
     print(f"Runs that meet the rule: {', '.join(winners)}; the lowest HIL steps / bound among them: {pick}, the one to confirm on a "
           "fresh plan (`make.sh --confirm`).\n")
+
+
+def confirmation(fresh, plan_text, base_name, base_label, base_word, pick):
+    """The fresh-plan runs of `pick` beside the policy it must beat (`base_name`, the file's stem) and
+    resolved-rate, and whether they confirm it: its steps / bound and face overshoot (keep-out off) below
+    the base's, the HIL accuracy targets held."""
     ran = (fresh / "candidate").read_text().strip() if (fresh / "candidate").exists() else None
     if ran is not None and ran != pick:
-        print(f"The fresh-plan runs here are of {ran}, not {pick}.\n")
-    elif ran is not None:
-        print("## Confirmation on a fresh plan\n")
-        print("`fresh-seed1225-n30.yaml` (`boomd plan sample --seed 1225 --holes 30`), drawn after the rule above was written and")
-        print("seen by no earlier comparison; each seek from where the last ended, HIL with the packaged output stage.\n")
-        print("| controller | keep-out | steps to align | steps / bound | ε_current / ε_preview mm | worst mm | ALIGNED (daemon) | face overshoot max mm |")
-        print("|---|---|---:|---:|---|---:|---:|---:|")
-        got = {}
-        v7_name = Path(V7.split(":", 1)[1]).stem
-        for name, label in ((v7_name, "v7 (shipped then)"), (pick, pick), ("resolved-rate", "resolved-rate")):
-            for ko in ("true", "false"):
-                res = load(fresh / f"{name}-keepout-{ko}.json")
-                got[name, ko] = res
-                s = res["summary"]
-                aligned = sum(h["daemon_aligned"] for h in res["holes"])
-                print(f"| {label} | {'on' if ko == 'true' else 'off'} | {s['steps_to_align_mean']:.1f} | {s['steps_ratio_to_bound_mean']:.2f} | "
-                      f"{s['eps_current_mm']:.3g} / {s['eps_preview_mm']:.3g} | {max(s['eps_current_mm_max'], s['eps_preview_mm_max']):.3g} | "
-                      f"{aligned}/{len(res['holes'])} | {s['face_overshoot_mm_max']:.3g} |")
-        c_on, c_off = got[pick, "true"], got[pick, "false"]
-        b_on, b_off = got[v7_name, "true"], got[v7_name, "false"]
-        checks = {
-            "steps / bound not below v7's": c_on["summary"]["steps_ratio_to_bound_mean"] < b_on["summary"]["steps_ratio_to_bound_mean"],
-            "face overshoot (keep-out off) not below v7's": c_off["summary"]["face_overshoot_mm_max"] < b_off["summary"]["face_overshoot_mm_max"],
-            "HIL accuracy targets missed": hil_accurate(c_on),
-        }
-        failed = [k for k, ok in checks.items() if not ok]
-        print("\n" + paired(c_on, b_on, f"{pick}'s steps / bound minus v7's (keep-out on)").strip() + " " + (
-            f"Confirmed: {pick} is the candidate to replace v7 (shipping is its own step: the policy file, the model card, "
-            "results/hil regenerated)." if not failed else f"Not confirmed ({'; '.join(failed)}); v7 stays shipped."))
-        from boomd.policy import read_policy_file, resolve_policy_path
-        shipped = read_policy_file(resolve_policy_path("default"))[1]["weights_sha256"]
-        if not failed and shipped == read_policy_file(D / f"policies/{pick}.npz")[1]["weights_sha256"]:
-            print(f"\n{pick}'s weights are the shipped policy's now (`policy:default`, `{resolve_policy_path('default').name}`).")
+        print(f"The fresh-plan runs in {fresh.name}/ are of {ran}, not {pick}.\n")
+        return
+    if ran is None:
+        return
+    print(f"## Confirmation of {pick} on a fresh plan\n")
+    print(plan_text + "\n")
+    print("| controller | keep-out | steps to align | steps / bound | ε_current / ε_preview mm | worst mm | ALIGNED (daemon) | face overshoot max mm |")
+    print("|---|---|---:|---:|---|---:|---:|---:|")
+    got = {}
+    for name, label in ((base_name, base_label), (pick, pick), ("resolved-rate", "resolved-rate")):
+        for ko in ("true", "false"):
+            res = load(fresh / f"{name}-keepout-{ko}.json")
+            got[name, ko] = res
+            s = res["summary"]
+            aligned = sum(h["daemon_aligned"] for h in res["holes"])
+            print(f"| {label} | {'on' if ko == 'true' else 'off'} | {s['steps_to_align_mean']:.1f} | {s['steps_ratio_to_bound_mean']:.2f} | "
+                  f"{s['eps_current_mm']:.3g} / {s['eps_preview_mm']:.3g} | {max(s['eps_current_mm_max'], s['eps_preview_mm_max']):.3g} | "
+                  f"{aligned}/{len(res['holes'])} | {s['face_overshoot_mm_max']:.3g} |")
+    c_on, c_off = got[pick, "true"], got[pick, "false"]
+    b_on, b_off = got[base_name, "true"], got[base_name, "false"]
+    checks = {
+        f"steps / bound not below {base_word}'s": c_on["summary"]["steps_ratio_to_bound_mean"] < b_on["summary"]["steps_ratio_to_bound_mean"],
+        f"face overshoot (keep-out off) not below {base_word}'s": c_off["summary"]["face_overshoot_mm_max"] < b_off["summary"]["face_overshoot_mm_max"],
+        "HIL accuracy targets missed": hil_accurate(c_on),
+    }
+    failed = [k for k, ok in checks.items() if not ok]
+    print("\n" + paired(c_on, b_on, f"{pick}'s steps / bound minus {base_word}'s (keep-out on)").strip() + " " + (
+        f"Confirmed: {pick} is the candidate to replace {base_word} (shipping is its own step: the policy file, the model card, "
+        "results/hil regenerated)." if not failed else f"Not confirmed ({'; '.join(failed)}); {base_word} stays shipped."))
+    from boomd.policy import read_policy_file, resolve_policy_path
+    shipped = read_policy_file(resolve_policy_path("default"))[1]["weights_sha256"]
+    if not failed and shipped == read_policy_file(D / f"policies/{pick}.npz")[1]["weights_sha256"]:
+        print(f"\n{pick}'s weights are the shipped policy's now (`policy:default`, `{resolve_policy_path('default').name}`).")
+    print()
+
+
+if pick is not None:
+    confirmation(fresh, "`fresh-seed1225-n30.yaml` (`boomd plan sample --seed 1225 --holes 30`), drawn after the rule above was written and\n"
+                 "seen by no earlier comparison; each seek from where the last ended, HIL with the packaged output stage.",
+                 Path(V7.split(":", 1)[1]).stem, "v7 (shipped then)", "v7", pick)
+pick2 = min(winners2, key=winners2.get) if winners2 and round2 and all(all(Path(p).exists() for p in hil[r]) for r in round2) else None
+(D / "eval/winner2").write_text(pick2 + "\n" if pick2 else "")
+if pick2 is not None:
+    confirmation(D / "fresh2", "`fresh-seed1226-n30.yaml` (`boomd plan sample --seed 1226 --holes 30`, `make.sh --confirm2`), drawn after "
+                 f"{pick2} was judged on the held-out plan and seen by no earlier comparison; each seek from where the last ended, "
+                 "HIL with the packaged output stage, beside v8 (by its file).", "bptt-dh-preview-hil-v8", "v8", "v8", pick2)
 PYEOF
 mv $D/README.md.new $D/README.md
 }
@@ -417,6 +439,22 @@ if [ "${1:-}" = "--confirm" ]; then
     done
   done
   echo "$pick" > $D/fresh/candidate  # after its runs: the JSONs beside it are this candidate's
+  page
+fi
+if [ "${1:-}" = "--confirm2" ]; then  # sessions 19-21's round: its winner against v8 on seed 1226's plan
+  [ -s $D/eval/winner2 ] || { echo "--confirm2: no winner of sessions 19-21's round yet: see $D/README.md" >&2; exit 1; }
+  pick=$(cat $D/eval/winner2)
+  export OMP_NUM_THREADS=1
+  mkdir -p $D/fresh2
+  [ -f $FRESH2 ] || $PY -m boomd plan sample --seed 1226 --holes 30 --out $FRESH2 > /dev/null
+  for c in policy:$V8 policy:$D/policies/$pick.npz resolved-rate; do
+    name=$(basename "${c#policy:}" .npz)
+    for ko in ${KO:-true false}; do
+      $PY -m boomd demo --plan $FRESH2 --controller $c --set output.keep_out=$ko --log-dir /tmp/funnel-fresh2-$name-$ko \
+          --json $D/fresh2/$name-keepout-$ko.json --quiet > /dev/null
+    done
+  done
+  echo "$pick" > $D/fresh2/candidate
   page
 fi
 echo "wrote $D/README.md" >&2
