@@ -425,36 +425,25 @@ PYEOF
 mv $D/README.md.new $D/README.md
 }
 page
-if [ "${1:-}" = "--confirm" ]; then
-  [ -s $D/eval/winner ] || { echo "--confirm: no winner yet (every registered run judged, one meeting the rule): see $D/README.md" >&2; exit 1; }
-  pick=$(cat $D/eval/winner)
+confirm() {  # WINNER_FILE FRESH_DIR PLAN SEED BASE_POLICY: the winner beside BASE_POLICY and resolved-rate on a fresh plan
+  local winner=$1 fresh=$2 plan=$3 seed=$4 base=$5
+  [ -s $winner ] || { echo "${1#$D/eval/}: no winner yet (every registered run judged, one meeting the rule): see $D/README.md" >&2; exit 1; }
+  pick=$(cat $winner)
   export OMP_NUM_THREADS=1
-  mkdir -p $D/fresh
-  [ -f $FRESH ] || $PY -m boomd plan sample --seed 1225 --holes 30 --out $FRESH > /dev/null
-  for c in policy:$V7 policy:$D/policies/$pick.npz resolved-rate; do
+  mkdir -p $fresh
+  [ -f $plan ] || $PY -m boomd plan sample --seed $seed --holes 30 --out $plan > /dev/null
+  for c in policy:$base policy:$D/policies/$pick.npz resolved-rate; do
     name=$(basename "${c#policy:}" .npz)
     for ko in ${KO:-true false}; do  # KO=true: only the keep-out-on runs
-      $PY -m boomd demo --plan $FRESH --controller $c --set output.keep_out=$ko --log-dir /tmp/funnel-fresh-$name-$ko \
-          --json $D/fresh/$name-keepout-$ko.json --quiet > /dev/null
+      $PY -m boomd demo --plan $plan --controller $c --set output.keep_out=$ko --log-dir /tmp/funnel-$(basename $fresh)-$name-$ko \
+          --json $fresh/$name-keepout-$ko.json --quiet > /dev/null
     done
   done
-  echo "$pick" > $D/fresh/candidate  # after its runs: the JSONs beside it are this candidate's
+  echo "$pick" > $fresh/candidate  # after its runs: the JSONs beside it are this candidate's
   page
-fi
-if [ "${1:-}" = "--confirm2" ]; then  # sessions 19-21's round: its winner against v8 on seed 1226's plan
-  [ -s $D/eval/winner2 ] || { echo "--confirm2: no winner of sessions 19-21's round yet: see $D/README.md" >&2; exit 1; }
-  pick=$(cat $D/eval/winner2)
-  export OMP_NUM_THREADS=1
-  mkdir -p $D/fresh2
-  [ -f $FRESH2 ] || $PY -m boomd plan sample --seed 1226 --holes 30 --out $FRESH2 > /dev/null
-  for c in policy:$V8 policy:$D/policies/$pick.npz resolved-rate; do
-    name=$(basename "${c#policy:}" .npz)
-    for ko in ${KO:-true false}; do
-      $PY -m boomd demo --plan $FRESH2 --controller $c --set output.keep_out=$ko --log-dir /tmp/funnel-fresh2-$name-$ko \
-          --json $D/fresh2/$name-keepout-$ko.json --quiet > /dev/null
-    done
-  done
-  echo "$pick" > $D/fresh2/candidate
-  page
-fi
+}
+case "${1:-}" in
+  --confirm) confirm $D/eval/winner $D/fresh $FRESH 1225 $V7 ;;
+  --confirm2) confirm $D/eval/winner2 $D/fresh2 $FRESH2 1226 $V8 ;;  # sessions 19-21's round: its winner against v8
+esac
 echo "wrote $D/README.md" >&2
