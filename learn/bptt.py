@@ -214,13 +214,13 @@ class BpttConfig:
     dr_deadband_gradient: str = "exact"
     # The limit layer's clips (rate, slew, braking) pass no gradient to a request they cut, so while the
     # joints ramp out of rest (the slew limit, ~5 cycles to full rate) nothing the costs say reaches the
-    # requests: held-out T008 and T010's overshoots of the face come in exactly those cycles (every joint
-    # requested at full rate, the ramp's net motion toward the face). "straight-through" keeps the forward
+    # requests: be-v8-k30's overshoot of the face on held-out T008 (29 mm behind the limit layer) comes in exactly
+    # those cycles (every joint requested at full rate, the ramp's net motion toward the face). "straight-through" keeps the forward
     # model exact and back-propagates as if the layer passed the request unchanged.
     limit_gradient: str = "exact"
     # tanh's derivative in the actor's backward pass at least this (0: tanh's own): v8's long moves run
     # most joints at full rate (the outputs at ±1.00, tanh's derivative ~0.002), and the face cost of
-    # held-out T010's swing (cycles 6-16, 21 mm past) cannot turn a saturated joint down
+    # held-out T010's swing (be-v8-st behind the limit layer: cycles 6-16, 21.6 mm past) cannot turn a saturated joint down
     tanh_gradient_floor: float = 0.0
     # --- a learned value at each window's end (short-horizon actor-critic, SHAC: Xu et al., ICLR 2022) ---
     # The window (2 s) sees only its own 20 steps of cost; terminal_weight times the last step's cost is a
@@ -1149,7 +1149,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--expert-radius-mm", type=float, default=d.expert_radius_mm,
                    help="the expert's rates count where the collar is nearer than this")
     p.add_argument("--keep-out-weight", type=float, default=d.keep_out_weight,
-                   help="cost per step of the difference between the rates and the daemon's face keep-out of them (labels)")
+                   help="cost per step of the squared difference between the rates and the daemon's face keep-out of them (labels)")
     p.add_argument("--value-weight", type=float, default=d.value_weight,
                    help="a learned critic's value at each window's end, times this (0: none; then set --terminal-weight 0)")
     p.add_argument("--value-gamma", type=float, default=d.value_gamma)

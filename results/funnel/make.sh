@@ -425,9 +425,9 @@ PYEOF
 mv $D/README.md.new $D/README.md
 }
 page
-confirm() {  # WINNER_FILE FRESH_DIR PLAN SEED BASE_POLICY: the winner beside BASE_POLICY and resolved-rate on a fresh plan
-  local winner=$1 fresh=$2 plan=$3 seed=$4 base=$5
-  [ -s $winner ] || { echo "${1#$D/eval/}: no winner yet (every registered run judged, one meeting the rule): see $D/README.md" >&2; exit 1; }
+confirm() {  # FLAG WINNER_FILE FRESH_DIR PLAN SEED BASE_POLICY: the winner beside BASE_POLICY and resolved-rate on a fresh plan
+  local flag=$1 winner=$2 fresh=$3 plan=$4 seed=$5 base=$6
+  [ -s $winner ] || { echo "$flag: no winner yet (every registered run judged, one meeting the rule): see $D/README.md" >&2; exit 1; }
   pick=$(cat $winner)
   export OMP_NUM_THREADS=1
   mkdir -p $fresh
@@ -443,7 +443,7 @@ confirm() {  # WINNER_FILE FRESH_DIR PLAN SEED BASE_POLICY: the winner beside BA
   page
 }
 case "${1:-}" in
-  --confirm) confirm $D/eval/winner $D/fresh $FRESH 1225 $V7 ;;
-  --confirm2) confirm $D/eval/winner2 $D/fresh2 $FRESH2 1226 $V8 ;;  # sessions 19-21's round: its winner against v8
+  --confirm) confirm --confirm $D/eval/winner $D/fresh $FRESH 1225 $V7 ;;
+  --confirm2) confirm --confirm2 $D/eval/winner2 $D/fresh2 $FRESH2 1226 $V8 ;;  # sessions 19-21's round: its winner against v8
 esac
 echo "wrote $D/README.md" >&2
