@@ -505,9 +505,9 @@ class Trainer:
         self.sched = torch.optim.lr_scheduler.CosineAnnealingLR(self.opt, T_max=max(1, cfg.iterations), eta_min=final)
         self.roll = Rollouts(model, cfg, self.rng)
         self.dt = 1.0 / cfg.control_hz
-        self.limits, comp = packaged_output_stage(model, self.dt, cfg.output_settings)
+        limits, comp = packaged_output_stage(model, self.dt, cfg.output_settings)
         as_tensor = lambda a: torch.as_tensor(np.asarray(a, float), dtype=torch.float64)  # noqa: E731
-        self.limits = self.limits.to(as_tensor)
+        self.limits = limits.to(as_tensor)
         self.compensation = comp.to(as_tensor) if (cfg.compensation and comp is not None) else None
         self.iteration = 0
         self.wall_s = 0.0
@@ -536,13 +536,13 @@ class Trainer:
         if cfg.keep_out_weight > 0.0:
             from boomd.config import load_config, with_settings
 
-            config = load_config(None)
-            output = (with_settings(config, list(cfg.output_settings)) if cfg.output_settings else config).output
             if not cfg.limit_layer:
                 raise BoomdError("keep_out_weight: the keep-out's labels are of the limit layer's rates (drop --no-limit-layer)")
+            config = load_config(None)
+            output = (with_settings(config, list(cfg.output_settings)) if cfg.output_settings else config).output
             if not output["keep_out"]:
                 raise BoomdError("keep_out_weight: the output config's keep-out is off (output.keep_out), so there are no labels")
-            self.guard = (packaged_output_stage(model, self.dt, cfg.output_settings)[0], output)
+            self.guard = (limits, output)
         self.critic = self.critic_opt = None
         self.value_scale = None  # fixed at the first window: the critic's output unit, in summed cost
         if cfg.value_weight > 0.0:
@@ -609,15 +609,14 @@ class Trainer:
         wanted = torch.as_tensor(fraction, dtype=torch.float64)
         return self.cfg.expert_weight * near * ((request / self.roll.a_max - wanted) ** 2).sum(-1)
 
-    def keep_out_cost(self, q, pose, flow, prev_u, collar, start_x, request):
-        """keep_out_weight × ‖(rates − the daemon's keep-out of them)/a_max‖² per rollout, the rates those
-        of the limit layer (before the compensation, as the daemon's keep-out takes them), the keep-out's
-        from the exact posture and the rollout's valve flow; zero where it does not act."""
+    def keep_out_cost(self, q, pose, flow, prev_u, collar, start_x, request, u):
+        """keep_out_weight × ‖(u − the daemon's keep-out of the request)/a_max‖² per rollout, u the limit
+        layer's rates (`limited`: before the compensation, as the daemon's keep-out takes them), the
+        keep-out's from the exact posture and the rollout's valve flow; zero where it does not act."""
         from boomd.kinematics import tip_x_jacobian_from_frames
         from boomd.limits import KEEP_OUT, KEEP_OUT_TOLERANCE_MM, committed_travel, enforce, face_keep_out, keep_out_reach_mm
 
         limits, output = self.guard
-        u = self.limited(request, q, flow, prev_u)
         q, flow, prev_u = q.detach(), flow.detach(), prev_u.detach()
         frames, tips = pose.frames.detach().numpy(), pose.tip_mm.detach().numpy()
         qn, fn, pn, un, asked = q.numpy(), flow.numpy(), prev_u.numpy(), u.detach().numpy(), request.detach().numpy()
@@ -697,7 +696,11 @@ class Trainer:
         (then the final bound) for those `through` the valves. Returns (rates, engaged')."""
         if not self.cfg.limit_layer:
             return u, engaged
-        u = self.limited(u, q, flow, prev_u)
+        return self.compensated(self.limited(u, q, flow, prev_u), q, flow, prev_u, engaged, through)
+
+    def compensated(self, u, q, flow, prev_u, engaged, through):
+        """The output stage after the limit layer (u: its rates): the deadband compensation, then the
+        final bound, for the rollouts `through` the valves. Returns (rates, engaged')."""
         if self.compensation is None:
             return u, engaged
         st = self.cfg.dr_deadband_gradient == "straight-through"
@@ -733,9 +736,12 @@ class Trainer:
                                         previous=prev_u.detach(), face_x_mm=face)
             request = self.actor(obs.float()).double() * a_max
             expert_cost = self.expert_cost(q_seen, pose, collar, toe, request) if self.expert is not None else 0.0
-            if self.guard is not None:
-                expert_cost = expert_cost + self.keep_out_cost(q, pose, flow, prev_u, collar, r.start_x, request)
-            u, engaged = self.output_stage(request, q, flow, prev_u, engaged, dr)
+            if self.guard is not None:  # (it needs the limit layer:) the layer's rates once, for the labels and the valves
+                limited = self.limited(request, q, flow, prev_u)
+                expert_cost = expert_cost + self.keep_out_cost(q, pose, flow, prev_u, collar, r.start_x, request, limited)
+                u, engaged = self.compensated(limited, q, flow, prev_u, engaged, dr)
+            else:
+                u, engaged = self.output_stage(request, q, flow, prev_u, engaged, dr)
             step = u * self.dt
             if cfg.domain_randomization:
                 valves = actuator.ValveDraw(gain=gain, deadband=deadband, limit=a_max, lag_s=lag, dead_time_s=dead)

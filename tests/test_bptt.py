@@ -599,7 +599,7 @@ def test_keep_out_weight_costs_the_difference_from_the_daemons_keep_out_where_it
     flow = torch.as_tensor(np.stack([flow_n] * n), dtype=torch.float64)
     prev = torch.as_tensor(np.stack([prev_n] * n), dtype=torch.float64)
     request = torch.as_tensor(np.stack([asked] * n), dtype=torch.float64).requires_grad_(True)
-    cost = trainer.keep_out_cost(q, pose, flow, prev, collar, start_x, request)
+    cost = trainer.keep_out_cost(q, pose, flow, prev, collar, start_x, request, trainer.limited(request, q, flow, prev))
     value = cost.detach().numpy()
     k = face_keep_out(limits, output, model, float(collar[0, 0]), Pose(pose.frames[0].detach().numpy()),
                       1000.0, -1e9, flow_n, prev_n)
